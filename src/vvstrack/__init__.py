@@ -1,0 +1,27 @@
+"""vvstrack: configuration of articulated objects from a monocular camera and ring markers.
+
+The core: :class:`ArticulatedModel` (URDF + markers), :class:`Camera` (intrinsics and distortion) and
+:class:`Estimator` (virtual visual servoing, paper or converged mode), which returns a :class:`State`.
+"""
+
+from .camera import Camera
+from .estimate import AdaptiveGain, Estimator, RigidBaseline, State, cramer_rao_bound
+from .exceptions import InputError, VvstrackError
+from .model import ArticulatedModel, Marker, VirtualJoint
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "AdaptiveGain",
+    "ArticulatedModel",
+    "Camera",
+    "Estimator",
+    "InputError",
+    "Marker",
+    "RigidBaseline",
+    "State",
+    "VirtualJoint",
+    "VvstrackError",
+    "__version__",
+    "cramer_rao_bound",
+]

@@ -1,0 +1,340 @@
+"""Pinhole camera with lens distortion: projection of points of F_c to pixels, and its Jacobian.
+
+Frames and pixels follow OpenCV: F_c is the optical frame (z forward, x right, y down) and pixel (0, 0)
+is the centre of the top-left pixel. Distortion models are OpenCV's:
+
+- ``plumb_bob`` (k1, k2, p1, p2, k3): ``cv2.projectPoints`` with 5 coefficients;
+- ``rational_polynomial`` (k1, k2, p1, p2, k3, k4, k5, k6): ``cv2.projectPoints`` with 8;
+- ``equidistant`` (k1, k2, k3, k4): ``cv2.fisheye.projectPoints``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from ._fields import check_number, load_yaml_mapping, require
+from .exceptions import InputError
+
+#: Number of distortion coefficients of each model.
+DISTORTION_SIZES = {"plumb_bob": 5, "rational_polynomial": 8, "equidistant": 4}
+
+
+@dataclass(frozen=True)
+class Camera:
+    """Intrinsics and distortion of a calibrated camera.
+
+    Args:
+        fx, fy: focal lengths [px].
+        cx, cy: principal point [px] (OpenCV convention).
+        width, height: image size [px].
+        distortion_model: ``plumb_bob``, ``rational_polynomial`` or ``equidistant``.
+        distortion: coefficients of that model in OpenCV's order; missing trailing ones are zero.
+        skew: K[0, 1] [px], zero for every usual calibration.
+        name: camera name (from the calibration file, else empty).
+
+    Raises:
+        InputError: non-positive focal length or size, unknown model, too many coefficients.
+    """
+
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    width: int
+    height: int
+    distortion_model: str = "plumb_bob"
+    distortion: tuple[float, ...] = field(default=())
+    skew: float = 0.0
+    name: str = ""
+    _distortion_free: bool = field(default=False, init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        for key in ("fx", "fy", "cx", "cy", "skew"):
+            check_number(getattr(self, key), "argument", f"camera {key}", positive=key in ("fx", "fy"))
+        for key in ("width", "height"):
+            check_number(getattr(self, key), "argument", f"camera {key}", positive=True)
+        if self.distortion_model not in DISTORTION_SIZES:
+            raise InputError(
+                "argument",
+                "distortion_model",
+                f"{self.distortion_model!r} is not one of {sorted(DISTORTION_SIZES)}",
+            )
+        size = DISTORTION_SIZES[self.distortion_model]
+        coefficients = tuple(float(c) for c in self.distortion)
+        if len(coefficients) > size and any(coefficients[size:]):
+            raise InputError(
+                "argument",
+                "distortion",
+                f"{self.distortion_model} takes {size} coefficients, got {len(coefficients)} "
+                "(thin-prism and tilt terms are not supported)",
+            )
+        if not all(np.isfinite(coefficients)):
+            raise InputError("argument", "distortion", "coefficients must be finite")
+        object.__setattr__(self, "distortion", (coefficients + (0.0,) * size)[:size])
+        object.__setattr__(self, "_distortion_free", self.distortion_model != "equidistant" and not any(self.distortion))
+        object.__setattr__(self, "width", int(self.width))
+        object.__setattr__(self, "height", int(self.height))
+
+    # -- loaders ------------------------------------------------------------------------------------
+
+    @classmethod
+    def from_file(cls, path: str | Path) -> Camera:
+        """Load a ROS ``camera_calibration`` YAML or an OpenCV FileStorage YAML (``%YAML:1.0``).
+
+        Raises:
+            InputError: naming the file and the missing or wrong field.
+        """
+        path = Path(path)
+        try:
+            head = path.read_text(errors="replace")[:4096]
+        except FileNotFoundError:
+            raise InputError(path, "file", "does not exist") from None
+        except OSError as error:
+            raise InputError(path, "file", f"cannot be read ({error})") from None
+        if head.lstrip().startswith("%YAML:1.0") or "!!opencv-matrix" in head:
+            return cls._from_opencv_yaml(path)
+        return cls._from_ros_yaml(path)
+
+    @classmethod
+    def _from_ros_yaml(cls, path: Path) -> Camera:
+        data = load_yaml_mapping(path)
+        K = _matrix_field(require(data, "camera_matrix", path), 3, 3, path, "camera_matrix")
+        model = data.get("distortion_model") or "plumb_bob"
+        coefficients = np.zeros(0)
+        if data.get("distortion_coefficients") is not None:
+            coefficients = _matrix_field(data["distortion_coefficients"], 1, None, path, "distortion_coefficients")
+        return cls._from_parts(
+            path,
+            K,
+            str(model),
+            coefficients.reshape(-1),
+            require(data, "image_width", path),
+            require(data, "image_height", path),
+            str(data.get("camera_name") or ""),
+        )
+
+    @classmethod
+    def _from_opencv_yaml(cls, path: Path) -> Camera:
+        import cv2
+
+        try:
+            storage = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
+        except cv2.error as error:
+            message = str(error).strip().splitlines()[-1] if str(error).strip() else "parse error"
+            raise InputError(path, "file", f"not a valid OpenCV FileStorage file ({message})") from None
+        try:
+            return cls._read_filestorage(path, storage)
+        except cv2.error as error:
+            message = str(error).strip().splitlines()[-1] if str(error).strip() else "parse error"
+            raise InputError(path, "file", f"not a valid OpenCV FileStorage file ({message})") from None
+        finally:
+            storage.release()
+
+    @classmethod
+    def _read_filestorage(cls, path: Path, storage: Any) -> Camera:
+        if True:
+            keys = {key.lower(): key for key in storage.root().keys()}
+
+            def node(name: str) -> Any:
+                return storage.getNode(keys[name]) if name in keys else None
+
+            matrix_node = node("camera_matrix")
+            K = None if matrix_node is None else matrix_node.mat()
+            if K is None:
+                raise InputError(path, "camera_matrix", "missing (an !!opencv-matrix of 3 x 3)")
+            if K.shape != (3, 3):
+                raise InputError(path, "camera_matrix", f"expected 3 x 3, got {K.shape[0]} x {K.shape[1]}")
+            distortion_node = node("distortion_coefficients")
+            coefficients = np.zeros(0)
+            if distortion_node is not None and distortion_node.mat() is not None:
+                coefficients = distortion_node.mat().reshape(-1)
+            model_node = node("distortion_model")
+            if model_node is not None and model_node.isString():
+                model = model_node.string()
+            else:
+                model = "rational_polynomial" if coefficients.size in (8,) else "plumb_bob"
+                if coefficients.size > 8:
+                    raise InputError(
+                        path,
+                        "distortion_coefficients",
+                        f"{coefficients.size} coefficients (thin-prism or tilt models) are not supported",
+                    )
+            sizes = []
+            for key in ("image_width", "image_height"):
+                size_node = node(key)
+                if size_node is None or not size_node.isReal() and not size_node.isInt():
+                    raise InputError(path, key, "missing")
+                sizes.append(size_node.real())
+            return cls._from_parts(path, K, model, coefficients, sizes[0], sizes[1], "")
+
+    @classmethod
+    def _from_parts(
+        cls,
+        path: Path,
+        K: np.ndarray,
+        model: str,
+        coefficients: np.ndarray,
+        width: Any,
+        height: Any,
+        name: str,
+    ) -> Camera:
+        if not np.allclose(K[2], (0.0, 0.0, 1.0)) or abs(K[1, 0]) > 0.0:
+            raise InputError(path, "camera_matrix", "is not an upper-triangular camera matrix with K[2] = (0, 0, 1)")
+        if model not in DISTORTION_SIZES:
+            raise InputError(path, "distortion_model", f"{model!r} is not one of {sorted(DISTORTION_SIZES)}")
+        size = DISTORTION_SIZES[model]
+        if coefficients.size > size and np.any(coefficients[size:]):
+            raise InputError(
+                path, "distortion_coefficients", f"{model} takes {size} coefficients, got {coefficients.size}"
+            )
+        try:
+            return cls(
+                fx=float(K[0, 0]),
+                fy=float(K[1, 1]),
+                cx=float(K[0, 2]),
+                cy=float(K[1, 2]),
+                width=int(check_number(width, path, "image_width", positive=True)),
+                height=int(check_number(height, path, "image_height", positive=True)),
+                distortion_model=model,
+                distortion=tuple(float(c) for c in coefficients[:size]),
+                skew=float(K[0, 1]),
+                name=name,
+            )
+        except InputError as error:
+            raise InputError(path, error.field, error.problem) from None
+
+    def to_ros_yaml(self) -> str:
+        """The camera as a ROS ``camera_calibration`` YAML text."""
+        K = self.matrix.reshape(-1)
+        P = np.hstack([self.matrix, np.zeros((3, 1))]).reshape(-1)
+        fmt = ", ".join
+        return (
+            f"image_width: {self.width}\nimage_height: {self.height}\ncamera_name: {self.name or 'camera'}\n"
+            f"camera_matrix:\n  rows: 3\n  cols: 3\n  data: [{fmt(repr(float(x)) for x in K)}]\n"
+            f"distortion_model: {self.distortion_model}\n"
+            f"distortion_coefficients:\n  rows: 1\n  cols: {len(self.distortion)}\n"
+            f"  data: [{fmt(repr(x) for x in self.distortion)}]\n"
+            "rectification_matrix:\n  rows: 3\n  cols: 3\n  data: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]\n"
+            f"projection_matrix:\n  rows: 3\n  cols: 4\n  data: [{fmt(repr(float(x)) for x in P)}]\n"
+        )
+
+    # -- projection ---------------------------------------------------------------------------------
+
+    @property
+    def matrix(self) -> np.ndarray:
+        """The 3 x 3 camera matrix K."""
+        return np.array([[self.fx, self.skew, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
+    def project(self, points: npt.ArrayLike) -> np.ndarray:
+        """Pixels (N, 2) of points (N, 3) given in F_c [m]; NaN for points not in front (z <= 0)."""
+        return self.project_with_jacobian(points)[0]
+
+    def project_with_jacobian(self, points: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+        """Pixels and their Jacobian with respect to the point.
+
+        Args:
+            points: (N, 3) points in F_c [m].
+
+        Returns:
+            pixels: (N, 2) ``(u, v)`` [px]; NaN where z <= 0.
+            jacobian: (N, 2, 3) ``d(u, v) / d(X, Y, Z)`` [px / m]; NaN where z <= 0.
+        """
+        P = np.asarray(points, dtype=float).reshape(-1, 3)
+        Z = P[:, 2]
+        N = P.shape[0]
+        inv_z = np.divide(1.0, Z, out=np.full(N, np.nan), where=Z > 0.0)
+        x = P[:, 0] * inv_z
+        y = P[:, 1] * inv_z
+        jacobian = np.zeros((N, 2, 3))
+        pixels = np.empty((N, 2))
+        if self._distortion_free:  # the common case, in few operations: it is on the estimator's hot path
+            pixels[:, 0] = self.fx * x + self.skew * y + self.cx
+            pixels[:, 1] = self.fy * y + self.cy
+            jacobian[:, 0, 0] = self.fx * inv_z
+            jacobian[:, 0, 1] = self.skew * inv_z
+            jacobian[:, 0, 2] = -(pixels[:, 0] - self.cx) * inv_z
+            jacobian[:, 1, 1] = self.fy * inv_z
+            jacobian[:, 1, 2] = -(pixels[:, 1] - self.cy) * inv_z
+            if Z.min(initial=1.0) <= 0.0:
+                jacobian[Z <= 0.0] = np.nan
+            return pixels, jacobian
+        xd, yd, D = self._distort(x, y)  # D: (N, 2, 2) d(xd, yd) / d(x, y)
+        pixels[:, 0] = self.fx * xd + self.skew * yd + self.cx
+        pixels[:, 1] = self.fy * yd + self.cy
+        # d(x, y)/dP = [[1/z, 0, -x/z], [0, 1/z, -y/z]]
+        dn = np.zeros((N, 2, 3))
+        dn[:, 0, 0] = inv_z
+        dn[:, 1, 1] = inv_z
+        dn[:, 0, 2] = -x * inv_z
+        dn[:, 1, 2] = -y * inv_z
+        F = np.array([[self.fx, self.skew], [0.0, self.fy]])
+        jacobian = np.einsum("ab,nbc,ncd->nad", F, D, dn)
+        jacobian[~(Z > 0.0)] = np.nan
+        return pixels, jacobian
+
+    def _distort(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Distorted normalised coordinates and their (N, 2, 2) Jacobian."""
+        N = x.shape[0]
+        D = np.empty((N, 2, 2))
+        if self.distortion_model == "equidistant":
+            k1, k2, k3, k4 = self.distortion
+            r2 = x * x + y * y
+            r = np.sqrt(r2)
+            theta = np.arctan(r)
+            t2 = theta * theta
+            poly = 1.0 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4)))
+            dpoly_dtheta = 1.0 + t2 * (3 * k1 + t2 * (5 * k2 + t2 * (7 * k3 + t2 * 9 * k4)))
+            small = r < 1e-8
+            safe_r = np.where(small, 1.0, r)
+            s = np.where(small, 1.0, theta * poly / safe_r)  # theta_d / r
+            # g = (ds/dr) / r, with its limit 2 (k1 - 1/3) at r = 0
+            ds_dr = (dpoly_dtheta / (1.0 + r2) * safe_r - theta * poly) / (safe_r * safe_r)
+            g = np.where(small, 2.0 * (k1 - 1.0 / 3.0), ds_dr / safe_r)
+            D[:, 0, 0] = s + g * x * x
+            D[:, 0, 1] = g * x * y
+            D[:, 1, 0] = g * x * y
+            D[:, 1, 1] = s + g * y * y
+            return s * x, s * y, D
+        k = self.distortion
+        k1, k2, p1, p2, k3 = k[:5]
+        r2 = x * x + y * y
+        numerator = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        dnumerator = k1 + r2 * (2 * k2 + r2 * 3 * k3)
+        if self.distortion_model == "rational_polynomial":
+            k4, k5, k6 = k[5:8]
+            denominator = 1.0 + r2 * (k4 + r2 * (k5 + r2 * k6))
+            ddenominator = k4 + r2 * (2 * k5 + r2 * 3 * k6)
+            radial = numerator / denominator
+            dradial = (dnumerator * denominator - numerator * ddenominator) / (denominator * denominator)
+        else:
+            radial = numerator
+            dradial = dnumerator
+        xy = x * y
+        xd = x * radial + 2 * p1 * xy + p2 * (r2 + 2 * x * x)
+        yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * xy
+        D[:, 0, 0] = radial + 2 * x * x * dradial + 2 * p1 * y + 6 * p2 * x
+        D[:, 0, 1] = 2 * xy * dradial + 2 * p1 * x + 2 * p2 * y
+        D[:, 1, 0] = 2 * xy * dradial + 2 * p1 * x + 2 * p2 * y
+        D[:, 1, 1] = radial + 2 * y * y * dradial + 6 * p1 * y + 2 * p2 * x
+        return xd, yd, D
+
+
+def _matrix_field(value: Any, rows: int, cols: int | None, path: Path, field: str) -> np.ndarray:
+    """A ROS YAML matrix ``{rows, cols, data}`` (or a plain list) as an array."""
+    data = value.get("data") if isinstance(value, dict) else value
+    if not isinstance(data, (list, tuple)):
+        raise InputError(path, field, "expected a mapping with rows, cols and data")
+    numbers = np.array([check_number(x, path, f"{field}.data[{i}]") for i, x in enumerate(data)])
+    expected_cols = cols if cols is not None else max(numbers.size, 1)
+    if isinstance(value, dict):
+        declared = (value.get("rows", rows), value.get("cols", expected_cols))
+        if cols is not None and tuple(declared) != (rows, cols):
+            raise InputError(path, field, f"expected {rows} x {cols}, got {declared[0]} x {declared[1]}")
+    if numbers.size != rows * expected_cols:
+        raise InputError(path, field + ".data", f"expected {rows * expected_cols} numbers, got {numbers.size}")
+    return numbers.reshape(rows, expected_cols)

@@ -1,0 +1,104 @@
+"""Uncertainty: the covariance of an estimate and the Cramer-Rao bound.
+
+With independent pixel noise of standard deviation sigma on each coordinate, the Fisher information of
+the configuration is ``A^T A / sigma^2`` over the visible markers; its inverse,
+``sigma^2 (A^T A)^-1``, is the Cramer-Rao bound on the covariance of any unbiased per-frame estimate
+and, to first order, the covariance of the least-squares estimate. Both live in the tangent space at q
+(base twist in F_o, then joints).
+"""
+
+from __future__ import annotations
+
+from typing import Collection
+
+import numpy as np
+import numpy.typing as npt
+from scipy.linalg.lapack import dpotrf, dpotri
+
+from ..camera import Camera
+from ..model import ArticulatedModel
+from .problem import compute_reprojection
+
+
+def covariance_from_jacobian(
+    A: np.ndarray, active: np.ndarray, pixel_sigma: float
+) -> tuple[np.ndarray, bool]:
+    """``sigma^2 (A^T A)^-1`` on the active columns, embedded in (nv, nv) with zeros elsewhere.
+
+    Args:
+        A: (2 m, k) articulation matrix on the k active columns [px per tangent unit].
+        active: (nv,) mask of the active columns, k of them True.
+        pixel_sigma: pixel noise standard deviation per coordinate [px].
+
+    Returns:
+        covariance: (nv, nv); where A^T A is singular, its pseudo-inverse (the unobservable
+            directions then get no variance from the data: check ``full_rank``).
+        full_rank: A^T A is numerically positive definite (condition number below 1e12).
+    """
+    nv = active.shape[0]
+    information = A.T @ A
+    factor, info = dpotrf(information, lower=0)
+    diagonal = np.abs(factor.diagonal())
+    full_rank = info == 0 and diagonal.min() > 1e-6 * diagonal.max()
+    if full_rank:
+        inverse, _ = dpotri(factor, lower=0)
+        inverse = np.triu(inverse) + np.triu(inverse, 1).T
+    else:
+        inverse = np.linalg.pinv(information, hermitian=True)
+    if active.all():
+        return pixel_sigma**2 * inverse, bool(full_rank)
+    covariance = np.zeros((nv, nv))
+    covariance[np.ix_(active, active)] = pixel_sigma**2 * inverse
+    return covariance, bool(full_rank)
+
+
+def cramer_rao_bound(
+    model: ArticulatedModel,
+    camera: Camera,
+    q: npt.ArrayLike,
+    pixel_sigma: float,
+    visible: Collection[str] | None = None,
+    locked: Collection[str] = (),
+) -> np.ndarray:
+    """Cramer-Rao bound (nv, nv) on the tangent-space covariance at configuration q.
+
+    Args:
+        model: the articulated model.
+        camera: the camera.
+        q: user configuration (7 + n,), the true one.
+        pixel_sigma: standard deviation of the detector's centre noise per coordinate [px].
+        visible: names of the markers seen (default: all).
+        locked: joints known exactly (zero variance).
+    """
+    reprojection = compute_reprojection(model, camera, model.pinocchio_from_configuration(q))
+    rows = np.ones(len(model.marker_names), dtype=bool)
+    if visible is not None:
+        rows[:] = False
+        rows[[model.marker_index[name] for name in visible]] = True
+    active = np.ones(model.nv, dtype=bool)
+    for name in locked:
+        active[model.velocity_index[name]] = False
+    A = reprojection.A[rows][:, :, active].reshape(-1, int(active.sum()))
+    return covariance_from_jacobian(A, active, pixel_sigma)[0]
+
+
+def camera_frame_pose_covariance(quaternion_xyzw: npt.ArrayLike, covariance: np.ndarray) -> np.ndarray:
+    """The base pose block of a tangent covariance, re-expressed in F_c.
+
+    A tangent error (dp_o, dtheta_o) in F_o moves the base position by ``R dp_o`` and turns it by the
+    rotation vector ``R dtheta_o`` in F_c (first order), so the (6, 6) covariance of (position, rotation
+    vector) in F_c is ``B C B^T`` with ``B = diag(R, R)``. This is the order and frame of ROS's
+    ``PoseWithCovariance``: (x, y, z, rotation about x, y, z of the parent frame).
+    """
+    x, y, z, w = np.asarray(quaternion_xyzw, dtype=float)
+    R = np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+    B = np.zeros((6, 6))
+    B[:3, :3] = R
+    B[3:, 3:] = R
+    return B @ covariance[:6, :6] @ B.T

@@ -1,0 +1,86 @@
+"""One frame's estimation problem: measured marker centres against the model's projected ones.
+
+Error ``e = s(q) - s*`` stacks ``(u, v)`` of the visible markers, and the articulation matrix
+``A = d s / d v`` (DESIGN section 3; the paper's ``A_i = -L_i J_i``) has row block
+``(d proj / d P)(P_i) J_i(q)``. Rows of markers not seen in this frame are left out; columns of joints
+that are locked or that no visible marker depends on are left out too.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+
+from ..camera import Camera
+from ..model import ArticulatedModel
+
+
+class Reprojection(NamedTuple):
+    """The model's markers seen through the camera at one configuration (all markers, visible or not).
+
+    Attributes:
+        q_pin: Pinocchio configuration it was computed at.
+        pixels: (p, 2) projected marker centres [px].
+        A: (p, 2, nv) ``d pixels / d v`` [px per unit of tangent].
+        depths: (p,) z of each marker in F_c [m].
+    """
+
+    q_pin: np.ndarray
+    pixels: np.ndarray
+    A: np.ndarray
+    depths: np.ndarray
+
+
+def compute_reprojection(model: ArticulatedModel, camera: Camera, q_pin: np.ndarray) -> Reprojection:
+    """Project the markers at ``q_pin`` and chain the camera and kinematic Jacobians.
+
+    With ``d`` a row of ``d pixels / d P`` and the point velocity ``dP = v + w x P`` of a spatial twist
+    (v, w) in F_c, ``d . dP = [d, P x d] . (v, w)``: the classic interaction matrix of a point, applied
+    to the joint Jacobians (and masked by the joints each marker depends on).
+    """
+    P, J = model._kinematics_pin(q_pin)
+    pixels, D = camera.project_with_jacobian(P)
+    G = np.empty((P.shape[0], 2, 6))
+    G[:, :, :3] = D
+    X, Y, Z = P[:, None, 0], P[:, None, 1], P[:, None, 2]
+    G[:, :, 3] = Y * D[:, :, 2] - Z * D[:, :, 1]
+    G[:, :, 4] = Z * D[:, :, 0] - X * D[:, :, 2]
+    G[:, :, 5] = X * D[:, :, 1] - Y * D[:, :, 0]
+    A = np.matmul(G, J)
+    A *= model._support_rows
+    return Reprojection(q_pin, pixels, A, P[:, 2])
+
+
+@dataclass(frozen=True)
+class Problem:
+    """Measurements of one frame, and which unknowns they can move.
+
+    Attributes:
+        measured: (p, 2) detected centres [px], rows in model marker order (NaN where unseen).
+        visible: (p,) True for markers detected in this frame.
+        active: (nv,) True for tangent components estimated in this frame.
+    """
+
+    measured: np.ndarray
+    visible: np.ndarray
+    active: np.ndarray
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "_all_visible", bool(self.visible.all()))
+        object.__setattr__(self, "_all_active", bool(self.active.all()))
+        object.__setattr__(self, "_n_active", int(self.active.sum()))
+
+    def error(self, reprojection: Reprojection) -> np.ndarray:
+        """Stacked error ``s(q) - s*`` of the visible markers, shape (2 m,) [px]."""
+        if self._all_visible:
+            return (reprojection.pixels - self.measured).reshape(-1)
+        return (reprojection.pixels[self.visible] - self.measured[self.visible]).reshape(-1)
+
+    def jacobian(self, reprojection: Reprojection) -> np.ndarray:
+        """Articulation matrix of the visible markers on the active columns, shape (2 m, n_active)."""
+        A = reprojection.A if self._all_visible else reprojection.A[self.visible]
+        if not self._all_active:
+            A = A[:, :, self.active]
+        return A.reshape(-1, self._n_active)

@@ -1,0 +1,114 @@
+"""A simulated drawer experiment without rendering: truth trajectory and noisy marker detections.
+
+It stands for the paper's Sect. V set-up: the printer seen obliquely from above by a 30 Hz camera on a
+swaying head, the drawer opened, closed and opened again, the two drawer rings 0.20 m apart. Detections
+are the true marker centres projected by the camera, with Gaussian pixel noise; each ring's own 3D
+estimate (for the SVD baseline) gets the noise a ring of its apparent size would have.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+
+from ..camera import Camera
+from ..model import ArticulatedModel
+
+#: The drawer commands of the default scenario: (time [s], target opening [m]).
+DEFAULT_SCHEDULE = ((0.0, 0.0), (3.0, 0.10), (7.0, 0.03), (11.0, 0.12))
+
+
+@dataclass(frozen=True)
+class SimulatedFrame:
+    """One frame of the scenario.
+
+    Attributes:
+        t: timestamp [s].
+        q: (7 + n,) true configuration.
+        detections: marker name -> noisy (u, v) [px], markers in the image only.
+        points: marker name -> noisy 3D centre in F_c [m] (the detector's own estimate).
+        command: drawer target at that time [m].
+    """
+
+    t: float
+    q: np.ndarray
+    detections: dict[str, tuple[float, float]]
+    points: dict[str, np.ndarray]
+    command: float
+
+
+def oblique_view(model: ArticulatedModel, distance: float = 0.75, pitch_deg: float = 30.0) -> np.ndarray:
+    """A configuration seen obliquely from above: base ``distance`` [m] ahead, tilted by ``pitch_deg``.
+
+    The camera looks down at the printer's front face: F_o is turned about its x axis (to the right)
+    so that its z axis (into the printer) points away and downwards, and slightly yawed.
+    """
+    q = model.initial_guess.copy()
+    rotation = pin.rpy.rpyToMatrix(np.deg2rad(-pitch_deg), np.deg2rad(12.0), 0.0)
+    q[:3] = (0.03, 0.12, distance)
+    q[3:7] = pin.Quaternion(rotation).coeffs()
+    return q
+
+
+def drawer_trajectory(t: np.ndarray, schedule: tuple[tuple[float, float], ...], tau: float = 0.6) -> np.ndarray:
+    """Drawer opening [m] following each command with a first-order lag of time constant ``tau`` [s]."""
+    opening = np.zeros_like(t)
+    value = schedule[0][1]
+    dt = np.diff(t, prepend=t[0])
+    targets = np.array([target for _, target in schedule])
+    starts = np.array([start for start, _ in schedule])
+    for k, (time, step) in enumerate(zip(t, dt)):
+        target = targets[np.searchsorted(starts, time, side="right") - 1]
+        value += (target - value) * (1.0 - np.exp(-step / tau))
+        opening[k] = value
+    return opening
+
+
+def simulate(
+    model: ArticulatedModel,
+    camera: Camera,
+    seconds: float = 15.0,
+    fps: float = 30.0,
+    noise_px: float = 0.5,
+    seed: int = 0,
+    schedule: tuple[tuple[float, float], ...] = DEFAULT_SCHEDULE,
+    drawer_joint: str = "rack",
+    distance_joint: str | None = "drawer_marker_distance",
+    distance: float = 0.20,
+) -> list[SimulatedFrame]:
+    """Frames of the drawer experiment (the markers of ``model`` must include the printer's)."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(int(round(seconds * fps))) / fps
+    opening = drawer_trajectory(t, schedule)
+    base = oblique_view(model)
+    rotation = pin.Quaternion(base[6], base[3], base[4], base[5]).toRotationMatrix()
+    drawer_index = 7 + model.joint_names.index(drawer_joint)
+    frames = []
+    for k, time in enumerate(t):
+        q = base.copy()
+        # head sway of a standing humanoid: millimetres and tenths of a degree
+        q[:3] += 0.003 * np.array([np.sin(0.7 * time), np.sin(0.5 * time + 1.0), 0.5 * np.sin(0.3 * time)])
+        sway = pin.exp3(np.deg2rad(0.2) * np.array([np.sin(0.6 * time), np.sin(0.4 * time + 2.0), 0.0]))
+        q[3:7] = pin.Quaternion(sway @ rotation).coeffs()
+        q[drawer_index] = opening[k]
+        if distance_joint is not None:
+            q[7 + model.joint_names.index(distance_joint)] = distance
+        positions = model.marker_positions(q)
+        pixels = camera.project(positions)
+        detections, points = {}, {}
+        for i, name in enumerate(model.marker_names):
+            u, v = pixels[i]
+            if not (0.0 <= u <= camera.width - 1 and 0.0 <= v <= camera.height - 1):
+                continue
+            detections[name] = (float(u + rng.normal(0.0, noise_px)), float(v + rng.normal(0.0, noise_px)))
+            depth = positions[i, 2]
+            lateral = depth * noise_px / camera.fx
+            diameter_px = camera.fx * model.markers[i].outer_diameter / depth
+            along = depth * noise_px / diameter_px
+            direction = positions[i] / np.linalg.norm(positions[i])
+            points[name] = positions[i] + rng.normal(0.0, lateral, 3) + direction * rng.normal(0.0, along)
+        command = schedule[int(np.searchsorted([s for s, _ in schedule], time, side="right")) - 1][1]
+        frames.append(SimulatedFrame(float(time), q, detections, points, command))
+    return frames

@@ -1,0 +1,62 @@
+"""Shared fixtures: the paper's printer, a test cabinet of our own, the paper's camera."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+import vvstrack as vt
+
+HERE = Path(__file__).parent
+SHARED = HERE.parent.parent / "shared" / "data"
+PRINTER_MARKERS = SHARED / "objects" / "printer.markers.yaml"
+CABINET_MARKERS = HERE / "data" / "cabinet.markers.yaml"
+
+
+def xtion() -> vt.Camera:
+    """The paper's Asus Xtion camera: 640 x 480, fx = fy = 570.3422, no distortion."""
+    return vt.Camera(570.3422, 570.3422, 319.5, 239.5, 640, 480)
+
+
+@pytest.fixture(scope="session")
+def printer() -> vt.ArticulatedModel:
+    if not PRINTER_MARKERS.exists():
+        pytest.skip(f"the shared data folder is absent ({PRINTER_MARKERS})")
+    return vt.ArticulatedModel.from_markers_file(PRINTER_MARKERS)
+
+
+@pytest.fixture(scope="session")
+def cabinet() -> vt.ArticulatedModel:
+    return vt.ArticulatedModel.from_markers_file(CABINET_MARKERS)
+
+
+@pytest.fixture()
+def camera() -> vt.Camera:
+    return xtion()
+
+
+def random_oblique_view(model: vt.ArticulatedModel, rng: np.random.Generator, max_tilt_deg: float = 45.0) -> np.ndarray:
+    """A random configuration of the printer in front of the camera, tilted by up to ``max_tilt_deg``.
+
+    Joints are drawn inside their limits; the virtual marker distance near its physical 0.20 m.
+    """
+    q = model.initial_guess.copy()
+    tilt = np.deg2rad(rng.uniform(10.0, max_tilt_deg))
+    direction = rng.uniform(0.0, 2.0 * np.pi)
+    axis = np.array([np.cos(direction), np.sin(direction), 0.0])
+    R = pin.exp3(tilt * axis) @ pin.exp3(np.array([0.0, 0.0, rng.uniform(-0.3, 0.3)]))
+    q[:3] = (rng.uniform(-0.08, 0.08), rng.uniform(0.0, 0.15), rng.uniform(0.55, 0.9))
+    q[3:7] = pin.Quaternion(R).coeffs()
+    q[7] = rng.uniform(0.0, 0.15)
+    q[8] = rng.uniform(0.17, 0.23)
+    return q
+
+
+def rotation_angle(q_a: np.ndarray, q_b: np.ndarray) -> float:
+    """Angle [rad] between the orientations of two configurations (double cover allowed for)."""
+    R_a = pin.Quaternion(q_a[6], q_a[3], q_a[4], q_a[5]).toRotationMatrix()
+    R_b = pin.Quaternion(q_b[6], q_b[3], q_b[4], q_b[5]).toRotationMatrix()
+    return float(np.linalg.norm(pin.log3(R_a.T @ R_b)))
