@@ -12,6 +12,7 @@ markers:
   - {name: d0, link: door, xyz: [0.02, 0.1, 0.05], normal: [1, 0, 0]}
   - {name: d1, link: door, xyz: [0.02, 0.2, -0.05], normal: [1, 0, 0]}
   - {name: k0, link: knob, xyz: [0.03, 0.0, 0.01], normal: [0, 0, 1]}
+  - {name: k1, link: knob, xyz: [-0.02, 0.025, 0.01], normal: [0, 0, 1]}
   - {name: s0, link: slide, xyz: [0.05, 0.0, 0.02], normal: [1, 0, 0]}
   - {name: f0, link: flag, xyz: [0.04, 0.0, 0.0], normal: [1, 0, 0]}
 virtual_joints:

@@ -214,14 +214,14 @@ class Estimator:
             raise InputError("argument", "t", f"timestamp must be finite, got {t}")
         if self._last_t is not None and t <= self._last_t:
             raise InputError("argument", "t", f"timestamps must increase: {t} after {self._last_t}")
-        Ts = self.period if self._last_t is None else t - self._last_t
-        self._last_t = t
-        for name, value in (joints or {}).items():
+        measured = self._measurement_array(detections)
+        for name in joints or {}:
             self._check_joint(name)
             if not self._locked[self.model.velocity_index[name]]:
                 raise InputError("argument", f"joints.{name}", "only locked joints take values from outside")
-            self._locked_values[name] = float(value)
-        measured = self._measurement_array(detections)
+        self._locked_values.update({name: float(value) for name, value in (joints or {}).items()})
+        Ts = self.period if self._last_t is None else t - self._last_t
+        self._last_t = t
         visible = np.all(np.isfinite(measured), axis=1)
         if self._locked_values:
             self._current = self._evaluate(self._with_locked(self._current.q_pin.copy()))
