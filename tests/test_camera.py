@@ -120,7 +120,15 @@ def test_ros_camera_info_yaml(tmp_path: Path) -> None:
     path.write_text(ROS_YAML)
     camera = vt.Camera.from_file(path)
     assert camera == camera_for("rational_polynomial").__class__(
-        600.0, 590.0, 322.4, 241.7, 640, 480, "rational_polynomial", COEFFICIENTS["rational_polynomial"], name="head_camera"
+        600.0,
+        590.0,
+        322.4,
+        241.7,
+        640,
+        480,
+        "rational_polynomial",
+        COEFFICIENTS["rational_polynomial"],
+        name="head_camera",
     )
     # and back: our own ROS YAML reads to the same camera
     again = tmp_path / "again.yaml"
@@ -171,8 +179,14 @@ def test_opencv_yaml_1_0_as_written_by_calibration_tools(tmp_path: Path) -> None
     ("text", "message"),
     [
         (ROS_YAML.replace("camera_matrix:", "camera_matrixx:"), r"camera_matrix: missing"),
-        (ROS_YAML.replace("distortion_model: rational_polynomial", "distortion_model: fancy"), r"distortion_model: 'fancy' is not one of"),
-        (ROS_YAML.replace("600.0, 0.0, 322.4", "600.0, 0.0"), r"camera_matrix: expected 9 numbers|camera_matrix\.data: expected 9"),
+        (
+            ROS_YAML.replace("distortion_model: rational_polynomial", "distortion_model: fancy"),
+            r"distortion_model: 'fancy' is not one of",
+        ),
+        (
+            ROS_YAML.replace("600.0, 0.0, 322.4", "600.0, 0.0"),
+            r"camera_matrix: expected 9 numbers|camera_matrix\.data: expected 9",
+        ),
         (ROS_YAML.replace("600.0", "-600.0"), r"fx: must be positive"),
         (ROS_YAML.replace("image_width: 640\n", ""), r"image_width: missing"),
         (ROS_YAML.replace("322.4", "cx"), r"camera_matrix\.data\[2\]: expected a number"),

@@ -98,13 +98,15 @@ def test_no_divergence_over_1000_random_oblique_views(
     assert failures == []
 
 
-def crb_ratios(model: vt.ArticulatedModel, camera: vt.Camera, q_true: np.ndarray, trials: int, seed: int) -> dict[str, float]:
+def crb_ratios(
+    model: vt.ArticulatedModel, camera: vt.Camera, q_true: np.ndarray, trials: int, seed: int
+) -> dict[str, float]:
     rng = np.random.default_rng(seed)
     truth = camera.project(model.marker_positions(q_true))
     bound = vt.cramer_rao_bound(model, camera, q_true, NOISE_PX)
     position, angle, joints = [], [], []
     estimator = vt.Estimator(model, camera, pixel_sigma=NOISE_PX)
-    for k in range(trials):
+    for _k in range(trials):
         estimator.reset()
         state = estimator.update(noisy(truth, rng), 0.0)
         assert state.status == "ok"
@@ -137,7 +139,9 @@ def test_covariance_matches_the_bound(printer: vt.ArticulatedModel, camera: vt.C
     np.testing.assert_allclose(state.covariance, bound, rtol=1e-6, atol=1e-14)
 
 
-def test_virtual_distance_joint_converges_to_the_physical_distance(printer: vt.ArticulatedModel, camera: vt.Camera) -> None:
+def test_virtual_distance_joint_converges_to_the_physical_distance(
+    printer: vt.ArticulatedModel, camera: vt.Camera
+) -> None:
     rng = np.random.default_rng(3)
     q_true = paper_test_view(printer)
     truth = camera.project(printer.marker_positions(q_true))

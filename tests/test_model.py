@@ -125,31 +125,65 @@ def write_markers(tmp_path: Path, text: str, urdf: str | None = None) -> Path:
     return path
 
 
-URDF_OK = '<robot name="r"><link name="a"/><link name="b"/><joint name="j" type="prismatic"><parent link="a"/><child link="b"/><axis xyz="1 0 0"/><limit lower="0" upper="1" effort="0" velocity="1"/></joint></robot>'
+URDF_OK = (
+    '<robot name="r"><link name="a"/><link name="b"/><joint name="j" type="prismatic"><parent link="a"/>'
+    '<child link="b"/><axis xyz="1 0 0"/><limit lower="0" upper="1" effort="0" velocity="1"/></joint></robot>'
+)
 MARKERS_OK = "urdf: object.urdf\nmarkers:\n  - {name: m, link: a, xyz: [0, 0, 0]}\n"
 
 
 @pytest.mark.parametrize(
     ("markers", "urdf", "message"),
     [
-        (MARKERS_OK.replace("link: a", "link: nowhere"), URDF_OK, r"markers\.m\.link: link 'nowhere' is not in object\.urdf"),
+        (
+            MARKERS_OK.replace("link: a", "link: nowhere"),
+            URDF_OK,
+            r"markers\.m\.link: link 'nowhere' is not in object\.urdf",
+        ),
         (MARKERS_OK, URDF_OK.replace("</robot>", ""), r"object\.urdf: XML: not valid XML"),
         (MARKERS_OK, URDF_OK.replace('child link="b"', 'child link="c"'), r"joint j: names a link"),
         (MARKERS_OK, URDF_OK.replace('"prismatic"', '"floating"'), r"joint j: type 'floating' is not supported"),
-        (MARKERS_OK.replace("urdf: object.urdf", "urdf: missing.urdf"), URDF_OK, r"urdf: .*missing\.urdf does not exist"),
+        (
+            MARKERS_OK.replace("urdf: object.urdf", "urdf: missing.urdf"),
+            URDF_OK,
+            r"urdf: .*missing\.urdf does not exist",
+        ),
         ("markers: []\nurdf: object.urdf\n", URDF_OK, r"markers: expected a non-empty list"),
-        (MARKERS_OK.replace("xyz: [0, 0, 0]", "xyz: [0, zero, 0]"), URDF_OK, r"markers\.m\.xyz\[1\]: expected a number"),
+        (
+            MARKERS_OK.replace("xyz: [0, 0, 0]", "xyz: [0, zero, 0]"),
+            URDF_OK,
+            r"markers\.m\.xyz\[1\]: expected a number",
+        ),
         (MARKERS_OK + "  - {name: m, link: b, xyz: [0, 0, 0]}\n", URDF_OK, r"marker name 'm' is used twice"),
-        (MARKERS_OK + "virtual_joints:\n  - {name: v, type: helical, parent: a, child: c, axis: [1, 0, 0], limits: [0, 1]}\n",
-         URDF_OK, r"virtual_joints\.v\.type: must be prismatic or revolute"),
-        (MARKERS_OK + "virtual_joints:\n  - {name: v, type: prismatic, parent: a, child: b, axis: [1, 0, 0], limits: [0, 1]}\n",
-         URDF_OK, r"virtual_joints\.v: name 'b' already in the URDF"),
-        (MARKERS_OK + "virtual_joints:\n  - {name: v, type: prismatic, parent: a, child: c, axis: [0, 0, 0], limits: [0, 1]}\n",
-         URDF_OK, r"virtual_joints\.v\.axis: must be a non-zero vector"),
-        (MARKERS_OK + "base_frame: {parent: a, rotation: [[1, 0, 0], [0, 1, 0], [0, 0, 2]]}\n", URDF_OK,
-         r"base_frame\.rotation: is not a rotation matrix"),
+        (
+            MARKERS_OK
+            + "virtual_joints:\n  - {name: v, type: helical, parent: a, child: c, axis: [1, 0, 0], limits: [0, 1]}\n",
+            URDF_OK,
+            r"virtual_joints\.v\.type: must be prismatic or revolute",
+        ),
+        (
+            MARKERS_OK
+            + "virtual_joints:\n  - {name: v, type: prismatic, parent: a, child: b, axis: [1, 0, 0], limits: [0, 1]}\n",
+            URDF_OK,
+            r"virtual_joints\.v: name 'b' already in the URDF",
+        ),
+        (
+            MARKERS_OK
+            + "virtual_joints:\n  - {name: v, type: prismatic, parent: a, child: c, axis: [0, 0, 0], limits: [0, 1]}\n",
+            URDF_OK,
+            r"virtual_joints\.v\.axis: must be a non-zero vector",
+        ),
+        (
+            MARKERS_OK + "base_frame: {parent: a, rotation: [[1, 0, 0], [0, 1, 0], [0, 0, 2]]}\n",
+            URDF_OK,
+            r"base_frame\.rotation: is not a rotation matrix",
+        ),
         (MARKERS_OK + "base_frame: {parent: b}\n", URDF_OK, r"base_frame\.parent: link 'b' must be the root link"),
-        (MARKERS_OK + "initial_guess: {joints: {j: 3.0}}\n", URDF_OK, r"initial_guess\.joints\.j: 3\.0 is outside the limits"),
+        (
+            MARKERS_OK + "initial_guess: {joints: {j: 3.0}}\n",
+            URDF_OK,
+            r"initial_guess\.joints\.j: 3\.0 is outside the limits",
+        ),
         (MARKERS_OK + "initial_guess: {joints: {k: 0.0}}\n", URDF_OK, r"initial_guess\.joints\.k: no such joint"),
         ("urdf: object.urdf\nmarkers: [\n", URDF_OK, r"line \d+: not valid YAML"),
     ],
@@ -163,7 +197,9 @@ def test_bad_markers_files_name_file_and_field(tmp_path: Path, markers: str, urd
 
 
 def test_malformed_urdf_that_is_xml(tmp_path: Path) -> None:
-    path = write_markers(tmp_path, MARKERS_OK, "<robot name='r'><link name='a'/><joint name='j' type='revolute'></joint></robot>")
+    path = write_markers(
+        tmp_path, MARKERS_OK, "<robot name='r'><link name='a'/><joint name='j' type='revolute'></joint></robot>"
+    )
     with pytest.raises(InputError, match=r"joint j: needs <parent link=\.\.\.> and <child link=\.\.\.>"):
         vt.ArticulatedModel.from_markers_file(path)
 

@@ -1,5 +1,8 @@
-"""Validation of fields read from user files: each check returns clean float64 data or raises
-:class:`~vvstrack.exceptions.InputError` naming the file and the field."""
+"""Validation of fields read from user files.
+
+Each check returns clean float64 data or raises :class:`~vvstrack.exceptions.InputError` naming the file
+and the field.
+"""
 
 from __future__ import annotations
 

@@ -76,7 +76,9 @@ class Camera:
         if not all(np.isfinite(coefficients)):
             raise InputError("argument", "distortion", "coefficients must be finite")
         object.__setattr__(self, "distortion", (coefficients + (0.0,) * size)[:size])
-        object.__setattr__(self, "_distortion_free", self.distortion_model != "equidistant" and not any(self.distortion))
+        object.__setattr__(
+            self, "_distortion_free", self.distortion_model != "equidistant" and not any(self.distortion)
+        )
         object.__setattr__(self, "width", int(self.width))
         object.__setattr__(self, "height", int(self.height))
 

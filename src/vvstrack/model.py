@@ -194,9 +194,7 @@ class ArticulatedModel:
         self.data = self.model.createData()
         self._index_joints()
         self._index_markers()
-        self.initial_guess = (
-            self.default_guess() if initial_guess is None else self.check_configuration(initial_guess)
-        )
+        self.initial_guess = self.default_guess() if initial_guess is None else self.check_configuration(initial_guess)
 
     # -- construction -------------------------------------------------------------------------------
 

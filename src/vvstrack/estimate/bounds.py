@@ -20,9 +20,7 @@ from ..model import ArticulatedModel
 from .problem import compute_reprojection
 
 
-def covariance_from_jacobian(
-    A: np.ndarray, active: np.ndarray, pixel_sigma: float
-) -> tuple[np.ndarray, bool]:
+def covariance_from_jacobian(A: np.ndarray, active: np.ndarray, pixel_sigma: float) -> tuple[np.ndarray, bool]:
     """``sigma^2 (A^T A)^-1`` on the active columns, embedded in (nv, nv) with zeros elsewhere.
 
     Args:

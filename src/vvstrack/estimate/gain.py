@@ -10,7 +10,7 @@ from ..exceptions import InputError
 
 @dataclass(frozen=True)
 class AdaptiveGain:
-    """Exponential gain profile of the error norm.
+    r"""Exponential gain profile of the error norm.
 
     .. math:: \\lambda(x) = (\\lambda_{max} - \\lambda_{min})
               \\exp\\left(-\\frac{s}{\\lambda_{max} - \\lambda_{min}} x\\right) + \\lambda_{min}

@@ -1,4 +1,4 @@
-"""Paper mode: the VVS law (eq. 5) and its integration (eq. 6), one update per image.
+r"""Paper mode: the VVS law (eq. 5) and its integration (eq. 6), one update per image.
 
 .. math:: v_k = -\\lambda(\\|e\\|) A^+ e + A^+ \\dot s^*
 
@@ -34,9 +34,7 @@ class VvsStep(NamedTuple):
     base_velocity: np.ndarray
 
 
-def vvs_velocity(
-    A: np.ndarray, e: np.ndarray, gain: float, feedforward: np.ndarray | None = None
-) -> np.ndarray:
+def vvs_velocity(A: np.ndarray, e: np.ndarray, gain: float, feedforward: np.ndarray | None = None) -> np.ndarray:
     """Eq. 5 on the active columns: ``-gain A^+ e (+ A^+ sdot*)``.
 
     Args:

@@ -29,7 +29,9 @@ def default_files() -> tuple[Path, Path]:
     return data / "objects" / "printer.markers.yaml", data / "xtion.yaml"
 
 
-def _errors(states: list[State], frames: list[SimulatedFrame], model: ArticulatedModel, after: float) -> dict[str, float]:
+def _errors(
+    states: list[State], frames: list[SimulatedFrame], model: ArticulatedModel, after: float
+) -> dict[str, float]:
     drawer = 7 + model.joint_names.index("rack")
     distance = 7 + model.joint_names.index("drawer_marker_distance")
     pos, ang, dr, di = [], [], [], []
@@ -46,7 +48,12 @@ def _errors(states: list[State], frames: list[SimulatedFrame], model: Articulate
     def rms(values: list[float]) -> float:
         return float(np.sqrt(np.mean(np.square(values)))) if values else float("nan")
 
-    return {"position_mm": 1e3 * rms(pos), "angle_deg": np.rad2deg(rms(ang)), "drawer_mm": 1e3 * rms(dr), "distance_mm": 1e3 * rms(di)}
+    return {
+        "position_mm": 1e3 * rms(pos),
+        "angle_deg": np.rad2deg(rms(ang)),
+        "drawer_mm": 1e3 * rms(dr),
+        "distance_mm": 1e3 * rms(di),
+    }
 
 
 def convergence_time(states: list[State], threshold_px: float = 1.0) -> float:
@@ -84,9 +91,7 @@ def run_demo(out: Path, seconds: float = 15.0, stream: TextIO | None = None) -> 
         truth.writerow(["t", "x", "y", "z", "qx", "qy", "qz", "qw", *model.joint_names, "command"])
         for frame in frames:
             names = list(frame.detections)
-            detections_file.write(
-                frame.t, [(n, *frame.detections[n]) for n in names], [frame.points[n] for n in names]
-            )
+            detections_file.write(frame.t, [(n, *frame.detections[n]) for n in names], [frame.points[n] for n in names])
             truth.writerow([repr(frame.t), *(repr(float(x)) for x in frame.q), repr(frame.command)])
             for mode, estimator, sink in (("converge", converge, converge_file), ("paper", paper, paper_file)):
                 start = time.perf_counter()
@@ -101,7 +106,9 @@ def run_demo(out: Path, seconds: float = 15.0, stream: TextIO | None = None) -> 
     drawer = 7 + model.joint_names.index("rack")
     svd_drawer = [e.joints["rack"] - f.q[drawer] for e, f in zip(svd, frames) if e is not None and f.t >= after]
     svd_distance = [
-        next(iter(e.distances.values())) - 0.20 for e, f in zip(svd, frames) if e is not None and e.distances and f.t >= after
+        next(iter(e.distances.values())) - 0.20
+        for e, f in zip(svd, frames)
+        if e is not None and e.distances and f.t >= after
     ]
     summary["svd"] = {
         "position_mm": 1e3 * float(np.sqrt(np.mean(np.square(svd_position)))),
@@ -115,12 +122,23 @@ def run_demo(out: Path, seconds: float = 15.0, stream: TextIO | None = None) -> 
     summary["svd"]["convergence_s"] = float("nan")
     summary["svd"]["us_per_frame"] = float("nan")
     if stream is not None:
-        print(f"vvstrack demo: {len(frames)} frames ({seconds:g} s at 30 Hz), simulated detections, "
-              f"0.5 px noise; RMS error against the truth after t = {after:g} s", file=stream)
-        header = f"{'estimate':<26}{'position':>10}{'angle':>9}{'drawer':>9}{'distance':>10}{'converged':>11}{'time':>11}"
+        print(
+            f"vvstrack demo: {len(frames)} frames ({seconds:g} s at 30 Hz), simulated detections, "
+            f"0.5 px noise; RMS error against the truth after t = {after:g} s",
+            file=stream,
+        )
+        header = (
+            f"{'estimate':<26}{'position':>10}{'angle':>9}{'drawer':>9}{'distance':>10}{'converged':>11}{'time':>11}"
+        )
         print(header, file=stream)
-        print(f"{'':<26}{'[mm]':>10}{'[deg]':>9}{'[mm]':>9}{'[mm]':>10}{'after [s]':>11}{'[us/frame]':>11}", file=stream)
-        labels = {"converge": "VVS converged (default)", "paper": "VVS paper law, paper q0", "svd": "SVD rigid baseline"}
+        print(
+            f"{'':<26}{'[mm]':>10}{'[deg]':>9}{'[mm]':>9}{'[mm]':>10}{'after [s]':>11}{'[us/frame]':>11}", file=stream
+        )
+        labels = {
+            "converge": "VVS converged (default)",
+            "paper": "VVS paper law, paper q0",
+            "svd": "SVD rigid baseline",
+        }
         for key, label in labels.items():
             row = summary[key]
             print(

@@ -1,0 +1,98 @@
+"""Speed of the estimator beside OpenCV's pose solvers, measured in the same run, single-threaded.
+
+Prints microseconds per update of each mode (converged mode: per frame and per iteration) on the
+paper's 8-DoF printer with six markers, and OpenCV's ``solvePnP`` (SQPNP) and ``solvePnPRefineVVS`` on
+the same six points treated as a rigid object, as ratios. Run: ``make bench``.
+"""
+
+from __future__ import annotations
+
+import os
+
+for variable in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ[variable] = "1"
+
+import time  # noqa: E402
+
+import cv2  # noqa: E402
+import numpy as np  # noqa: E402
+
+import vvstrack as vt  # noqa: E402
+from vvstrack.sim.demo import default_files  # noqa: E402
+from vvstrack.sim.scenario import oblique_view  # noqa: E402
+
+cv2.setNumThreads(1)
+NOISE_PX = 0.5
+FRAMES = 3000
+
+
+def best_of(function, repeats: int = 5) -> float:
+    """Best mean time per call [us] over ``repeats`` runs of FRAMES calls (the least disturbed run)."""
+    best = float("inf")
+    for _ in range(repeats):
+        start = time.perf_counter()
+        function()
+        best = min(best, (time.perf_counter() - start) / FRAMES * 1e6)
+    return best
+
+
+def main() -> None:
+    markers_file, camera_file = default_files()
+    model = vt.ArticulatedModel.from_markers_file(markers_file)
+    camera = vt.Camera.from_file(camera_file)
+    rng = np.random.default_rng(0)
+    q = oblique_view(model)
+    truth = camera.project(model.marker_positions(q))
+    detections = [truth + rng.normal(0.0, NOISE_PX, truth.shape) for _ in range(FRAMES)]
+
+    results = {}
+    iterations = {}
+    for mode in ("converge", "paper"):
+        estimator = vt.Estimator(model, camera, mode=mode, pixel_sigma=NOISE_PX)
+        estimator.update(detections[0], 0.0)
+        clock = [1.0]
+
+        def run(estimator: vt.Estimator = estimator, clock: list[float] = clock, mode: str = mode) -> None:
+            count = 0
+            for frame in detections:
+                clock[0] += 1.0 / 30.0
+                count += estimator.update(frame, clock[0]).iterations
+            iterations[mode] = count / FRAMES
+
+        results[mode] = best_of(run)
+
+    # OpenCV on the same six points as a rigid object (their model points at the true joint values).
+    q_base = q.copy()
+    q_base[:7] = (0, 0, 0, 0, 0, 0, 1)
+    object_points = model.marker_positions(q_base)
+    K, D = camera.matrix, np.zeros(5)
+    rvec0, tvec0 = cv2.solvePnP(object_points, truth, K, D, flags=cv2.SOLVEPNP_SQPNP)[1:]
+
+    def sqpnp() -> None:
+        for frame in detections:
+            cv2.solvePnP(object_points, frame, K, D, flags=cv2.SOLVEPNP_SQPNP)
+
+    def refine_vvs() -> None:
+        for frame in detections:
+            cv2.solvePnPRefineVVS(object_points, frame, K, D, rvec0.copy(), tvec0.copy())
+
+    results["sqpnp"] = best_of(sqpnp)
+    results["refine_vvs"] = best_of(refine_vvs)
+
+    converge = results["converge"]
+    print(f"vvstrack estimator, {model.nv}-DoF printer, 6 markers, {NOISE_PX} px noise, single thread")
+    print(f"{'what':<44}{'us':>9}{'x RefineVVS':>13}")
+    rows = [
+        (f"converged mode, per frame ({iterations['converge']:.2f} iterations)", converge),
+        ("converged mode, per iteration", converge / iterations["converge"]),
+        ("paper mode, per frame (one VVS step)", results["paper"]),
+        ("cv2.solvePnP SQPNP (6-DoF rigid)", results["sqpnp"]),
+        ("cv2.solvePnPRefineVVS (6-DoF rigid)", results["refine_vvs"]),
+    ]
+    for label, value in rows:
+        print(f"{label:<44}{value:>9.1f}{value / results['refine_vvs']:>13.2f}")
+    print(f"target: converged-mode frame <= RefineVVS; now {converge / results['refine_vvs']:.2f} x")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,227 @@
+"""The command line: track on detections end to end, and one clear line with exit 2 on bad input."""
+
+from __future__ import annotations
+
+import csv
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import vvstrack as vt
+from vvstrack.cli import main
+from vvstrack.exceptions import InputError
+from vvstrack.io import DetectionsWriter, read_detections
+from vvstrack.sim import simulate
+
+from .conftest import PRINTER_MARKERS
+
+CAMERA_YAML = Path(vt.__file__).parent / "data" / "xtion.yaml"
+
+
+@pytest.fixture()
+def detections_csv(tmp_path: Path, printer: vt.ArticulatedModel) -> tuple[Path, list]:
+    frames = simulate(printer, vt.Camera.from_file(CAMERA_YAML), seconds=2.0, seed=4)
+    path = tmp_path / "detections.csv"
+    with DetectionsWriter(path) as writer:
+        for frame in frames:
+            writer.write(frame.t, [(name, *uv) for name, uv in frame.detections.items()])
+    return path, frames
+
+
+def run(argv: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, str, str]:
+    code = main(argv)
+    captured = capsys.readouterr()
+    return code, captured.out, captured.err
+
+
+def test_track_detections_end_to_end(
+    tmp_path: Path, detections_csv: tuple[Path, list], capsys: pytest.CaptureFixture[str]
+) -> None:
+    path, frames = detections_csv
+    out = tmp_path / "out"
+    code, stdout, _ = run(
+        [
+            "track",
+            "--markers",
+            str(PRINTER_MARKERS),
+            "--camera",
+            str(CAMERA_YAML),
+            "--detections",
+            str(path),
+            "--out",
+            str(out),
+        ],
+        capsys,
+    )
+    assert code == 0 and "60 frames, 60 ok" in stdout
+    rows = list(csv.DictReader((out / "estimates.csv").open()))
+    assert len(rows) == len(frames)
+    assert list(rows[0])[:13] == [
+        "t",
+        "status",
+        "x",
+        "y",
+        "z",
+        "qx",
+        "qy",
+        "qz",
+        "qw",
+        "rack",
+        "drawer_marker_distance",
+        "error_px",
+        "n_markers",
+    ]
+    for row, frame in zip(rows, frames):
+        assert all(value.lower() != "nan" for value in row.values())
+        assert abs(float(row["rack"]) - frame.q[7]) < 0.01
+        assert np.linalg.norm([float(row[k]) - frame.q[i] for i, k in enumerate("xyz")]) < 0.01
+        assert float(row["std_rack"]) > 0.0
+
+
+def test_frames_with_too_few_markers_are_lost_rows(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    path = tmp_path / "detections.csv"
+    path.write_text("t,marker,u,v\n0.0,m0,100,100\n0.0,m1,200,100\n")
+    code, stdout, _ = run(
+        [
+            "track",
+            "--markers",
+            str(PRINTER_MARKERS),
+            "--camera",
+            str(CAMERA_YAML),
+            "--detections",
+            str(path),
+            "--out",
+            str(tmp_path),
+        ],
+        capsys,
+    )
+    assert code == 0 and "1 lost" in stdout
+    row = next(csv.DictReader((tmp_path / "estimates.csv").open()))
+    assert row["status"] == "lost" and row["x"] == "" and row["n_markers"] == "0"
+
+
+def write(tmp_path: Path, name: str, text: str) -> Path:
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+@pytest.mark.parametrize(
+    ("case", "message"),
+    [
+        ("non_numeric_u", r"detections\.csv: line 3, column u: 'abc' is not a number"),
+        ("unknown_marker", r"detections\.csv: line 2, column marker: unknown marker 'm7'"),
+        ("missing_column", r"detections\.csv: header: missing column\(s\) v"),
+        ("camera_without_matrix", r"camera\.yaml: camera_matrix: missing"),
+        ("markers_bad_link", r"markers\.yaml: markers\.m0\.link: link 'nowhere'"),
+        ("malformed_urdf", r"printer\.urdf: XML: not valid XML"),
+        ("time_goes_back", r"detections\.csv: line 3, column t: time goes back"),
+    ],
+)
+def test_bad_input_is_one_line_and_exit_2(
+    tmp_path: Path, case: str, message: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    detections = "t,marker,u,v\n0.0,m0,100,100\n0.0,m1,200,100\n"
+    camera = CAMERA_YAML.read_text()
+    markers = PRINTER_MARKERS
+    if case == "non_numeric_u":
+        detections = "t,marker,u,v\n0.0,m0,100,100\n0.0,m1,abc,100\n"
+    elif case == "unknown_marker":
+        detections = "t,marker,u,v\n0.0,m7,100,100\n"
+    elif case == "missing_column":
+        detections = "t,marker,u\n0.0,m0,100\n"
+    elif case == "time_goes_back":
+        detections = "t,marker,u,v\n1.0,m0,100,100\n0.5,m1,200,100\n"
+    elif case == "camera_without_matrix":
+        camera = camera.replace("camera_matrix:", "matrix:")
+    elif case in ("markers_bad_link", "malformed_urdf"):
+        folder = tmp_path / "object"
+        folder.mkdir()
+        urdf = (PRINTER_MARKERS.parent / "mc_int_obj_description" / "urdf" / "printer.urdf").read_text()
+        (folder / "printer.urdf").write_text(urdf[:-20] if case == "malformed_urdf" else urdf)
+        text = PRINTER_MARKERS.read_text().replace("mc_int_obj_description/urdf/printer.urdf", "printer.urdf")
+        if case == "markers_bad_link":
+            text = text.replace("{name: m0, link: printer", "{name: m0, link: nowhere")
+        markers = write(folder, "printer.markers.yaml", text)
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "estimates.csv").write_text("precious\n")
+    argv = [
+        "track",
+        "--markers", str(markers),
+        "--camera", str(write(tmp_path, "camera.yaml", camera)),
+        "--detections", str(write(tmp_path, "detections.csv", detections)),
+        "--out", str(out),
+    ]  # fmt: skip
+    code, _, stderr = run(argv, capsys)
+    assert code == 2
+    assert len(stderr.strip().splitlines()) == 1 and "Traceback" not in stderr
+    assert stderr.startswith("vvstrack: ")
+    import re
+
+    assert re.search(message, stderr), stderr
+    assert (out / "estimates.csv").read_text() == "precious\n"  # nothing written is lost
+
+
+def test_usage_errors_exit_2(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as exit_info:
+        main(["track", "--markers", "m.yaml"])
+    assert exit_info.value.code == 2
+    assert len(capsys.readouterr().err.strip().splitlines()) == 1
+
+
+def test_console_script_runs() -> None:
+    result = subprocess.run(
+        [sys.executable, "-m", "vvstrack.cli", "--version"], capture_output=True, text=True, check=False
+    )
+    assert result.returncode == 0 and result.stdout.startswith("vvstrack ")
+
+
+@settings(max_examples=50, deadline=None)
+@given(
+    rows=st.lists(
+        st.tuples(
+            st.floats(0, 1e4, allow_nan=False),
+            st.sampled_from(["m0", "m1", "m2", ""]),
+            st.floats(-1e4, 1e4, allow_nan=False),
+            st.floats(-1e4, 1e4, allow_nan=False),
+        ),
+        min_size=1,
+        max_size=30,
+    )
+)
+def test_detections_csv_round_trip(tmp_path_factory: pytest.TempPathFactory, rows: list) -> None:
+    rows = sorted(rows, key=lambda r: r[0])
+    frames_in: dict[float, dict[str, tuple[float, float]]] = {}
+    kept = []
+    for t, name, u, v in rows:
+        frame = frames_in.setdefault(t, {})
+        if name and name in frame:
+            continue
+        if name:
+            frames_in[t][name] = (u, v)
+        kept.append((t, name, u, v))
+    path = tmp_path_factory.mktemp("csv") / "detections.csv"
+    with DetectionsWriter(path) as writer:
+        for t, name, u, v in kept:
+            writer.write(t, [(name, u, v)])
+    frames = read_detections(path, ["m0", "m1", "m2"])
+    assert [f.t for f in frames] == sorted(frames_in)
+    for frame in frames:
+        assert frame.named == frames_in[frame.t]
+        unnamed = [(u, v) for t, name, u, v in kept if t == frame.t and not name]
+        assert frame.unnamed.tolist() == [list(x) for x in unnamed] or (not unnamed and frame.unnamed.size == 0)
+        assert all(math.isfinite(x) for uv in frame.named.values() for x in uv)
+
+
+def test_empty_detections_file(tmp_path: Path) -> None:
+    with pytest.raises(InputError, match="the file is empty"):
+        read_detections(write(tmp_path, "d.csv", ""))
+    with pytest.raises(InputError, match="no detections"):
+        read_detections(write(tmp_path, "d.csv", "t,marker,u,v\n"))
