@@ -57,15 +57,11 @@ def _errors(
 
 
 def convergence_time(states: list[State], threshold_px: float = 1.0) -> float:
-    """First time after which the error stays below ``threshold_px`` [s] (inf if never)."""
-    t_converged = float("inf")
+    """Time from the first frame to the first estimate whose error is below ``threshold_px`` [s]."""
     for state in states:
         if state.status != "lost" and state.error_px < threshold_px:
-            if t_converged == float("inf"):
-                t_converged = state.t
-        else:
-            t_converged = float("inf")
-    return t_converged - states[0].t
+            return state.t - states[0].t
+    return float("inf")
 
 
 def run_demo(out: Path, seconds: float = 15.0, stream: TextIO | None = None) -> dict[str, dict[str, float]]:
@@ -112,7 +108,19 @@ def run_demo(out: Path, seconds: float = 15.0, stream: TextIO | None = None) -> 
     ]
     summary["svd"] = {
         "position_mm": 1e3 * float(np.sqrt(np.mean(np.square(svd_position)))),
-        "angle_deg": float("nan"),
+        "angle_deg": float(
+            np.rad2deg(
+                np.sqrt(
+                    np.mean(
+                        [
+                            (2.0 * np.arccos(min(1.0, abs(float(e.quaternion_xyzw @ f.q[3:7]))))) ** 2
+                            for e, f in zip(svd, frames)
+                            if e is not None and f.t >= after
+                        ]
+                    )
+                )
+            )
+        ),
         "drawer_mm": 1e3 * float(np.sqrt(np.mean(np.square(svd_drawer)))),
         "distance_mm": 1e3 * float(np.sqrt(np.mean(np.square(svd_distance)))),
     }
@@ -128,12 +136,10 @@ def run_demo(out: Path, seconds: float = 15.0, stream: TextIO | None = None) -> 
             file=stream,
         )
         header = (
-            f"{'estimate':<26}{'position':>10}{'angle':>9}{'drawer':>9}{'distance':>10}{'converged':>11}{'time':>11}"
+            f"{'estimate':<26}{'position':>10}{'angle':>9}{'drawer':>9}{'distance':>10}{'below 1 px':>11}{'time':>11}"
         )
         print(header, file=stream)
-        print(
-            f"{'':<26}{'[mm]':>10}{'[deg]':>9}{'[mm]':>9}{'[mm]':>10}{'after [s]':>11}{'[us/frame]':>11}", file=stream
-        )
+        print(f"{'':<26}{'[mm]':>10}{'[deg]':>9}{'[mm]':>9}{'[mm]':>10}{'at [s]':>11}{'[us/frame]':>11}", file=stream)
         labels = {
             "converge": "VVS converged (default)",
             "paper": "VVS paper law, paper q0",
