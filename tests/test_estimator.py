@@ -258,3 +258,26 @@ def test_state_is_read_only(printer: vt.ArticulatedModel, camera: vt.Camera) -> 
     state = vt.Estimator(printer, camera).update(truth, 0.0)
     with pytest.raises(ValueError):
         state.q[0] = 1.0
+
+
+def test_feedforward_reduces_the_lag_on_a_moving_object(printer: vt.ArticulatedModel, camera: vt.Camera) -> None:
+    """The paper's anticipatory term A^+ sdot* removes most of the lag of the law on a steady motion."""
+    base = paper_test_view(printer)
+
+    def truth_at(t: float) -> tuple[np.ndarray, np.ndarray]:
+        q = base.copy()
+        q[0] += 0.05 * t  # 5 cm/s sideways
+        q[7] = 0.02 + 0.03 * t  # drawer opening at 3 cm/s
+        return q, camera.project(printer.marker_positions(q))
+
+    lags = {}
+    for feedforward in (False, True):
+        estimator = vt.Estimator(printer, camera, mode="paper", feedforward=feedforward)
+        errors = []
+        for k in range(90):
+            t = k / 30.0
+            q, pixels = truth_at(t)
+            state = estimator.update(pixels, t)
+            errors.append(abs(state.joints["rack"] - q[7]) + abs(state.position[0] - q[0]))
+        lags[feedforward] = float(np.mean(errors[-30:]))
+    assert lags[True] < 0.3 * lags[False]
