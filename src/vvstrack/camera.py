@@ -139,40 +139,40 @@ class Camera:
 
     @classmethod
     def _read_filestorage(cls, path: Path, storage: Any) -> Camera:
-        if True:
-            keys = {key.lower(): key for key in storage.root().keys()}
+        """Camera from an open cv2.FileStorage (keys matched case-insensitively)."""
+        keys = {key.lower(): key for key in storage.root().keys()}
 
-            def node(name: str) -> Any:
-                return storage.getNode(keys[name]) if name in keys else None
+        def node(name: str) -> Any:
+            return storage.getNode(keys[name]) if name in keys else None
 
-            matrix_node = node("camera_matrix")
-            K = None if matrix_node is None else matrix_node.mat()
-            if K is None:
-                raise InputError(path, "camera_matrix", "missing (an !!opencv-matrix of 3 x 3)")
-            if K.shape != (3, 3):
-                raise InputError(path, "camera_matrix", f"expected 3 x 3, got {K.shape[0]} x {K.shape[1]}")
-            distortion_node = node("distortion_coefficients")
-            coefficients = np.zeros(0)
-            if distortion_node is not None and distortion_node.mat() is not None:
-                coefficients = distortion_node.mat().reshape(-1)
-            model_node = node("distortion_model")
-            if model_node is not None and model_node.isString():
-                model = model_node.string()
-            else:
-                model = "rational_polynomial" if coefficients.size in (8,) else "plumb_bob"
-                if coefficients.size > 8:
-                    raise InputError(
-                        path,
-                        "distortion_coefficients",
-                        f"{coefficients.size} coefficients (thin-prism or tilt models) are not supported",
-                    )
-            sizes = []
-            for key in ("image_width", "image_height"):
-                size_node = node(key)
-                if size_node is None or not size_node.isReal() and not size_node.isInt():
-                    raise InputError(path, key, "missing")
-                sizes.append(size_node.real())
-            return cls._from_parts(path, K, model, coefficients, sizes[0], sizes[1], "")
+        matrix_node = node("camera_matrix")
+        K = None if matrix_node is None else matrix_node.mat()
+        if K is None:
+            raise InputError(path, "camera_matrix", "missing (an !!opencv-matrix of 3 x 3)")
+        if K.shape != (3, 3):
+            raise InputError(path, "camera_matrix", f"expected 3 x 3, got {K.shape[0]} x {K.shape[1]}")
+        distortion_node = node("distortion_coefficients")
+        coefficients = np.zeros(0)
+        if distortion_node is not None and distortion_node.mat() is not None:
+            coefficients = distortion_node.mat().reshape(-1)
+        model_node = node("distortion_model")
+        if model_node is not None and model_node.isString():
+            model = model_node.string()
+        else:
+            model = "rational_polynomial" if coefficients.size in (8,) else "plumb_bob"
+            if coefficients.size > 8:
+                raise InputError(
+                    path,
+                    "distortion_coefficients",
+                    f"{coefficients.size} coefficients (thin-prism or tilt models) are not supported",
+                )
+        sizes = []
+        for key in ("image_width", "image_height"):
+            size_node = node(key)
+            if size_node is None or not size_node.isReal() and not size_node.isInt():
+                raise InputError(path, key, "missing")
+            sizes.append(size_node.real())
+        return cls._from_parts(path, K, model, coefficients, sizes[0], sizes[1], "")
 
     @classmethod
     def _from_parts(
