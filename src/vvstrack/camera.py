@@ -279,6 +279,30 @@ class Camera:
         jacobian[~(Z > 0.0)] = np.nan
         return pixels, jacobian
 
+    def normalised(self, pixels: npt.ArrayLike, iterations: int = 20) -> np.ndarray:
+        """Undistorted normalised image coordinates (N, 2) ``(X/Z, Y/Z)`` of pixels (N, 2) [px].
+
+        The inverse of :meth:`project` on the plane z = 1: the distortion is inverted by Newton's method
+        on its analytic Jacobian (converges to machine precision inside the calibrated field of view).
+        """
+        uv = np.asarray(pixels, dtype=float).reshape(-1, 2)
+        yd = (uv[:, 1] - self.cy) / self.fy
+        xd = (uv[:, 0] - self.cx - self.skew * yd) / self.fx
+        if self._distortion_free:
+            return np.column_stack((xd, yd))
+        x, y = xd.copy(), yd.copy()
+        for _ in range(iterations):
+            fx, fy, D = self._distort(x, y)
+            rx, ry = fx - xd, fy - yd
+            det = D[:, 0, 0] * D[:, 1, 1] - D[:, 0, 1] * D[:, 1, 0]
+            dx = (D[:, 1, 1] * rx - D[:, 0, 1] * ry) / det
+            dy = (D[:, 0, 0] * ry - D[:, 1, 0] * rx) / det
+            x -= dx
+            y -= dy
+            if np.nanmax(np.abs(dx) + np.abs(dy), initial=0.0) < 1e-13:
+                break
+        return np.column_stack((x, y))
+
     def _distort(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Distorted normalised coordinates and their (N, 2, 2) Jacobian."""
         N = x.shape[0]

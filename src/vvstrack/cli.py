@@ -9,8 +9,11 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from collections import Counter
 from pathlib import Path
 from typing import Sequence
+
+import numpy as np
 
 from .exceptions import InputError, VvstrackError
 
@@ -43,9 +46,12 @@ def _build_parser() -> argparse.ArgumentParser:
     track.add_argument("--out", type=Path, default=Path("."), help="output folder")
 
     detect = commands.add_parser("detect", help="detect ring markers")
-    detect.add_argument("--input", required=True)
-    detect.add_argument("--camera", type=Path)
-    detect.add_argument("--out", type=Path, default=Path("."))
+    detect.add_argument("--input", required=True, help="image, image folder or video")
+    detect.add_argument("--camera", type=Path, help="camera file: undistorted fits, and 3D with --diameter")
+    detect.add_argument("--ratio", type=float, default=0.4, help="inner / outer diameter of the rings")
+    detect.add_argument("--diameter", type=float, help="outer diameter of the rings [m] (3D columns)")
+    detect.add_argument("--fps", type=float, default=30.0, help="frame rate when frames carry no timestamps")
+    detect.add_argument("--out", type=Path, default=Path("."), help="output folder")
 
     report = commands.add_parser("report", help="the paper's figures from an estimates file")
     report.add_argument("estimates", type=Path)
@@ -73,7 +79,7 @@ def _track_detections(args: argparse.Namespace) -> int:
     frames = read_detections(args.detections, model.marker_names)
     out = _output_folder(args.out)
     estimator = Estimator(model, camera, mode=args.mode)
-    counts = {"ok": 0, "degraded": 0, "lost": 0}
+    counts: Counter[str] = Counter()
     unnamed = sum(len(frame.unnamed) for frame in frames)
     if unnamed:
         print(
@@ -95,6 +101,88 @@ def _track_detections(args: argparse.Namespace) -> int:
     return 0
 
 
+def _check_size(camera: object, image: object, source: str) -> None:
+    height, width = image.shape[:2]  # type: ignore[attr-defined]
+    if (width, height) != (camera.width, camera.height):  # type: ignore[attr-defined]
+        raise InputError(
+            source,
+            "image size",
+            f"{width} x {height} px, but the camera file is for {camera.width} x {camera.height}",  # type: ignore[attr-defined]
+        )
+
+
+def _detect(args: argparse.Namespace) -> int:
+    from .camera import Camera
+    from .detect.rings import RingDetector
+    from .io.csv_files import DetectionsWriter
+    from .io.sources import FrameSource
+
+    source = FrameSource(args.input, args.fps)
+    camera = Camera.from_file(args.camera) if args.camera is not None else None
+    if args.diameter is not None and camera is None:
+        raise InputError("argument", "--diameter", "3D positions need the camera too (--camera)")
+    detector = RingDetector(args.ratio, camera=camera, outer_diameter=args.diameter)
+    with_3d = camera is not None and args.diameter is not None
+    extra = ["quality", "diameter_px"] + (["x", "y", "z", "nx", "ny", "nz"] if with_3d else [])
+    out = _output_folder(args.out)
+    counts = []
+    start = time.perf_counter()
+    with DetectionsWriter(out / "detections.csv", extra) as sink:
+        for frame in source:
+            if camera is not None:
+                _check_size(camera, frame.image, frame.name)
+            rings = detector.detect(frame.image)
+            extras = np.column_stack((rings.quality, rings.diameters))
+            if with_3d:
+                extras = np.column_stack((extras, rings.positions[:, 0], rings.normals[:, 0]))
+            sink.write(frame.t, [("", u, v) for u, v in rings.centres], extras.tolist())
+            counts.append(len(rings))
+    elapsed = time.perf_counter() - start
+    print(
+        f"vvstrack detect: {len(counts)} frames, {sum(counts)} rings ({min(counts)} to {max(counts)} per frame); "
+        f"{1e3 * elapsed / len(counts):.1f} ms per frame; wrote {out / 'detections.csv'}"
+    )
+    return 0
+
+
+def _track_images(args: argparse.Namespace) -> int:
+    from .camera import Camera
+    from .io.csv_files import DetectionsWriter, EstimatesWriter
+    from .io.sources import FrameSource
+    from .model import ArticulatedModel
+    from .track import Tracker
+
+    model = ArticulatedModel.from_markers_file(args.markers)
+    camera = Camera.from_file(args.camera)
+    source = FrameSource(args.input, args.fps)
+    tracker = Tracker(model, camera, mode=args.mode)
+    out = _output_folder(args.out)
+    counts: Counter[str] = Counter()
+    start = time.perf_counter()
+    with (
+        EstimatesWriter(out / "estimates.csv", model.joint_names) as estimates,
+        DetectionsWriter(out / "detections.csv", ["quality", "x", "y", "z"]) as detections,
+    ):
+        for frame in source:
+            _check_size(camera, frame.image, frame.name)
+            state = tracker.process(frame.image, frame.t)
+            counts[state.status] += 1
+            estimates.write(state)
+            rings = tracker.detections
+            if rings is not None and len(rings):
+                rows = [(name or "", u, v) for name, (u, v) in zip(tracker.names, rings.centres)]
+                extras = np.column_stack((rings.quality, rings.positions[:, 0]))
+                detections.write(frame.t, rows, extras.tolist())
+    frames = sum(counts.values())
+    elapsed = time.perf_counter() - start
+    summary = ", ".join(f"{counts[s]} {s}" for s in ("ok", "degraded", "lost", "ambiguous") if counts[s] or s == "ok")
+    print(
+        f"vvstrack track: {frames} frames, {summary}; {1e3 * elapsed / max(frames, 1):.1f} ms per frame; "
+        f"wrote {out / 'estimates.csv'} and {out / 'detections.csv'}"
+    )
+    return 0
+
+
 def _run(args: argparse.Namespace) -> int:
     if args.command == "demo":
         from .sim.demo import run_demo
@@ -108,9 +196,9 @@ def _run(args: argparse.Namespace) -> int:
             raise InputError("argument", "--fps", f"must be positive, got {args.fps}")
         if args.detections is not None:
             return _track_detections(args)
-        raise InputError(args.input, "--input", "tracking from images needs the ring detector, not in this version")
+        return _track_images(args)
     if args.command == "detect":
-        raise InputError(args.input, "--input", "the ring detector is not in this version")
+        return _detect(args)
     raise InputError(args.estimates, "report", "figures are not in this version")
 
 

@@ -30,8 +30,8 @@ from .problem import Problem, Reprojection, compute_reprojection
 from .solve import in_front, solve_least_squares
 from .vvs import integrate_trapezoid, vvs_velocity
 
-#: Statuses an estimate can have.
-STATUSES = ("ok", "degraded", "lost")
+#: Statuses an estimate can have (``ambiguous`` comes from the Tracker: two namings of the rings fit).
+STATUSES = ("ok", "degraded", "lost", "ambiguous")
 
 
 @dataclass(frozen=True)
@@ -44,7 +44,9 @@ class State:
             unobserved, no redundant measurement, a rank-deficient A, or a large error); ``lost`` (no
             estimate this frame: fewer than 3 markers, or the solve did not fit the detections).
         q: (7 + n,) configuration (x, y, z, qx, qy, qz, qw, joints...) [m, -, rad or m]; when lost, the
-            last estimate (or the initial guess), not a measurement of this frame.
+            last estimate (or the initial guess), not a measurement of this frame. The
+            :class:`vvstrack.Tracker` adds ``ambiguous``: the rings could be named in two ways that fit
+            equally well, so no estimate is given (q as for ``lost``).
         error_px: RMS reprojection error of the visible markers [px] (NaN when lost).
         error_norm: ``||e||``, the norm of the stacked VVS error [px] (NaN when lost).
         covariance: (6 + n, 6 + n) tangent-space covariance ``sigma^2 (A^T A)^-1`` (base twist in F_o,

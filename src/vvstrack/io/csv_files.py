@@ -3,7 +3,7 @@
 Detections: ``t,marker,u,v`` one row per detected marker per frame (extra columns allowed).
 Estimates: ``t,status,x,y,z,qx,qy,qz,qw,<joints>,error_px,n_markers`` then standard deviations
 ``std_x,std_y,std_z,std_rx,std_ry,std_rz,std_<joint>`` (position and rotation vector in F_c). Lost frames
-keep their row, with empty pose and error columns. Every row is flushed as it is written, so an
+(and ambiguous ones) keep their row, with empty pose and error columns. Every row is flushed as it is written, so an
 interrupted run leaves a valid file.
 """
 
@@ -188,8 +188,8 @@ class EstimatesWriter:
         self._handle.flush()
 
     def write(self, state: State) -> None:
-        """Write a state; a lost one keeps t, status and n_markers only."""
-        if state.status == "lost":
+        """Write a state; a lost or ambiguous one keeps t, status and n_markers only."""
+        if state.status in ("lost", "ambiguous"):
             empty = [""] * (7 + len(self.joint_names) + 1)
             row = [repr(state.t), state.status, *empty, "0", *[""] * (6 + len(self.joint_names))]
         else:

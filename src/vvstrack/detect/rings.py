@@ -1,0 +1,565 @@
+"""Ring markers (black ring, white centre, on white), found and measured to a few hundredths of a pixel.
+
+Written from the published ideas of WhyCon (Krajnik et al., 2014) on OpenCV and numpy, not from its code:
+
+1. **Segmentation** at a coarse pyramid level with an adaptive threshold (Otsu's on the frame, then the
+   rings' own dark/light midpoints, then a sequence of levels when rings are missing); dark regions with
+   a hole are candidates, kept by tests of size, concentricity and area ratio on their moments.
+2. **Measurement** at full resolution: along rays from the centre, the crossing of each edge with the
+   local midpoint between dark and light is found to sub-pixel precision, ellipses are fitted to both
+   edges (outliers rejected), and the tests are repeated on them (edge fit residual, inner/outer ratio,
+   concentricity, contrast). The marker's centre is the projection of the circles' common centre,
+   computed projectively from the two ellipses, not the ellipse centre.
+3. **3D** with a camera and the ring's diameter: the two circle poses of the outer ellipse; the inner
+   ellipse, coplanar and concentric, picks the true one where perspective is strong enough.
+4. **Tracking**: the previous rings are re-measured in place (the rays need no segmentation); only
+   what fails is searched in a window around its last position, and the whole image only for what is
+   still missing.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from functools import cached_property
+from typing import Sequence
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+
+from ..camera import Camera
+from ..exceptions import InputError
+from .conics import circle_poses, ellipse_radii, ellipses_from_conics, fit_conics, projective_centres
+
+_RAYS = 48
+_SAMPLES = 13
+_DIRECTIONS = np.stack(
+    (np.cos(np.arange(_RAYS) * 2 * np.pi / _RAYS), np.sin(np.arange(_RAYS) * 2 * np.pi / _RAYS)), axis=1
+)
+_OFFSETS = np.linspace(-1.0, 1.0, _SAMPLES)
+_THRESHOLD_SEQUENCE = (128, 64, 192, 96, 160, 32, 224)
+
+
+@dataclass(frozen=True)
+class Detections:
+    """Rings found in one image (k of them, in no particular order; the rings are identical).
+
+    Attributes:
+        centres: (k, 2) projected centres of the rings ``(u, v)`` [px].
+        outer: (k, 3, 3) conics of the outer edges, pixel coordinates.
+        inner: (k, 3, 3) conics of the inner edges, pixel coordinates.
+        quality: (k,) in [0, 1]: fraction of good edge rays times the agreement of fit and ratio.
+        thresholds: (k,) grey level midway between each ring's dark and light levels.
+        outer_normalised: (k, 3, 3) outer conics in undistorted normalised coordinates ``(X/Z, Y/Z)``,
+            None without a camera.
+        inner_normalised: the inner ones likewise.
+        outer_radius: the rings' outer radius [m], None if unknown (then no 3D).
+    """
+
+    centres: np.ndarray
+    outer: np.ndarray
+    inner: np.ndarray
+    quality: np.ndarray
+    thresholds: np.ndarray
+    outer_normalised: np.ndarray | None = None
+    inner_normalised: np.ndarray | None = None
+    outer_radius: float | None = None
+
+    def __len__(self) -> int:
+        return len(self.centres)
+
+    @classmethod
+    def empty(cls, normalised: bool = False, outer_radius: float | None = None) -> Detections:
+        """No ring."""
+        conics = np.empty((0, 3, 3))
+        n = (conics, conics) if normalised else (None, None)
+        return cls(np.empty((0, 2)), conics, conics, np.empty(0), np.empty(0), *n, outer_radius)
+
+    def subset(self, index: npt.ArrayLike) -> Detections:
+        """The rings at ``index`` (integer indices or a boolean mask)."""
+        index = np.asarray(index)
+        if index.dtype != bool:
+            index = index.astype(np.intp)
+        return Detections(
+            self.centres[index],
+            self.outer[index],
+            self.inner[index],
+            self.quality[index],
+            self.thresholds[index],
+            None if self.outer_normalised is None else self.outer_normalised[index],
+            None if self.inner_normalised is None else self.inner_normalised[index],
+            self.outer_radius,
+        )
+
+    @staticmethod
+    def concatenate(parts: Sequence[Detections]) -> Detections:
+        """One Detections from several of the same detector."""
+        first = parts[0]
+
+        def join(name: str) -> np.ndarray | None:
+            if getattr(first, name) is None:
+                return None
+            return np.concatenate([getattr(part, name) for part in parts])
+
+        names = ("centres", "outer", "inner", "quality", "thresholds", "outer_normalised", "inner_normalised")
+        return Detections(*(join(name) for name in names), first.outer_radius)  # type: ignore[arg-type]
+
+    def ellipses(self, which: str = "outer") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Centres (k, 2), semi-axes (major, minor) (k, 2) [px] and major-axis angles (k,) [rad]."""
+        return ellipses_from_conics(self.outer if which == "outer" else self.inner)
+
+    @property
+    def diameters(self) -> np.ndarray:
+        """(k,) outer diameter along the major axis [px]."""
+        return 2.0 * self.ellipses()[1][:, 0]
+
+    @property
+    def has_3d(self) -> bool:
+        """Whether :attr:`positions` and :attr:`normals` are available (camera and ring size known)."""
+        return self.outer_normalised is not None and self.outer_radius is not None
+
+    @cached_property
+    def _poses(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        if not self.has_3d:
+            raise ValueError("3D needs the detector's camera and the rings' outer diameter")
+        if not len(self):
+            return np.empty((0, 2, 3)), np.empty((0, 2, 3)), np.empty(0, dtype=bool)
+        assert self.outer_normalised is not None and self.inner_normalised is not None
+        assert self.outer_radius is not None
+        positions, normals = circle_poses(self.outer_normalised, self.outer_radius)
+        _, inner_normals = circle_poses(self.inner_normalised, self.outer_radius)  # (the radius only scales)
+        # the inner circle is concentric and coplanar: the true normal is one of its solutions too
+        cosines = np.abs(np.einsum("kad,kbd->kab", normals, inner_normals)).max(axis=2)
+        angles = np.arccos(np.clip(cosines, -1.0, 1.0))  # (k, 2)
+        order = np.where((angles[:, 1] < angles[:, 0])[:, None], [1, 0], [0, 1])
+        positions = np.take_along_axis(positions, order[..., None], axis=1)
+        normals = np.take_along_axis(normals, order[..., None], axis=1)
+        chosen = np.take_along_axis(angles, order, axis=1)
+        between = np.arccos(np.clip(np.abs(np.einsum("kd,kd->k", normals[:, 0], normals[:, 1])), 0.0, 1.0))
+        resolved = (chosen[:, 1] > 3.0 * chosen[:, 0] + np.radians(1.0)) & (between > np.radians(2.0))
+        return positions, normals, resolved
+
+    @property
+    def positions(self) -> np.ndarray:
+        """(k, 2, 3) ring centres in F_c [m], the two solutions of the circle-pose ambiguity.
+
+        The more likely comes first; the two differ by tenths of a millimetre at a metre.
+
+        Raises:
+            ValueError: without a camera and a ring diameter.
+        """
+        return self._poses[0]
+
+    @property
+    def normals(self) -> np.ndarray:
+        """(k, 2, 3) unit ring normals facing the camera, in the order of :attr:`positions`."""
+        return self._poses[1]
+
+    @property
+    def resolved(self) -> np.ndarray:
+        """(k,) whether the inner ellipse decided between the two poses (else the order is a guess)."""
+        return self._poses[2]
+
+
+def _translated(conics: np.ndarray, shift: np.ndarray) -> np.ndarray:
+    """Conics moved by ``shift`` (k, 2) [px]."""
+    T = np.tile(np.eye(3), (len(conics), 1, 1))
+    T[:, :2, 2] = -shift
+    return np.einsum("kji,kjl,klm->kim", T, conics, T)
+
+
+def _conics_from_moments(centres: np.ndarray, covariances: np.ndarray, grow: np.ndarray) -> np.ndarray:
+    """Ellipse conics of filled regions from their centroid and second moments, axes grown by ``grow``."""
+    eigenvalues, eigenvectors = np.linalg.eigh(covariances)
+    axes = 2.0 * np.sqrt(np.maximum(eigenvalues, 1e-6)) + grow[:, None]
+    axes = np.maximum(axes, 0.5)
+    Q = np.einsum("kij,kj,klj->kil", eigenvectors, 1.0 / axes**2, eigenvectors)
+    C = np.empty((len(centres), 3, 3))
+    C[:, :2, :2] = Q
+    b = -np.einsum("kij,kj->ki", Q, centres)
+    C[:, :2, 2] = b
+    C[:, 2, :2] = b
+    C[:, 2, 2] = np.einsum("ki,kij,kj->k", centres, Q, centres) - 1.0
+    return C
+
+
+def _sample(grey: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Bilinear grey levels at points ``(x, y)`` [px] (any shape); NaN outside the image."""
+    height, width = grey.shape
+    inside = (x >= 0) & (y >= 0) & (x <= width - 1) & (y <= height - 1)
+    x = np.clip(x, 0, width - 1.001)
+    y = np.clip(y, 0, height - 1.001)
+    x0 = x.astype(np.intp)
+    y0 = y.astype(np.intp)
+    ax = x - x0
+    ay = y - y0
+    flat = grey.reshape(-1)
+    i = y0 * width + x0
+    top = flat[i] + ax * (flat[i + 1] - flat[i].astype(float))
+    bottom = flat[i + width] + ax * (flat[i + width + 1] - flat[i + width].astype(float))
+    values = top + ay * (bottom - top)
+    values[~inside] = np.nan
+    return values
+
+
+def grey_image(image: npt.ArrayLike, source: str = "image") -> np.ndarray:
+    """An 8-bit single-channel view of a grey, BGR or BGRA image (uint8 or uint16).
+
+    Raises:
+        InputError: an image of another shape or type.
+    """
+    image = np.asarray(image)
+    if image.dtype == np.uint16:
+        image = (image >> 8).astype(np.uint8)
+    if image.dtype != np.uint8:
+        raise InputError(source, "dtype", f"expected an 8- or 16-bit image, got {image.dtype}")
+    if image.ndim == 3 and image.shape[2] == 1:
+        image = image[:, :, 0]
+    if image.ndim == 3 and image.shape[2] in (3, 4):
+        code = cv2.COLOR_BGR2GRAY if image.shape[2] == 3 else cv2.COLOR_BGRA2GRAY
+        return cv2.cvtColor(image, code)
+    if image.ndim != 2:
+        raise InputError(source, "shape", f"expected H x W, H x W x 3 or H x W x 4, got {image.shape}")
+    if min(image.shape) < 8:
+        raise InputError(source, "shape", f"image of {image.shape[1]} x {image.shape[0]} px is too small")
+    return np.ascontiguousarray(image)
+
+
+class RingDetector:
+    """Finds and measures ring markers in images.
+
+    Args:
+        ratio: inner / outer diameter of the rings (the markers file's, default 0.4).
+        camera: the camera; with ``outer_diameter``, each ring also gets its 3D position, and with
+            lens distortion the ellipses are fitted in undistorted coordinates (so the centre stays
+            exact).
+        outer_diameter: the rings' outer diameter [m].
+        min_diameter_px: smallest outer diameter to find by segmentation [px]; it sets the pyramid level
+            of the search (tracking measures smaller rings too).
+        max_diameter_px: largest outer diameter [px] (default: no limit).
+        ratio_tolerance: accepted relative deviation of the measured inner/outer ratio.
+        max_fit_error: largest RMS distance of edge points to their ellipse, relative to its semi-minor
+            axis (a square ring is about 0.05, a printed ring below 0.01).
+        min_contrast: smallest difference between a ring's dark and light grey levels.
+    """
+
+    def __init__(
+        self,
+        ratio: float = 0.4,
+        *,
+        camera: Camera | None = None,
+        outer_diameter: float | None = None,
+        min_diameter_px: float = 20.0,
+        max_diameter_px: float = math.inf,
+        ratio_tolerance: float = 0.2,
+        max_fit_error: float = 0.025,
+        min_contrast: float = 25.0,
+    ) -> None:
+        if not 0.05 < ratio < 0.95:
+            raise InputError("argument", "ratio", f"inner/outer diameter ratio must be in (0.05, 0.95), got {ratio}")
+        if not min_diameter_px >= 6:
+            raise InputError("argument", "min_diameter_px", f"must be at least 6 px, got {min_diameter_px}")
+        if outer_diameter is not None and not outer_diameter > 0:
+            raise InputError("argument", "outer_diameter", f"must be positive, got {outer_diameter}")
+        self.ratio = float(ratio)
+        self.camera = camera
+        self.outer_diameter = outer_diameter
+        self.min_diameter_px = float(min_diameter_px)
+        self.max_diameter_px = float(max_diameter_px)
+        self.ratio_tolerance = float(ratio_tolerance)
+        self.max_fit_error = float(max_fit_error)
+        self.min_contrast = float(min_contrast)
+        # coarsest level where the smallest white centre still spans about 4 pixels
+        self.level = int(np.clip(math.floor(math.log2(max(min_diameter_px * ratio / 4.0, 1.0))), 0, 3))
+        self._undistort = camera is not None and not camera._distortion_free
+
+    def _empty(self) -> Detections:
+        radius = None if self.outer_diameter is None else 0.5 * self.outer_diameter
+        return Detections.empty(self.camera is not None, radius)
+
+    # -- public -------------------------------------------------------------------------------------
+
+    def detect(self, image: npt.ArrayLike, expected: int | None = None) -> Detections:
+        """All rings in an image.
+
+        Args:
+            image: grey, BGR or BGRA image, 8 or 16 bits.
+            expected: how many rings there should be: the search stops once they are found (fast); with
+                None every threshold of the sequence is tried (thorough, a few milliseconds).
+        """
+        grey = grey_image(image)
+        return self._search(grey, self._empty(), expected)
+
+    def track(
+        self,
+        image: npt.ArrayLike,
+        previous: Detections,
+        expected: int | None = None,
+        predicted: npt.ArrayLike | None = None,
+    ) -> Detections:
+        """Rings of an image near those of the previous one, then anywhere for what is missing.
+
+        Args:
+            image: the new image.
+            previous: the last frame's detections.
+            expected: how many rings there should be (default: as many as before).
+            predicted: (k, 2) where each previous ring should be now [px] (default: where it was).
+        """
+        grey = grey_image(image)
+        expected = len(previous) if expected is None else expected
+        if len(previous) == 0:
+            return self._search(grey, self._empty(), expected)
+        centres = previous.centres if predicted is None else np.asarray(predicted, dtype=float).reshape(-1, 2)
+        shift = centres - previous.centres
+        shift = np.where(np.isfinite(shift), shift, 0.0)
+        found, ok = self._measure(
+            grey,
+            previous.centres + shift,
+            _translated(previous.outer, shift),
+            _translated(previous.inner, shift),
+            passes=3,
+        )
+        found = found.subset(ok)
+        missing = np.flatnonzero(~ok)
+        if len(missing):
+            windows = [self._window_search(grey, previous.subset([i]), shift[i]) for i in missing]
+            found = self._merge(found, Detections.concatenate([found.subset([])] + windows))
+        if len(found) < expected:
+            found = self._search(grey, found, expected, exhaustive=False)
+        return found
+
+    # -- search -------------------------------------------------------------------------------------
+
+    def _search(self, grey: np.ndarray, found: Detections, expected: int | None, exhaustive: bool = True) -> Detections:
+        """Segment the whole image with adaptive thresholds until ``expected`` rings are found.
+
+        First at the search level with Otsu's threshold, then (``exhaustive``) with the found rings' own
+        mid-greys and a sequence of levels, and at full resolution for rings too small or too tilted for
+        the coarse level. With ``expected`` None, every threshold is tried.
+        """
+        levels = [self.level] + ([0] if self.level > 0 and exhaustive else [])
+        for level in levels:
+            level_image = grey
+            for _ in range(level):
+                level_image = cv2.pyrDown(level_image)
+            otsu, _ = cv2.threshold(level_image, 0, 255, cv2.THRESH_BINARY | cv2.THRESH_OTSU)
+            thresholds = [float(otsu)]
+            if exhaustive:
+                thresholds += [float(t) for t in np.unique(np.round(found.thresholds))]
+                thresholds += [float(t) for t in _THRESHOLD_SEQUENCE] if level == self.level else []
+            tried: list[float] = []
+            for threshold in thresholds:
+                if any(abs(threshold - t) < 8 for t in tried):
+                    continue
+                tried.append(threshold)
+                centres, outer, inner = self._candidates(level_image, threshold, 2.0**level, np.zeros(2))
+                if len(centres):
+                    new, ok = self._measure(grey, centres, outer, inner, passes=3)
+                    found = self._merge(found, new.subset(ok))
+                if expected is not None and len(found) >= expected:
+                    return found
+        return found
+
+    def _window_search(self, grey: np.ndarray, ring: Detections, shift: np.ndarray) -> Detections:
+        """Segment a window around where one ring was, at full resolution, with its own threshold."""
+        (centre,), (axes,), _ = ring.ellipses()
+        centre = centre + shift
+        half = 2.0 * axes[0] + 4.0
+        height, width = grey.shape
+        x0, y0 = int(max(centre[0] - half, 0)), int(max(centre[1] - half, 0))
+        x1, y1 = int(min(centre[0] + half + 1, width)), int(min(centre[1] + half + 1, height))
+        if x1 - x0 < 8 or y1 - y0 < 8:
+            return self._empty()
+        window = grey[y0:y1, x0:x1]
+        centres, outer, inner = self._candidates(window, float(ring.thresholds[0]), 1.0, np.array([x0, y0], float))
+        if not len(centres):
+            return self._empty()
+        new, ok = self._measure(grey, centres, outer, inner, passes=3)
+        return new.subset(ok)
+
+    def _candidates(
+        self, image: np.ndarray, threshold: float, scale: float, offset: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Dark regions with one white hole that pass the moment tests; centres and conics in full pixels."""
+        _, binary = cv2.threshold(image, threshold, 255, cv2.THRESH_BINARY_INV)
+        contours, hierarchy = cv2.findContours(binary, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_NONE)
+        if hierarchy is None:
+            return np.empty((0, 2)), np.empty((0, 3, 3)), np.empty((0, 3, 3))
+        links = hierarchy[0]
+        lengths = np.fromiter(map(len, contours), dtype=np.intp, count=len(contours))
+        holes = np.flatnonzero(links[:, 3] >= 0)
+        parents = links[holes, 3]
+        d_min = self.min_diameter_px / scale
+        d_max = self.max_diameter_px / scale
+        r = self.ratio
+        keep = (
+            (lengths[holes] >= max(0.5 * math.pi * r * d_min, 4))
+            & (lengths[parents] >= 0.5 * math.pi * d_min)
+            & (lengths[parents] <= 1.5 * math.pi * d_max)
+            & (lengths[holes] >= 0.4 * r * lengths[parents])
+            & (lengths[holes] <= min(2.0 * r, 0.95) * lengths[parents] + 4)
+        )
+        rows = []
+        low_ratio, high_ratio = 0.3 * r * r, min(2.5 * r * r, 0.9)
+        for hole, parent in zip(holes[keep].tolist(), parents[keep].tolist()):
+            mo = cv2.moments(contours[parent])
+            mi = cv2.moments(contours[hole])
+            area_o, area_i = mo["m00"], mi["m00"]
+            if area_o <= 0 or area_i <= 0 or not low_ratio <= area_i / area_o <= high_ratio:
+                continue
+            xo, yo = mo["m10"] / area_o, mo["m01"] / area_o
+            xi, yi = mi["m10"] / area_i, mi["m01"] / area_i
+            a20, a11, a02 = mo["mu20"] / area_o, mo["mu11"] / area_o, mo["mu02"] / area_o
+            smallest = 0.5 * (a20 + a02) - math.hypot(0.5 * (a20 - a02), a11)
+            minor = 2.0 * math.sqrt(max(smallest, 0.0))
+            if minor < 0.25 * d_min or math.hypot(xo - xi, yo - yi) > 0.25 * minor + 1.0:
+                continue
+            # a filled ellipse's area is 4 pi sqrt(det C): rings and their holes fill theirs
+            if not 0.8 < area_o / (4 * math.pi * math.sqrt(max(a20 * a02 - a11 * a11, 1e-12))) < 1.2:
+                continue
+            rows.append((xo, yo, a20, a11, a02, xi, yi, mi["mu20"] / area_i, mi["mu11"] / area_i, mi["mu02"] / area_i))
+        if not rows:
+            return np.empty((0, 2)), np.empty((0, 3, 3)), np.empty((0, 3, 3))
+        m = np.array(rows)
+        k = len(rows)
+        centres = np.concatenate((m[:, 0:2], m[:, 5:7])) * scale + offset
+        covariances = np.concatenate((m[:, 2:5], m[:, 7:10])) * scale**2
+        covariances = covariances[:, [0, 1, 1, 2]].reshape(-1, 2, 2)
+        # contours run through the dark pixels along each edge: the edges lie half a pixel beyond
+        grow = np.concatenate((np.full(k, 0.5 * scale), np.full(k, -0.5 * scale)))
+        conics = _conics_from_moments(centres, covariances, grow)
+        return centres[:k], conics[:k], conics[k:]
+
+    def _merge(self, found: Detections, new: Detections) -> Detections:
+        """Add the new rings that are not already found (a centre inside a found ring is a duplicate)."""
+        if not len(new):
+            return found
+        new = new.subset(np.argsort(-new.quality))
+        centres = np.concatenate((found.centres, new.centres)).tolist()
+        radii = (0.4 * np.concatenate((found.diameters, new.diameters))).tolist()
+        accepted = list(range(len(found)))
+        keep: list[int] = []
+        for i in range(len(new)):
+            j = len(found) + i
+            (u, v), radius = centres[j], radii[j]
+            if all(math.hypot(u - centres[a][0], v - centres[a][1]) >= max(radius, radii[a]) for a in accepted):
+                accepted.append(j)
+                keep.append(i)
+        if len(keep) == len(new) and not len(found):
+            return new
+        return Detections.concatenate([found, new.subset(keep)])
+
+    # -- measurement --------------------------------------------------------------------------------
+
+    def _edges(self, grey: np.ndarray, centres: np.ndarray, conics: np.ndarray) -> tuple[np.ndarray, ...]:
+        """Sub-pixel crossings of the edges with the local mid-grey along rays from the centres.
+
+        Args:
+            grey: the image.
+            centres: (k, 2) ring centres [px].
+            conics: (2k, 3, 3) outer conics, then inner conics (the current estimates of the edges).
+
+        Returns:
+            x, y: (2k, R) edge points, outer edges first [px].
+            valid: (2k, R) rays with a clear crossing.
+            level: (2k, R) the mid-grey of each ray.
+        """
+        k = len(centres)
+        R, S = _RAYS, _SAMPLES
+        dx, dy = _DIRECTIONS[:, 0], _DIRECTIONS[:, 1]
+        both = np.concatenate((centres, centres))
+        r = ellipse_radii(conics, both, dx, dy)  # (2k, R)
+        half_width = np.clip(0.45 * (r[:k] - r[k:]), 0.8, 3.0)
+        step = np.concatenate((half_width, -half_width)) * (2.0 / (S - 1))  # profiles run dark to light
+        radii = (r - step * (S // 2))[..., None] + step[..., None] * np.arange(S)  # (2k, R, S)
+        M = 2 * k * R
+        X = (both[:, 0, None, None] + radii * dx[:, None]).astype(np.float32).reshape(M, S)
+        Y = (both[:, 1, None, None] + radii * dy[:, None]).astype(np.float32).reshape(M, S)
+        # long rows of maps (remap costs per row; at most 32767 columns); 1/32 px interpolation steps
+        X, Y = X.reshape(2 * k, R * S), Y.reshape(2 * k, R * S)
+        profiles = cv2.remap(grey, X, Y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        profiles = profiles.reshape(M, S).astype(np.float64)
+        height, width = grey.shape
+        X, Y = X.reshape(M, S), Y.reshape(M, S)
+        inside = (X[:, 0] >= 0) & (X[:, -1] >= 0) & (X[:, 0] <= width - 1) & (X[:, -1] <= width - 1)
+        inside &= (Y[:, 0] >= 0) & (Y[:, -1] >= 0) & (Y[:, 0] <= height - 1) & (Y[:, -1] <= height - 1)
+        dark = profiles[:, 0] + profiles[:, 1]
+        light = profiles[:, -1] + profiles[:, -2]
+        level = 0.25 * (dark + light)
+        above = profiles >= level[:, None]
+        crossing = ~above[:, :-1] & above[:, 1:]
+        j = np.argmax(crossing, axis=1)
+        rows = np.arange(M)
+        p0 = profiles[rows, j]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            s = radii.reshape(M, S)[rows, j] + (level - p0) / (profiles[rows, j + 1] - p0) * step.reshape(M)
+        valid = crossing[rows, j] & (light - dark >= 2.0 * self.min_contrast) & inside
+        s = np.where(valid, s, 0.0).reshape(2 * k, R)
+        x = both[:, 0, None] + s * dx
+        y = both[:, 1, None] + s * dy
+        return x, y, valid.reshape(2 * k, R), level.reshape(2 * k, R)
+
+    def _measure(
+        self, grey: np.ndarray, centres: np.ndarray, outer: np.ndarray, inner: np.ndarray, passes: int = 1
+    ) -> tuple[Detections, np.ndarray]:
+        """Measure candidate rings and test them; returns all of them and the mask of accepted ones."""
+        k = len(centres)
+        conics = np.concatenate((outer, inner))
+        for _ in range(passes):
+            x, y, valid, level = self._edges(grey, centres, conics)
+            conics, rms = fit_conics(x, y, valid, refit_above=0.5)
+            moved = projective_centres(conics[:k], conics[k:])
+            shift = np.linalg.norm(moved - centres, axis=1)
+            centres = np.where(np.isfinite(moved), moved, centres)
+            if not np.any(shift > 0.3):
+                break
+        e, axes, _ = ellipses_from_conics(conics)
+        fraction = valid.mean(axis=1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            fit = np.fmax(rms[:k] / axes[:k, 1], rms[k:] / (axes[k:, 1] + 1.0))
+            ratio_error = np.abs(np.sqrt(axes[k:, 0] * axes[k:, 1] / (axes[:k, 0] * axes[:k, 1])) / self.ratio - 1.0)
+            offcentre = np.linalg.norm(e[:k] - e[k:], axis=1) / axes[:k, 1]
+            shape = np.abs(axes[k:, 1] / axes[k:, 0] - axes[:k, 1] / axes[:k, 0])
+            inside = np.all((centres >= 0) & (centres <= (grey.shape[1] - 1, grey.shape[0] - 1)), axis=1)
+            ok = (
+                (np.fmin(fraction[:k], fraction[k:]) >= 0.75)
+                & (fit <= self.max_fit_error)
+                & (ratio_error <= self.ratio_tolerance)
+                & (offcentre <= 0.1)
+                & (shape <= 0.2)
+                & (2 * axes[:k, 0] <= self.max_diameter_px)
+                & inside
+            )
+            quality = (
+                fraction[:k]
+                * fraction[k:]
+                * np.sqrt(np.clip(1.0 - fit / self.max_fit_error, 0.0, 1.0))
+                * np.sqrt(np.clip(1.0 - ratio_error / self.ratio_tolerance, 0.0, 1.0))
+            )
+            weights = valid[:k] + valid[k:]  # mean mid-grey of the ring's good rays
+            thresholds = np.sum(weights * (level[:k] + level[k:]) * 0.5, axis=1) / np.sum(weights, axis=1)
+        quality = np.where(quality > 0, quality, 0.0)
+        outer_n = inner_n = None
+        if self.camera is not None:
+            if self._undistort:
+                centres, outer_n, inner_n = self._undistorted(x, y, valid, centres)
+            else:
+                K = self.camera.matrix
+                outer_n = K.T @ conics[:k] @ K
+                inner_n = K.T @ conics[k:] @ K
+        radius = None if self.outer_diameter is None else 0.5 * self.outer_diameter
+        detections = Detections(centres, conics[:k], conics[k:], quality, thresholds, outer_n, inner_n, radius)
+        return detections, ok
+
+    def _undistorted(
+        self, x: np.ndarray, y: np.ndarray, valid: np.ndarray, centres: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Ellipses refitted in undistorted normalised coordinates; the exact centre mapped back to pixels."""
+        assert self.camera is not None
+        k = len(centres)
+        xy = self.camera.normalised(np.column_stack((x.reshape(-1), y.reshape(-1))))
+        conics, _ = fit_conics(xy[:, 0].reshape(x.shape), xy[:, 1].reshape(x.shape), valid, reject=0.5 / self.camera.fx)
+        centre_n = projective_centres(conics[:k], conics[k:])
+        pixels = self.camera.project(np.column_stack((centre_n, np.ones(k))))
+        return np.where(np.isfinite(pixels), pixels, centres), conics[:k], conics[k:]

@@ -1,0 +1,119 @@
+"""The Tracker: images in, configurations out (detector -> associator -> estimator), over a stream.
+
+While the estimate holds, each frame re-measures the last rings where the model predicts them, names
+them by prediction and updates the estimator. At the start, and whenever the estimate is lost or
+ambiguous, it searches the whole image, names the rings with no prior (start-up search) and restarts
+the estimator from that solution. An ``ambiguous`` naming is reported as such and not used.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections import Counter
+
+import numpy as np
+import numpy.typing as npt
+
+from .associate import Association, Associator
+from .camera import Camera
+from .detect.rings import Detections, RingDetector
+from .estimate import Estimator, State
+from .exceptions import InputError
+from .model import ArticulatedModel
+
+
+class Tracker:
+    """Configuration of an articulated object from images, frame after frame.
+
+    Args:
+        model: the articulated model (its markers file gives the rings' size and ratio).
+        camera: the calibrated camera.
+        mode: estimator mode, ``converge`` or ``paper``.
+        detector: ring detector (default: one for the model's rings, with 3D).
+        associator: naming (default: :class:`Associator` with the same pixel noise).
+        pixel_sigma: detector noise per coordinate [px]; scales the covariance and the ambiguity test.
+        **estimator_options: passed to :class:`vvstrack.Estimator` (gain, feedforward, ...).
+
+    Raises:
+        InputError: markers of different types or sizes (one detector serves one ring design), or a
+            marker type other than ``whycon`` rings.
+    """
+
+    def __init__(
+        self,
+        model: ArticulatedModel,
+        camera: Camera,
+        *,
+        mode: str = "converge",
+        detector: RingDetector | None = None,
+        associator: Associator | None = None,
+        pixel_sigma: float = 0.1,
+        **estimator_options: object,
+    ) -> None:
+        self.model = model
+        self.camera = camera
+        if detector is None:
+            designs = Counter((m.type, m.outer_diameter, m.inner_diameter) for m in model.markers)
+            if len(designs) > 1:
+                raise InputError(model.source, "markers", f"one ring design is supported, found {sorted(designs)}")
+            kind, outer, inner = next(iter(designs))
+            if kind != "whycon":
+                raise InputError(model.source, "markers.type", f"the ring detector reads 'whycon' rings, not {kind!r}")
+            detector = RingDetector(inner / outer, camera=camera, outer_diameter=outer)
+        self.detector = detector
+        self.associator = associator or Associator(model, camera, pixel_sigma=max(pixel_sigma, 0.3))
+        self.estimator = Estimator(model, camera, mode=mode, pixel_sigma=pixel_sigma, **estimator_options)  # type: ignore[arg-type]
+        self.detections: Detections | None = None
+        self.names: tuple[str | None, ...] = ()
+        self.association: Association | None = None
+        self.state: State | None = None
+
+    def reset(self) -> None:
+        """Forget the stream; the next frame starts with a full search."""
+        self.estimator.reset()
+        self.detections = None
+        self.names = ()
+        self.association = None
+        self.state = None
+
+    def process(self, image: npt.ArrayLike, t: float) -> State:
+        """Detect, name and estimate on one image taken at time ``t`` [s].
+
+        After the call, :attr:`detections` and :attr:`names` hold this frame's rings and their names.
+        """
+        p = len(self.model.marker_names)
+        state = self.state
+        if state is not None and state.status in ("ok", "degraded") and self.detections is not None:
+            predicted = self.associator.predict(state.q)
+            where = [
+                predicted[self.model.marker_index[name]] if name is not None else centre
+                for name, centre in zip(self.names, self.detections.centres)
+            ]
+            detections = self.detector.track(image, self.detections, expected=p, predicted=np.array(where))
+            names = self.associator.track(detections.centres, state.q)
+            named = {n: c for n, c in zip(names, detections.centres) if n is not None}
+            if len(named) >= 3:
+                self.detections, self.names = detections, names
+                self.state = self.estimator.update(named, t)
+                if self.state.status != "lost":
+                    return self.state
+                self.estimator.reset()  # a tracked naming that no longer fits: search this very frame
+                return self._search(detections, t)
+            return self._search(detections, t)
+        return self._search(self.detector.detect(image, expected=p), t)
+
+    def _search(self, detections: Detections, t: float) -> State:
+        association = self.associator.search(detections)
+        self.association = association
+        self.detections = detections
+        if association.status == "found" and association.q is not None:
+            self.names = association.names
+            self.estimator.reset(association.q)
+            self.state = self.estimator.update(association.named(detections.centres), t)
+            return self.state
+        self.names = (None,) * len(detections)
+        state = self.estimator.update({}, t)
+        if association.status == "ambiguous":
+            state = dataclasses.replace(state, status="ambiguous")
+        self.state = state
+        return state
