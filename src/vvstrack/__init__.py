@@ -1,13 +1,15 @@
 """vvstrack: configuration of articulated objects from a monocular camera and ring markers.
 
 The core: :class:`ArticulatedModel` (URDF + markers), :class:`Camera` (intrinsics and distortion) and
-:class:`Estimator` (virtual visual servoing, paper or converged mode), which returns a :class:`State`.
+:class:`Estimator` (virtual visual servoing, paper or converged mode), which returns a :class:`State`;
+:class:`Tracker` runs the ring detector, the naming of the rings and the estimator on images.
 """
 
 from .camera import Camera
 from .estimate import AdaptiveGain, Estimator, RigidBaseline, State, cramer_rao_bound
 from .exceptions import InputError, VvstrackError
 from .model import ArticulatedModel, Marker, VirtualJoint
+from .track import Tracker
 
 __version__ = "0.1.0"
 
@@ -20,6 +22,7 @@ __all__ = [
     "Marker",
     "RigidBaseline",
     "State",
+    "Tracker",
     "VirtualJoint",
     "VvstrackError",
     "__version__",

@@ -55,6 +55,8 @@ class Detections:
             None without a camera.
         inner_normalised: the inner ones likewise.
         outer_radius: the rings' outer radius [m], None if unknown (then no 3D).
+        blur_px: (k,) width (Gaussian sigma) of the outer edge's profile [px], None if not measured; it
+            corrects the apparent size for the shrinking of a blurred disc, ``sigma^2 / (2 R)``.
     """
 
     centres: np.ndarray
@@ -65,6 +67,7 @@ class Detections:
     outer_normalised: np.ndarray | None = None
     inner_normalised: np.ndarray | None = None
     outer_radius: float | None = None
+    blur_px: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.centres)
@@ -74,7 +77,7 @@ class Detections:
         """No ring."""
         conics = np.empty((0, 3, 3))
         n = (conics, conics) if normalised else (None, None)
-        return cls(np.empty((0, 2)), conics, conics, np.empty(0), np.empty(0), *n, outer_radius)
+        return cls(np.empty((0, 2)), conics, conics, np.empty(0), np.empty(0), *n, outer_radius, np.empty(0))
 
     def subset(self, index: npt.ArrayLike) -> Detections:
         """The rings at ``index`` (integer indices or a boolean mask)."""
@@ -90,6 +93,7 @@ class Detections:
             None if self.outer_normalised is None else self.outer_normalised[index],
             None if self.inner_normalised is None else self.inner_normalised[index],
             self.outer_radius,
+            None if self.blur_px is None else self.blur_px[index],
         )
 
     @staticmethod
@@ -103,7 +107,9 @@ class Detections:
             return np.concatenate([getattr(part, name) for part in parts])
 
         names = ("centres", "outer", "inner", "quality", "thresholds", "outer_normalised", "inner_normalised")
-        return Detections(*(join(name) for name in names), first.outer_radius)  # type: ignore[arg-type]
+        arrays = [join(name) for name in names]
+        blur = None if any(part.blur_px is None for part in parts) else np.concatenate([p.blur_px for p in parts])  # type: ignore[misc]
+        return Detections(*arrays, first.outer_radius, blur)  # type: ignore[arg-type]
 
     def ellipses(self, which: str = "outer") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Centres (k, 2), semi-axes (major, minor) (k, 2) [px] and major-axis angles (k,) [rad]."""
@@ -128,8 +134,12 @@ class Detections:
         assert self.outer_normalised is not None and self.inner_normalised is not None
         assert self.outer_radius is not None
         positions, normals = circle_poses(self.outer_normalised, self.outer_radius)
+        if self.blur_px is not None:  # a blurred disc looks smaller by sigma^2 / (2 R): it is nearer
+            radius_px = np.sqrt(np.prod(ellipses_from_conics(self.outer)[1], axis=1))
+            positions = positions * (radius_px / (radius_px + 0.5 * self.blur_px**2 / radius_px))[:, None, None]
         _, inner_normals = circle_poses(self.inner_normalised, self.outer_radius)  # (the radius only scales)
-        # the inner circle is concentric and coplanar: the true normal is one of its solutions too
+        # the inner circle is concentric and coplanar: the true normal is one of its solutions too, while
+        # the false ones differ, but only by tenths of a degree even at close range: rarely decisive
         cosines = np.abs(np.einsum("kad,kbd->kab", normals, inner_normals)).max(axis=2)
         angles = np.arccos(np.clip(cosines, -1.0, 1.0))  # (k, 2)
         order = np.where((angles[:, 1] < angles[:, 0])[:, None], [1, 0], [0, 1])
@@ -137,14 +147,14 @@ class Detections:
         normals = np.take_along_axis(normals, order[..., None], axis=1)
         chosen = np.take_along_axis(angles, order, axis=1)
         between = np.arccos(np.clip(np.abs(np.einsum("kd,kd->k", normals[:, 0], normals[:, 1])), 0.0, 1.0))
-        resolved = (chosen[:, 1] > 3.0 * chosen[:, 0] + np.radians(1.0)) & (between > np.radians(2.0))
+        resolved = (chosen[:, 1] > 3.0 * chosen[:, 0] + np.radians(0.2)) & (between > np.radians(2.0))
         return positions, normals, resolved
 
     @property
     def positions(self) -> np.ndarray:
         """(k, 2, 3) ring centres in F_c [m], the two solutions of the circle-pose ambiguity.
 
-        The more likely comes first; the two differ by tenths of a millimetre at a metre.
+        The more likely comes first; the two differ by a few tenths of a percent of the distance.
 
         Raises:
             ValueError: without a camera and a ring diameter.
@@ -158,7 +168,11 @@ class Detections:
 
     @property
     def resolved(self) -> np.ndarray:
-        """(k,) whether the inner ellipse decided between the two poses (else the order is a guess)."""
+        """(k,) whether the inner ellipse decided between the two poses (else the order is a guess).
+
+        Only strong perspective (a ring large in the image and tilted) decides; otherwise the model
+        (the other markers, :mod:`vvstrack.associate`) does.
+        """
         return self._poses[2]
 
 
@@ -464,6 +478,7 @@ class RingDetector:
             x, y: (2k, R) edge points, outer edges first [px].
             valid: (2k, R) rays with a clear crossing.
             level: (2k, R) the mid-grey of each ray.
+            blur: (k,) mean Gaussian width of the outer edges [px], from their slope at the crossing.
         """
         k = len(centres)
         R, S = _RAYS, _SAMPLES
@@ -494,11 +509,19 @@ class RingDetector:
         p0 = profiles[rows, j]
         with np.errstate(invalid="ignore", divide="ignore"):
             s = radii.reshape(M, S)[rows, j] + (level - p0) / (profiles[rows, j + 1] - p0) * step.reshape(M)
+            # a Gaussian-blurred step of contrast C has the largest slope C / (sigma sqrt(2 pi))
+            slope = (profiles[rows, j + 1] - p0) / np.abs(step.reshape(M))
+            blur = (0.5 * (light - dark)) / (slope * np.sqrt(2 * np.pi))
         valid = crossing[rows, j] & (light - dark >= 2.0 * self.min_contrast) & inside
         s = np.where(valid, s, 0.0).reshape(2 * k, R)
         x = both[:, 0, None] + s * dx
         y = both[:, 1, None] + s * dy
-        return x, y, valid.reshape(2 * k, R), level.reshape(2 * k, R)
+        valid = valid.reshape(2 * k, R)
+        outer_valid = valid[:k]
+        blur_px = np.sum(np.where(outer_valid, blur.reshape(2 * k, R)[:k], 0.0), axis=1) / np.maximum(
+            outer_valid.sum(axis=1), 1
+        )
+        return x, y, valid, level.reshape(2 * k, R), blur_px
 
     def _measure(
         self, grey: np.ndarray, centres: np.ndarray, outer: np.ndarray, inner: np.ndarray, passes: int = 1
@@ -507,7 +530,7 @@ class RingDetector:
         k = len(centres)
         conics = np.concatenate((outer, inner))
         for _ in range(passes):
-            x, y, valid, level = self._edges(grey, centres, conics)
+            x, y, valid, level, blur = self._edges(grey, centres, conics)
             conics, rms = fit_conics(x, y, valid, refit_above=0.5)
             moved = projective_centres(conics[:k], conics[k:])
             shift = np.linalg.norm(moved - centres, axis=1)
@@ -549,7 +572,7 @@ class RingDetector:
                 outer_n = K.T @ conics[:k] @ K
                 inner_n = K.T @ conics[k:] @ K
         radius = None if self.outer_diameter is None else 0.5 * self.outer_diameter
-        detections = Detections(centres, conics[:k], conics[k:], quality, thresholds, outer_n, inner_n, radius)
+        detections = Detections(centres, conics[:k], conics[k:], quality, thresholds, outer_n, inner_n, radius, blur)
         return detections, ok
 
     def _undistorted(

@@ -1,0 +1,124 @@
+"""Naming identical rings: prediction gating while tracking, start-up search with no initial guess."""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+import vvstrack as vt
+from vvstrack.associate import Associator, kabsch_batch
+from vvstrack.detect import Detections
+from vvstrack.sim.synthetic import ring_detections
+
+from .conftest import random_oblique_view
+
+
+def shuffled_detections(
+    model: vt.ArticulatedModel,
+    camera: vt.Camera,
+    q: np.ndarray,
+    rng: np.random.Generator,
+    keep: list[int] | None = None,
+) -> tuple[Detections, tuple[str, ...]]:
+    positions = model.marker_positions(q)
+    normals = model.marker_normals(q)
+    rows = np.array(keep if keep is not None else range(len(positions)))
+    rows = rows[rng.permutation(len(rows))]
+    detections = ring_detections(camera, positions[rows], normals[rows], edge_noise_px=0.05, rng=rng)
+    return detections, tuple(model.marker_names[i] for i in rows)
+
+
+def test_naming_with_no_initial_guess_over_1000_random_views(printer: vt.ArticulatedModel, camera: vt.Camera) -> None:
+    """All six rings visible, in random order: right in >= 99.5 % of views, never wrong and 'found'."""
+    associator = Associator(printer, camera)
+    rng = np.random.default_rng(11)
+    right = wrong_but_flagged = 0
+    for _ in range(1000):
+        q = random_oblique_view(printer, rng)
+        detections, truth = shuffled_detections(printer, camera, q, rng)
+        association = associator.search(detections)
+        if association.names == truth and association.status == "found":
+            right += 1
+            assert abs(association.q[7] - q[7]) < 0.01  # and its solution is the configuration
+        else:
+            assert association.status != "found", (association.names, truth)
+            wrong_but_flagged += 1
+    print(f"naming: {right} / 1000 right, {wrong_but_flagged} flagged ambiguous or none")
+    assert right >= 995
+
+
+def test_base_markers_alone_are_ambiguous(printer: vt.ArticulatedModel, camera: vt.Camera) -> None:
+    """The four base rings form a rectangle: turned by 180 degrees it fits as well, so no guess."""
+    rng = np.random.default_rng(2)
+    q = random_oblique_view(printer, rng)
+    detections, _ = shuffled_detections(printer, camera, q, rng, keep=[0, 1, 2, 3])
+    association = Associator(printer, camera).search(detections)
+    assert association.status == "ambiguous"
+    assert association.runner_up_chi2 < 25
+
+
+def test_distractor_rings_are_left_unnamed(printer: vt.ArticulatedModel, camera: vt.Camera) -> None:
+    rng = np.random.default_rng(3)
+    associator = Associator(printer, camera)
+    for _ in range(20):
+        q = random_oblique_view(printer, rng)
+        positions = printer.marker_positions(q)
+        normals = printer.marker_normals(q)
+        extra = positions[:2] + np.array([[0.05, -0.12, 0.02], [-0.2, 0.1, 0.05]])  # two stray rings
+        rows = rng.permutation(8)
+        detections = ring_detections(
+            camera, np.vstack((positions, extra))[rows], np.vstack((normals, normals[:2]))[rows], rng=rng
+        )
+        association = associator.search(detections)
+        truth = tuple(printer.marker_names[i] if i < 6 else None for i in rows)
+        assert association.status == "found"
+        assert association.names == truth
+
+
+def test_naming_from_centres_alone_uses_pnp(printer: vt.ArticulatedModel, camera: vt.Camera) -> None:
+    """Detections without 3D (e.g. from a CSV): PnP hypotheses instead of rigid fits.
+
+    In 2D alone the printer turned upside down with its drawer rings swapped can come within a few
+    tenths of a pixel: the margin is set with the detections' real noise (0.01 px here).
+    """
+    rng = np.random.default_rng(4)
+    associator = Associator(printer, camera, pixel_sigma=0.05)
+    for _ in range(20):
+        q = random_oblique_view(printer, rng)
+        full, truth = shuffled_detections(printer, camera, q, rng)
+        bare = Detections(full.centres, full.outer, full.inner, full.quality, full.thresholds)
+        assert not bare.has_3d
+        association = associator.search(bare)
+        assert association.status == "found"
+        assert association.names == truth
+
+
+def test_tracking_assignment_follows_the_prediction(printer: vt.ArticulatedModel, camera: vt.Camera) -> None:
+    rng = np.random.default_rng(5)
+    associator = Associator(printer, camera)
+    q = random_oblique_view(printer, rng)
+    moved = q.copy()
+    moved[0] += 0.004  # 3 px between frames
+    pixels = camera.project(printer.marker_positions(moved))
+    order = rng.permutation(6)
+    centres = np.vstack((pixels[order], [[5.0, 5.0]]))  # and a stray detection far from any marker
+    names = associator.track(centres, q)
+    assert names == tuple(printer.marker_names[i] for i in order) + (None,)
+
+
+def test_kabsch_batch_recovers_rigid_transforms() -> None:
+    rng = np.random.default_rng(6)
+    points = rng.normal(size=(50, 5, 3))
+    R = np.array([pin.exp3(rng.normal(size=3)) for _ in range(50)])
+    t = rng.normal(size=(50, 3))
+    moved = np.einsum("nij,nmj->nmi", R, points) + t[:, None]
+    R_fit, t_fit, rms = kabsch_batch(points, moved)
+    np.testing.assert_allclose(R_fit, R, atol=1e-9)
+    np.testing.assert_allclose(t_fit, t, atol=1e-9)
+    assert rms.max() < 1e-9
+
+
+def test_bad_noise_is_refused(printer: vt.ArticulatedModel, camera: vt.Camera) -> None:
+    with pytest.raises(vt.InputError, match="pixel_sigma"):
+        Associator(printer, camera, pixel_sigma=0.0)

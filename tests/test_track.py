@@ -1,0 +1,161 @@
+"""End to end on rendered images: Tracker (detect -> name -> estimate) and the detect / track commands."""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pinocchio as pin
+import pytest
+
+import vvstrack as vt
+from vvstrack.cli import main
+from vvstrack.sim.scenario import oblique_view
+from vvstrack.sim.synthetic import model_rings, render_rings
+
+from .conftest import PRINTER_MARKERS
+
+
+def sequence(model: vt.ArticulatedModel, frames: int, seed: int = 0) -> list[np.ndarray]:
+    """True configurations: the printer seen obliquely, swaying by millimetres, its drawer moving."""
+    rng = np.random.default_rng(seed)
+    base = oblique_view(model)
+    truth = []
+    for k in range(frames):
+        q = base.copy()
+        q[:3] += 0.002 * np.sin(0.3 * k + np.array([0.0, 1.0, 2.0]))
+        R = pin.Quaternion(q[6], q[3], q[4], q[5]).toRotationMatrix() @ pin.exp3(0.003 * rng.normal(size=3))
+        q[3:7] = pin.Quaternion(R).coeffs()
+        q[7] = 0.06 + 0.04 * np.sin(0.1 * k)
+        q[8] = 0.20
+        truth.append(q)
+    return truth
+
+
+def render(model: vt.ArticulatedModel, camera: vt.Camera, q: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    return render_rings(camera, model_rings(model, q), blur_px=1.0, noise=2.0, rng=rng)
+
+
+def test_tracker_reaches_twice_the_cramer_rao_bound_of_the_detector_noise(
+    printer: vt.ArticulatedModel, camera: vt.Camera
+) -> None:
+    truth = sequence(printer, 60)
+    rng = np.random.default_rng(1)
+    tracker = vt.Tracker(printer, camera)
+    errors, centre_errors, bounds_sd = [], [], []
+    for k, q in enumerate(truth):
+        state = tracker.process(render(printer, camera, q, rng), k / 30.0)
+        assert state.status == "ok"
+        true_pixels = camera.project(printer.marker_positions(q))
+        named = dict(zip(tracker.names, tracker.detections.centres))
+        assert set(named) == set(printer.marker_names)
+        centre_errors += [named[name] - true_pixels[printer.marker_index[name]] for name in printer.marker_names]
+        errors.append(printer.difference(q, state.q))
+    sigma = float(np.sqrt(np.mean(np.square(centre_errors))))  # per coordinate
+    for q in truth:
+        bounds_sd.append(np.sqrt(np.diag(vt.cramer_rao_bound(printer, camera, q, sigma))))
+    rms = np.sqrt(np.mean(np.square(errors), axis=0))
+    ratio = rms / np.sqrt(np.mean(np.square(bounds_sd), axis=0))
+    print(f"detector noise {sigma:.4f} px per coordinate; RMS / CRB per tangent component: {np.round(ratio, 2)}")
+    assert sigma < 0.05
+    assert np.all(ratio < 2.0)
+
+
+def write_frames(folder: Path, model: vt.ArticulatedModel, camera: vt.Camera, truth: list[np.ndarray]) -> None:
+    folder.mkdir()
+    rng = np.random.default_rng(2)
+    for k, q in enumerate(truth):
+        cv2.imwrite(str(folder / f"frame{k}.png"), render(model, camera, q, rng))
+
+
+@pytest.fixture()
+def files(tmp_path: Path, printer: vt.ArticulatedModel, camera: vt.Camera) -> tuple[Path, Path, list[np.ndarray]]:
+    camera_file = tmp_path / "camera.yaml"
+    camera_file.write_text(camera.to_ros_yaml())
+    truth = sequence(printer, 12, seed=3)
+    write_frames(tmp_path / "frames", printer, camera, truth)
+    return tmp_path / "frames", camera_file, truth
+
+
+def read_rows(path: Path) -> list[dict[str, str]]:
+    with path.open(newline="") as handle:
+        return list(csv.DictReader(handle))
+
+
+def test_track_command_on_an_image_folder(
+    tmp_path: Path, files: tuple[Path, Path, list], capsys: pytest.CaptureFixture[str]
+) -> None:
+    frames, camera_file, truth = files
+    out = tmp_path / "out"
+    argv = ["track", "--markers", str(PRINTER_MARKERS), "--camera", str(camera_file), "--input", str(frames)]
+    assert main([*argv, "--fps", "25", "--out", str(out)]) == 0
+    assert "12 frames, 12 ok" in capsys.readouterr().out
+    estimates = read_rows(out / "estimates.csv")
+    assert [float(row["t"]) for row in estimates] == pytest.approx([k / 25 for k in range(12)])  # natural order
+    for row, q in zip(estimates, truth):
+        assert row["status"] == "ok"
+        assert abs(float(row["rack"]) - q[7]) < 0.002
+        assert np.linalg.norm([float(row[c]) - v for c, v in zip("xyz", q[:3])]) < 0.003
+    detections = read_rows(out / "detections.csv")
+    assert len(detections) == 6 * 12
+    assert {row["marker"] for row in detections} == {f"m{i}" for i in range(6)}
+
+
+def test_track_command_on_a_video(tmp_path: Path, printer: vt.ArticulatedModel, camera: vt.Camera) -> None:
+    camera_file = tmp_path / "camera.yaml"
+    camera_file.write_text(camera.to_ros_yaml())
+    video = tmp_path / "run.avi"
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 15.0, (640, 480))
+    rng = np.random.default_rng(4)
+    truth = sequence(printer, 10, seed=4)
+    for q in truth:
+        writer.write(cv2.cvtColor(render(printer, camera, q, rng), cv2.COLOR_GRAY2BGR))
+    writer.release()
+    out = tmp_path / "out"
+    argv = ["track", "--markers", str(PRINTER_MARKERS), "--camera", str(camera_file), "--input", str(video)]
+    assert main([*argv, "--out", str(out)]) == 0
+    estimates = read_rows(out / "estimates.csv")
+    assert len(estimates) == 10
+    assert float(estimates[3]["t"]) == pytest.approx(3 / 15.0)  # the video's own frame rate
+    for row, q in zip(estimates, truth):
+        assert row["status"] == "ok"
+        assert abs(float(row["rack"]) - q[7]) < 0.003  # through JPEG compression
+
+
+def test_detect_command_on_an_image_folder(tmp_path: Path, files: tuple[Path, Path, list]) -> None:
+    frames, camera_file, truth = files
+    out = tmp_path / "out"
+    argv = ["detect", "--input", str(frames), "--camera", str(camera_file), "--diameter", "0.04", "--out", str(out)]
+    assert main(argv) == 0
+    rows = read_rows(out / "detections.csv")
+    assert len(rows) == 6 * len(truth)
+    assert all(row["marker"] == "" for row in rows)
+    first = np.array([[float(row[c]) for c in "xyz"] for row in rows if float(row["t"]) == 0.0])
+    markers = vt.ArticulatedModel.from_markers_file(PRINTER_MARKERS).marker_positions(truth[0])
+    assert np.linalg.norm(first[:, None] - markers[None], axis=2).min(axis=1).max() < 0.01
+
+
+def test_bad_inputs_give_one_line_and_exit_2(
+    tmp_path: Path, files: tuple[Path, Path, list], capsys: pytest.CaptureFixture[str]
+) -> None:
+    frames, camera_file, _ = files
+    base = ["track", "--markers", str(PRINTER_MARKERS), "--camera", str(camera_file)]
+    assert main([*base, "--input", str(tmp_path / "nowhere"), "--out", str(tmp_path / "a")]) == 2
+    assert "nowhere: --input: does not exist" in capsys.readouterr().err
+    small = tmp_path / "small"
+    small.mkdir()
+    cv2.imwrite(str(small / "0.png"), np.zeros((240, 320), np.uint8))
+    assert main([*base, "--input", str(small), "--out", str(tmp_path / "b")]) == 2
+    assert "image size: 320 x 240 px, but the camera file is for 640 x 480" in capsys.readouterr().err
+    (frames / "frame5.png").write_bytes(b"not a png")
+    out = tmp_path / "c"
+    assert main([*base, "--input", str(frames), "--out", str(out)]) == 2
+    error = capsys.readouterr().err.strip().splitlines()
+    assert len(error) == 1 and "frame5.png: image: cannot be decoded" in error[0]
+    assert len(read_rows(out / "estimates.csv")) == 5  # the frames before the damage are kept
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    assert main(["detect", "--input", str(empty), "--out", str(tmp_path / "d")]) == 2
+    assert "no image files" in capsys.readouterr().err
