@@ -20,6 +20,7 @@ test: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python bench/estimator.py
+	$(BIN)/python bench/detector.py
 
 lint: $(STAMP)
 	$(BIN)/ruff check src tests bench

@@ -332,7 +332,7 @@ class RingDetector:
             previous.centres + shift,
             _translated(previous.outer, shift),
             _translated(previous.inner, shift),
-            passes=3,
+            passes=2,
         )
         found = found.subset(ok)
         missing = np.flatnonzero(~ok)
@@ -369,7 +369,7 @@ class RingDetector:
                 tried.append(threshold)
                 centres, outer, inner = self._candidates(level_image, threshold, 2.0**level, np.zeros(2))
                 if len(centres):
-                    new, ok = self._measure(grey, centres, outer, inner, passes=3)
+                    new, ok = self._measure(grey, centres, outer, inner, passes=2)
                     found = self._merge(found, new.subset(ok))
                 if expected is not None and len(found) >= expected:
                     return found
@@ -389,7 +389,7 @@ class RingDetector:
         centres, outer, inner = self._candidates(window, float(ring.thresholds[0]), 1.0, np.array([x0, y0], float))
         if not len(centres):
             return self._empty()
-        new, ok = self._measure(grey, centres, outer, inner, passes=3)
+        new, ok = self._measure(grey, centres, outer, inner, passes=2)
         return new.subset(ok)
 
     def _candidates(
