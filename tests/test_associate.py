@@ -79,11 +79,11 @@ def test_distractor_rings_are_left_unnamed(printer: vt.ArticulatedModel, camera:
 def test_naming_from_centres_alone_uses_pnp(printer: vt.ArticulatedModel, camera: vt.Camera) -> None:
     """Detections without 3D (e.g. from a CSV): PnP hypotheses instead of rigid fits.
 
-    In 2D alone the printer turned upside down with its drawer rings swapped can come within a few
-    tenths of a pixel: the margin is set with the detections' real noise (0.01 px here).
+    In 2D alone the printer seen from behind, its rings mirrored, fits as well; rings face the camera,
+    which rules it out.
     """
     rng = np.random.default_rng(4)
-    associator = Associator(printer, camera, pixel_sigma=0.05)
+    associator = Associator(printer, camera)
     for _ in range(20):
         q = random_oblique_view(printer, rng)
         full, truth = shuffled_detections(printer, camera, q, rng)

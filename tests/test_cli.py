@@ -225,3 +225,26 @@ def test_empty_detections_file(tmp_path: Path) -> None:
         read_detections(write(tmp_path, "d.csv", ""))
     with pytest.raises(InputError, match="no detections"):
         read_detections(write(tmp_path, "d.csv", "t,marker,u,v\n"))
+
+
+def test_track_names_unnamed_detections_of_a_csv(
+    tmp_path: Path, printer: vt.ArticulatedModel, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A detector that cannot tell the rings apart writes empty names: PnP search, then prediction."""
+    frames = simulate(printer, vt.Camera.from_file(CAMERA_YAML), seconds=1.0, noise_px=0.2, seed=5)
+    rng = np.random.default_rng(5)
+    path = tmp_path / "unnamed.csv"
+    with DetectionsWriter(path) as writer:
+        for frame in frames:
+            rows = [("", *uv) for uv in frame.detections.values()]
+            writer.write(frame.t, [rows[i] for i in rng.permutation(len(rows))])
+    out = tmp_path / "out"
+    argv = ["track", "--markers", str(PRINTER_MARKERS), "--camera", str(CAMERA_YAML), "--detections", str(path)]
+    code, stdout, _ = run([*argv, "--out", str(out)], capsys)
+    assert code == 0
+    rows = list(csv.DictReader((out / "estimates.csv").open()))
+    assert len(rows) == len(frames)
+    ok = [(row, frame) for row, frame in zip(rows, frames) if row["status"] == "ok"]
+    assert len(ok) >= len(frames) - 1
+    for row, frame in ok:
+        assert abs(float(row["rack"]) - frame.q[7]) < 0.01

@@ -38,26 +38,43 @@ def render(model: vt.ArticulatedModel, camera: vt.Camera, q: np.ndarray, rng: np
     return render_rings(camera, model_rings(model, q), blur_px=1.0, noise=2.0, rng=rng)
 
 
-def test_tracker_reaches_twice_the_cramer_rao_bound_of_the_detector_noise(
-    printer: vt.ArticulatedModel, camera: vt.Camera
+def test_track_command_reaches_twice_the_cramer_rao_bound_of_the_detector_noise(
+    tmp_path: Path, printer: vt.ArticulatedModel, camera: vt.Camera
 ) -> None:
+    """``vvstrack track --input`` on 60 rendered frames: RMS error / CRB < 2 on every tangent component.
+
+    The bound is computed with the detector's noise measured from the same run's detections.csv (named
+    centres against the projected truth), so the test checks the naming and the estimation on top of
+    whatever the detector gives.
+    """
     truth = sequence(printer, 60)
-    rng = np.random.default_rng(1)
-    tracker = vt.Tracker(printer, camera)
-    errors, centre_errors, bounds_sd = [], [], []
-    for k, q in enumerate(truth):
-        state = tracker.process(render(printer, camera, q, rng), k / 30.0)
-        assert state.status == "ok"
-        true_pixels = camera.project(printer.marker_positions(q))
-        named = dict(zip(tracker.names, tracker.detections.centres))
-        assert set(named) == set(printer.marker_names)
-        centre_errors += [named[name] - true_pixels[printer.marker_index[name]] for name in printer.marker_names]
-        errors.append(printer.difference(q, state.q))
+    camera_file = tmp_path / "camera.yaml"
+    camera_file.write_text(camera.to_ros_yaml())
+    write_frames(tmp_path / "frames", printer, camera, truth)
+    out = tmp_path / "out"
+    argv = [
+        "track",
+        "--markers",
+        str(PRINTER_MARKERS),
+        "--camera",
+        str(camera_file),
+        "--input",
+        str(tmp_path / "frames"),
+    ]
+    assert main([*argv, "--out", str(out)]) == 0
+    estimates = read_rows(out / "estimates.csv")
+    assert [row["status"] for row in estimates] == ["ok"] * 60
+    centre_errors = []
+    for row in read_rows(out / "detections.csv"):
+        k = int(round(float(row["t"]) * 30))
+        true_pixels = camera.project(printer.marker_positions(truth[k]))
+        centre_errors.append([float(row["u"]), float(row["v"])] - true_pixels[printer.marker_index[row["marker"]]])
+    assert len(centre_errors) == 6 * 60
     sigma = float(np.sqrt(np.mean(np.square(centre_errors))))  # per coordinate
-    for q in truth:
-        bounds_sd.append(np.sqrt(np.diag(vt.cramer_rao_bound(printer, camera, q, sigma))))
-    rms = np.sqrt(np.mean(np.square(errors), axis=0))
-    ratio = rms / np.sqrt(np.mean(np.square(bounds_sd), axis=0))
+    columns = ["x", "y", "z", "qx", "qy", "qz", "qw", *printer.joint_names]
+    errors = [printer.difference(q, [float(row[c]) for c in columns]) for row, q in zip(estimates, truth)]
+    bounds = [np.diag(vt.cramer_rao_bound(printer, camera, q, sigma)) for q in truth]
+    ratio = np.sqrt(np.mean(np.square(errors), axis=0) / np.mean(bounds, axis=0))
     print(f"detector noise {sigma:.4f} px per coordinate; RMS / CRB per tangent component: {np.round(ratio, 2)}")
     assert sigma < 0.05
     assert np.all(ratio < 2.0)
@@ -65,7 +82,7 @@ def test_tracker_reaches_twice_the_cramer_rao_bound_of_the_detector_noise(
 
 def write_frames(folder: Path, model: vt.ArticulatedModel, camera: vt.Camera, truth: list[np.ndarray]) -> None:
     folder.mkdir()
-    rng = np.random.default_rng(2)
+    rng = np.random.default_rng(len(truth))
     for k, q in enumerate(truth):
         cv2.imwrite(str(folder / f"frame{k}.png"), render(model, camera, q, rng))
 
@@ -159,3 +176,27 @@ def test_bad_inputs_give_one_line_and_exit_2(
     empty.mkdir()
     assert main(["detect", "--input", str(empty), "--out", str(tmp_path / "d")]) == 2
     assert "no image files" in capsys.readouterr().err
+
+
+def test_tracker_loses_and_recovers_and_never_guesses(printer: vt.ArticulatedModel, camera: vt.Camera) -> None:
+    truth = sequence(printer, 12, seed=5)
+    rng = np.random.default_rng(6)
+    tracker = vt.Tracker(printer, camera)
+    base_only = list(model_rings(printer, truth[0]))[:4]
+    # starting on the four base rings alone: the printer turned by 180 degrees fits as well
+    state = tracker.process(render_rings(camera, base_only, rng=rng), 0.0)
+    assert state.status == "ambiguous"
+    statuses = []
+    for k, q in enumerate(truth, start=1):
+        rings = model_rings(printer, q)
+        if k in (5, 6):
+            rings = rings[:4]  # the drawer rings hidden while tracking: named by prediction
+        image = render_rings(camera, rings if k != 8 else [], rng=rng)  # frame 8: nothing at all
+        state = tracker.process(image, k / 30.0)
+        statuses.append(state.status)
+        if state.status == "ok":
+            assert abs(state.joints["rack"] - q[7]) < 0.002
+    assert statuses[:4] == ["ok"] * 4
+    assert statuses[4:6] == ["degraded"] * 2  # the drawer joints are unobserved
+    assert statuses[7] == "lost"
+    assert statuses[8:] == ["ok"] * 4  # found again by the start-up search

@@ -8,7 +8,8 @@
   estimates (or from PnP on 2D centres when the detections carry no 3D); each is completed with the
   base markers it predicts, then with the joint-dependent markers whose possible image positions
   (sampled over the joint limits) pass near a detection, and solved by Levenberg-Marquardt. The
-  naming whose solution explains most markers with the lowest residual wins; if another naming
+  naming whose solution explains most markers with the lowest residual, every named ring facing the
+  camera, wins; if another naming
   explains as many markers with a residual within the ambiguity margin (chi-square with the detector's
   noise), the answer is ``ambiguous``, never a guess.
 """
@@ -407,4 +408,8 @@ class Associator:
         e = problem.error(solution.reprojection).reshape(-1, 2)
         if not np.all(np.isfinite(e)) or float(np.max(np.hypot(e[:, 0], e[:, 1]))) > self.inlier_px:
             return None
+        q = model.configuration_from_pinocchio(solution.reprojection.q_pin)
+        facing = np.einsum("ij,ij->i", model.marker_normals(q), model.marker_positions(q))
+        if np.any(facing[visible] >= 0.0):
+            return None  # a ring seen from behind: printed on a surface, it would be hidden
         return _Candidate(rows, solution.reprojection.q_pin, solution.cost, int(visible.sum()))

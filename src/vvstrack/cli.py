@@ -70,33 +70,34 @@ def _output_folder(path: Path) -> Path:
 
 def _track_detections(args: argparse.Namespace) -> int:
     from .camera import Camera
+    from .detect.rings import Detections
     from .estimate import Estimator
     from .io.csv_files import EstimatesWriter, read_detections
     from .model import ArticulatedModel
+    from .track import Tracker
 
     model = ArticulatedModel.from_markers_file(args.markers)
     camera = Camera.from_file(args.camera)
     frames = read_detections(args.detections, model.marker_names)
     out = _output_folder(args.out)
     estimator = Estimator(model, camera, mode=args.mode)
+    tracker: Tracker | None = None  # names frames of unnamed detections (prediction, then PnP search)
     counts: Counter[str] = Counter()
-    unnamed = sum(len(frame.unnamed) for frame in frames)
-    if unnamed:
-        print(
-            f"vvstrack: {args.detections}: {unnamed} detections have no marker name and were not used "
-            "(naming unnamed detections is not available for CSV input yet)",
-            file=sys.stderr,
-        )
     start = time.perf_counter()
     with EstimatesWriter(out / "estimates.csv", model.joint_names) as sink:
         for frame in frames:
-            state = estimator.update(frame.named, frame.t)
+            if frame.named or not len(frame.unnamed):
+                state = estimator.update(frame.named, frame.t)
+            else:
+                tracker = tracker or Tracker(model, camera, mode=args.mode)
+                state = tracker.process_detections(Detections.from_centres(frame.unnamed), frame.t)
             counts[state.status] += 1
             sink.write(state)
     elapsed = time.perf_counter() - start
+    summary = ", ".join(f"{counts[s]} {s}" for s in ("ok", "degraded", "lost", "ambiguous") if counts[s] or s == "ok")
     print(
-        f"vvstrack track: {len(frames)} frames, {counts['ok']} ok, {counts['degraded']} degraded, "
-        f"{counts['lost']} lost; {1e6 * elapsed / len(frames):.0f} us per frame; wrote {out / 'estimates.csv'}"
+        f"vvstrack track: {len(frames)} frames, {summary}; {1e6 * elapsed / len(frames):.0f} us per frame; "
+        f"wrote {out / 'estimates.csv'}"
     )
     return 0
 

@@ -82,15 +82,22 @@ class Tracker:
         After the call, :attr:`detections` and :attr:`names` hold this frame's rings and their names.
         """
         p = len(self.model.marker_names)
-        state = self.state
-        if state is not None and state.status in ("ok", "degraded") and self.detections is not None:
-            predicted = self.associator.predict(state.q)
+        if self._tracking() and self.detections is not None and np.all(np.isfinite(self.detections.outer)):
+            predicted = self.associator.predict(self.state.q)  # type: ignore[union-attr]
             where = [
                 predicted[self.model.marker_index[name]] if name is not None else centre
                 for name, centre in zip(self.names, self.detections.centres)
             ]
             detections = self.detector.track(image, self.detections, expected=p, predicted=np.array(where))
-            names = self.associator.track(detections.centres, state.q)
+        else:
+            detections = self.detector.detect(image, expected=p)
+        return self.process_detections(detections, t)
+
+    def process_detections(self, detections: Detections, t: float) -> State:
+        """Name and estimate from one frame's unnamed detections (e.g. :meth:`Detections.from_centres`)."""
+        if self._tracking():
+            q = self.state.q  # type: ignore[union-attr]
+            names = self.associator.track(detections.centres, q)
             named = {n: c for n, c in zip(names, detections.centres) if n is not None}
             if len(named) >= 3:
                 self.detections, self.names = detections, names
@@ -98,9 +105,10 @@ class Tracker:
                 if self.state.status != "lost":
                     return self.state
                 self.estimator.reset()  # a tracked naming that no longer fits: search this very frame
-                return self._search(detections, t)
-            return self._search(detections, t)
-        return self._search(self.detector.detect(image, expected=p), t)
+        return self._search(detections, t)
+
+    def _tracking(self) -> bool:
+        return self.state is not None and self.state.status in ("ok", "degraded")
 
     def _search(self, detections: Detections, t: float) -> State:
         association = self.associator.search(detections)

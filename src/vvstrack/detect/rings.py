@@ -79,6 +79,14 @@ class Detections:
         n = (conics, conics) if normalised else (None, None)
         return cls(np.empty((0, 2)), conics, conics, np.empty(0), np.empty(0), *n, outer_radius, np.empty(0))
 
+    @classmethod
+    def from_centres(cls, centres: npt.ArrayLike) -> Detections:
+        """Detections known only by their centres (k, 2) [px], e.g. read from a CSV file (no ellipses, no 3D)."""
+        centres = np.asarray(centres, dtype=float).reshape(-1, 2)
+        k = len(centres)
+        conics = np.full((k, 3, 3), np.nan)
+        return cls(centres, conics, conics.copy(), np.ones(k), np.full(k, np.nan))
+
     def subset(self, index: npt.ArrayLike) -> Detections:
         """The rings at ``index`` (integer indices or a boolean mask)."""
         index = np.asarray(index)
