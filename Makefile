@@ -3,8 +3,10 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
+GL_PACKAGES := libegl1 libegl-mesa0 libgl1-mesa-dri
+HAS_GL := $(PYTHON) -c "import ctypes.util, sys; sys.exit(not (ctypes.util.find_library('EGL') or ctypes.util.find_library('OSMesa')))"
 
-.PHONY: demo test bench lint clean
+.PHONY: demo demo-no-render test bench lint clean gl gl-if-root
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -12,10 +14,27 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install --quiet -e '.[test,dev]'
 	touch $(STAMP)
 
-demo: $(STAMP)
+# Software OpenGL for MuJoCo's renderer: installed when run as root, else one clear message.
+gl:
+	@$(HAS_GL) || { \
+	  if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
+	    echo "installing software OpenGL ($(GL_PACKAGES))"; \
+	    DEBIAN_FRONTEND=noninteractive apt-get update -qq && apt-get install -y -qq $(GL_PACKAGES) >/dev/null; \
+	  else \
+	    echo "make demo: rendering needs software OpenGL: sudo apt-get install $(GL_PACKAGES)" \
+	         "(or run 'make demo-no-render')"; exit 1; \
+	  fi; }
+
+gl-if-root:
+	@if [ "$$(id -u)" = 0 ]; then $(MAKE) --no-print-directory gl; fi
+
+demo: $(STAMP) gl
+	$(BIN)/vvstrack demo
+
+demo-no-render: $(STAMP)
 	$(BIN)/vvstrack demo --no-render
 
-test: $(STAMP)
+test: $(STAMP) gl-if-root
 	$(BIN)/python -m pytest -q
 
 bench: $(STAMP)

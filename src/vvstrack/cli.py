@@ -53,10 +53,10 @@ def _build_parser() -> argparse.ArgumentParser:
     detect.add_argument("--fps", type=float, default=30.0, help="frame rate when frames carry no timestamps")
     detect.add_argument("--out", type=Path, default=Path("."), help="output folder")
 
-    report = commands.add_parser("report", help="the paper's figures from an estimates file")
-    report.add_argument("estimates", type=Path)
-    report.add_argument("--truth", type=Path)
-    report.add_argument("--out", type=Path, default=Path("."))
+    report = commands.add_parser("report", help="the paper's figures from estimates files")
+    report.add_argument("estimates", type=Path, nargs="+", help="estimates CSV (several: one series each)")
+    report.add_argument("--truth", type=Path, help="truth CSV (t, pose, joints[, command]) to draw beside")
+    report.add_argument("--out", type=Path, default=Path("."), help="output folder")
     return parser
 
 
@@ -190,7 +190,8 @@ def _run(args: argparse.Namespace) -> int:
 
         if args.seconds <= 0:
             raise InputError("argument", "--seconds", f"must be positive, got {args.seconds}")
-        run_demo(_output_folder(args.out), seconds=args.seconds, stream=sys.stdout)
+        run_demo(_output_folder(args.out), seconds=args.seconds, render=not args.no_render, stream=sys.stdout,
+                 progress=sys.stderr)  # fmt: skip
         return 0
     if args.command == "track":
         if args.fps <= 0:
@@ -200,7 +201,11 @@ def _run(args: argparse.Namespace) -> int:
         return _track_images(args)
     if args.command == "detect":
         return _detect(args)
-    raise InputError(args.estimates, "report", "figures are not in this version")
+    from .report import report
+
+    written = report(args.estimates, _output_folder(args.out), args.truth)
+    print(f"vvstrack report: wrote {', '.join(str(path) for path in written)}")
+    return 0
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -9,6 +9,7 @@ the estimator from that solution. An ``ambiguous`` naming is reported as such an
 from __future__ import annotations
 
 import dataclasses
+import time
 from collections import Counter
 
 import numpy as np
@@ -67,6 +68,8 @@ class Tracker:
         self.names: tuple[str | None, ...] = ()
         self.association: Association | None = None
         self.state: State | None = None
+        #: seconds spent in each stage since construction: detect, name, estimate
+        self.timing = {"detect": 0.0, "name": 0.0, "estimate": 0.0}
 
     def reset(self) -> None:
         """Forget the stream; the next frame starts with a full search."""
@@ -82,6 +85,7 @@ class Tracker:
         After the call, :attr:`detections` and :attr:`names` hold this frame's rings and their names.
         """
         p = len(self.model.marker_names)
+        start = time.perf_counter()
         if self._tracking() and self.detections is not None and np.all(np.isfinite(self.detections.outer)):
             predicted = self.associator.predict(self.state.q)  # type: ignore[union-attr]
             where = [
@@ -91,17 +95,21 @@ class Tracker:
             detections = self.detector.track(image, self.detections, expected=p, predicted=np.array(where))
         else:
             detections = self.detector.detect(image, expected=p)
+        self.timing["detect"] += time.perf_counter() - start
         return self.process_detections(detections, t)
 
     def process_detections(self, detections: Detections, t: float) -> State:
         """Name and estimate from one frame's unnamed detections (e.g. :meth:`Detections.from_centres`)."""
         if self._tracking():
-            q = self.state.q  # type: ignore[union-attr]
-            names = self.associator.track(detections.centres, q)
+            start = time.perf_counter()
+            names = self.associator.track(detections.centres, self.state.q)  # type: ignore[union-attr]
             named = {n: c for n, c in zip(names, detections.centres) if n is not None}
+            self.timing["name"] += time.perf_counter() - start
             if len(named) >= 3:
                 self.detections, self.names = detections, names
+                start = time.perf_counter()
                 self.state = self.estimator.update(named, t)
+                self.timing["estimate"] += time.perf_counter() - start
                 if self.state.status != "lost":
                     return self.state
                 self.estimator.reset()  # a tracked naming that no longer fits: search this very frame
@@ -111,17 +119,23 @@ class Tracker:
         return self.state is not None and self.state.status in ("ok", "degraded")
 
     def _search(self, detections: Detections, t: float) -> State:
+        start = time.perf_counter()
         association = self.associator.search(detections)
+        self.timing["name"] += time.perf_counter() - start
         self.association = association
         self.detections = detections
-        if association.status == "found" and association.q is not None:
-            self.names = association.names
-            self.estimator.reset(association.q)
-            self.state = self.estimator.update(association.named(detections.centres), t)
-            return self.state
-        self.names = (None,) * len(detections)
-        state = self.estimator.update({}, t)
-        if association.status == "ambiguous":
-            state = dataclasses.replace(state, status="ambiguous")
-        self.state = state
-        return state
+        start = time.perf_counter()
+        try:
+            if association.status == "found" and association.q is not None:
+                self.names = association.names
+                self.estimator.reset(association.q)
+                self.state = self.estimator.update(association.named(detections.centres), t)
+                return self.state
+            self.names = (None,) * len(detections)
+            state = self.estimator.update({}, t)
+            if association.status == "ambiguous":
+                state = dataclasses.replace(state, status="ambiguous")
+            self.state = state
+            return state
+        finally:
+            self.timing["estimate"] += time.perf_counter() - start

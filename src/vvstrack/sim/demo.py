@@ -1,26 +1,45 @@
-"""The embedded demo: the paper's drawer experiment on simulated detections, both modes and the baseline.
+"""The embedded default: the paper's drawer experiment (Sect. V), simulated in MuJoCo, closed loop.
 
-Writes ``detections.csv``, ``truth.csv``, ``estimates.csv`` (converged mode), ``estimates-paper.csv``
-(the paper's law from the paper's q0, without the start-up solve, as in the paper) and prints a summary
-of each estimate's RMS error against the truth after convergence.
+Each frame (30 Hz): the head camera renders the scene -> the ring detector -> naming -> the estimator in
+converged mode (the Tracker) and the paper's law from the paper's q0 and gains on the same named rings
+-> the SVD baseline on the rings' own 3D -> the controller (eq. 8), which moves the hand on the
+converged estimate, never on the simulator's truth, once it has converged. ``render=False`` runs the
+same loop on simulated ring measurements (projected circles with edge noise, occlusions by ray casting)
+without OpenGL.
+
+Writes in ``out``: ``estimates.csv`` (converged mode), ``estimates-paper.csv``, ``estimates-svd.csv``,
+``truth.csv``, ``detections.csv``, the figures ``fig3..fig7*.png``, ``overlay.png`` (a strip of frames
+with the model reprojected) and prints a summary table.
 """
 
 from __future__ import annotations
 
 import csv
+import math
+import sys
 import time
+from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 from typing import TextIO
 
+import cv2
 import numpy as np
 import pinocchio as pin
 
 from ..camera import Camera
 from ..estimate import Estimator, RigidBaseline, State
+from ..estimate.rigid import RigidEstimate
 from ..io.csv_files import DetectionsWriter, EstimatesWriter
 from ..model import ArticulatedModel
-from .scenario import SimulatedFrame, simulate
+from ..track import Tracker
+from .controller import DrawerController
+from .scenario import DEFAULT_SCHEDULE, oblique_view
+from .synthetic import ring_detections
+
+FPS = 30.0
+FEEDFORWARD = True  # the paper's law in full: eq. 5 with its anticipatory term A+ s*'
+DISTANCE = 0.20  # the physical distance of the two drawer rings [m]
 
 
 def default_files() -> tuple[Path, Path]:
@@ -29,128 +48,349 @@ def default_files() -> tuple[Path, Path]:
     return data / "objects" / "printer.markers.yaml", data / "xtion.yaml"
 
 
-def _errors(
-    states: list[State], frames: list[SimulatedFrame], model: ArticulatedModel, after: float
-) -> dict[str, float]:
+def command_at(schedule: tuple[tuple[float, float], ...], t: float) -> float:
+    """The drawer target in force at time t [m]."""
+    times = [start for start, _ in schedule]
+    return schedule[max(int(np.searchsorted(times, t, side="right")) - 1, 0)][1]
+
+
+def head_sway(t: float) -> pin.SE3:
+    """Motion of a standing humanoid's head about its rest pose: millimetres, tenths of a degree."""
+    translation = 0.003 * np.array([math.sin(0.7 * t), math.sin(0.5 * t + 1.0), 0.5 * math.sin(0.3 * t)])
+    rotation = pin.exp3(np.radians(0.2) * np.array([math.sin(0.6 * t), math.sin(0.4 * t + 2.0), 0.0]))
+    return pin.SE3(rotation, translation)
+
+
+@dataclass
+class Progress:
+    """A one-line progress bar on a stream."""
+
+    total: int
+    stream: TextIO | None = None
+    label: str = "vvstrack demo"
+    _last: float = field(default=-1.0, init=False)
+
+    def update(self, done: int, note: str = "") -> None:
+        """Redraw at most 10 times a second on a terminal, at every tenth of the run elsewhere."""
+        if self.stream is None:
+            return
+        now = time.perf_counter()
+        terminal = getattr(self.stream, "isatty", lambda: False)()
+        if terminal and done < self.total and now - self._last < 0.1:
+            return
+        if not terminal and done < self.total and done % max(self.total // 10, 1):
+            return
+        self._last = now
+        width = 30
+        filled = int(width * done / max(self.total, 1))
+        end = "" if terminal and done < self.total else "\n"
+        self.stream.write(f"\r{self.label} [{'#' * filled}{'.' * (width - filled)}] {done}/{self.total} {note}{end}")
+        self.stream.flush()
+
+
+def camera_image(image: np.ndarray, rng: np.random.Generator, blur_px: float = 0.6, noise: float = 2.0) -> np.ndarray:
+    """A rendered frame as a camera gives it: optics blur and sensor noise [grey levels]."""
+    blurred = cv2.GaussianBlur(image.astype(np.float32), (0, 0), blur_px)
+    noisy = blurred + rng.normal(0.0, noise, blurred.shape).astype(np.float32)
+    return np.clip(noisy, 0, 255).round().astype(np.uint8)
+
+
+def _lost_like(state: State) -> bool:
+    return state.status in ("lost", "ambiguous")
+
+
+def _svd_state(t: float, fit: RigidEstimate | None, used: list[str], baseline: RigidBaseline) -> State:
+    """The SVD baseline's estimate as a State.
+
+    Pose from the fit, joints read off their markers, each virtual prismatic joint as the distance of
+    its two markers.
+    """
+    model = baseline.model
+    nv = model.nv
+    unknown = np.full((nv, nv), np.nan)
+    if fit is None:
+        return State(t, "lost", model.initial_guess.copy(), math.nan, math.nan, unknown, joint_names=model.joint_names)
+    q = model.initial_guess.copy()
+    q[:3] = fit.position
+    q[3:7] = fit.quaternion_xyzw
+    values = dict(fit.joints)
+    virtual = [j.name for j in model.virtual_joints if j.type == "prismatic"]
+    for name, pair in zip(virtual, baseline.distance_pairs):  # the default pairs, one per virtual prismatic joint
+        values[name] = fit.distances.get(tuple(pair), math.nan)
+    for i, name in enumerate(model.joint_names):
+        q[7 + i] = values.get(name, math.nan)
+    residuals = {name: (math.nan, math.nan) for name in used}
+    return State(t, "ok", q, math.nan, math.nan, unknown, residuals, joint_names=model.joint_names)
+
+
+def _rms(values: list[float]) -> float:
+    return float(np.sqrt(np.mean(np.square(values)))) if values else math.nan
+
+
+def _errors(states: list[State], truths: list[np.ndarray], model: ArticulatedModel, after: float) -> dict[str, float]:
     drawer = 7 + model.joint_names.index("rack")
     distance = 7 + model.joint_names.index("drawer_marker_distance")
-    pos, ang, dr, di = [], [], [], []
-    for state, frame in zip(states, frames):
-        if state.status == "lost" or frame.t < after:
+    position, angle, opening, gap = [], [], [], []
+    for state, q in zip(states, truths):
+        if _lost_like(state) or state.t < after:
             continue
-        pos.append(np.linalg.norm(state.position - frame.q[:3]))
-        R_hat = pin.Quaternion(*np.roll(state.quaternion, 1)).toRotationMatrix()
-        R_true = pin.Quaternion(*np.roll(frame.q[3:7], 1)).toRotationMatrix()
-        ang.append(np.linalg.norm(pin.log3(R_true.T @ R_hat)))
-        dr.append(state.q[drawer] - frame.q[drawer])
-        di.append(state.q[distance] - frame.q[distance])
-
-    def rms(values: list[float]) -> float:
-        return float(np.sqrt(np.mean(np.square(values)))) if values else float("nan")
-
+        position.append(float(np.linalg.norm(state.q[:3] - q[:3])))
+        R_hat = pin.Quaternion(state.q[6], *state.q[3:6]).normalized().toRotationMatrix()
+        R_true = pin.Quaternion(q[6], *q[3:6]).normalized().toRotationMatrix()
+        angle.append(float(np.linalg.norm(pin.log3(R_true.T @ R_hat))))
+        if math.isfinite(state.q[drawer]):
+            opening.append(state.q[drawer] - q[drawer])
+        if math.isfinite(state.q[distance]):
+            gap.append(state.q[distance] - DISTANCE)
     return {
-        "position_mm": 1e3 * rms(pos),
-        "angle_deg": np.rad2deg(rms(ang)),
-        "drawer_mm": 1e3 * rms(dr),
-        "distance_mm": 1e3 * rms(di),
+        "position_mm": 1e3 * _rms(position),
+        "angle_deg": math.degrees(_rms(angle)),
+        "drawer_mm": 1e3 * _rms(opening),
+        "distance_mm": 1e3 * _rms(gap),
+        "frames": float(len(position)),
     }
 
 
 def convergence_time(states: list[State], threshold_px: float = 1.0) -> float:
-    """Time from the first frame to the first estimate whose error is below ``threshold_px`` [s]."""
+    """Time from the first frame to the first estimate whose RMS error is below ``threshold_px`` [s]."""
     for state in states:
-        if state.status != "lost" and state.error_px < threshold_px:
+        if not _lost_like(state) and state.error_px < threshold_px:
             return state.t - states[0].t
-    return float("inf")
+    return math.inf
 
 
-def run_demo(out: Path, seconds: float = 15.0, stream: TextIO | None = None) -> dict[str, dict[str, float]]:
-    """Simulate, estimate with both modes and the SVD baseline, write the files, print the summary."""
+@dataclass
+class _Measured:
+    """What the simulated detector gives in ``render=False`` mode."""
+
+    rng: np.random.Generator
+    edge_noise_px: float = 0.05
+
+
+def _simulated_detections(scene: object, model: ArticulatedModel, camera: Camera, q: np.ndarray, measured: _Measured):
+    """Rings as the detector would measure them: visible (in the image, facing, not occluded) ones."""
+    import mujoco
+
+    positions = model.marker_positions(q)
+    normals = model.marker_normals(q)
+    pixels = camera.project(positions)
+    T_w_c = scene.camera_pose()  # type: ignore[attr-defined]
+    keep = []
+    for i, marker in enumerate(model.markers):
+        u, v = pixels[i]
+        radius_px = camera.fx * 0.5 * marker.outer_diameter / positions[i, 2]
+        if not (radius_px <= u <= camera.width - 1 - radius_px and radius_px <= v <= camera.height - 1 - radius_px):
+            continue
+        if normals[i] @ positions[i] >= 0.0:
+            continue
+        start = T_w_c.translation
+        target = T_w_c.act(positions[i])
+        direction = target - start
+        geom = np.array([-1], dtype=np.int32)
+        distance = mujoco.mj_ray(scene.mj, scene.data, start, direction / np.linalg.norm(direction), None, 1, -1, geom)  # type: ignore[attr-defined]
+        name = mujoco.mj_id2name(scene.mj, mujoco.mjtObj.mjOBJ_GEOM, int(geom[0])) or ""  # type: ignore[attr-defined]
+        if (
+            distance >= 0
+            and distance < np.linalg.norm(direction) - 1e-3
+            and not name.startswith(f"vvstrack_{marker.name}_")
+        ):
+            continue  # something is in front of the ring
+        keep.append(i)
+    order = measured.rng.permutation(len(keep))
+    rows = [keep[k] for k in order]
+    return ring_detections(
+        camera, positions[rows], normals[rows], edge_noise_px=measured.edge_noise_px, rng=measured.rng
+    )
+
+
+def run_demo(
+    out: Path,
+    seconds: float = 15.0,
+    *,
+    render: bool = True,
+    stream: TextIO | None = None,
+    progress: TextIO | None = None,
+    schedule: tuple[tuple[float, float], ...] = DEFAULT_SCHEDULE,
+    seed: int = 0,
+) -> dict[str, dict[str, float]]:
+    """Run the experiment, write the files and figures, print the summary; returns the summary.
+
+    Raises:
+        VvstrackError: rendering asked for but no OpenGL library available.
+    """
+    from .scene import DrawerScene, ensure_gl
+
+    if render:
+        ensure_gl()
     markers_file, camera_file = default_files()
     model = ArticulatedModel.from_markers_file(markers_file)
     camera = Camera.from_file(camera_file)
     out.mkdir(parents=True, exist_ok=True)
-    frames = simulate(model, camera, seconds=seconds)
-    converge = Estimator(model, camera, mode="converge", pixel_sigma=0.5)
-    paper = Estimator(model, camera, mode="paper", startup=False, pixel_sigma=0.5)
+    scene = DrawerScene(model, camera, oblique_view(model), virtual_values={"drawer_marker_distance": DISTANCE},
+                        render=render)  # fmt: skip
+    tracker = Tracker(model, camera, mode="converge", pixel_sigma=0.1 if render else 0.05)
+    # the paper's law (eq. 5 with its feed-forward term, eq. 6) from the paper's q0, with its gains
+    paper = Estimator(model, camera, mode="paper", startup=False, feedforward=FEEDFORWARD, pixel_sigma=0.1)
     baseline = RigidBaseline(model)
-    results: dict[str, list[State]] = {"converge": [], "paper": []}
-    svd = []
-    timing = {"converge": 0.0, "paper": 0.0}
+    controller = DrawerController()
+    measured = _Measured(np.random.default_rng(seed))
+    overlay = None
+    if render:
+        from ..io.overlay import Overlay
+
+        overlay = Overlay(model, camera)
+    frames = int(round(seconds * FPS))
+    strip_at = set(np.linspace(0, frames - 1, 6).round().astype(int).tolist())
+    strip: list[np.ndarray] = []
+    timing = {"render": 0.0, "paper": 0.0, "svd": 0.0, "physics": 0.0}
+    states: dict[str, list[State]] = {"converge": [], "paper": [], "svd": []}
+    truths: list[np.ndarray] = []
+    commands: list[float] = []
+    control_from = math.inf
+    settled = 0
+    bar = Progress(frames, progress)
+    drawer = 7 + model.joint_names.index("rack")
+    dt = 1.0 / FPS
     with (
         EstimatesWriter(out / "estimates.csv", model.joint_names) as converge_file,
         EstimatesWriter(out / "estimates-paper.csv", model.joint_names) as paper_file,
-        DetectionsWriter(out / "detections.csv", ("x", "y", "z")) as detections_file,
+        EstimatesWriter(out / "estimates-svd.csv", model.joint_names) as svd_file,
+        DetectionsWriter(out / "detections.csv", ("quality", "x", "y", "z")) as detections_file,
         (out / "truth.csv").open("w", newline="") as truth_handle,
     ):
-        truth = csv.writer(truth_handle)
-        truth.writerow(["t", "x", "y", "z", "qx", "qy", "qz", "qw", *model.joint_names, "command"])
-        for frame in frames:
-            names = list(frame.detections)
-            detections_file.write(frame.t, [(n, *frame.detections[n]) for n in names], [frame.points[n] for n in names])
-            truth.writerow([repr(frame.t), *(repr(float(x)) for x in frame.q), repr(frame.command)])
-            for mode, estimator, sink in (("converge", converge, converge_file), ("paper", paper, paper_file)):
-                start = time.perf_counter()
-                state = estimator.update(frame.detections, frame.t)
-                timing[mode] += time.perf_counter() - start
-                results[mode].append(state)
-                sink.write(state)
-            svd.append(baseline.fit(frame.points))
-    after = 3.0 if seconds > 6.0 else seconds / 2.0
-    summary = {mode: _errors(states, frames, model, after) for mode, states in results.items()}
-    svd_position = [np.linalg.norm(e.position - f.q[:3]) for e, f in zip(svd, frames) if e is not None and f.t >= after]
-    drawer = 7 + model.joint_names.index("rack")
-    svd_drawer = [e.joints["rack"] - f.q[drawer] for e, f in zip(svd, frames) if e is not None and f.t >= after]
-    svd_distance = [
-        next(iter(e.distances.values())) - 0.20
-        for e, f in zip(svd, frames)
-        if e is not None and e.distances and f.t >= after
-    ]
-    summary["svd"] = {
-        "position_mm": 1e3 * float(np.sqrt(np.mean(np.square(svd_position)))),
-        "angle_deg": float(
-            np.rad2deg(
-                np.sqrt(
-                    np.mean(
-                        [
-                            (2.0 * np.arccos(min(1.0, abs(float(e.quaternion_xyzw @ f.q[3:7]))))) ** 2
-                            for e, f in zip(svd, frames)
-                            if e is not None and f.t >= after
-                        ]
-                    )
+        truth_csv = csv.writer(truth_handle)
+        truth_csv.writerow(["t", "x", "y", "z", "qx", "qy", "qz", "qw", *model.joint_names, "command", "hand"])
+        for k in range(frames):
+            t = k * dt
+            scene.set_head(scene.T_w_c_rest * head_sway(t))
+            scene._mujoco.mj_forward(scene.mj, scene.data)
+            q_true = scene.truth()
+            start = time.perf_counter()
+            if render:
+                image = camera_image(scene.render(), measured.rng)
+                timing["render"] += time.perf_counter() - start
+                state = tracker.process(image, t)
+            else:
+                state = tracker.process_detections(_simulated_detections(scene, model, camera, q_true, measured), t)
+            rings = tracker.detections
+            names = tracker.names
+            named = {n: c for n, c in zip(names, rings.centres) if n is not None} if rings is not None else {}
+            start = time.perf_counter()
+            paper_state = paper.update(named, t)
+            timing["paper"] += time.perf_counter() - start
+            start = time.perf_counter()
+            points = (
+                {n: p for n, p in zip(names, rings.positions[:, 0]) if n is not None}
+                if rings is not None and len(rings)
+                else {}
+            )
+            svd_state = _svd_state(t, baseline.fit(points) if len(points) >= 3 else None, list(points), baseline)
+            timing["svd"] += time.perf_counter() - start
+            # control on the converged estimate, once it has converged
+            converged = state.status in ("ok", "degraded") and state.error_px < 1.0
+            settled = settled + 1 if converged else 0
+            if settled >= 15 and not math.isfinite(control_from):
+                control_from = t
+            target = command_at(schedule, t)
+            opening = float(state.q[drawer]) if not _lost_like(state) else None
+            velocity = controller.update(opening, target, dt) if math.isfinite(control_from) else 0.0
+            start = time.perf_counter()
+            scene.step(velocity, dt)
+            timing["physics"] += time.perf_counter() - start
+            # files
+            for sink, s, key in ((converge_file, state, "converge"), (paper_file, paper_state, "paper"),
+                                 (svd_file, svd_state, "svd")):  # fmt: skip
+                sink.write(s)
+                states[key].append(s)
+            if rings is not None and len(rings):
+                detections_file.write(
+                    t,
+                    [(n or "", u, v) for n, (u, v) in zip(names, rings.centres)],
+                    np.column_stack((rings.quality, rings.positions[:, 0])).tolist(),
                 )
-            )
-        ),
-        "drawer_mm": 1e3 * float(np.sqrt(np.mean(np.square(svd_drawer)))),
-        "distance_mm": 1e3 * float(np.sqrt(np.mean(np.square(svd_distance)))),
+            truth_csv.writerow([repr(t), *(repr(float(x)) for x in q_true), repr(target), repr(scene.hand_offset)])
+            truths.append(q_true)
+            commands.append(target)
+            if overlay is not None and k in strip_at:
+                strip.append(overlay.draw(image, state, rings, names))
+            bar.update(k + 1, f"t={t:5.2f}s {state.status}")
+    scene.close()
+    if strip:
+        cv2.imwrite(str(out / "overlay.png"), np.vstack([np.hstack(strip[:3]), np.hstack(strip[3:6])]))
+    summary = _summary(states, truths, commands, schedule, control_from, timing, tracker, frames, model)
+    from ..report import read_estimates_table, read_table, write_figures
+
+    series = {
+        "VVS converged": read_estimates_table(out / "estimates.csv"),
+        "VVS paper law": read_estimates_table(out / "estimates-paper.csv"),
+        "SVD baseline": read_estimates_table(out / "estimates-svd.csv"),
     }
-    for mode in ("converge", "paper"):
-        summary[mode]["convergence_s"] = convergence_time(results[mode])
-        summary[mode]["us_per_frame"] = 1e6 * timing[mode] / len(frames)
-    summary["svd"]["convergence_s"] = float("nan")
-    summary["svd"]["us_per_frame"] = float("nan")
+    write_figures(series, out, read_table(out / "truth.csv", ["t", "x", "y", "z", "qx", "qy", "qz", "qw"]))
     if stream is not None:
-        print(
-            f"vvstrack demo: {len(frames)} frames ({seconds:g} s at 30 Hz), simulated detections, "
-            f"0.5 px noise; RMS error against the truth after t = {after:g} s",
-            file=stream,
-        )
-        header = (
-            f"{'estimate':<26}{'position':>10}{'angle':>9}{'drawer':>9}{'distance':>10}{'below 1 px':>11}{'time':>11}"
-        )
-        print(header, file=stream)
-        print(f"{'':<26}{'[mm]':>10}{'[deg]':>9}{'[mm]':>9}{'[mm]':>10}{'at [s]':>11}{'[us/frame]':>11}", file=stream)
-        labels = {
-            "converge": "VVS converged (default)",
-            "paper": "VVS paper law, paper q0",
-            "svd": "SVD rigid baseline",
-        }
-        for key, label in labels.items():
-            row = summary[key]
-            print(
-                f"{label:<26}{row['position_mm']:>10.2f}{row['angle_deg']:>9.3f}{row['drawer_mm']:>9.2f}"
-                f"{row['distance_mm']:>10.2f}{row['convergence_s']:>11.2f}{row['us_per_frame']:>11.0f}",
-                file=stream,
-            )
-        print(f"files in {out}/: estimates.csv, estimates-paper.csv, detections.csv, truth.csv", file=stream)
+        _print_summary(summary, stream, out, seconds, render, control_from)
     return summary
+
+
+def _summary(
+    states: dict[str, list[State]],
+    truths: list[np.ndarray],
+    commands: list[float],
+    schedule: tuple[tuple[float, float], ...],
+    control_from: float,
+    timing: dict[str, float],
+    tracker: Tracker,
+    frames: int,
+    model: ArticulatedModel,
+) -> dict[str, dict[str, float]]:
+    summary: dict[str, dict[str, float]] = {}
+    for key, series in states.items():
+        converged_at = convergence_time(series) if key != "svd" else 0.0
+        after = max(converged_at, 1.0) if math.isfinite(converged_at) else math.inf
+        summary[key] = _errors(series, truths, model, after)
+        summary[key]["convergence_s"] = converged_at if key != "svd" else math.nan
+    drawer = 7 + model.joint_names.index("rack")
+    times = np.arange(frames) / FPS
+    reached = {}
+    starts = [start for start, _ in schedule] + [math.inf]
+    for (start, target), end in zip(schedule, starts[1:]):
+        if start < control_from:
+            continue
+        inside = np.flatnonzero((times >= start) & (times < end))
+        if len(inside) < 2 or end == math.inf and times[-1] - start < 2.5:
+            continue  # the run ends before this command could settle
+        final = truths[int(inside[-1])][drawer]
+        reached[f"{target:.3f}"] = 1e3 * abs(final - target)
+    summary["commands_mm"] = reached
+    rates = {stage: frames / seconds if seconds > 0 else math.inf for stage, seconds in timing.items()}
+    rates.update({stage: frames / seconds if seconds > 0 else math.inf for stage, seconds in tracker.timing.items()})
+    summary["fps"] = rates
+    summary["control"] = {"from_s": control_from}
+    return summary
+
+
+def _print_summary(
+    summary: dict[str, dict[str, float]], stream: TextIO, out: Path, seconds: float, render: bool, control_from: float
+) -> None:
+    source = "rendered images (MuJoCo)" if render else "simulated ring measurements (no rendering)"
+    print(f"vvstrack demo: {seconds:g} s at 30 Hz, {source}; control on the converged estimate from t = "
+          f"{control_from:.2f} s", file=stream)  # fmt: skip
+    print("RMS error against the truth after each estimate's convergence (below 1 px, at least 1 s):", file=stream)
+    print(f"{'estimate':<24}{'position':>10}{'angle':>9}{'drawer':>9}{'distance':>10}{'converged':>11}", file=stream)
+    print(f"{'':<24}{'[mm]':>10}{'[deg]':>9}{'[mm]':>9}{'-0.20 [mm]':>10}{'at [s]':>11}", file=stream)
+    labels = {"converge": "VVS converged (control)", "paper": "VVS paper law, paper q0", "svd": "SVD rigid baseline"}
+    for key, label in labels.items():
+        row = summary[key]
+        print(f"{label:<24}{row['position_mm']:>10.2f}{row['angle_deg']:>9.3f}{row['drawer_mm']:>9.2f}"
+              f"{row['distance_mm']:>10.2f}{row['convergence_s']:>11.2f}", file=stream)  # fmt: skip
+    commands = summary["commands_mm"]
+    if commands:
+        print("drawer at the end of each command, distance to the target [mm]: "
+              + ", ".join(f"{target} m: {error:.1f}" for target, error in commands.items()), file=stream)  # fmt: skip
+    print("frames per second of each stage: " + ", ".join(f"{k} {v:.0f}" for k, v in summary["fps"].items()),
+          file=stream)  # fmt: skip
+    print(f"files in {out}/: estimates.csv, estimates-paper.csv, estimates-svd.csv, detections.csv, truth.csv, "
+          f"fig3..fig7 PNG{', overlay.png' if render else ''}", file=stream)  # fmt: skip
+
+
+if __name__ == "__main__":
+    run_demo(Path("vvstrack-demo"), stream=sys.stdout, progress=sys.stderr)

@@ -43,10 +43,11 @@ def oblique_view(model: ArticulatedModel, distance: float = 0.75, pitch_deg: flo
     """A configuration seen obliquely from above: base ``distance`` [m] ahead, tilted by ``pitch_deg``.
 
     The camera looks down at the printer's front face: F_o is turned about its x axis (to the right)
-    so that its z axis (into the printer) points away and downwards, and slightly yawed.
+    so that its y axis (down) leans towards the camera's z axis, i.e. the camera is above, and
+    slightly yawed.
     """
     q = model.initial_guess.copy()
-    rotation = pin.rpy.rpyToMatrix(np.deg2rad(-pitch_deg), np.deg2rad(12.0), 0.0)
+    rotation = pin.rpy.rpyToMatrix(np.deg2rad(pitch_deg), np.deg2rad(12.0), 0.0)
     q[:3] = (0.03, 0.12, distance)
     q[3:7] = pin.Quaternion(rotation).coeffs()
     return q

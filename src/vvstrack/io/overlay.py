@@ -1,0 +1,116 @@
+"""The model reprojected on an image: mesh wireframe, predicted markers, detections and their names.
+
+Meshes are read from the URDF's STL files (binary or ASCII, the format robot descriptions ship), placed
+at the estimated configuration with Pinocchio, projected with the camera (lens distortion included).
+"""
+
+from __future__ import annotations
+
+import struct
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pinocchio as pin
+
+from ..camera import Camera
+from ..detect.rings import Detections
+from ..estimate import State
+from ..model import ArticulatedModel
+
+GREEN = (60, 200, 60)
+RED = (40, 40, 230)
+YELLOW = (0, 210, 240)
+
+
+def read_stl(path: Path) -> np.ndarray:
+    """Triangles (T, 3, 3) of a binary or ASCII STL file [file units]."""
+    data = Path(path).read_bytes()
+    if len(data) >= 84:
+        count = struct.unpack_from("<I", data, 80)[0]
+        if len(data) == 84 + 50 * count:
+            records = np.frombuffer(
+                data, dtype=np.dtype([("n", "<f4", 3), ("v", "<f4", (3, 3)), ("a", "<u2")]), count=count, offset=84
+            )
+            return records["v"].astype(float)
+    numbers = [
+        line.split()[1:4] for line in data.decode("ascii", "replace").splitlines() if line.strip().startswith("vertex")
+    ]
+    return np.array(numbers, dtype=float).reshape(-1, 3, 3)
+
+
+def _feature_edges(triangles: np.ndarray, angle_deg: float = 20.0) -> np.ndarray:
+    """Edges (E, 2, 3) where the surface bends by more than ``angle_deg`` (silhouette-like wireframe)."""
+    normals = np.cross(triangles[:, 1] - triangles[:, 0], triangles[:, 2] - triangles[:, 0])
+    normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-12)
+    faces: dict[tuple, list[int]] = {}
+    keyed = np.round(triangles, 6)
+    for t, tri in enumerate(keyed):
+        for a, b in ((0, 1), (1, 2), (2, 0)):
+            key = tuple(sorted((tuple(tri[a]), tuple(tri[b]))))
+            faces.setdefault(key, []).append(t)
+    cosine = np.cos(np.radians(angle_deg))
+    edges = [
+        key for key, owners in faces.items() if len(owners) != 2 or normals[owners[0]] @ normals[owners[1]] < cosine
+    ]
+    return np.array(edges, dtype=float).reshape(-1, 2, 3)
+
+
+class Overlay:
+    """Draws the model at an estimate on images.
+
+    Args:
+        model: the articulated model (its URDF's visual meshes are drawn).
+        camera: the camera.
+    """
+
+    def __init__(self, model: ArticulatedModel, camera: Camera) -> None:
+        self.model = model
+        self.camera = camera
+        self._edges: dict[str, np.ndarray] = {}
+        for link, path in model.mesh_files().items():
+            if not path.is_absolute():
+                path = model.urdf_path.parent / path
+            if path.suffix.lower() == ".stl" and path.exists():
+                self._edges[link] = _feature_edges(read_stl(path))
+        self._frames = {link: model.model.getFrameId(link, pin.FrameType.BODY) for link in self._edges}
+
+    def draw(
+        self,
+        image: np.ndarray,
+        state: State | None,
+        detections: Detections | None = None,
+        names: tuple[str | None, ...] = (),
+    ) -> np.ndarray:
+        """A BGR copy of ``image`` with the wireframe and markers at ``state`` and the detections."""
+        canvas = cv2.cvtColor(image, cv2.COLOR_GRAY2BGR) if image.ndim == 2 else image.copy()
+        if state is not None and state.status not in ("lost", "ambiguous"):
+            model = self.model
+            q_pin = model.pinocchio_from_configuration(state.q)
+            pin.framesForwardKinematics(model.model, model.data, q_pin)
+            for link, edges in self._edges.items():
+                placement = model.data.oMf[self._frames[link]]
+                points = edges.reshape(-1, 3) @ placement.rotation.T + placement.translation
+                pixels = self.camera.project(points).reshape(-1, 2, 2)
+                good = np.all(np.isfinite(pixels), axis=(1, 2))
+                lines = np.round(pixels[good] * 16).astype(np.int32)
+                cv2.polylines(canvas, list(lines), False, GREEN, 1, cv2.LINE_AA, shift=4)
+            predicted = self.camera.project(model.marker_positions(state.q))
+            for u, v in predicted:
+                if np.isfinite(u) and np.isfinite(v):
+                    cv2.circle(canvas, (int(round(u * 16)), int(round(v * 16))), 6 * 16, GREEN, 1, cv2.LINE_AA, 4)
+        if detections is not None:
+            for k, (u, v) in enumerate(detections.centres):
+                centre = (int(round(u * 16)), int(round(v * 16)))
+                cv2.drawMarker(canvas, (int(round(u)), int(round(v))), RED, cv2.MARKER_CROSS, 8, 1, cv2.LINE_AA)
+                name = names[k] if k < len(names) else None
+                if name:
+                    cv2.putText(canvas, name, (centre[0] // 16 + 7, centre[1] // 16 - 7), cv2.FONT_HERSHEY_SIMPLEX,
+                                0.4, YELLOW, 1, cv2.LINE_AA)  # fmt: skip
+        if state is not None:
+            label = f"t {state.t:.2f} s  {state.status}"
+            if state.status not in ("lost", "ambiguous"):
+                label += f"  {state.error_px:.2f} px  " + "  ".join(f"{k} {v:.3f}" for k, v in state.joints.items())
+            cv2.rectangle(canvas, (0, 0), (canvas.shape[1], 22), (30, 30, 30), -1)
+            cv2.putText(canvas, label, (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (240, 240, 240), 1, cv2.LINE_AA)
+        return canvas
