@@ -19,6 +19,7 @@ Written from the published ideas of WhyCon (Krajnik et al., 2014) on OpenCV and 
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from functools import cached_property
@@ -51,12 +52,15 @@ class Detections:
         inner: (k, 3, 3) conics of the inner edges, pixel coordinates.
         quality: (k,) in [0, 1]: fraction of good edge rays times the agreement of fit and ratio.
         thresholds: (k,) grey level midway between each ring's dark and light levels.
-        outer_normalised: (k, 3, 3) outer conics in undistorted normalised coordinates ``(X/Z, Y/Z)``,
-            None without a camera.
+        outer_normalised: (k, 3, 3) outer conics in undistorted normalised coordinates ``(X/Z, Y/Z)``;
+            None without a camera, or computed from ``camera_matrix`` when needed.
         inner_normalised: the inner ones likewise.
         outer_radius: the rings' outer radius [m], None if unknown (then no 3D).
         blur_px: (k,) width (Gaussian sigma) of the outer edge's profile [px], None if not measured; it
             corrects the apparent size for the shrinking of a blurred disc, ``sigma^2 / (2 R)``.
+        camera_matrix: (3, 3) K of a distortion-free camera, to normalise the conics on demand.
+        edge_radii: (k, 2, R) distance from each centre to the outer and inner edge along the detector's
+            rays [px] (where the next frame's measurement starts).
     """
 
     centres: np.ndarray
@@ -68,6 +72,11 @@ class Detections:
     inner_normalised: np.ndarray | None = None
     outer_radius: float | None = None
     blur_px: np.ndarray | None = None
+    camera_matrix: np.ndarray | None = None
+    edge_radii: np.ndarray | None = None
+
+    _PER_RING = ("centres", "outer", "inner", "quality", "thresholds", "outer_normalised", "inner_normalised",
+                 "blur_px", "edge_radii")  # fmt: skip
 
     def __len__(self) -> int:
         return len(self.centres)
@@ -90,34 +99,26 @@ class Detections:
     def subset(self, index: npt.ArrayLike) -> Detections:
         """The rings at ``index`` (integer indices or a boolean mask)."""
         index = np.asarray(index)
-        if index.dtype != bool:
+        if index.dtype == bool:
+            if index.all():
+                return self
+        else:
             index = index.astype(np.intp)
-        return Detections(
-            self.centres[index],
-            self.outer[index],
-            self.inner[index],
-            self.quality[index],
-            self.thresholds[index],
-            None if self.outer_normalised is None else self.outer_normalised[index],
-            None if self.inner_normalised is None else self.inner_normalised[index],
-            self.outer_radius,
-            None if self.blur_px is None else self.blur_px[index],
-        )
+        picked = {name: getattr(self, name) for name in self._PER_RING}
+        picked = {name: None if value is None else value[index] for name, value in picked.items()}
+        return dataclasses.replace(self, **picked)
 
     @staticmethod
     def concatenate(parts: Sequence[Detections]) -> Detections:
         """One Detections from several of the same detector."""
-        first = parts[0]
-
-        def join(name: str) -> np.ndarray | None:
-            if getattr(first, name) is None:
-                return None
-            return np.concatenate([getattr(part, name) for part in parts])
-
-        names = ("centres", "outer", "inner", "quality", "thresholds", "outer_normalised", "inner_normalised")
-        arrays = [join(name) for name in names]
-        blur = None if any(part.blur_px is None for part in parts) else np.concatenate([p.blur_px for p in parts])  # type: ignore[misc]
-        return Detections(*arrays, first.outer_radius, blur)  # type: ignore[arg-type]
+        parts = [part for part in parts if len(part)] or list(parts[:1])
+        if len(parts) == 1:
+            return parts[0]
+        joined = {}
+        for name in Detections._PER_RING:
+            values = [getattr(part, name) for part in parts]
+            joined[name] = None if any(v is None for v in values) else np.concatenate(values)
+        return dataclasses.replace(parts[0], **joined)
 
     def ellipses(self, which: str = "outer") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Centres (k, 2), semi-axes (major, minor) (k, 2) [px] and major-axis angles (k,) [rad]."""
@@ -131,7 +132,16 @@ class Detections:
     @property
     def has_3d(self) -> bool:
         """Whether :attr:`positions` and :attr:`normals` are available (camera and ring size known)."""
-        return self.outer_normalised is not None and self.outer_radius is not None
+        known = self.outer_normalised is not None or self.camera_matrix is not None
+        return known and self.outer_radius is not None
+
+    @cached_property
+    def _normalised(self) -> tuple[np.ndarray, np.ndarray]:
+        if self.outer_normalised is not None and self.inner_normalised is not None:
+            return self.outer_normalised, self.inner_normalised
+        K = self.camera_matrix
+        assert K is not None
+        return K.T @ self.outer @ K, K.T @ self.inner @ K
 
     @cached_property
     def _poses(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -139,13 +149,13 @@ class Detections:
             raise ValueError("3D needs the detector's camera and the rings' outer diameter")
         if not len(self):
             return np.empty((0, 2, 3)), np.empty((0, 2, 3)), np.empty(0, dtype=bool)
-        assert self.outer_normalised is not None and self.inner_normalised is not None
         assert self.outer_radius is not None
-        positions, normals = circle_poses(self.outer_normalised, self.outer_radius)
+        outer_normalised, inner_normalised = self._normalised
+        positions, normals = circle_poses(outer_normalised, self.outer_radius)
         if self.blur_px is not None:  # a blurred disc looks smaller by sigma^2 / (2 R): it is nearer
             radius_px = np.sqrt(np.prod(ellipses_from_conics(self.outer)[1], axis=1))
             positions = positions * (radius_px / (radius_px + 0.5 * self.blur_px**2 / radius_px))[:, None, None]
-        _, inner_normals = circle_poses(self.inner_normalised, self.outer_radius)  # (the radius only scales)
+        _, inner_normals = circle_poses(inner_normalised, self.outer_radius)  # (the radius only scales)
         # the inner circle is concentric and coplanar: the true normal is one of its solutions too, while
         # the false ones differ, but only by tenths of a degree even at close range: rarely decisive
         cosines = np.abs(np.einsum("kad,kbd->kab", normals, inner_normals)).max(axis=2)
@@ -188,7 +198,7 @@ def _translated(conics: np.ndarray, shift: np.ndarray) -> np.ndarray:
     """Conics moved by ``shift`` (k, 2) [px]."""
     T = np.tile(np.eye(3), (len(conics), 1, 1))
     T[:, :2, 2] = -shift
-    return np.einsum("kji,kjl,klm->kim", T, conics, T)
+    return T.transpose(0, 2, 1) @ conics @ T
 
 
 def _conics_from_moments(centres: np.ndarray, covariances: np.ndarray, grow: np.ndarray) -> np.ndarray:
@@ -295,6 +305,7 @@ class RingDetector:
         # coarsest level where the smallest white centre still spans about 4 pixels
         self.level = int(np.clip(math.floor(math.log2(max(min_diameter_px * ratio / 4.0, 1.0))), 0, 3))
         self._undistort = camera is not None and not camera._distortion_free
+        self._camera_matrix = None if camera is None else camera.matrix
 
     def _empty(self) -> Detections:
         radius = None if self.outer_diameter is None else 0.5 * self.outer_diameter
@@ -335,13 +346,13 @@ class RingDetector:
         centres = previous.centres if predicted is None else np.asarray(predicted, dtype=float).reshape(-1, 2)
         shift = centres - previous.centres
         shift = np.where(np.isfinite(shift), shift, 0.0)
-        found, ok = self._measure(
-            grey,
-            previous.centres + shift,
-            _translated(previous.outer, shift),
-            _translated(previous.inner, shift),
-            passes=2,
-        )
+        conics = np.concatenate((previous.outer, previous.inner))
+        if np.any(shift):
+            conics = _translated(conics, np.concatenate((shift, shift)))
+        radii = None
+        if previous.edge_radii is not None and np.all(previous.edge_radii > 0):
+            radii = np.concatenate((previous.edge_radii[:, 0], previous.edge_radii[:, 1]))
+        found, ok = self._measure(grey, previous.centres + shift, conics, passes=2, radii=radii)
         found = found.subset(ok)
         missing = np.flatnonzero(~ok)
         if len(missing):
@@ -377,7 +388,7 @@ class RingDetector:
                 tried.append(threshold)
                 centres, outer, inner = self._candidates(level_image, threshold, 2.0**level, np.zeros(2))
                 if len(centres):
-                    new, ok = self._measure(grey, centres, outer, inner, passes=2)
+                    new, ok = self._measure(grey, centres, np.concatenate((outer, inner)), passes=2)
                     found = self._merge(found, new.subset(ok))
                 if expected is not None and len(found) >= expected:
                     return found
@@ -397,7 +408,7 @@ class RingDetector:
         centres, outer, inner = self._candidates(window, float(ring.thresholds[0]), 1.0, np.array([x0, y0], float))
         if not len(centres):
             return self._empty()
-        new, ok = self._measure(grey, centres, outer, inner, passes=2)
+        new, ok = self._measure(grey, centres, np.concatenate((outer, inner)), passes=2)
         return new.subset(ok)
 
     def _candidates(
@@ -474,39 +485,44 @@ class RingDetector:
 
     # -- measurement --------------------------------------------------------------------------------
 
-    def _edges(self, grey: np.ndarray, centres: np.ndarray, conics: np.ndarray) -> tuple[np.ndarray, ...]:
+    def _edges(
+        self, grey: np.ndarray, centres: np.ndarray, conics: np.ndarray, radii: np.ndarray | None = None
+    ) -> tuple[np.ndarray, ...]:
         """Sub-pixel crossings of the edges with the local mid-grey along rays from the centres.
 
         Args:
             grey: the image.
             centres: (k, 2) ring centres [px].
             conics: (2k, 3, 3) outer conics, then inner conics (the current estimates of the edges).
+            radii: (2k, R) where along each ray the edges are expected [px] (default: from the conics).
 
         Returns:
             x, y: (2k, R) edge points, outer edges first [px].
             valid: (2k, R) rays with a clear crossing.
             level: (2k, R) the mid-grey of each ray.
-            blur: (k,) mean Gaussian width of the outer edges [px], from their slope at the crossing.
+            s: (2k, R) distance of each crossing from its centre [px].
+            slope: (2k, R) grey-level slope at the crossing [grey / px] (for the blur).
+            contrast: (2k, R) light minus dark level [grey].
         """
         k = len(centres)
         R, S = _RAYS, _SAMPLES
         dx, dy = _DIRECTIONS[:, 0], _DIRECTIONS[:, 1]
         both = np.concatenate((centres, centres))
-        r = ellipse_radii(conics, both, dx, dy)  # (2k, R)
+        r = ellipse_radii(conics, both, dx, dy) if radii is None else radii  # (2k, R)
         half_width = np.clip(0.45 * (r[:k] - r[k:]), 0.8, 3.0)
         step = np.concatenate((half_width, -half_width)) * (2.0 / (S - 1))  # profiles run dark to light
-        radii = (r - step * (S // 2))[..., None] + step[..., None] * np.arange(S)  # (2k, R, S)
+        samples = (r - step * (S // 2))[..., None] + step[..., None] * np.arange(S)  # (2k, R, S)
         M = 2 * k * R
-        X = (both[:, 0, None, None] + radii * dx[:, None]).astype(np.float32).reshape(M, S)
-        Y = (both[:, 1, None, None] + radii * dy[:, None]).astype(np.float32).reshape(M, S)
+        X = (both[:, 0, None, None] + samples * dx[:, None]).astype(np.float32)
+        Y = (both[:, 1, None, None] + samples * dy[:, None]).astype(np.float32)
         # long rows of maps (remap costs per row; at most 32767 columns); 1/32 px interpolation steps
-        X, Y = X.reshape(2 * k, R * S), Y.reshape(2 * k, R * S)
-        profiles = cv2.remap(grey, X, Y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-        profiles = profiles.reshape(M, S).astype(np.float64)
+        profiles = cv2.remap(grey, X.reshape(2 * k, R * S), Y.reshape(2 * k, R * S), cv2.INTER_LINEAR,
+                             borderMode=cv2.BORDER_REPLICATE).reshape(M, S).astype(np.float64)  # fmt: skip
+        reach = float(np.max(r[:k] + half_width)) if k else 0.0
         height, width = grey.shape
-        X, Y = X.reshape(M, S), Y.reshape(M, S)
-        inside = (X[:, 0] >= 0) & (X[:, -1] >= 0) & (X[:, 0] <= width - 1) & (X[:, -1] <= width - 1)
-        inside &= (Y[:, 0] >= 0) & (Y[:, -1] >= 0) & (Y[:, 0] <= height - 1) & (Y[:, -1] <= height - 1)
+        near_border = np.any(
+            (centres < reach + 1.0) | (centres > np.array([width, height]) - 2.0 - reach)
+        )  # fmt: skip
         dark = profiles[:, 0] + profiles[:, 1]
         light = profiles[:, -1] + profiles[:, -2]
         level = 0.25 * (dark + light)
@@ -515,72 +531,94 @@ class RingDetector:
         j = np.argmax(crossing, axis=1)
         rows = np.arange(M)
         p0 = profiles[rows, j]
+        rise = profiles[rows, j + 1] - p0
+        steps = step.reshape(M)
         with np.errstate(invalid="ignore", divide="ignore"):
-            s = radii.reshape(M, S)[rows, j] + (level - p0) / (profiles[rows, j + 1] - p0) * step.reshape(M)
-            # a Gaussian-blurred step of contrast C has the largest slope C / (sigma sqrt(2 pi))
-            slope = (profiles[rows, j + 1] - p0) / np.abs(step.reshape(M))
-            blur = (0.5 * (light - dark)) / (slope * np.sqrt(2 * np.pi))
-        valid = crossing[rows, j] & (light - dark >= 2.0 * self.min_contrast) & inside
+            s = samples.reshape(M, S)[rows, j] + (level - p0) / rise * steps
+        contrast = 0.5 * (light - dark)
+        valid = crossing[rows, j] & (contrast >= self.min_contrast)
+        if near_border:  # rays leaving the image sample the replicated border: not edges
+            X, Y = X.reshape(M, S), Y.reshape(M, S)
+            valid &= (X[:, 0] >= 0) & (X[:, -1] >= 0) & (X[:, 0] <= width - 1) & (X[:, -1] <= width - 1)
+            valid &= (Y[:, 0] >= 0) & (Y[:, -1] >= 0) & (Y[:, 0] <= height - 1) & (Y[:, -1] <= height - 1)
         s = np.where(valid, s, 0.0).reshape(2 * k, R)
-        x = both[:, 0, None] + s * dx
-        y = both[:, 1, None] + s * dy
-        valid = valid.reshape(2 * k, R)
-        outer_valid = valid[:k]
-        blur_px = np.sum(np.where(outer_valid, blur.reshape(2 * k, R)[:k], 0.0), axis=1) / np.maximum(
-            outer_valid.sum(axis=1), 1
+        shape = (2 * k, R)
+        return (
+            both[:, 0, None] + s * dx,
+            both[:, 1, None] + s * dy,
+            valid.reshape(shape),
+            level.reshape(shape),
+            s,
+            (rise / np.abs(steps)).reshape(shape),
+            contrast.reshape(shape),
         )
-        return x, y, valid, level.reshape(2 * k, R), blur_px
 
     def _measure(
-        self, grey: np.ndarray, centres: np.ndarray, outer: np.ndarray, inner: np.ndarray, passes: int = 1
+        self,
+        grey: np.ndarray,
+        centres: np.ndarray,
+        conics: np.ndarray,
+        passes: int = 1,
+        radii: np.ndarray | None = None,
     ) -> tuple[Detections, np.ndarray]:
-        """Measure candidate rings and test them; returns all of them and the mask of accepted ones."""
+        """Measure candidate rings and test them; returns all of them and the mask of accepted ones.
+
+        Args:
+            grey: the image.
+            centres: (k, 2) first guesses of the centres [px].
+            conics: (2k, 3, 3) first guesses of the outer, then inner, edges.
+            passes: at most this many measurements, until the centre moves by less than 0.3 px.
+            radii: (2k, R) first guesses of the edges along the rays (default: from the conics).
+        """
         k = len(centres)
-        conics = np.concatenate((outer, inner))
         for _ in range(passes):
-            x, y, valid, level, blur = self._edges(grey, centres, conics)
+            x, y, valid, level, s, slope, contrast = self._edges(grey, centres, conics, radii)
             conics, rms = fit_conics(x, y, valid, refit_above=0.5)
             moved = projective_centres(conics[:k], conics[k:])
             shift = np.linalg.norm(moved - centres, axis=1)
             centres = np.where(np.isfinite(moved), moved, centres)
+            radii = None
             if not np.any(shift > 0.3):
                 break
         e, axes, _ = ellipses_from_conics(conics)
-        fraction = valid.mean(axis=1)
+        R = _RAYS
+        count = valid.sum(axis=1)
         with np.errstate(invalid="ignore", divide="ignore"):
-            fit = np.fmax(rms[:k] / axes[:k, 1], rms[k:] / (axes[k:, 1] + 1.0))
-            ratio_error = np.abs(np.sqrt(axes[k:, 0] * axes[k:, 1] / (axes[:k, 0] * axes[:k, 1])) / self.ratio - 1.0)
-            offcentre = np.linalg.norm(e[:k] - e[k:], axis=1) / axes[:k, 1]
-            shape = np.abs(axes[k:, 1] / axes[k:, 0] - axes[:k, 1] / axes[:k, 0])
-            inside = np.all((centres >= 0) & (centres <= (grey.shape[1] - 1, grey.shape[0] - 1)), axis=1)
+            outer_axes, inner_axes = axes[:k], axes[k:]
+            # per ring: fit residual / size, ratio error, off-centre, shape mismatch (all small for a ring)
+            fit = np.fmax(rms[:k] / outer_axes[:, 1], rms[k:] / (inner_axes[:, 1] + 1.0))
+            ratio_error = np.abs(np.sqrt(np.prod(inner_axes, axis=1) / np.prod(outer_axes, axis=1)) / self.ratio - 1.0)
+            offcentre = np.linalg.norm(e[:k] - e[k:], axis=1) / outer_axes[:, 1]
+            shape = np.abs(inner_axes[:, 1] / inner_axes[:, 0] - outer_axes[:, 1] / outer_axes[:, 0])
+            fraction = np.fmin(count[:k], count[k:]) / R
             ok = (
-                (np.fmin(fraction[:k], fraction[k:]) >= 0.75)
+                (fraction >= 0.75)
                 & (fit <= self.max_fit_error)
                 & (ratio_error <= self.ratio_tolerance)
                 & (offcentre <= 0.1)
                 & (shape <= 0.2)
-                & (2 * axes[:k, 0] <= self.max_diameter_px)
-                & inside
+                & (2 * outer_axes[:, 0] <= self.max_diameter_px)
+                & np.all((centres >= 0) & (centres <= (grey.shape[1] - 1, grey.shape[0] - 1)), axis=1)
             )
-            quality = (
-                fraction[:k]
-                * fraction[k:]
-                * np.sqrt(np.clip(1.0 - fit / self.max_fit_error, 0.0, 1.0))
-                * np.sqrt(np.clip(1.0 - ratio_error / self.ratio_tolerance, 0.0, 1.0))
-            )
-            weights = valid[:k] + valid[k:]  # mean mid-grey of the ring's good rays
-            thresholds = np.sum(weights * (level[:k] + level[k:]) * 0.5, axis=1) / np.sum(weights, axis=1)
+            agreement = np.clip(1.0 - fit / self.max_fit_error, 0.0, 1.0)
+            agreement *= np.clip(1.0 - ratio_error / self.ratio_tolerance, 0.0, 1.0)
+            quality = (count[:k] * count[k:] / R**2) * np.sqrt(agreement)
+            weights = valid[:k] | valid[k:]  # mean mid-grey of the ring's good rays
+            thresholds = np.sum(weights * (level[:k] + level[k:]), axis=1) / (2.0 * np.sum(weights, axis=1))
+            # a Gaussian-blurred step of contrast C has the largest slope C / (sigma sqrt(2 pi))
+            blur_rays = np.where(valid[:k], contrast[:k] / (slope[:k] * np.sqrt(2 * np.pi)), 0.0)
+            blur = np.sum(blur_rays, axis=1) / np.maximum(count[:k], 1)
         quality = np.where(quality > 0, quality, 0.0)
-        outer_n = inner_n = None
+        outer_n = inner_n = camera_matrix = None
         if self.camera is not None:
             if self._undistort:
                 centres, outer_n, inner_n = self._undistorted(x, y, valid, centres)
             else:
-                K = self.camera.matrix
-                outer_n = K.T @ conics[:k] @ K
-                inner_n = K.T @ conics[k:] @ K
+                camera_matrix = self._camera_matrix
         radius = None if self.outer_diameter is None else 0.5 * self.outer_diameter
-        detections = Detections(centres, conics[:k], conics[k:], quality, thresholds, outer_n, inner_n, radius, blur)
+        edge_radii = np.stack((s[:k], s[k:]), axis=1)
+        detections = Detections(centres, conics[:k], conics[k:], quality, thresholds, outer_n, inner_n, radius, blur,
+                                camera_matrix, edge_radii)  # fmt: skip
         return detections, ok
 
     def _undistorted(
