@@ -376,7 +376,7 @@ def _print_summary(
           f"{control_from:.2f} s", file=stream)  # fmt: skip
     print("RMS error against the truth after each estimate's convergence (below 1 px, at least 1 s):", file=stream)
     print(f"{'estimate':<24}{'position':>10}{'angle':>9}{'drawer':>9}{'distance':>10}{'converged':>11}", file=stream)
-    print(f"{'':<24}{'[mm]':>10}{'[deg]':>9}{'[mm]':>9}{'-0.20 [mm]':>10}{'at [s]':>11}", file=stream)
+    print(f"{'':<24}{'[mm]':>10}{'[deg]':>9}{'[mm]':>9}{'- 0.2 m':>10}{'at [s]':>11}", file=stream)
     labels = {"converge": "VVS converged (control)", "paper": "VVS paper law, paper q0", "svd": "SVD rigid baseline"}
     for key, label in labels.items():
         row = summary[key]
