@@ -19,9 +19,8 @@ import time  # noqa: E402
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
-import vvstrack as vt  # noqa: E402
 from vvstrack.detect import RingDetector  # noqa: E402
-from vvstrack.sim.demo import default_files  # noqa: E402
+from vvstrack.sim.demo import default_model_and_camera  # noqa: E402
 from vvstrack.sim.scenario import oblique_view  # noqa: E402
 from vvstrack.sim.synthetic import model_rings, render_rings  # noqa: E402
 
@@ -56,9 +55,7 @@ def aruco_frame(size_px: int, rng: np.random.Generator) -> np.ndarray:
 
 
 def main() -> None:
-    markers_file, camera_file = default_files()
-    model = vt.ArticulatedModel.from_markers_file(markers_file)
-    camera = vt.Camera.from_file(camera_file)
+    model, camera = default_model_and_camera()
     rng = np.random.default_rng(0)
     q = oblique_view(model)
     rings = model_rings(model, q)

@@ -18,7 +18,7 @@ import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
 import vvstrack as vt  # noqa: E402
-from vvstrack.sim.demo import default_files  # noqa: E402
+from vvstrack.sim.demo import default_model_and_camera  # noqa: E402
 from vvstrack.sim.scenario import oblique_view  # noqa: E402
 
 cv2.setNumThreads(1)
@@ -37,9 +37,7 @@ def best_of(function, repeats: int = 5) -> float:
 
 
 def main() -> None:
-    markers_file, camera_file = default_files()
-    model = vt.ArticulatedModel.from_markers_file(markers_file)
-    camera = vt.Camera.from_file(camera_file)
+    model, camera = default_model_and_camera()
     rng = np.random.default_rng(0)
     q = oblique_view(model)
     truth = camera.project(model.marker_positions(q))

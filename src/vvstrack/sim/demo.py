@@ -48,6 +48,12 @@ def default_files() -> tuple[Path, Path]:
     return data / "objects" / "printer.markers.yaml", data / "xtion.yaml"
 
 
+def default_model_and_camera() -> tuple[ArticulatedModel, Camera]:
+    """The paper's printer and camera, from the files shipped with the package."""
+    markers_file, camera_file = default_files()
+    return ArticulatedModel.from_markers_file(markers_file), Camera.from_file(camera_file)
+
+
 def command_at(schedule: tuple[tuple[float, float], ...], t: float) -> float:
     """The drawer target in force at time t [m]."""
     times = [start for start, _ in schedule]
@@ -222,9 +228,7 @@ def run_demo(
 
     if render:
         ensure_gl()
-    markers_file, camera_file = default_files()
-    model = ArticulatedModel.from_markers_file(markers_file)
-    camera = Camera.from_file(camera_file)
+    model, camera = default_model_and_camera()
     out.mkdir(parents=True, exist_ok=True)
     scene = DrawerScene(model, camera, oblique_view(model), virtual_values={"drawer_marker_distance": DISTANCE},
                         render=render)  # fmt: skip
