@@ -103,6 +103,26 @@ class Camera:
         return cls._from_ros_yaml(path)
 
     @classmethod
+    def from_camera_info(
+        cls,
+        k: npt.ArrayLike,
+        d: npt.ArrayLike,
+        distortion_model: str,
+        width: int,
+        height: int,
+        source: str | Path = "camera_info",
+        name: str = "",
+    ) -> Camera:
+        """The camera of a ROS ``sensor_msgs/CameraInfo`` (K row-major, D, distortion model, size).
+
+        Raises:
+            InputError: a bad matrix or an unknown distortion model, naming ``source``.
+        """
+        K = np.asarray(k, dtype=float).reshape(3, 3)
+        model = distortion_model or "plumb_bob"
+        return cls._from_parts(Path(source), K, model, np.asarray(d, dtype=float).reshape(-1), width, height, name)
+
+    @classmethod
     def _from_ros_yaml(cls, path: Path) -> Camera:
         data = load_yaml_mapping(path)
         K = _matrix_field(require(data, "camera_matrix", path), 3, 3, path, "camera_matrix")

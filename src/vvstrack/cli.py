@@ -11,11 +11,14 @@ import sys
 import time
 from collections import Counter
 from pathlib import Path
-from typing import Sequence
+from typing import TYPE_CHECKING, Sequence
 
 import numpy as np
 
 from .exceptions import InputError, VvstrackError
+
+if TYPE_CHECKING:
+    from .camera import Camera
 
 
 class _Parser(argparse.ArgumentParser):
@@ -37,12 +40,16 @@ def _build_parser() -> argparse.ArgumentParser:
 
     track = commands.add_parser("track", help="estimate the configuration frame by frame")
     track.add_argument("--markers", type=Path, required=True, help="markers file (YAML)")
-    track.add_argument("--camera", type=Path, required=True, help="camera file (ROS or OpenCV YAML)")
+    track.add_argument("--camera", type=Path, help="camera file (ROS or OpenCV YAML); default: the bag's CameraInfo")
     source = track.add_mutually_exclusive_group(required=True)
-    source.add_argument("--input", help="video, image folder or bag")
+    source.add_argument("--input", help="video, image folder, image, ROS 1/2 bag (.bag, .mcap, folder) or camera index")
     source.add_argument("--detections", type=Path, help="detections CSV (t,marker,u,v)")
     track.add_argument("--mode", choices=("converge", "paper"), default="converge")
     track.add_argument("--fps", type=float, default=30.0, help="frame rate when frames carry no timestamps")
+    track.add_argument("--image-topic", help="image topic of the bag (when it has several)")
+    track.add_argument("--camera-frame", help="frame_id of the camera in the output bag (default: the input's)")
+    track.add_argument("--overlay", action="store_true", help="also write overlay.mp4: the model on the frames")
+    track.add_argument("--no-bag", action="store_true", help="do not write the ROS 2 bag of the estimates")
     track.add_argument("--out", type=Path, default=Path("."), help="output folder")
 
     detect = commands.add_parser("detect", help="detect ring markers")
@@ -77,6 +84,8 @@ def _track_detections(args: argparse.Namespace) -> int:
     from .track import Tracker
 
     model = ArticulatedModel.from_markers_file(args.markers)
+    if args.camera is None:
+        raise InputError(args.detections, "--camera", "needed with --detections (a CSV carries no camera)")
     camera = Camera.from_file(args.camera)
     frames = read_detections(args.detections, model.marker_names)
     out = _output_folder(args.out)
@@ -146,24 +155,48 @@ def _detect(args: argparse.Namespace) -> int:
     return 0
 
 
-def _track_images(args: argparse.Namespace) -> int:
+def _camera_for(args: argparse.Namespace, source: object) -> Camera:
     from .camera import Camera
+
+    if args.camera is not None:
+        return Camera.from_file(args.camera)
+    camera = getattr(source, "camera", None)
+    if camera is None:
+        raise InputError(args.input or args.detections, "--camera", "needed: the input carries no CameraInfo")
+    return camera
+
+
+def _track_images(args: argparse.Namespace) -> int:
+    from contextlib import ExitStack
+
     from .io.csv_files import DetectionsWriter, EstimatesWriter
-    from .io.sources import FrameSource
+    from .io.progress import Progress
+    from .io.sources import open_source
     from .model import ArticulatedModel
     from .track import Tracker
 
     model = ArticulatedModel.from_markers_file(args.markers)
-    camera = Camera.from_file(args.camera)
-    source = FrameSource(args.input, args.fps)
+    source = open_source(args.input, args.fps, args.image_topic)
+    camera = _camera_for(args, source)
     tracker = Tracker(model, camera, mode=args.mode)
     out = _output_folder(args.out)
+    camera_frame = args.camera_frame or getattr(source, "frame_id", "") or "camera_optical_frame"
     counts: Counter[str] = Counter()
+    progress = Progress(len(source), sys.stderr, "vvstrack track")
     start = time.perf_counter()
-    with (
-        EstimatesWriter(out / "estimates.csv", model.joint_names) as estimates,
-        DetectionsWriter(out / "detections.csv", ["quality", "x", "y", "z"]) as detections,
-    ):
+    with ExitStack() as files:
+        estimates = files.enter_context(EstimatesWriter(out / "estimates.csv", model.joint_names))
+        detections = files.enter_context(DetectionsWriter(out / "detections.csv", ["quality", "x", "y", "z"]))
+        bag = None
+        if not args.no_bag:
+            from .io.ros_bag import PoseBagWriter
+
+            bag = files.enter_context(PoseBagWriter(out / "rosbag", model, camera_frame))
+        video = None
+        if args.overlay:
+            from .io.overlay import Overlay, OverlayVideo
+
+            video = files.enter_context(OverlayVideo(out / "overlay.mp4", Overlay(model, camera), args.fps))
         for frame in source:
             _check_size(camera, frame.image, frame.name)
             state = tracker.process(frame.image, frame.t)
@@ -174,12 +207,22 @@ def _track_images(args: argparse.Namespace) -> int:
                 rows = [(name or "", u, v) for name, (u, v) in zip(tracker.names, rings.centres)]
                 extras = np.column_stack((rings.quality, rings.positions[:, 0]))
                 detections.write(frame.t, rows, extras.tolist())
+            if bag is not None:
+                bag.write(state, frame.stamp_ns)
+            if video is not None:
+                video.write(frame.image, state, rings, tracker.names)
+            progress.update(sum(counts.values()), state.status)
     frames = sum(counts.values())
     elapsed = time.perf_counter() - start
     summary = ", ".join(f"{counts[s]} {s}" for s in ("ok", "degraded", "lost", "ambiguous") if counts[s] or s == "ok")
+    written = (
+        ["estimates.csv", "detections.csv"]
+        + ([] if args.no_bag else ["rosbag/"])
+        + (["overlay.mp4"] if args.overlay else [])
+    )
     print(
         f"vvstrack track: {frames} frames, {summary}; {1e3 * elapsed / max(frames, 1):.1f} ms per frame; "
-        f"wrote {out / 'estimates.csv'} and {out / 'detections.csv'}"
+        f"wrote {', '.join(str(out / name) for name in written)}"
     )
     return 0
 
@@ -214,14 +257,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return _run(args)
     except InputError as error:
-        print(f"vvstrack: {error}", file=sys.stderr)
+        _say(f"vvstrack: {error}")
         return 2
     except VvstrackError as error:
-        print(f"vvstrack: {error}", file=sys.stderr)
+        _say(f"vvstrack: {error}")
         return 1
     except KeyboardInterrupt:
-        print("vvstrack: interrupted; the files written so far are complete up to the last frame", file=sys.stderr)
+        _say("vvstrack: interrupted; the files written so far are complete up to the last frame")
         return 130
+
+
+def _say(message: str) -> None:
+    """One line on stderr (after clearing a progress bar on a terminal)."""
+    prefix = "\r\033[K" if sys.stderr.isatty() else ""
+    print(prefix + message, file=sys.stderr)
 
 
 if __name__ == "__main__":

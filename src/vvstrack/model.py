@@ -161,6 +161,7 @@ class ArticulatedModel:
             raise InputError(self.source, "markers", f"marker name {duplicate!r} is used twice")
 
         root, tree = self._read_urdf()
+        self.robot_name = str(tree.get("name") or self.urdf_path.stem)
         links = {link.get("name") for link in tree.iter("link")}
         joints = {joint.get("name") for joint in tree.iter("joint")}
         for joint in self.virtual_joints:

@@ -70,6 +70,10 @@ class Tracker:
         self.state: State | None = None
         #: seconds spent in each stage since construction: detect, name, estimate
         self.timing = {"detect": 0.0, "name": 0.0, "estimate": 0.0}
+        #: while rings are left unnamed and markers missing, search again at most this often [frames]
+        self.reacquire_frames = 15
+        self._since_search = 0
+        self._was_missing = False
 
     def reset(self) -> None:
         """Forget the stream; the next frame starts with a full search."""
@@ -111,14 +115,43 @@ class Tracker:
                 self.state = self.estimator.update(named, t)
                 self.timing["estimate"] += time.perf_counter() - start
                 if self.state.status != "lost":
+                    self._reacquire(detections, names, t)
                     return self.state
                 self.estimator.reset()  # a tracked naming that no longer fits: search this very frame
         return self._search(detections, t)
+
+    def _reacquire(self, detections: Detections, names: tuple[str | None, ...], t: float) -> None:
+        """Search again when rings are left unnamed while markers are missing.
+
+        A marker may have come back far from its prediction (its joint moved while it was hidden). On
+        the first such frame, then every ``reacquire_frames`` frames, the start-up search runs on the
+        frame; a naming that explains more markers replaces the tracked one.
+        """
+        self._since_search += 1
+        missing = len(self.model.marker_names) - sum(name is not None for name in names)
+        unnamed = sum(name is None for name in names)
+        first = not self._was_missing
+        self._was_missing = bool(missing and unnamed)
+        if not self._was_missing or (not first and self._since_search < self.reacquire_frames):
+            return
+        self._since_search = 0
+        start = time.perf_counter()
+        association = self.associator.search(detections)
+        self.timing["name"] += time.perf_counter() - start
+        better = sum(n is not None for n in association.names) > sum(n is not None for n in names)
+        if association.status == "found" and association.q is not None and better:
+            start = time.perf_counter()
+            self.estimator.reset(association.q)
+            self.association = association
+            self.names = association.names
+            self.state = self.estimator.update(association.named(detections.centres), t)
+            self.timing["estimate"] += time.perf_counter() - start
 
     def _tracking(self) -> bool:
         return self.state is not None and self.state.status in ("ok", "degraded")
 
     def _search(self, detections: Detections, t: float) -> State:
+        self._since_search = 0
         start = time.perf_counter()
         association = self.associator.search(detections)
         self.timing["name"] += time.perf_counter() - start

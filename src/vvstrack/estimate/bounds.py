@@ -80,13 +80,22 @@ def cramer_rao_bound(
     return covariance_from_jacobian(A, active, pixel_sigma)[0]
 
 
-def camera_frame_pose_covariance(quaternion_xyzw: npt.ArrayLike, covariance: np.ndarray) -> np.ndarray:
+def camera_frame_pose_covariance(
+    quaternion_xyzw: npt.ArrayLike, covariance: np.ndarray, offset: npt.ArrayLike | None = None
+) -> np.ndarray:
     """The base pose block of a tangent covariance, re-expressed in F_c.
 
     A tangent error (dp_o, dtheta_o) in F_o moves the base position by ``R dp_o`` and turns it by the
     rotation vector ``R dtheta_o`` in F_c (first order), so the (6, 6) covariance of (position, rotation
-    vector) in F_c is ``B C B^T`` with ``B = diag(R, R)``. This is the order and frame of ROS's
+    vector) in F_c is ``B C B^T`` with ``B = diag(R, R)``. For a frame rigidly attached to F_o at
+    ``offset`` (its origin in F_o, e.g. the URDF root link), the position also moves by
+    ``R (dtheta_o x offset)``: ``B = [[R, -R [offset]x], [0, R]]``. This is the order and frame of ROS's
     ``PoseWithCovariance``: (x, y, z, rotation about x, y, z of the parent frame).
+
+    Args:
+        quaternion_xyzw: (4,) orientation of F_o in F_c.
+        covariance: (6 + n, 6 + n) tangent covariance (base twist in F_o first).
+        offset: (3,) origin of the reported frame in F_o [m] (default: F_o itself).
     """
     x, y, z, w = np.asarray(quaternion_xyzw, dtype=float)
     R = np.array(
@@ -99,4 +108,7 @@ def camera_frame_pose_covariance(quaternion_xyzw: npt.ArrayLike, covariance: np.
     B = np.zeros((6, 6))
     B[:3, :3] = R
     B[3:, 3:] = R
+    if offset is not None:
+        ox, oy, oz = np.asarray(offset, dtype=float)
+        B[:3, 3:] = -R @ np.array([[0.0, -oz, oy], [oz, 0.0, -ox], [-oy, ox, 0.0]])
     return B @ covariance[:6, :6] @ B.T

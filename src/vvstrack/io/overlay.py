@@ -114,3 +114,39 @@ class Overlay:
             cv2.rectangle(canvas, (0, 0), (canvas.shape[1], 22), (30, 30, 30), -1)
             cv2.putText(canvas, label, (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (240, 240, 240), 1, cv2.LINE_AA)
         return canvas
+
+
+class OverlayVideo:
+    """An overlay video (MPEG-4) of the model reprojected on each input frame; closed however the run ends.
+
+    Args:
+        path: the video file to write.
+        overlay: the drawer.
+        fps: frame rate of the video.
+    """
+
+    def __init__(self, path: Path, overlay: Overlay, fps: float = 30.0) -> None:
+        self.path = Path(path)
+        self.overlay = overlay
+        self.fps = fps
+        self._writer: cv2.VideoWriter | None = None
+
+    def write(self, image: np.ndarray, state: State | None, detections: Detections | None, names: tuple) -> None:
+        """Draw and append one frame."""
+        canvas = self.overlay.draw(image, state, detections, names)
+        if self._writer is None:
+            height, width = canvas.shape[:2]
+            self._writer = cv2.VideoWriter(str(self.path), cv2.VideoWriter_fourcc(*"mp4v"), self.fps, (width, height))
+        self._writer.write(canvas)
+
+    def close(self) -> None:
+        """Finish the file."""
+        if self._writer is not None:
+            self._writer.release()
+            self._writer = None
+
+    def __enter__(self) -> OverlayVideo:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

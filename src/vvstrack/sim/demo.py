@@ -18,7 +18,7 @@ import csv
 import math
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 from typing import TextIO
@@ -31,6 +31,7 @@ from ..camera import Camera
 from ..estimate import Estimator, RigidBaseline, State
 from ..estimate.rigid import RigidEstimate
 from ..io.csv_files import DetectionsWriter, EstimatesWriter
+from ..io.progress import Progress
 from ..model import ArticulatedModel
 from ..track import Tracker
 from .controller import DrawerController
@@ -65,33 +66,6 @@ def head_sway(t: float) -> pin.SE3:
     translation = 0.003 * np.array([math.sin(0.7 * t), math.sin(0.5 * t + 1.0), 0.5 * math.sin(0.3 * t)])
     rotation = pin.exp3(np.radians(0.2) * np.array([math.sin(0.6 * t), math.sin(0.4 * t + 2.0), 0.0]))
     return pin.SE3(rotation, translation)
-
-
-@dataclass
-class Progress:
-    """A one-line progress bar on a stream."""
-
-    total: int
-    stream: TextIO | None = None
-    label: str = "vvstrack demo"
-    _last: float = field(default=-1.0, init=False)
-
-    def update(self, done: int, note: str = "") -> None:
-        """Redraw at most 10 times a second on a terminal, at every tenth of the run elsewhere."""
-        if self.stream is None:
-            return
-        now = time.perf_counter()
-        terminal = getattr(self.stream, "isatty", lambda: False)()
-        if terminal and done < self.total and now - self._last < 0.1:
-            return
-        if not terminal and done < self.total and done % max(self.total // 10, 1):
-            return
-        self._last = now
-        width = 30
-        filled = int(width * done / max(self.total, 1))
-        end = "" if terminal and done < self.total else "\n"
-        self.stream.write(f"\r{self.label} [{'#' * filled}{'.' * (width - filled)}] {done}/{self.total} {note}{end}")
-        self.stream.flush()
 
 
 def camera_image(image: np.ndarray, rng: np.random.Generator, blur_px: float = 0.6, noise: float = 2.0) -> np.ndarray:
