@@ -340,3 +340,42 @@ def test_image_encodings(encoding: str) -> None:
     ok, png = cv2.imencode(".png", bgr)
     compressed = T["sensor_msgs/msg/CompressedImage"](header=header, format="png", data=png.reshape(-1))
     np.testing.assert_array_equal(_decode_image(compressed, "sensor_msgs/msg/CompressedImage", "test"), bgr)
+
+
+def test_interrupted_run_keeps_valid_files(
+    tmp_path: Path, printer: vt.ArticulatedModel, recording: list, monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
+) -> None:  # fmt: skip
+    """Ctrl-C at the 6th frame: exit 130, five rows in the CSV, the output bag closed and readable."""
+    camera = vt.Camera(570.3422, 570.3422, 319.5, 239.5, 640, 480)
+    write_ros2_bag(tmp_path / "input", camera, recording)
+    original = vt.Tracker.process
+    calls = []
+
+    def interrupted(self: vt.Tracker, image: np.ndarray, t: float) -> vt.State:
+        calls.append(t)
+        if len(calls) == 6:
+            raise KeyboardInterrupt
+        return original(self, image, t)
+
+    monkeypatch.setattr(vt.Tracker, "process", interrupted)
+    out = tmp_path / "out"
+    code = main(["track", "--markers", str(PRINTER_MARKERS), "--input", str(tmp_path / "input"), "--out", str(out)])
+    assert code == 130
+    assert "interrupted" in capsys.readouterr().err
+    assert len(read_csv(out / "estimates.csv")) == 5
+    check_output_bag(out, printer, [stamp for stamp, _, _ in recording[:5]], FRAME_ID)
+
+
+def test_live_camera_that_does_not_exist_is_one_clear_error(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    argv = ["detect", "--input", "57", "--out", str(tmp_path)]
+    assert main(argv) == 2
+    assert "camera 57: --input: cannot be opened" in capsys.readouterr().err
+
+
+def test_detect_reads_bags(tmp_path: Path, recording: list) -> None:
+    camera = vt.Camera(570.3422, 570.3422, 319.5, 239.5, 640, 480)
+    write_ros2_bag(tmp_path / "input", camera, recording)
+    assert main(["detect", "--input", str(tmp_path / "input"), "--diameter", "0.04", "--out", str(tmp_path)]) == 0
+    rows = read_csv(tmp_path / "detections.csv")
+    assert len(rows) == 6 * len(recording) and "z" in rows[0]  # the bag's CameraInfo gives the 3D

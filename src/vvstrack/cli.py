@@ -53,11 +53,12 @@ def _build_parser() -> argparse.ArgumentParser:
     track.add_argument("--out", type=Path, default=Path("."), help="output folder")
 
     detect = commands.add_parser("detect", help="detect ring markers")
-    detect.add_argument("--input", required=True, help="image, image folder or video")
+    detect.add_argument("--input", required=True, help="image, image folder, video, bag or camera index")
     detect.add_argument("--camera", type=Path, help="camera file: undistorted fits, and 3D with --diameter")
     detect.add_argument("--ratio", type=float, default=0.4, help="inner / outer diameter of the rings")
     detect.add_argument("--diameter", type=float, help="outer diameter of the rings [m] (3D columns)")
     detect.add_argument("--fps", type=float, default=30.0, help="frame rate when frames carry no timestamps")
+    detect.add_argument("--image-topic", help="image topic of the bag (when it has several)")
     detect.add_argument("--out", type=Path, default=Path("."), help="output folder")
 
     report = commands.add_parser("report", help="the paper's figures from estimates files")
@@ -125,10 +126,10 @@ def _detect(args: argparse.Namespace) -> int:
     from .camera import Camera
     from .detect.rings import RingDetector
     from .io.csv_files import DetectionsWriter
-    from .io.sources import FrameSource
+    from .io.sources import open_source
 
-    source = FrameSource(args.input, args.fps)
-    camera = Camera.from_file(args.camera) if args.camera is not None else None
+    source = open_source(args.input, args.fps, args.image_topic)
+    camera = Camera.from_file(args.camera) if args.camera is not None else getattr(source, "camera", None)
     if args.diameter is not None and camera is None:
         raise InputError("argument", "--diameter", "3D positions need the camera too (--camera)")
     detector = RingDetector(args.ratio, camera=camera, outer_diameter=args.diameter)

@@ -293,7 +293,12 @@ class LiveSource:
     def __init__(self, index: int) -> None:
         self.path = Path(f"camera{index}")
         self.index = index
-        self._capture = cv2.VideoCapture(index)
+        previous = cv2.utils.logging.getLogLevel()
+        cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_ERROR)  # our one line says it
+        try:
+            self._capture = cv2.VideoCapture(index)
+        finally:
+            cv2.utils.logging.setLogLevel(previous)
         if not self._capture.isOpened():
             raise InputError(f"camera {index}", "--input", "cannot be opened (no such device, or busy)")
 
