@@ -72,6 +72,9 @@ class Tracker:
         self.timing = {"detect": 0.0, "name": 0.0, "estimate": 0.0}
         #: while rings are left unnamed and markers missing, search again at most this often [frames]
         self.reacquire_frames = 15
+        #: while tracking, the whole image is searched for missing rings every this many frames
+        self.search_every = 5
+        self._frame = 0
         self._since_search = 0
         self._was_missing = False
 
@@ -96,7 +99,10 @@ class Tracker:
                 predicted[self.model.marker_index[name]] if name is not None else centre
                 for name, centre in zip(self.names, self.detections.centres)
             ]
-            detections = self.detector.track(image, self.detections, expected=p, predicted=np.array(where))
+            # rings not seen last frame are looked for in the whole image every few frames only
+            self._frame += 1
+            expected = p if self._frame % self.search_every == 0 else len(self.detections)
+            detections = self.detector.track(image, self.detections, expected=expected, predicted=np.array(where))
         else:
             detections = self.detector.detect(image, expected=p)
         self.timing["detect"] += time.perf_counter() - start
