@@ -25,8 +25,9 @@ gl:
 	         "(or run 'make demo-no-render')"; exit 1; \
 	  fi; }
 
+# For the tests: install when root; if that fails the rendered tests skip, saying why.
 gl-if-root:
-	@if [ "$$(id -u)" = 0 ]; then $(MAKE) --no-print-directory gl; fi
+	@if [ "$$(id -u)" = 0 ]; then $(MAKE) --no-print-directory gl || echo "make test: no software OpenGL, the rendered tests will skip"; fi
 
 demo: $(STAMP) gl
 	$(BIN)/vvstrack demo

@@ -7,7 +7,7 @@ import importlib
 import pytest
 
 
-@pytest.mark.parametrize("module", ["vvstrack", "vvstrack.estimate", "vvstrack.io", "vvstrack.sim"])
+@pytest.mark.parametrize("module", ["vvstrack", "vvstrack.detect", "vvstrack.estimate", "vvstrack.io", "vvstrack.sim"])
 def test_all_names_resolve(module: str) -> None:
     package = importlib.import_module(module)
     for name in package.__all__:
