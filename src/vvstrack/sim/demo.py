@@ -339,8 +339,8 @@ def _summary(
         final = truths[int(inside[-1])][drawer]
         reached[f"{target:.3f}"] = 1e3 * abs(final - target)
     summary["commands_mm"] = reached
-    rates = {stage: frames / seconds if seconds > 0 else math.inf for stage, seconds in timing.items()}
-    rates.update({stage: frames / seconds if seconds > 0 else math.inf for stage, seconds in tracker.timing.items()})
+    stages = {**timing, **tracker.timing}
+    rates = {stage: frames / seconds for stage, seconds in stages.items() if seconds > 0}  # stages that ran
     summary["fps"] = rates
     summary["control"] = {"from_s": control_from}
     return summary
