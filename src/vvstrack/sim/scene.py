@@ -161,7 +161,16 @@ class DrawerScene:
         self._hand_rotation = _matrix_from_quaternion_wxyz(self.data.mocap_quat[self._hand_mocap])
         self.time = 0.0
         self.hand_offset = 0.0  # along the drawer axis from the rest position [m]
-        self.renderer = mujoco.Renderer(self.mj, camera.height, camera.width) if render else None
+        self.renderer = None
+        if render:
+            try:
+                self.renderer = mujoco.Renderer(self.mj, camera.height, camera.width)
+            except Exception as error:  # no usable OpenGL context (driver, display, library)
+                backend = os.environ.get("MUJOCO_GL", "default")
+                raise VvstrackError(
+                    f"MuJoCo cannot render with MUJOCO_GL={backend} ({error}); try MUJOCO_GL=osmesa "
+                    "with libosmesa6, or 'vvstrack demo --no-render'"
+                ) from None
 
     # -- building -----------------------------------------------------------------------------------
 
