@@ -16,6 +16,13 @@ PRINTER_MARKERS = SHARED / "objects" / "printer.markers.yaml"
 CABINET_MARKERS = HERE / "data" / "cabinet.markers.yaml"
 
 
+def camera_file(folder: Path, camera: vt.Camera) -> Path:
+    """The camera written as a ROS camera_calibration YAML file in ``folder``."""
+    path = folder / "camera.yaml"
+    path.write_text(camera.to_ros_yaml())
+    return path
+
+
 def xtion() -> vt.Camera:
     """The paper's Asus Xtion camera: 640 x 480, fx = fy = 570.3422, no distortion."""
     return vt.Camera(570.3422, 570.3422, 319.5, 239.5, 640, 480)

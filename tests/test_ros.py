@@ -19,7 +19,7 @@ from vvstrack.io.sources import _decode_image
 from vvstrack.sim.scenario import oblique_view
 from vvstrack.sim.synthetic import model_rings, render_rings
 
-from .conftest import PRINTER_MARKERS
+from .conftest import PRINTER_MARKERS, camera_file
 
 START_NS = 1_700_000_000_123_456_789
 PERIOD_NS = 33_333_333
@@ -188,7 +188,7 @@ def test_ros1_bag_round_trip(tmp_path: Path, printer: vt.ArticulatedModel, recor
 
 def test_video_to_bag_and_overlay(tmp_path: Path, printer: vt.ArticulatedModel, recording: list) -> None:
     camera = vt.Camera(570.3422, 570.3422, 319.5, 239.5, 640, 480)
-    (tmp_path / "camera.yaml").write_text(camera.to_ros_yaml())
+    camera_yaml = camera_file(tmp_path, camera)
     video = tmp_path / "run.avi"
     writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 30.0, (640, 480))
     for _, image, _ in recording:
@@ -200,7 +200,7 @@ def test_video_to_bag_and_overlay(tmp_path: Path, printer: vt.ArticulatedModel, 
         "--markers",
         str(PRINTER_MARKERS),
         "--camera",
-        str(tmp_path / "camera.yaml"),
+        str(camera_yaml),
         "--input",
         str(video),
     ]
@@ -257,7 +257,7 @@ def test_truncated_video_keeps_what_came_before(
     data = video.read_bytes()
     (tmp_path / "cut.avi").write_bytes(data[: len(data) // 2])
     out = tmp_path / "out"
-    argv = ["track", "--markers", str(PRINTER_MARKERS), "--camera", str(_camera_file(tmp_path, camera))]
+    argv = ["track", "--markers", str(PRINTER_MARKERS), "--camera", str(camera_file(tmp_path, camera))]
     code = main([*argv, "--input", str(tmp_path / "cut.avi"), "--out", str(out)])
     error = capsys.readouterr().err.strip().splitlines()
     assert code == 2, error
@@ -268,12 +268,6 @@ def test_truncated_video_keeps_what_came_before(
     published = sum(row["status"] in ("ok", "degraded") for row in rows)  # lost frames publish nothing
     with AnyReader([out / "rosbag"]) as reader:
         assert sum(1 for c, _, _ in reader.messages() if c.topic == "/vvstrack/printer/pose") == published
-
-
-def _camera_file(folder: Path, camera: vt.Camera) -> Path:
-    path = folder / "camera.yaml"
-    path.write_text(camera.to_ros_yaml())
-    return path
 
 
 def test_pose_covariance_in_ros_order_and_frame(

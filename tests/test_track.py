@@ -15,7 +15,7 @@ from vvstrack.cli import main
 from vvstrack.sim.scenario import oblique_view
 from vvstrack.sim.synthetic import model_rings, render_rings
 
-from .conftest import PRINTER_MARKERS
+from .conftest import PRINTER_MARKERS, camera_file
 
 
 def sequence(model: vt.ArticulatedModel, frames: int, seed: int = 0) -> list[np.ndarray]:
@@ -48,8 +48,7 @@ def test_track_command_reaches_twice_the_cramer_rao_bound_of_the_detector_noise(
     whatever the detector gives.
     """
     truth = sequence(printer, 60)
-    camera_file = tmp_path / "camera.yaml"
-    camera_file.write_text(camera.to_ros_yaml())
+    camera_yaml = camera_file(tmp_path, camera)
     write_frames(tmp_path / "frames", printer, camera, truth)
     out = tmp_path / "out"
     argv = [
@@ -57,7 +56,7 @@ def test_track_command_reaches_twice_the_cramer_rao_bound_of_the_detector_noise(
         "--markers",
         str(PRINTER_MARKERS),
         "--camera",
-        str(camera_file),
+        str(camera_yaml),
         "--input",
         str(tmp_path / "frames"),
     ]
@@ -89,11 +88,9 @@ def write_frames(folder: Path, model: vt.ArticulatedModel, camera: vt.Camera, tr
 
 @pytest.fixture()
 def files(tmp_path: Path, printer: vt.ArticulatedModel, camera: vt.Camera) -> tuple[Path, Path, list[np.ndarray]]:
-    camera_file = tmp_path / "camera.yaml"
-    camera_file.write_text(camera.to_ros_yaml())
     truth = sequence(printer, 12, seed=3)
     write_frames(tmp_path / "frames", printer, camera, truth)
-    return tmp_path / "frames", camera_file, truth
+    return tmp_path / "frames", camera_file(tmp_path, camera), truth
 
 
 def read_rows(path: Path) -> list[dict[str, str]]:
@@ -104,9 +101,9 @@ def read_rows(path: Path) -> list[dict[str, str]]:
 def test_track_command_on_an_image_folder(
     tmp_path: Path, files: tuple[Path, Path, list], capsys: pytest.CaptureFixture[str]
 ) -> None:
-    frames, camera_file, truth = files
+    frames, camera_yaml, truth = files
     out = tmp_path / "out"
-    argv = ["track", "--markers", str(PRINTER_MARKERS), "--camera", str(camera_file), "--input", str(frames)]
+    argv = ["track", "--markers", str(PRINTER_MARKERS), "--camera", str(camera_yaml), "--input", str(frames)]
     assert main([*argv, "--fps", "25", "--out", str(out)]) == 0
     assert "12 frames, 12 ok" in capsys.readouterr().out
     estimates = read_rows(out / "estimates.csv")
@@ -121,8 +118,7 @@ def test_track_command_on_an_image_folder(
 
 
 def test_track_command_on_a_video(tmp_path: Path, printer: vt.ArticulatedModel, camera: vt.Camera) -> None:
-    camera_file = tmp_path / "camera.yaml"
-    camera_file.write_text(camera.to_ros_yaml())
+    camera_yaml = camera_file(tmp_path, camera)
     video = tmp_path / "run.avi"
     writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 15.0, (640, 480))
     rng = np.random.default_rng(4)
@@ -131,7 +127,7 @@ def test_track_command_on_a_video(tmp_path: Path, printer: vt.ArticulatedModel, 
         writer.write(cv2.cvtColor(render(printer, camera, q, rng), cv2.COLOR_GRAY2BGR))
     writer.release()
     out = tmp_path / "out"
-    argv = ["track", "--markers", str(PRINTER_MARKERS), "--camera", str(camera_file), "--input", str(video)]
+    argv = ["track", "--markers", str(PRINTER_MARKERS), "--camera", str(camera_yaml), "--input", str(video)]
     assert main([*argv, "--out", str(out)]) == 0
     estimates = read_rows(out / "estimates.csv")
     assert len(estimates) == 10
@@ -142,9 +138,9 @@ def test_track_command_on_a_video(tmp_path: Path, printer: vt.ArticulatedModel, 
 
 
 def test_detect_command_on_an_image_folder(tmp_path: Path, files: tuple[Path, Path, list]) -> None:
-    frames, camera_file, truth = files
+    frames, camera_yaml, truth = files
     out = tmp_path / "out"
-    argv = ["detect", "--input", str(frames), "--camera", str(camera_file), "--diameter", "0.04", "--out", str(out)]
+    argv = ["detect", "--input", str(frames), "--camera", str(camera_yaml), "--diameter", "0.04", "--out", str(out)]
     assert main(argv) == 0
     rows = read_rows(out / "detections.csv")
     assert len(rows) == 6 * len(truth)
@@ -157,8 +153,8 @@ def test_detect_command_on_an_image_folder(tmp_path: Path, files: tuple[Path, Pa
 def test_bad_inputs_give_one_line_and_exit_2(
     tmp_path: Path, files: tuple[Path, Path, list], capsys: pytest.CaptureFixture[str]
 ) -> None:
-    frames, camera_file, _ = files
-    base = ["track", "--markers", str(PRINTER_MARKERS), "--camera", str(camera_file)]
+    frames, camera_yaml, _ = files
+    base = ["track", "--markers", str(PRINTER_MARKERS), "--camera", str(camera_yaml)]
     assert main([*base, "--input", str(tmp_path / "nowhere"), "--out", str(tmp_path / "a")]) == 2
     assert "nowhere: --input: does not exist" in capsys.readouterr().err
     small = tmp_path / "small"
