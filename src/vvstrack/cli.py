@@ -112,13 +112,11 @@ def _track_detections(args: argparse.Namespace) -> int:
     return 0
 
 
-def _check_size(camera: object, image: object, source: str) -> None:
-    height, width = image.shape[:2]  # type: ignore[attr-defined]
-    if (width, height) != (camera.width, camera.height):  # type: ignore[attr-defined]
+def _check_size(camera: Camera, image: np.ndarray, source: str) -> None:
+    height, width = image.shape[:2]
+    if (width, height) != (camera.width, camera.height):
         raise InputError(
-            source,
-            "image size",
-            f"{width} x {height} px, but the camera file is for {camera.width} x {camera.height}",  # type: ignore[attr-defined]
+            source, "image size", f"{width} x {height} px, but the camera file is for {camera.width} x {camera.height}"
         )
 
 

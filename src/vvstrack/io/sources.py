@@ -14,7 +14,7 @@ import os
 import re
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterator
+from typing import Any, Iterator
 
 import cv2
 import numpy as np
@@ -153,16 +153,16 @@ BAG_SUFFIXES = (".bag", ".mcap", ".db3")
 IMAGE_TYPES = ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage")
 
 
-def _decode_image(message: object, msgtype: str, where: str) -> np.ndarray:
+def _decode_image(message: Any, msgtype: str, where: str) -> np.ndarray:
     """BGR or grey uint8 pixels of a sensor_msgs Image or CompressedImage."""
     if msgtype.endswith("CompressedImage"):
-        image = cv2.imdecode(np.frombuffer(bytes(message.data), np.uint8), cv2.IMREAD_UNCHANGED)  # type: ignore[attr-defined]
+        image = cv2.imdecode(np.frombuffer(bytes(message.data), np.uint8), cv2.IMREAD_UNCHANGED)
         if image is None:
-            raise InputError(where, "CompressedImage", f"cannot decode its {message.format!r} data")  # type: ignore[attr-defined]
+            raise InputError(where, "CompressedImage", f"cannot decode its {message.format!r} data")
         return image
-    encoding = message.encoding.lower()  # type: ignore[attr-defined]
-    height, width, step = message.height, message.width, message.step  # type: ignore[attr-defined]
-    data = np.frombuffer(bytes(message.data), np.uint8)  # type: ignore[attr-defined]
+    encoding = message.encoding.lower()
+    height, width, step = message.height, message.width, message.step
+    data = np.frombuffer(bytes(message.data), np.uint8)
     channels = {"mono8": 1, "8uc1": 1, "bgr8": 3, "rgb8": 3, "8uc3": 3, "bgra8": 4, "rgba8": 4, "mono16": 2, "16uc1": 2}
     if encoding.startswith("bayer_"):
         channels[encoding] = 1
@@ -172,7 +172,7 @@ def _decode_image(message: object, msgtype: str, where: str) -> np.ndarray:
         )
     rows = data[: height * step].reshape(height, step)
     if channels[encoding] == 2:
-        pixels = rows[:, : 2 * width].copy().view(">u2" if message.is_bigendian else "<u2").astype(np.uint16)  # type: ignore[attr-defined]
+        pixels = rows[:, : 2 * width].copy().view(">u2" if message.is_bigendian else "<u2").astype(np.uint16)
         return (pixels >> 8).astype(np.uint8)
     pixels = rows[:, : width * channels[encoding]].reshape(height, width, channels[encoding])
     conversions = {

@@ -21,7 +21,7 @@ import time
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
-from typing import TextIO
+from typing import TYPE_CHECKING, TextIO
 
 import cv2
 import numpy as np
@@ -37,6 +37,10 @@ from ..track import Tracker
 from .controller import DrawerController
 from .scenario import DEFAULT_SCHEDULE, oblique_view
 from .synthetic import ring_detections
+
+if TYPE_CHECKING:
+    from ..detect.rings import Detections
+    from .scene import DrawerScene
 
 FPS = 30.0
 FEEDFORWARD = True  # the paper's law in full: eq. 5 with its anticipatory term A+ s*'
@@ -147,14 +151,16 @@ class _Measured:
     edge_noise_px: float = 0.05
 
 
-def _simulated_detections(scene: object, model: ArticulatedModel, camera: Camera, q: np.ndarray, measured: _Measured):
+def _simulated_detections(
+    scene: DrawerScene, model: ArticulatedModel, camera: Camera, q: np.ndarray, measured: _Measured
+) -> Detections:
     """Rings as the detector would measure them: visible (in the image, facing, not occluded) ones."""
     import mujoco
 
     positions = model.marker_positions(q)
     normals = model.marker_normals(q)
     pixels = camera.project(positions)
-    T_w_c = scene.camera_pose()  # type: ignore[attr-defined]
+    T_w_c = scene.camera_pose()
     keep = []
     for i, marker in enumerate(model.markers):
         u, v = pixels[i]
@@ -167,8 +173,8 @@ def _simulated_detections(scene: object, model: ArticulatedModel, camera: Camera
         target = T_w_c.act(positions[i])
         direction = target - start
         geom = np.array([-1], dtype=np.int32)
-        distance = mujoco.mj_ray(scene.mj, scene.data, start, direction / np.linalg.norm(direction), None, 1, -1, geom)  # type: ignore[attr-defined]
-        name = mujoco.mj_id2name(scene.mj, mujoco.mjtObj.mjOBJ_GEOM, int(geom[0])) or ""  # type: ignore[attr-defined]
+        distance = mujoco.mj_ray(scene.mj, scene.data, start, direction / np.linalg.norm(direction), None, 1, -1, geom)
+        name = mujoco.mj_id2name(scene.mj, mujoco.mjtObj.mjOBJ_GEOM, int(geom[0])) or ""
         if (
             distance >= 0
             and distance < np.linalg.norm(direction) - 1e-3
