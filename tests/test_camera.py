@@ -212,3 +212,29 @@ def test_bad_arguments() -> None:
         vt.Camera(0.0, 1.0, 1.0, 1.0, 10, 10)
     with pytest.raises(InputError, match="plumb_bob takes 5 coefficients"):
         vt.Camera(1.0, 1.0, 1.0, 1.0, 10, 10, "plumb_bob", (0.1,) * 6)
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    model=st.sampled_from(sorted(COEFFICIENTS)),
+    scale=st.floats(0.0, 1.0),
+    seed=st.integers(0, 2**31 - 1),
+)
+def test_normalised_inverts_the_projection_and_agrees_with_opencv(model: str, scale: float, seed: int) -> None:
+    """``normalised`` undoes ``project`` (and the lens) to 1e-9, and matches OpenCV's undistortion."""
+    camera = camera_for(model, tuple(scale * c for c in COEFFICIENTS[model]))
+    points = points_in_view(np.random.default_rng(seed), n=50, spread=0.4)
+    pixels = camera.project(points)
+    normalised = camera.normalised(pixels)
+    np.testing.assert_allclose(normalised, points[:, :2] / points[:, 2:], atol=1e-9)
+    K, D = camera.matrix, np.array(camera.distortion)
+    criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-12)
+    if model == "equidistant":
+        reference = cv2.fisheye.undistortPoints(pixels.reshape(-1, 1, 2), K, D, criteria=criteria)
+    else:
+        iterated = getattr(cv2, "undistortPointsIter", None)  # OpenCV 4; OpenCV 5 takes criteria directly
+        if iterated is not None:
+            reference = iterated(pixels.reshape(-1, 1, 2), K, D, None, None, criteria)
+        else:
+            reference = cv2.undistortPoints(pixels.reshape(-1, 1, 2), K, D, None, None, None, criteria)
+    np.testing.assert_allclose(normalised, reference.reshape(-1, 2), atol=1e-6)
