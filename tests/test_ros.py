@@ -373,3 +373,25 @@ def test_detect_reads_bags(tmp_path: Path, recording: list) -> None:
     assert main(["detect", "--input", str(tmp_path / "input"), "--diameter", "0.04", "--out", str(tmp_path)]) == 0
     rows = read_csv(tmp_path / "detections.csv")
     assert len(rows) == 6 * len(recording) and "z" in rows[0]  # the bag's CameraInfo gives the 3D
+
+
+def test_a_second_run_replaces_its_bag(tmp_path: Path, printer: vt.ArticulatedModel, recording: list) -> None:
+    camera = vt.Camera(570.3422, 570.3422, 319.5, 239.5, 640, 480)
+    write_ros2_bag(tmp_path / "input", camera, recording[:3])
+    argv = [
+        "track",
+        "--markers",
+        str(PRINTER_MARKERS),
+        "--input",
+        str(tmp_path / "input"),
+        "--out",
+        str(tmp_path / "o"),
+    ]
+    assert main(argv) == 0
+    assert main(argv) == 0
+    check_output_bag(tmp_path / "o", printer, [stamp for stamp, _, _ in recording[:3]], FRAME_ID)
+    (tmp_path / "p" / "rosbag").mkdir(parents=True)
+    (tmp_path / "p" / "rosbag" / "mine.txt").write_text("keep me")
+    assert main([*argv[:-1], str(tmp_path / "p")]) == 2
+    assert (tmp_path / "p" / "rosbag" / "mine.txt").read_text() == "keep me"
+    assert not (tmp_path / "p" / "estimates.csv").exists()

@@ -184,13 +184,13 @@ def _track_images(args: argparse.Namespace) -> int:
     progress = Progress(len(source), sys.stderr, "vvstrack track")
     start = time.perf_counter()
     with ExitStack() as files:
-        estimates = files.enter_context(EstimatesWriter(out / "estimates.csv", model.joint_names))
-        detections = files.enter_context(DetectionsWriter(out / "detections.csv", ["quality", "x", "y", "z"]))
         bag = None
-        if not args.no_bag:
+        if not args.no_bag:  # first: it is the one output that can refuse its path
             from .io.ros_bag import PoseBagWriter
 
             bag = files.enter_context(PoseBagWriter(out / "rosbag", model, camera_frame))
+        estimates = files.enter_context(EstimatesWriter(out / "estimates.csv", model.joint_names))
+        detections = files.enter_context(DetectionsWriter(out / "detections.csv", ["quality", "x", "y", "z"]))
         video = None
         if args.overlay:
             from .io.overlay import Overlay, OverlayVideo

@@ -16,6 +16,7 @@ run ends.
 
 from __future__ import annotations
 
+import shutil
 from pathlib import Path
 from types import TracebackType
 
@@ -41,13 +42,13 @@ class PoseBagWriter:
     """Writes each estimate to a ROS 2 bag folder with MCAP storage.
 
     Args:
-        path: the bag folder to create (must not exist).
+        path: the bag folder to create (a bag already there, from an earlier run, is replaced).
         model: the articulated model (joint names, root link, base frame).
         camera_frame: ``frame_id`` of the camera (its optical frame).
         object_name: prefix of the topics and of the TF child frame (default: the URDF robot name).
 
     Raises:
-        InputError: the folder exists already.
+        InputError: the path exists and is not a ROS 2 bag.
     """
 
     def __init__(
@@ -58,7 +59,9 @@ class PoseBagWriter:
 
         self.path = Path(path)
         if self.path.exists():
-            raise InputError(self.path, "bag", "exists already; choose another --out or remove it")
+            if not (self.path / "metadata.yaml").exists():
+                raise InputError(self.path, "bag", "exists and is not a ROS 2 bag; choose another --out")
+            shutil.rmtree(self.path)  # a bag of an earlier run into the same folder, like its CSV files
         self.model = model
         self.camera_frame = camera_frame
         self.object_name = object_name or model.robot_name
