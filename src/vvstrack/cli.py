@@ -77,6 +77,8 @@ def _output_folder(path: Path) -> Path:
 
 
 def _track_detections(args: argparse.Namespace) -> int:
+    from contextlib import ExitStack
+
     from .camera import Camera
     from .detect.rings import Detections
     from .estimate import Estimator
@@ -94,7 +96,14 @@ def _track_detections(args: argparse.Namespace) -> int:
     tracker: Tracker | None = None  # names frames of unnamed detections (prediction, then PnP search)
     counts: Counter[str] = Counter()
     start = time.perf_counter()
-    with EstimatesWriter(out / "estimates.csv", model.joint_names) as sink:
+    with ExitStack() as files:
+        bag = None
+        if not args.no_bag:
+            from .io.ros_bag import PoseBagWriter
+
+            camera_frame = args.camera_frame or "camera_optical_frame"
+            bag = files.enter_context(PoseBagWriter(out / "rosbag", model, camera_frame))
+        sink = files.enter_context(EstimatesWriter(out / "estimates.csv", model.joint_names))
         for frame in frames:
             if frame.named or not len(frame.unnamed):
                 state = estimator.update(frame.named, frame.t)
@@ -103,11 +112,14 @@ def _track_detections(args: argparse.Namespace) -> int:
                 state = tracker.process_detections(Detections.from_centres(frame.unnamed), frame.t)
             counts[state.status] += 1
             sink.write(state)
+            if bag is not None:
+                bag.write(state)
     elapsed = time.perf_counter() - start
     summary = ", ".join(f"{counts[s]} {s}" for s in ("ok", "degraded", "lost", "ambiguous") if counts[s] or s == "ok")
+    written = ", ".join(str(out / name) for name in ["estimates.csv"] + ([] if args.no_bag else ["rosbag/"]))
     print(
         f"vvstrack track: {len(frames)} frames, {summary}; {1e6 * elapsed / len(frames):.0f} us per frame; "
-        f"wrote {out / 'estimates.csv'}"
+        f"wrote {written}"
     )
     return 0
 
