@@ -7,8 +7,9 @@ import pinocchio as pin
 import pytest
 
 import vvstrack as vt
-from vvstrack.associate import Associator, kabsch_batch
+from vvstrack.associate import Associator
 from vvstrack.detect import Detections
+from vvstrack.estimate import kabsch_batch
 from vvstrack.sim.synthetic import ring_detections
 
 from .conftest import random_oblique_view

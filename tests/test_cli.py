@@ -40,25 +40,18 @@ def run(argv: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, str, 
     return code, captured.out, captured.err
 
 
+def track_detections(path: Path, out: Path) -> list[str]:
+    """The command line tracking a detections CSV into ``out``."""
+    return ["track", "--markers", str(PRINTER_MARKERS), "--camera", str(CAMERA_YAML), "--detections", str(path),
+            "--out", str(out)]  # fmt: skip
+
+
 def test_track_detections_end_to_end(
     tmp_path: Path, detections_csv: tuple[Path, list], capsys: pytest.CaptureFixture[str]
 ) -> None:
     path, frames = detections_csv
     out = tmp_path / "out"
-    code, stdout, _ = run(
-        [
-            "track",
-            "--markers",
-            str(PRINTER_MARKERS),
-            "--camera",
-            str(CAMERA_YAML),
-            "--detections",
-            str(path),
-            "--out",
-            str(out),
-        ],
-        capsys,
-    )
+    code, stdout, _ = run(track_detections(path, out), capsys)
     assert code == 0 and "60 frames, 60 ok" in stdout
     rows = list(csv.DictReader((out / "estimates.csv").open()))
     assert len(rows) == len(frames)
@@ -87,20 +80,7 @@ def test_track_detections_end_to_end(
 def test_frames_with_too_few_markers_are_lost_rows(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     path = tmp_path / "detections.csv"
     path.write_text("t,marker,u,v\n0.0,m0,100,100\n0.0,m1,200,100\n")
-    code, stdout, _ = run(
-        [
-            "track",
-            "--markers",
-            str(PRINTER_MARKERS),
-            "--camera",
-            str(CAMERA_YAML),
-            "--detections",
-            str(path),
-            "--out",
-            str(tmp_path),
-        ],
-        capsys,
-    )
+    code, stdout, _ = run(track_detections(path, tmp_path), capsys)
     assert code == 0 and "1 lost" in stdout
     row = next(csv.DictReader((tmp_path / "estimates.csv").open()))
     assert row["status"] == "lost" and row["x"] == "" and row["n_markers"] == "0"

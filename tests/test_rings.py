@@ -130,7 +130,8 @@ def test_real_photos(name: str, count: int) -> None:
     assert len(found) == count
     if count:
         assert found.quality.min() > 0.3
-        assert np.all(np.diff(np.sort(found.centres[:, 0])) >= 0)
+        height, width = photo(name).shape[:2]
+        assert np.all((found.centres >= 0) & (found.centres <= (width - 1, height - 1)))
 
 
 def test_many_markers_rings_are_distinct_and_whole() -> None:

@@ -28,6 +28,7 @@ from scipy.optimize import linear_sum_assignment
 from .camera import Camera
 from .detect.rings import Detections
 from .estimate.problem import Problem, compute_reprojection
+from .estimate.rigid import kabsch_batch
 from .estimate.solve import in_front, solve_least_squares
 from .exceptions import InputError
 from .model import ArticulatedModel
@@ -69,28 +70,6 @@ class _Candidate:
     n: int
 
 
-def kabsch_batch(model_points: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Rigid fits ``points ~ R model_points + t`` of many small point sets at once.
-
-    Args:
-        model_points: (N, m, 3).
-        points: (N, m, 3).
-
-    Returns:
-        R: (N, 3, 3) proper rotations; t: (N, 3); rms: (N,) residual RMS [m].
-    """
-    a = model_points - model_points.mean(axis=1, keepdims=True)
-    b = points - points.mean(axis=1, keepdims=True)
-    U, _, Vt = np.linalg.svd(a.transpose(0, 2, 1) @ b)
-    d = np.sign(np.linalg.det(Vt.transpose(0, 2, 1) @ U.transpose(0, 2, 1)))
-    D = np.tile(np.eye(3), (len(a), 1, 1))
-    D[:, 2, 2] = d
-    R = Vt.transpose(0, 2, 1) @ D @ U.transpose(0, 2, 1)
-    t = points.mean(axis=1) - np.einsum("nij,nj->ni", R, model_points.mean(axis=1))
-    residual = points - (np.einsum("nij,nmj->nmi", R, model_points) + t[:, None, :])
-    return R, t, np.sqrt(np.mean(np.sum(residual * residual, axis=2), axis=1))
-
-
 class Associator:
     """Names detections after the model's markers, by prediction while tracking and by search at start.
 
@@ -127,8 +106,7 @@ class Associator:
         base = set(model.markers_on_link_of_root())
         self._anchors = np.array([i for i, name in enumerate(model.marker_names) if name in base], dtype=np.intp)
         self._others = np.array([i for i, name in enumerate(model.marker_names) if name not in base], dtype=np.intp)
-        at_origin = model.initial_guess.copy()
-        at_origin[:7] = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)
+        at_origin = model.at_base_origin()
         self._anchor_points = model.marker_positions(at_origin)[self._anchors]  # in F_o
         self._anchor_normals = model.marker_normals(at_origin)[self._anchors]
         self._joint_samples = self._sample_joints(np.random.default_rng(0))

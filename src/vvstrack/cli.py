@@ -76,6 +76,11 @@ def _output_folder(path: Path) -> Path:
     return path
 
 
+def _status_summary(counts: Counter[str]) -> str:
+    """``"58 ok, 2 lost"``: the count of each status that occurred (ok always)."""
+    return ", ".join(f"{counts[s]} {s}" for s in ("ok", "degraded", "lost", "ambiguous") if counts[s] or s == "ok")
+
+
 def _track_detections(args: argparse.Namespace) -> int:
     from contextlib import ExitStack
 
@@ -115,7 +120,7 @@ def _track_detections(args: argparse.Namespace) -> int:
             if bag is not None:
                 bag.write(state)
     elapsed = time.perf_counter() - start
-    summary = ", ".join(f"{counts[s]} {s}" for s in ("ok", "degraded", "lost", "ambiguous") if counts[s] or s == "ok")
+    summary = _status_summary(counts)
     written = ", ".join(str(out / name) for name in ["estimates.csv"] + ([] if args.no_bag else ["rosbag/"]))
     print(
         f"vvstrack track: {len(frames)} frames, {summary}; {1e6 * elapsed / len(frames):.0f} us per frame; "
@@ -225,7 +230,7 @@ def _track_images(args: argparse.Namespace) -> int:
             progress.update(sum(counts.values()), state.status)
     frames = sum(counts.values())
     elapsed = time.perf_counter() - start
-    summary = ", ".join(f"{counts[s]} {s}" for s in ("ok", "degraded", "lost", "ambiguous") if counts[s] or s == "ok")
+    summary = _status_summary(counts)
     written = (
         ["estimates.csv", "detections.csv"]
         + ([] if args.no_bag else ["rosbag/"])

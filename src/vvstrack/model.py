@@ -500,6 +500,15 @@ class ArticulatedModel:
         q[7:] = np.clip(0.0, self.lower, self.upper)
         return q
 
+    def at_base_origin(self, q: npt.ArrayLike | None = None) -> np.ndarray:
+        """Configuration q (default: the initial guess) with F_o placed at F_c's origin, unrotated.
+
+        Marker positions and normals computed there are the markers' coordinates in F_o.
+        """
+        q = self.initial_guess.copy() if q is None else np.array(q, dtype=float)
+        q[:7] = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)
+        return q
+
     def check_configuration(self, q: npt.ArrayLike) -> np.ndarray:
         """Validate a user configuration (7 + n,), returned as float64 with a normalised quaternion.
 

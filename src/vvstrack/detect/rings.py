@@ -38,7 +38,6 @@ _SAMPLES = 13
 _DIRECTIONS = np.stack(
     (np.cos(np.arange(_RAYS) * 2 * np.pi / _RAYS), np.sin(np.arange(_RAYS) * 2 * np.pi / _RAYS)), axis=1
 )
-_OFFSETS = np.linspace(-1.0, 1.0, _SAMPLES)
 _THRESHOLD_SEQUENCE = (128, 64, 192, 96, 160, 32, 224)
 
 
@@ -214,25 +213,6 @@ def _conics_from_moments(centres: np.ndarray, covariances: np.ndarray, grow: np.
     C[:, 2, :2] = b
     C[:, 2, 2] = np.einsum("ki,kij,kj->k", centres, Q, centres) - 1.0
     return C
-
-
-def _sample(grey: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """Bilinear grey levels at points ``(x, y)`` [px] (any shape); NaN outside the image."""
-    height, width = grey.shape
-    inside = (x >= 0) & (y >= 0) & (x <= width - 1) & (y <= height - 1)
-    x = np.clip(x, 0, width - 1.001)
-    y = np.clip(y, 0, height - 1.001)
-    x0 = x.astype(np.intp)
-    y0 = y.astype(np.intp)
-    ax = x - x0
-    ay = y - y0
-    flat = grey.reshape(-1)
-    i = y0 * width + x0
-    top = flat[i] + ax * (flat[i + 1] - flat[i].astype(float))
-    bottom = flat[i + width] + ax * (flat[i + width + 1] - flat[i + width].astype(float))
-    values = top + ay * (bottom - top)
-    values[~inside] = np.nan
-    return values
 
 
 def grey_image(image: npt.ArrayLike, source: str = "image") -> np.ndarray:

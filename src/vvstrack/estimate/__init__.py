@@ -3,7 +3,7 @@
 from .bounds import camera_frame_pose_covariance, covariance_from_jacobian, cramer_rao_bound
 from .estimator import STATUSES, Estimator, State
 from .gain import AdaptiveGain
-from .rigid import RigidBaseline, RigidEstimate, kabsch
+from .rigid import RigidBaseline, RigidEstimate, kabsch, kabsch_batch
 
 __all__ = [
     "STATUSES",
@@ -16,4 +16,5 @@ __all__ = [
     "covariance_from_jacobian",
     "cramer_rao_bound",
     "kabsch",
+    "kabsch_batch",
 ]

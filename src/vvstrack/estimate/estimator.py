@@ -417,9 +417,7 @@ class Estimator:
 
     def _base_points_in_base_frame(self) -> tuple[np.ndarray, np.ndarray]:
         """Indices and F_o coordinates (at the initial guess's joints) of the base markers."""
-        q = self.initial_guess.copy()
-        q[:7] = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)
-        positions = self.model.marker_positions(q)
+        positions = self.model.marker_positions(self.model.at_base_origin(self.initial_guess))
         rows = np.array([self.model.marker_index[n] for n in self.model.markers_on_link_of_root()], dtype=int)
         return rows, positions[rows] if rows.size else np.zeros((0, 3))
 
@@ -432,12 +430,7 @@ class Estimator:
         if seen.sum() < 4:
             return []
         object_points = points[seen]
-        pixels = problem.measured[rows[seen]].reshape(-1, 1, 2)
-        camera = self.camera
-        if camera.distortion_model == "equidistant":
-            normalised = cv2.fisheye.undistortPoints(pixels, camera.matrix, np.array(camera.distortion))
-        else:
-            normalised = cv2.undistortPoints(pixels, camera.matrix, np.array(camera.distortion))
+        normalised = self.camera.normalised(problem.measured[rows[seen]]).reshape(-1, 1, 2)
         centred = object_points - object_points.mean(axis=0)
         planar = np.linalg.svd(centred, compute_uv=False)[-1] < 1e-6
         method = cv2.SOLVEPNP_IPPE if planar else cv2.SOLVEPNP_SQPNP

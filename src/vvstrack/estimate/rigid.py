@@ -30,15 +30,34 @@ def kabsch(points_in_base: npt.ArrayLike, points_in_camera: npt.ArrayLike) -> tu
         rotation: (3, 3) R, the orientation of F_o in F_c (det +1).
         position: (3,) p, the origin of F_o in F_c [m].
     """
-    o = np.asarray(points_in_base, dtype=float)
-    c = np.asarray(points_in_camera, dtype=float)
-    mu_o = o.mean(axis=0)
-    mu_c = c.mean(axis=0)
-    U, _, Vt = np.linalg.svd((o - mu_o).T @ (c - mu_c))
-    # With H = sum o c^T = U S V^T, R = V U^T; the sign fix keeps a rotation, not a reflection.
-    d = np.sign(np.linalg.det(Vt.T @ U.T)) or 1.0
-    R = Vt.T @ np.diag([1.0, 1.0, d]) @ U.T
-    return R, mu_c - R @ mu_o
+    R, p, _ = kabsch_batch(
+        np.asarray(points_in_base, dtype=float)[None], np.asarray(points_in_camera, dtype=float)[None]
+    )
+    return R[0], p[0]
+
+
+def kabsch_batch(model_points: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Rigid fits ``points ~ R model_points + t`` of many small point sets at once (eq. 7 for each).
+
+    With ``H = sum o c^T = U S V^T``, ``R = V U^T``; the sign fix keeps a rotation, not a reflection.
+
+    Args:
+        model_points: (N, m, 3).
+        points: (N, m, 3).
+
+    Returns:
+        R: (N, 3, 3) proper rotations; t: (N, 3); rms: (N,) residual RMS [m].
+    """
+    a = model_points - model_points.mean(axis=1, keepdims=True)
+    b = points - points.mean(axis=1, keepdims=True)
+    U, _, Vt = np.linalg.svd(a.transpose(0, 2, 1) @ b)
+    d = np.sign(np.linalg.det(Vt.transpose(0, 2, 1) @ U.transpose(0, 2, 1)))
+    D = np.tile(np.eye(3), (len(a), 1, 1))
+    D[:, 2, 2] = np.where(d == 0, 1.0, d)
+    R = Vt.transpose(0, 2, 1) @ D @ U.transpose(0, 2, 1)
+    t = points.mean(axis=1) - np.einsum("nij,nj->ni", R, model_points.mean(axis=1))
+    residual = points - (np.einsum("nij,nmj->nmi", R, model_points) + t[:, None, :])
+    return R, t, np.sqrt(np.mean(np.sum(residual * residual, axis=2), axis=1))
 
 
 @dataclass(frozen=True)

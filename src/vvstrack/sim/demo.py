@@ -35,7 +35,7 @@ from ..io.progress import Progress
 from ..model import ArticulatedModel
 from ..track import Tracker
 from .controller import DrawerController
-from .scenario import DEFAULT_SCHEDULE, oblique_view
+from .scenario import DEFAULT_SCHEDULE, command_at, head_sway, oblique_view
 from .synthetic import ring_detections
 
 if TYPE_CHECKING:
@@ -57,19 +57,6 @@ def default_model_and_camera() -> tuple[ArticulatedModel, Camera]:
     """The paper's printer and camera, from the files shipped with the package."""
     markers_file, camera_file = default_files()
     return ArticulatedModel.from_markers_file(markers_file), Camera.from_file(camera_file)
-
-
-def command_at(schedule: tuple[tuple[float, float], ...], t: float) -> float:
-    """The drawer target in force at time t [m]."""
-    times = [start for start, _ in schedule]
-    return schedule[max(int(np.searchsorted(times, t, side="right")) - 1, 0)][1]
-
-
-def head_sway(t: float) -> pin.SE3:
-    """Motion of a standing humanoid's head about its rest pose: millimetres, tenths of a degree."""
-    translation = 0.003 * np.array([math.sin(0.7 * t), math.sin(0.5 * t + 1.0), 0.5 * math.sin(0.3 * t)])
-    rotation = pin.exp3(np.radians(0.2) * np.array([math.sin(0.6 * t), math.sin(0.4 * t + 2.0), 0.0]))
-    return pin.SE3(rotation, translation)
 
 
 def camera_image(image: np.ndarray, rng: np.random.Generator, blur_px: float = 0.6, noise: float = 2.0) -> np.ndarray:

@@ -53,6 +53,19 @@ def oblique_view(model: ArticulatedModel, distance: float = 0.75, pitch_deg: flo
     return q
 
 
+def command_at(schedule: tuple[tuple[float, float], ...], t: float) -> float:
+    """The drawer target in force at time t [m]."""
+    times = [start for start, _ in schedule]
+    return schedule[max(int(np.searchsorted(times, t, side="right")) - 1, 0)][1]
+
+
+def head_sway(t: float) -> pin.SE3:
+    """Motion of a standing humanoid's head about its rest pose at time t: millimetres, 0.2 degree."""
+    translation = 0.003 * np.array([np.sin(0.7 * t), np.sin(0.5 * t + 1.0), 0.5 * np.sin(0.3 * t)])
+    rotation = pin.exp3(np.deg2rad(0.2) * np.array([np.sin(0.6 * t), np.sin(0.4 * t + 2.0), 0.0]))
+    return pin.SE3(rotation, translation)
+
+
 def drawer_trajectory(t: np.ndarray, schedule: tuple[tuple[float, float], ...], tau: float = 0.6) -> np.ndarray:
     """Drawer opening [m] following each command with a first-order lag of time constant ``tau`` [s]."""
     opening = np.zeros_like(t)
@@ -89,10 +102,9 @@ def simulate(
     frames = []
     for k, time in enumerate(t):
         q = base.copy()
-        # head sway of a standing humanoid: millimetres and tenths of a degree
-        q[:3] += 0.003 * np.array([np.sin(0.7 * time), np.sin(0.5 * time + 1.0), 0.5 * np.sin(0.3 * time)])
-        sway = pin.exp3(np.deg2rad(0.2) * np.array([np.sin(0.6 * time), np.sin(0.4 * time + 2.0), 0.0]))
-        q[3:7] = pin.Quaternion(sway @ rotation).coeffs()
+        sway = head_sway(float(time))
+        q[:3] += sway.translation
+        q[3:7] = pin.Quaternion(sway.rotation @ rotation).coeffs()
         q[drawer_index] = opening[k]
         if distance_joint is not None:
             q[7 + model.joint_names.index(distance_joint)] = distance
@@ -110,6 +122,5 @@ def simulate(
             along = depth * noise_px / diameter_px
             direction = positions[i] / np.linalg.norm(positions[i])
             points[name] = positions[i] + rng.normal(0.0, lateral, 3) + direction * rng.normal(0.0, along)
-        command = schedule[int(np.searchsorted([s for s, _ in schedule], time, side="right")) - 1][1]
-        frames.append(SimulatedFrame(float(time), q, detections, points, command))
+        frames.append(SimulatedFrame(float(time), q, detections, points, command_at(schedule, float(time))))
     return frames
