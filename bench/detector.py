@@ -18,9 +18,9 @@ import time  # noqa: E402
 
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
+from vvstrack.sim.demo import default_model_and_camera  # noqa: E402
 
 from vvstrack.detect import RingDetector  # noqa: E402
-from vvstrack.sim.demo import default_model_and_camera  # noqa: E402
 from vvstrack.sim.scenario import oblique_view  # noqa: E402
 from vvstrack.sim.synthetic import model_rings, render_rings  # noqa: E402
 

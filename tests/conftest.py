@@ -1,18 +1,28 @@
-"""Shared fixtures: the paper's printer, a test cabinet of our own, the paper's camera."""
+"""Shared fixtures: the paper's printer (the packaged copy), a test cabinet of our own, the paper's camera.
+
+Only the third-party photos are read from ``../shared/data``; every other test runs from a clone alone.
+"""
 
 from __future__ import annotations
 
 from pathlib import Path
 
 import numpy as np
-import pinocchio as pin
 import pytest
 
 import vvstrack as vt
+from vvstrack.data import printer_markers_path, xtion_camera_path
+from vvstrack.rotations import (
+    angle_between,
+    matrix_from_quaternion_xyzw,
+    matrix_from_rotation_vector,
+    quaternion_xyzw_from_matrix,
+)
 
 HERE = Path(__file__).parent
 SHARED = HERE.parent.parent / "shared" / "data"
-PRINTER_MARKERS = SHARED / "objects" / "printer.markers.yaml"
+PRINTER_MARKERS = printer_markers_path()
+CAMERA_YAML = xtion_camera_path()
 CABINET_MARKERS = HERE / "data" / "cabinet.markers.yaml"
 
 
@@ -30,8 +40,6 @@ def xtion() -> vt.Camera:
 
 @pytest.fixture(scope="session")
 def printer() -> vt.ArticulatedModel:
-    if not PRINTER_MARKERS.exists():
-        pytest.skip(f"the shared data folder is absent ({PRINTER_MARKERS})")
     return vt.ArticulatedModel.from_markers_file(PRINTER_MARKERS)
 
 
@@ -54,9 +62,9 @@ def random_oblique_view(model: vt.ArticulatedModel, rng: np.random.Generator, ma
     tilt = np.deg2rad(rng.uniform(10.0, max_tilt_deg))
     direction = rng.uniform(0.0, 2.0 * np.pi)
     axis = np.array([np.cos(direction), np.sin(direction), 0.0])
-    R = pin.exp3(tilt * axis) @ pin.exp3(np.array([0.0, 0.0, rng.uniform(-0.3, 0.3)]))
+    R = matrix_from_rotation_vector(tilt * axis) @ matrix_from_rotation_vector([0.0, 0.0, rng.uniform(-0.3, 0.3)])
     q[:3] = (rng.uniform(-0.08, 0.08), rng.uniform(0.0, 0.15), rng.uniform(0.55, 0.9))
-    q[3:7] = pin.Quaternion(R).coeffs()
+    q[3:7] = quaternion_xyzw_from_matrix(R)
     q[7] = rng.uniform(0.0, 0.15)
     q[8] = rng.uniform(0.17, 0.23)
     return q
@@ -64,6 +72,4 @@ def random_oblique_view(model: vt.ArticulatedModel, rng: np.random.Generator, ma
 
 def rotation_angle(q_a: np.ndarray, q_b: np.ndarray) -> float:
     """Angle [rad] between the orientations of two configurations (double cover allowed for)."""
-    R_a = pin.Quaternion(q_a[6], q_a[3], q_a[4], q_a[5]).toRotationMatrix()
-    R_b = pin.Quaternion(q_b[6], q_b[3], q_b[4], q_b[5]).toRotationMatrix()
-    return float(np.linalg.norm(pin.log3(R_a.T @ R_b)))
+    return angle_between(matrix_from_quaternion_xyzw(q_a[3:7]), matrix_from_quaternion_xyzw(q_b[3:7]))

@@ -39,11 +39,11 @@ def test_naming_with_no_initial_guess_over_1000_random_views(printer: vt.Articul
         q = random_oblique_view(printer, rng)
         detections, truth = shuffled_detections(printer, camera, q, rng)
         association = associator.search(detections)
-        if association.names == truth and association.status == "found":
+        if association.names == truth and association.status == "ok":
             right += 1
             assert abs(association.q[7] - q[7]) < 0.01  # and its solution is the configuration
         else:
-            assert association.status != "found", (association.names, truth)
+            assert association.status != "ok", (association.names, truth)
             wrong_but_flagged += 1
     print(f"naming: {right} / 1000 right, {wrong_but_flagged} flagged ambiguous or none")
     assert right >= 995
@@ -73,7 +73,7 @@ def test_distractor_rings_are_left_unnamed(printer: vt.ArticulatedModel, camera:
         )
         association = associator.search(detections)
         truth = tuple(printer.marker_names[i] if i < 6 else None for i in rows)
-        assert association.status == "found"
+        assert association.status == "ok"
         assert association.names == truth
 
 
@@ -91,7 +91,7 @@ def test_naming_from_centres_alone_uses_pnp(printer: vt.ArticulatedModel, camera
         bare = Detections(full.centres, full.outer, full.inner, full.quality, full.thresholds)
         assert not bare.has_3d
         association = associator.search(bare)
-        assert association.status == "found"
+        assert association.status == "ok"
         assert association.names == truth
 
 

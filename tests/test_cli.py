@@ -19,9 +19,7 @@ from vvstrack.exceptions import InputError
 from vvstrack.io import DetectionsWriter, read_detections
 from vvstrack.sim import simulate
 
-from .conftest import PRINTER_MARKERS
-
-CAMERA_YAML = Path(vt.__file__).parent / "data" / "xtion.yaml"
+from .conftest import CAMERA_YAML, PRINTER_MARKERS
 
 
 @pytest.fixture()

@@ -11,9 +11,9 @@ import pytest
 
 import vvstrack as vt
 from vvstrack.cli import main
+from vvstrack.demo import run_demo
 from vvstrack.exceptions import VvstrackError
 from vvstrack.sim.controller import DrawerController
-from vvstrack.sim.demo import run_demo
 
 SHORT = ((0.0, 0.0), (1.0, 0.08))  # open to 8 cm once the estimate has converged
 

@@ -15,7 +15,7 @@ def test_all_names_resolve(module: str) -> None:
 
 
 def test_demo_runs_and_writes_its_files(tmp_path) -> None:
-    from vvstrack.sim.demo import run_demo
+    from vvstrack.demo import run_demo
 
     summary = run_demo(tmp_path, seconds=4.0, render=False)
     for name in ("estimates.csv", "estimates-paper.csv", "detections.csv", "truth.csv"):

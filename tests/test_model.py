@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 import vvstrack as vt
 from vvstrack.exceptions import InputError
 
-from .conftest import CABINET_MARKERS, PRINTER_MARKERS
+from .conftest import CABINET_MARKERS, PRINTER_MARKERS, SHARED
 
 
 def random_configuration(model: vt.ArticulatedModel, rng: np.random.Generator) -> np.ndarray:
@@ -83,7 +83,7 @@ def test_printer_layout_and_base_frame(printer: vt.ArticulatedModel) -> None:
     np.testing.assert_allclose(moved[4:], [[0, 0, -0.1]] * 2, atol=1e-7)
     normals = printer.marker_normals(q0)
     np.testing.assert_allclose(normals, [[0, 0, -1]] * 6, atol=1e-9)
-    assert printer.markers_on_link_of_root() == ("m0", "m1", "m2", "m3")
+    assert printer.base_marker_names == ("m0", "m1", "m2", "m3")
 
 
 def test_continuous_joint_is_one_angle(cabinet: vt.ArticulatedModel) -> None:
@@ -205,9 +205,8 @@ def test_malformed_urdf_that_is_xml(tmp_path: Path) -> None:
 
 
 def test_shared_markers_file_is_the_embedded_one() -> None:
-    from vvstrack.sim.demo import default_files
-
-    if not PRINTER_MARKERS.exists():
-        pytest.skip("the shared data folder is absent")
-    assert default_files()[0].read_text() == PRINTER_MARKERS.read_text()
+    shared = SHARED / "objects" / "printer.markers.yaml"
+    if not shared.exists():
+        pytest.skip(f"the shared data folder is absent ({shared})")
+    assert shared.read_text() == PRINTER_MARKERS.read_text()
     assert CABINET_MARKERS.exists()

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import vvstrack as vt
-from vvstrack.detect import RingDetector, grey_image
+from vvstrack.detect import RingDetector, RingDetectorOptions, grey_image
 from vvstrack.detect.conics import ellipses_from_conics
 from vvstrack.sim.synthetic import facing_ring, render_rings, ring_detections
 
@@ -146,7 +146,7 @@ def test_3d_position_within_one_percent_of_the_distance() -> None:
     """40 mm rings 0.5-1.5 m away (45 to 15 px), tilted up to 45 degrees."""
     camera = xtion()
     rng = np.random.default_rng(4)
-    detector = RingDetector(0.4, camera=camera, outer_diameter=0.04, min_diameter_px=12)
+    detector = RingDetector(0.4, camera=camera, outer_diameter=0.04, options=RingDetectorOptions(min_diameter_px=12))
     worst = 0.0
     for _ in range(12):
         rings = [

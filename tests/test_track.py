@@ -180,7 +180,7 @@ def test_tracker_loses_and_recovers_and_never_guesses(printer: vt.ArticulatedMod
     tracker = vt.Tracker(printer, camera)
     base_only = list(model_rings(printer, truth[0]))[:4]
     # starting on the four base rings alone: the printer turned by 180 degrees fits as well
-    state = tracker.process(render_rings(camera, base_only, rng=rng), 0.0)
+    state = tracker.process(render_rings(camera, base_only, rng=rng), 0.0).state
     assert state.status == "ambiguous"
     statuses = []
     for k, q in enumerate(truth, start=1):
@@ -188,7 +188,7 @@ def test_tracker_loses_and_recovers_and_never_guesses(printer: vt.ArticulatedMod
         if k in (5, 6):
             rings = rings[:4]  # the drawer rings hidden while tracking: named by prediction
         image = render_rings(camera, rings if k != 8 else [], rng=rng)  # frame 8: nothing at all
-        state = tracker.process(image, k / 30.0)
+        state = tracker.process(image, k / 30.0).state
         statuses.append(state.status)
         if state.status == "ok":
             assert abs(state.joints["rack"] - q[7]) < 0.002

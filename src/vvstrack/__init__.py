@@ -1,17 +1,20 @@
 """vvstrack: configuration of articulated objects from a monocular camera and ring markers.
 
 The core: :class:`ArticulatedModel` (URDF + markers), :class:`Camera` (intrinsics and distortion) and
-:class:`Estimator` (virtual visual servoing, paper or converged mode), which returns a :class:`State`;
-:class:`Tracker` runs the ring detector, the naming of the rings and the estimator on images.
+:class:`Estimator` (virtual visual servoing, paper or converged mode), which returns a :class:`State`
+with a :class:`Status`; :class:`Tracker` runs the ring detector, the naming of the rings and the
+estimator on images and returns a :class:`TrackResult`.
 """
 
 from .camera import Camera
 from .estimate import AdaptiveGain, Estimator, RigidBaseline, State, cramer_rao_bound
 from .exceptions import InputError, VvstrackError
-from .model import ArticulatedModel, Marker, VirtualJoint
-from .track import Tracker
+from .markers_file import Marker, VirtualJoint
+from .model import ArticulatedModel
+from .status import Status
+from .track import Tracker, TrackResult
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"
 
 __all__ = [
     "AdaptiveGain",
@@ -22,6 +25,8 @@ __all__ = [
     "Marker",
     "RigidBaseline",
     "State",
+    "Status",
+    "TrackResult",
     "Tracker",
     "VirtualJoint",
     "VvstrackError",

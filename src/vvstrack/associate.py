@@ -2,36 +2,52 @@
 
 - **Tracking** (:meth:`Associator.track`): the model's markers projected at the last estimate are
   matched to the detections by an optimal assignment (Hungarian, scipy) inside a gate smaller than half
-  the distance between any two predicted markers, so two markers can never swap.
-- **Start-up** (:meth:`Associator.search`), with no initial guess: hypotheses of the base pose come
-  from rigid fits (Kabsch) of every triple of base markers to every ordered triple of detections' 3D
-  estimates (or from PnP on 2D centres when the detections carry no 3D); each is completed with the
-  base markers it predicts, then with the joint-dependent markers whose possible image positions
-  (sampled over the joint limits) pass near a detection, and solved by Levenberg-Marquardt. The
-  naming whose solution explains most markers with the lowest residual, every named ring facing the
-  camera, wins; if another naming
-  explains as many markers with a residual within the ambiguity margin (chi-square with the detector's
-  noise), the answer is ``ambiguous``, never a guess.
+  the distance between any two predicted markers, so two markers can never swap. When a marker has
+  several detections inside its gate (a spurious point next to a ring), distance does not decide: each
+  candidate is fitted with the other named markers and the best fit wins; if another fits as well
+  (chi-square margin with the detector's noise), the marker is left unnamed rather than guessed.
+- **Start-up** (:meth:`Associator.search`), with no initial guess, in time and memory polynomial in
+  the number of detections:
+
+  1. *base poses*: from the rings' own 3D, ordered triples of detections whose pairwise distances
+     match those of a triple of base markers (tolerance from the rings' depth) are fitted rigidly
+     (Kabsch); from centres alone (no 3D), quadruples whose fourth point sits where the affine
+     coordinates of coplanar base markers put it, solved by PnP. Best fits first.
+  2. *growth along the kinematic tree*: from each base pose, the joint-dependent markers are added a
+     link at a time (shortest chain first): the link's possible image positions over its joints'
+     range are matched to the free detections, the distinct assignments that explain most markers are
+     each solved with everything named so far (Levenberg-Marquardt), and the link is named only if one
+     assignment fits clearly better than the others. A link whose rings could be named in two ways
+     (a missing ring next to another) is left unnamed: its joints are then unobserved, not guessed.
+  3. *ranking*: the naming that explains most markers with the lowest residual, every named ring
+     facing the camera, wins; if another naming explains as many markers within the ambiguity margin
+     the answer is ``ambiguous``.
+
+  The search stops at a budget of solved hypotheses and of CPU time per frame; a frame whose budget
+  ran out before any naming was found is ``lost``, and the next search resumes with the hypotheses
+  that were not tried.
 """
 
 from __future__ import annotations
 
 import itertools
 import math
-from dataclasses import dataclass
+import time
+from dataclasses import dataclass, field
 
-import cv2
 import numpy as np
-import pinocchio as pin
 from scipy.optimize import linear_sum_assignment
 
 from .camera import Camera
-from .detect.rings import Detections
+from .detect.detections import Detections
+from .estimate.pnp import is_planar, pnp_poses
 from .estimate.problem import Problem, compute_reprojection
 from .estimate.rigid import kabsch_batch
 from .estimate.solve import in_front, solve_least_squares
 from .exceptions import InputError
 from .model import ArticulatedModel
+from .rotations import matrix_from_quaternion_xyzw, matrix_from_rotation_vector
+from .status import Status
 
 
 @dataclass(frozen=True)
@@ -39,23 +55,28 @@ class Association:
     """Names of one frame's detections.
 
     Attributes:
-        names: per detection, the model marker it is, or None (a distractor or an unmodelled ring).
-        status: ``found`` (one naming explains the detections best), ``ambiguous`` (another naming is
-            as good within the margin; ``names`` is then the best but must not be trusted), ``none``
-            (no naming explains at least three markers).
+        names: per detection, the model marker it is, or None (a distractor, an unmodelled ring, or a
+            ring whose name is ambiguous).
+        status: ``ok`` (one naming explains the detections best), ``ambiguous`` (another naming is as
+            good within the margin; ``names`` is then the best but must not be trusted), ``lost`` (no
+            naming explains at least three markers, or the budget ran out first).
         q: the configuration solved with the best naming (7 + n,), or None.
         error_px: RMS reprojection error of that solution [px].
         runner_up_chi2: chi-square gap between the best and the best differently-named solution with
             as many markers (inf when there is none).
         hypotheses: how many namings were solved.
+        ambiguous_markers: markers left unnamed because two of their namings fit as well.
+        complete: False when the budget ran out before every hypothesis was tried.
     """
 
     names: tuple[str | None, ...]
-    status: str
+    status: Status
     q: np.ndarray | None = None
     error_px: float = math.nan
     runner_up_chi2: float = math.inf
     hypotheses: int = 0
+    ambiguous_markers: tuple[str, ...] = ()
+    complete: bool = True
 
     def named(self, centres: np.ndarray) -> dict[str, tuple[float, float]]:
         """Marker name -> (u, v) [px] of the named detections."""
@@ -68,6 +89,29 @@ class _Candidate:
     q_pin: np.ndarray
     cost: float
     n: int
+    ambiguous: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True)
+class _Group:
+    """Joint-dependent markers moved by the same chain of joints, with their loci in F_o."""
+
+    chain: tuple[str, ...]
+    markers: np.ndarray  # (g,) marker indices
+    samples: np.ndarray  # (S, len(chain)) joint values
+    loci: np.ndarray  # (S, g, 3) marker positions in F_o at each sample
+
+
+@dataclass
+class _Budget:
+    """What a search may still spend."""
+
+    hypotheses: int
+    seconds: float
+    start: float = field(default_factory=time.thread_time)
+
+    def spent(self) -> bool:
+        return self.hypotheses <= 0 or time.thread_time() - self.start > self.seconds
 
 
 class Associator:
@@ -76,11 +120,18 @@ class Associator:
     Args:
         model: the articulated model.
         camera: the camera.
-        pixel_sigma: detector noise per coordinate [px] (sets the ambiguity test).
+        pixel_sigma: detector noise per coordinate [px] (sets the ambiguity tests).
         inlier_px: a named marker's residual must stay below this in a start-up solution [px].
         gate_px: largest distance of a detection to its predicted marker while tracking [px].
         ambiguity_chi2: two namings closer than this in ``cost / sigma^2`` are ``ambiguous``.
-        max_hypotheses: at most this many namings are solved per start-up.
+        max_hypotheses: at most this many namings are solved per start-up search.
+        budget_s: at most this much CPU time per start-up search [s] (the thread's own time, so other
+            processes do not shorten it).
+        depth_tolerance: relative error of a ring's own 3D distance, for matching base-marker
+            distances (about 1 % measured; 3 % by default).
+
+    Raises:
+        InputError: a non-positive setting.
     """
 
     def __init__(
@@ -93,9 +144,20 @@ class Associator:
         gate_px: float = 25.0,
         ambiguity_chi2: float = 25.0,
         max_hypotheses: int = 200,
+        budget_s: float = 0.02,
+        depth_tolerance: float = 0.03,
     ) -> None:
-        if not pixel_sigma > 0:
-            raise InputError("argument", "pixel_sigma", f"must be positive, got {pixel_sigma}")
+        for name, value in (
+            ("pixel_sigma", pixel_sigma),
+            ("inlier_px", inlier_px),
+            ("gate_px", gate_px),
+            ("ambiguity_chi2", ambiguity_chi2),
+            ("max_hypotheses", max_hypotheses),
+            ("budget_s", budget_s),
+            ("depth_tolerance", depth_tolerance),
+        ):
+            if not (math.isfinite(value) and value > 0):
+                raise InputError("argument", name, f"must be positive, got {value}")
         self.model = model
         self.camera = camera
         self.pixel_sigma = float(pixel_sigma)
@@ -103,19 +165,94 @@ class Associator:
         self.gate_px = float(gate_px)
         self.ambiguity_chi2 = float(ambiguity_chi2)
         self.max_hypotheses = int(max_hypotheses)
-        base = set(model.markers_on_link_of_root())
+        self.budget_s = float(budget_s)
+        self.depth_tolerance = float(depth_tolerance)
+        base = set(model.base_marker_names)
         self._anchors = np.array([i for i, name in enumerate(model.marker_names) if name in base], dtype=np.intp)
-        self._others = np.array([i for i, name in enumerate(model.marker_names) if name not in base], dtype=np.intp)
         at_origin = model.at_base_origin()
         self._anchor_points = model.marker_positions(at_origin)[self._anchors]  # in F_o
         self._anchor_normals = model.marker_normals(at_origin)[self._anchors]
-        self._joint_samples = self._sample_joints(np.random.default_rng(0))
-        # where the joint-dependent markers are in F_o over the sampled joint values: (samples, others, 3)
-        self._other_loci = np.empty((len(self._joint_samples), len(self._others), 3))
-        for s, joints in enumerate(self._joint_samples):
-            q_s = at_origin.copy()
-            q_s[7:] = joints
-            self._other_loci[s] = model.marker_positions(q_s)[self._others]
+        self._anchor_distances = np.linalg.norm(self._anchor_points[:, None] - self._anchor_points[None], axis=2)
+        self._anchor_triples = self._conditioned_triples()
+        self._groups = self._marker_groups(at_origin)
+        self._affine = self._affine_frame()
+        self._resume = 0
+
+    # -- construction -------------------------------------------------------------------------------
+
+    def _conditioned_triples(self, most: int = 10) -> np.ndarray:
+        """Triples of base markers (T, 3), largest triangles first (the best conditioned fits)."""
+        if len(self._anchors) < 3:
+            return np.zeros((0, 3), dtype=np.intp)
+        triples = np.array(list(itertools.combinations(range(len(self._anchors)), 3)), dtype=np.intp)
+        P = self._anchor_points
+        area = np.linalg.norm(
+            np.cross(P[triples[:, 1]] - P[triples[:, 0]], P[triples[:, 2]] - P[triples[:, 0]]), axis=1
+        )
+        keep = area > 1e-6 * max(float(area.max(initial=0.0)), 1e-12)
+        return triples[keep][np.argsort(-area[keep])][:most]
+
+    def _marker_groups(self, at_origin: np.ndarray, samples_per_group: int = 256) -> list[_Group]:
+        """The joint-dependent markers grouped by their chain of joints, shortest chain first."""
+        model = self.model
+        chains: dict[tuple[str, ...], list[int]] = {}
+        for i, chain in enumerate(model.marker_chains):
+            if chain:
+                chains.setdefault(chain, []).append(i)
+        groups = []
+        for chain, markers in sorted(chains.items(), key=lambda item: (len(item[0]), item[0])):
+            per_joint = max(4, int(round(samples_per_group ** (1.0 / len(chain)))))
+            axes = []
+            for name in chain:
+                lower, upper = model.joint_limits[name]
+                if math.isinf(lower) or math.isinf(upper):  # continuous: a full turn
+                    axes.append(np.linspace(-math.pi, math.pi, per_joint, endpoint=False))
+                else:
+                    axes.append(np.linspace(lower, upper, per_joint))
+            samples = np.array(list(itertools.product(*axes)))
+            loci = np.empty((len(samples), len(markers), 3))
+            columns = [7 + model.joint_names.index(name) for name in chain]
+            for s, values in enumerate(samples):
+                q = at_origin.copy()
+                q[columns] = values
+                loci[s] = model.marker_positions(q)[markers]
+            groups.append(_Group(chain, np.array(markers, dtype=np.intp), samples, loci))
+        return groups
+
+    def _affine_frame(self) -> tuple[np.ndarray, np.ndarray, float] | None:
+        """For coplanar base markers: a base triple, the others' affine coordinates in it, its image orientation.
+
+        Under weak perspective the image of a fourth coplanar point is the same affine combination of the
+        images of three others; seen from the front (rings face the camera), the triangle keeps its
+        orientation.
+        """
+        P = self._anchor_points
+        if (
+            len(P) < 4
+            or not is_planar(P, 1e-3 * max(float(np.ptp(P, axis=0).max()), 1e-9))
+            or not len(self._anchor_triples)
+        ):
+            return None
+        a, b, c = self._anchor_triples[0]
+        basis = np.column_stack((P[b] - P[a], P[c] - P[a]))
+        others = np.array([k for k in range(len(P)) if k not in (a, b, c)], dtype=np.intp)
+        coordinates = np.linalg.lstsq(basis, (P[others] - P[a]).T, rcond=None)[0].T  # (o, 2)
+        # the orientation of (a, b, c) in the image, seen from the side the rings face
+        normal = self._anchor_normals.mean(axis=0)
+        normal /= np.linalg.norm(normal)
+        axis = np.cross(normal, [0.0, 0.0, -1.0])
+        angle = math.atan2(np.linalg.norm(axis), float(normal @ [0.0, 0.0, -1.0]))
+        R = (
+            np.eye(3)
+            if np.linalg.norm(axis) < 1e-9
+            else matrix_from_rotation_vector(axis / np.linalg.norm(axis) * angle)
+        )
+        if np.linalg.norm(axis) < 1e-9 and normal[2] > 0:
+            R = np.diag([1.0, -1.0, -1.0])
+        seen = (P - P.mean(axis=0)) @ R.T + [0.0, 0.0, 1.0]
+        uv = seen[:, :2] / seen[:, 2:]
+        orientation = float(np.sign(_cross2(uv[b] - uv[a], uv[c] - uv[a])))
+        return np.array([a, b, c, *others], dtype=np.intp), coordinates, orientation
 
     # -- tracking -----------------------------------------------------------------------------------
 
@@ -124,245 +261,316 @@ class Associator:
         return self.camera.project(self.model.marker_positions(q))
 
     def track(self, centres: np.ndarray, q: np.ndarray) -> tuple[str | None, ...]:
-        """Names of detections (k, 2) [px] by optimal assignment to the markers predicted at q."""
-        predicted = self.predict(q)
-        return self._assign(np.asarray(centres, float).reshape(-1, 2), predicted)
+        """Names of detections (k, 2) [px] by optimal assignment to the markers predicted at q.
 
-    def _assign(self, centres: np.ndarray, predicted: np.ndarray) -> tuple[str | None, ...]:
+        A marker with more than one detection inside its gate is named by the fit of the whole
+        configuration, or left unnamed when its candidates fit as well.
+        """
+        centres = np.asarray(centres, float).reshape(-1, 2)
+        predicted = self.predict(q)
+        rows, contested = self._assign(centres, predicted)
+        for marker, candidates in contested.items():
+            rows = self._resolve(centres, rows, marker, candidates, q)
         names: list[str | None] = [None] * len(centres)
-        seen = np.all(np.isfinite(predicted), axis=1)
-        if not len(centres) or not seen.any():
-            return tuple(names)
-        rows = np.flatnonzero(seen)
-        P = predicted[rows]
+        for marker, row in enumerate(rows):
+            if row >= 0:
+                names[row] = self.model.marker_names[marker]
+        return tuple(names)
+
+    def _gate(self, predicted: np.ndarray) -> float:
+        finite = predicted[np.all(np.isfinite(predicted), axis=1)]
         gate = self.gate_px
-        if len(P) > 1:
-            separation = np.linalg.norm(P[:, None] - P[None], axis=2)
-            separation[np.diag_indices(len(P))] = np.inf
+        if len(finite) > 1:
+            separation = np.linalg.norm(finite[:, None] - finite[None], axis=2)
+            separation[np.diag_indices(len(finite))] = np.inf
             gate = min(gate, 0.45 * float(separation.min()))
-        distance = np.linalg.norm(centres[:, None, :] - P[None, :, :], axis=2)
-        cost = np.where(distance <= gate, distance, 1e6)
+        return gate
+
+    def _assign(self, centres: np.ndarray, predicted: np.ndarray) -> tuple[list[int], dict[int, list[int]]]:
+        """Detection per marker (-1: none), and the markers with several detections in their gate."""
+        rows = [-1] * len(predicted)
+        seen = np.flatnonzero(np.all(np.isfinite(predicted), axis=1))
+        if not len(centres) or not len(seen):
+            return rows, {}
+        gate = self._gate(predicted)
+        distance = np.linalg.norm(centres[:, None, :] - predicted[None, seen, :], axis=2)
+        inside = distance <= gate
+        cost = np.where(inside, distance, 1e6)
         detection, marker = linear_sum_assignment(cost)
         for d, m in zip(detection, marker):
-            if cost[d, m] < 1e6:
-                names[d] = self.model.marker_names[rows[m]]
-        return tuple(names)
+            if inside[d, m]:
+                rows[int(seen[m])] = int(d)
+        contested = {
+            int(seen[m]): [int(d) for d in np.flatnonzero(inside[:, m])] for m in np.flatnonzero(inside.sum(axis=0) > 1)
+        }
+        return rows, contested
+
+    def _resolve(
+        self, centres: np.ndarray, rows: list[int], marker: int, candidates: list[int], q: np.ndarray
+    ) -> list[int]:
+        """Name ``marker`` with the candidate detection whose whole-configuration fit is best, if clearly best."""
+        taken = {row for m, row in enumerate(rows) if row >= 0 and m != marker}
+        costs = []
+        start = self.model.pinocchio_from_configuration(q)
+        for candidate in candidates:
+            if candidate in taken:
+                continue
+            trial = list(rows)
+            trial[marker] = candidate
+            fitted = self._fit(centres, tuple(trial), start, check=False)
+            if fitted is not None:
+                costs.append((fitted.cost, candidate))
+        rows = list(rows)
+        costs.sort()
+        if not costs or (len(costs) > 1 and (costs[1][0] - costs[0][0]) / self.pixel_sigma**2 < self.ambiguity_chi2):
+            rows[marker] = -1  # two candidates explain the frame as well: no name rather than a guess
+        else:
+            rows[marker] = costs[0][1]
+        return rows
 
     # -- start-up search ----------------------------------------------------------------------------
 
-    def search(self, detections: Detections) -> Association:
-        """Name detections with no prior: hypotheses from base-marker fits, solved and compared."""
+    def search(self, detections: Detections, budget_s: float | None = None) -> Association:
+        """Name detections with no prior: base poses, growth along the kinematic tree, ranking.
+
+        Args:
+            detections: the frame's rings (with 3D when the detector had a camera and the ring size).
+            budget_s: CPU time allowed [s] (default: :attr:`budget_s`; ``math.inf`` for no limit).
+        """
         k = len(detections)
         centres = detections.centres
+        budget = _Budget(self.max_hypotheses, self.budget_s if budget_s is None else float(budget_s))
         if k < 3 or len(self._anchors) < 3:
-            return Association((None,) * k, "none")
+            return Association((None,) * k, Status.LOST)
         # base namings implied by the pose hypotheses, most base markers first, each once
         namings: dict[tuple[int, ...], np.ndarray] = {}
-        for q_pin in self._base_hypotheses(detections):
+        for q_pin in self._base_hypotheses(detections, budget):
             rows = self._base_naming(centres, q_pin)
             if rows is not None and rows not in namings:
                 namings[rows] = q_pin
         ordered = sorted(namings.items(), key=lambda item: -sum(r >= 0 for r in item[0]))
+        if self._resume and self._resume < len(ordered):  # the last search ran out: begin where it stopped
+            ordered = ordered[self._resume :] + ordered[: self._resume]
         candidates: dict[tuple[int, ...], _Candidate] = {}
-        solved = 0
         valid: list[tuple[int, ...]] = []
         best_n = 0
+        tried = 0
+        complete = True
         for base_rows, q_pin in ordered:
-            if solved >= self.max_hypotheses:
+            if budget.spent():
+                complete = False
                 break
+            tried += 1
             named = sum(r >= 0 for r in base_rows)
-            if named + min(k - named, len(self._others)) < best_n:
+            if named + min(k - named, len(self.model.markers) - len(self._anchors)) < best_n:
                 continue  # cannot name as many markers as a solution already found
-            if any(self._sub_naming(base_rows, bigger) for bigger in valid):
+            if any(_sub_naming(base_rows, bigger) for bigger in valid):
                 continue  # its base markers are named within a solution already found
-            if sum(r >= 0 for r in base_rows) > 3:  # over-determined: the base markers alone must fit
-                solved += 1
-                base = self._solve(centres, base_rows, q_pin)
+            if named > 3:  # over-determined: the base markers alone must fit
+                budget.hypotheses -= 1
+                base = self._fit(centres, base_rows, q_pin)
                 if base is None:
                     continue
                 q_pin = base.q_pin
-            for rows, start in self._complete(centres, base_rows, q_pin):
-                if rows in candidates or solved >= self.max_hypotheses or sum(r >= 0 for r in rows) < best_n:
-                    continue
-                if any(self._sub_naming(rows, bigger) for bigger in valid):
-                    continue  # a sub-naming of a solution already found: it can only be as good
-                solved += 1
-                candidate = self._solve(centres, rows, start)
-                if candidate is not None:
-                    candidates[rows] = candidate
-                    valid.append(rows)
-                    best_n = max(best_n, candidate.n)
+            rows, q_start, ambiguous, spent = self._grow(centres, base_rows, q_pin)
+            budget.hypotheses -= spent
+            if rows in candidates or any(_sub_naming(rows, bigger) for bigger in valid):
+                continue
+            budget.hypotheses -= 1
+            candidate = self._fit(centres, rows, q_start)
+            if candidate is not None:
+                candidate.ambiguous = ambiguous
+                candidates[rows] = candidate
+                valid.append(rows)
+                best_n = max(best_n, candidate.n)
+        solved = self.max_hypotheses - budget.hypotheses
         if not candidates:
-            return Association((None,) * k, "none", hypotheses=solved)
+            self._resume = (self._resume + tried) % max(len(ordered), 1) if not complete else 0
+            return Association((None,) * k, Status.LOST, hypotheses=solved, complete=complete)
+        self._resume = 0
         ranked = sorted(candidates.values(), key=lambda c: (-c.n, c.cost))
         best = ranked[0]
-        sigma2 = self.pixel_sigma**2
         gap = math.inf
         for other in ranked[1:]:
             if other.n < best.n:
                 break
-            if self._same_naming(best.rows, other.rows):
+            if _same_naming(best.rows, other.rows):
                 continue
-            gap = (other.cost - best.cost) / sigma2
+            gap = (other.cost - best.cost) / self.pixel_sigma**2
             break
         names: list[str | None] = [None] * k
         for marker, row in enumerate(best.rows):
             if row >= 0:
                 names[row] = self.model.marker_names[marker]
         q = self.model.configuration_from_pinocchio(best.q_pin)
-        status = "ambiguous" if gap < self.ambiguity_chi2 else "found"
+        status = Status.AMBIGUOUS if gap < self.ambiguity_chi2 else Status.OK
         error_px = math.sqrt(best.cost / best.n)
-        return Association(tuple(names), status, q, error_px, gap, solved)
+        return Association(tuple(names), status, q, error_px, gap, solved, best.ambiguous, complete)
 
-    @staticmethod
-    def _sub_naming(rows: tuple[int, ...], bigger: tuple[int, ...]) -> bool:
-        """Every marker ``rows`` names is named the same in ``bigger``."""
-        return all(r < 0 or r == b for r, b in zip(rows, bigger))
-
-    @staticmethod
-    def _same_naming(a: tuple[int, ...], b: tuple[int, ...]) -> bool:
-        """The two namings (detection per marker) give no detection two different names."""
-        name_a = {row: marker for marker, row in enumerate(a) if row >= 0}
-        name_b = {row: marker for marker, row in enumerate(b) if row >= 0}
-        return all(name_b.get(row, marker) == marker for row, marker in name_a.items())
-
-    def _base_hypotheses(self, detections: Detections) -> list[np.ndarray]:
-        """Base poses (Pinocchio configurations, joints at the initial guess) that fit base markers."""
+    def _base_hypotheses(self, detections: Detections, budget: _Budget) -> list[np.ndarray]:
+        """Base poses (Pinocchio configurations, joints at the initial guess) that fit base markers, best first."""
         if detections.has_3d:
             return self._hypotheses_3d(detections)
-        return self._hypotheses_pnp(detections.centres)
+        return self._hypotheses_2d(detections.centres, budget)
 
     def _q_pin(self, R: np.ndarray, t: np.ndarray) -> np.ndarray:
-        q = self.model.initial_guess.copy()
-        q[:3] = t
-        quaternion = pin.Quaternion(R)
-        quaternion.normalize()
-        q[3:7] = quaternion.coeffs()
-        return self.model.pinocchio_from_configuration(q)
+        return self.model.pinocchio_from_configuration(self.model.configuration_from_pose(R, t))
 
     def _hypotheses_3d(self, detections: Detections) -> list[np.ndarray]:
+        """Rigid fits of base-marker triples to detection triples whose pairwise distances match."""
         positions = detections.positions[:, 0]
-        k = len(positions)
-        triples = np.array(list(itertools.combinations(range(len(self._anchors)), 3)), dtype=np.intp)
-        ordered = np.array(list(itertools.permutations(range(k), 3)), dtype=np.intp)
-        model_sets = np.repeat(self._anchor_points[triples], len(ordered), axis=0)
-        detected_sets = np.tile(positions[ordered], (len(triples), 1, 1))
-        R, t, rms = kabsch_batch(model_sets, detected_sets)
-        depth = float(np.median(positions[:, 2]))
-        good = rms < 0.01 + 0.02 * depth
+        depth = np.abs(positions[:, 2])
+        distances = np.linalg.norm(positions[:, None] - positions[None], axis=2)
+        tolerance = 0.005 + self.depth_tolerance * np.maximum(depth[:, None], depth[None, :])
+        np.fill_diagonal(distances, np.inf)
+        model_sets, detected_sets, triple_of = [], [], []
+        for t, (a, b, c) in enumerate(self._anchor_triples):
+            D = self._anchor_distances
+            ab = np.abs(distances - D[a, b]) <= tolerance
+            bc = np.abs(distances - D[b, c]) <= tolerance
+            ac = np.abs(distances - D[a, c]) <= tolerance
+            i, j = np.nonzero(ab)
+            pair, k = np.nonzero(bc[j] & ac[i])
+            if not len(pair):
+                continue
+            rows = np.column_stack((i[pair], j[pair], k))
+            detected_sets.append(positions[rows])
+            model_sets.append(np.broadcast_to(self._anchor_points[[a, b, c]], (len(rows), 3, 3)))
+            triple_of.append(np.full(len(rows), t))
+        if not detected_sets:
+            return []
+        R, t, rms = kabsch_batch(np.concatenate(model_sets), np.concatenate(detected_sets))
+        triples = self._anchor_triples[np.concatenate(triple_of)]
+        good = rms < 0.01 + 0.02 * float(np.median(depth))
         # the markers face the camera: their normals point back towards it
-        normals = np.einsum("nij,mj->nmi", R, self._anchor_normals)
-        points = np.einsum("nij,mj->nmi", R, self._anchor_points) + t[:, None, :]
-        facing = np.einsum("nmi,nmi->nm", normals, points)
-        triple_of = np.repeat(np.arange(len(triples)), len(ordered))
-        used = facing[np.arange(len(R))[:, None], triples[triple_of]]
-        good &= np.all(used < 0, axis=1)
-        order = np.argsort(rms[good])
-        return [self._q_pin(R[i], t[i]) for i in np.flatnonzero(good)[order]]
+        normals = np.einsum("nij,nmj->nmi", R, self._anchor_normals[triples])
+        points = np.einsum("nij,nmj->nmi", R, self._anchor_points[triples]) + t[:, None, :]
+        good &= np.all(np.einsum("nmi,nmi->nm", normals, points) < 0, axis=1)
+        order = np.flatnonzero(good)[np.argsort(rms[good])]
+        return [self._q_pin(R[i], t[i]) for i in order]
 
-    def _hypotheses_pnp(self, centres: np.ndarray) -> list[np.ndarray]:
-        m = min(len(self._anchors), 4)
+    def _hypotheses_2d(self, centres: np.ndarray, budget: _Budget) -> list[np.ndarray]:
+        """PnP on base-marker quadruples: affine-predicted ones for coplanar markers, else enumerated."""
         k = len(centres)
-        normalised = self.camera.normalised(centres)
         poses = []
-        for anchors in itertools.combinations(range(len(self._anchors)), m):
-            object_points = self._anchor_points[list(anchors)]
-            for rows in itertools.permutations(range(k), m):
-                if len(poses) > 20 * self.max_hypotheses:
-                    break
-                image_points = normalised[list(rows)].reshape(-1, 1, 2)
-                try:
-                    count, rvecs, tvecs, errors = cv2.solvePnPGeneric(
-                        object_points, image_points, np.eye(3), None, flags=cv2.SOLVEPNP_SQPNP
-                    )
-                except cv2.error:
-                    continue
-                for rvec, tvec, error in zip(rvecs, tvecs, np.asarray(errors).reshape(-1)):
-                    if error * self.camera.fx < self.inlier_px:
-                        poses.append((float(error), self._q_pin(cv2.Rodrigues(rvec)[0], np.asarray(tvec).reshape(3))))
+        if self._affine is not None and k > 4:
+            for rows in self._affine_quadruples(centres, budget):
+                anchors = self._affine[0][: len(rows)]
+                for pose in pnp_poses(
+                    self.camera, self._anchor_points[anchors], centres[rows], max_error_px=self.inlier_px
+                ):
+                    poses.append((pose.error_px, self._q_pin(pose.rotation, pose.position)))
+        else:
+            m = min(len(self._anchors), 4)
+            for anchors in itertools.combinations(range(len(self._anchors)), m):
+                for rows in itertools.permutations(range(k), m):
+                    if len(poses) > 20 * self.max_hypotheses or budget.spent():
+                        break
+                    found = pnp_poses(self.camera, self._anchor_points[list(anchors)], centres[list(rows)],
+                                      max_error_px=self.inlier_px)  # fmt: skip
+                    poses += [(pose.error_px, self._q_pin(pose.rotation, pose.position)) for pose in found]
         return [q for _, q in sorted(poses, key=lambda p: p[0])]
 
-    def _sample_joints(self, rng: np.random.Generator, count: int = 256) -> np.ndarray:
-        """Joint configurations (count, n) spread over the limits, for the markers' possible positions."""
-        model = self.model
-        n = len(model.joint_names)
-        if n == 0:
-            return np.zeros((1, 0))
-        lower = np.where(np.isfinite(model.lower), model.lower, -math.pi)
-        upper = np.where(np.isfinite(model.upper), model.upper, math.pi)
-        per_joint = max(2, int(round(count ** (1.0 / n))))
-        if per_joint**n <= count:
-            axes = [np.linspace(lo, hi, per_joint) for lo, hi in zip(lower, upper)]
-            return np.array(list(itertools.product(*axes)))
-        return rng.uniform(lower, upper, size=(count, n))
+    def _affine_quadruples(self, centres: np.ndarray, budget: _Budget, most: int = 400) -> list[np.ndarray]:
+        """Detection rows for the affine frame's markers (a, b, c, others...), the best-predicted first."""
+        assert self._affine is not None
+        _, coordinates, orientation = self._affine
+        k = len(centres)
+        found: list[tuple[float, np.ndarray]] = []
+        pairs = np.array([(b, c) for b in range(k) for c in range(k) if b != c], dtype=np.intp)
+        for i in range(k):
+            if budget.spent():
+                break
+            keep = (pairs[:, 0] != i) & (pairs[:, 1] != i)
+            j, m = pairs[keep, 0], pairs[keep, 1]
+            e1, e2 = centres[j] - centres[i], centres[m] - centres[i]
+            right = np.sign(_cross2(e1, e2)) == orientation
+            j, m, e1, e2 = j[right], m[right], e1[right], e2[right]
+            size = np.maximum(np.linalg.norm(e1, axis=1), np.linalg.norm(e2, axis=1))
+            rows = [np.full(len(j), i), j, m]
+            error = np.zeros(len(j))
+            for alpha, beta in coordinates:
+                predicted = centres[i] + alpha * e1 + beta * e2
+                gap = np.linalg.norm(predicted[:, None, :] - centres[None, :, :], axis=2)
+                gap[np.arange(len(j)), i] = gap[np.arange(len(j)), j] = gap[np.arange(len(j)), m] = np.inf
+                nearest = np.argmin(gap, axis=1)
+                rows.append(nearest)
+                error = np.maximum(error, gap[np.arange(len(j)), nearest] / np.maximum(size, 1e-9))
+            ok = error < 0.25
+            for index in np.flatnonzero(ok):
+                quadruple = np.array([r[index] for r in rows], dtype=np.intp)
+                if len(set(quadruple.tolist())) == len(quadruple):
+                    found.append((float(error[index]), quadruple))
+        found.sort(key=lambda item: item[0])
+        return [rows for _, rows in found[:most]]
 
     def _base_naming(self, centres: np.ndarray, q_pin: np.ndarray) -> tuple[int, ...] | None:
         """Detection per marker (-1: none) for the base markers predicted at a pose; None under 3."""
         model = self.model
-        predicted = self.camera.project(model.marker_positions(model.configuration_from_pinocchio(q_pin)))
+        predicted = self.camera.project(model.marker_positions_pinocchio(q_pin))
         rows = [-1] * len(model.marker_names)
         distance = np.linalg.norm(centres[:, None, :] - predicted[None, self._anchors, :], axis=2)
         distance = np.where(np.isfinite(distance), distance, np.inf)
-        cost = np.where(distance <= 3 * self.inlier_px + 0.05 * self._scale_px(predicted), distance, 1e6)
+        cost = np.where(distance <= 3 * self.inlier_px + 0.05 * _scale_px(predicted), distance, 1e6)
         detection, anchor = linear_sum_assignment(cost)
         for d, a in zip(detection, anchor):
             if cost[d, a] < 1e6:
                 rows[self._anchors[a]] = int(d)
         return tuple(rows) if sum(r >= 0 for r in rows) >= 3 else None
 
-    def _complete(
+    def _grow(
         self, centres: np.ndarray, base_rows: tuple[int, ...], q_pin: np.ndarray
-    ) -> list[tuple[tuple[int, ...], np.ndarray]]:
-        """Namings extending a base naming with the joint-dependent markers, most markers first.
+    ) -> tuple[tuple[int, ...], np.ndarray, tuple[str, ...], int]:
+        """Add the joint-dependent markers a link at a time.
 
-        A marker may take a free detection its possible image positions (over the joint limits, at
-        this base pose) pass near; each naming comes with a starting configuration.
+        Returns:
+            The naming, the configuration to solve it from, the markers left unnamed as ambiguous, and
+            the number of solves spent.
         """
         model = self.model
         rows = list(base_rows)
-        free = set(range(len(centres))) - set(base_rows)
+        ambiguous: list[str] = []
+        solves = 0
         q = model.configuration_from_pinocchio(q_pin)
-        predicted = self.camera.project(model.marker_positions(q))
-        if not len(self._others) or not free:
-            return [(tuple(rows), q_pin)]
-        # where each joint-dependent marker can be, over the sampled joint values
-        R = pin.Quaternion(q[6], q[3], q[4], q[5]).toRotationMatrix()
-        in_camera = self._other_loci @ R.T + q[:3]
-        loci = self.camera.project(in_camera.reshape(-1, 3)).reshape(len(self._joint_samples), len(self._others), 2)
-        free_rows = sorted(free)
-        gate = 2 * self.inlier_px + 0.1 * self._scale_px(predicted)
-        options: list[list[tuple[int, int]]] = []  # per other marker: (detection, best joint sample)
-        for j in range(len(self._others)):
-            near = []
-            for d in free_rows:
-                gaps = np.linalg.norm(loci[:, j] - centres[d], axis=1)
-                gaps = np.where(np.isfinite(gaps), gaps, np.inf)
-                s = int(np.argmin(gaps))
-                if gaps[s] <= gate:
-                    near.append((d, s))
-            options.append([(-1, -1)] + near)
-        completions = []
-        for choice in itertools.product(*options):
-            used = [d for d, _ in choice if d >= 0]
-            if len(used) != len(set(used)):
+        for group in self._groups:
+            free = np.array([d for d in range(len(centres)) if d not in rows], dtype=np.intp)
+            if not len(free):
+                break
+            R = matrix_from_quaternion_xyzw(q[3:7])
+            loci = self.camera.project((group.loci @ R.T + q[:3]).reshape(-1, 3)).reshape(len(group.samples), -1, 2)
+            gate = 2 * self.inlier_px + 0.1 * _scale_px(self.camera.project(model.marker_positions(q)))
+            options = _assignments(loci, centres[free], gate)  # (count, distance, sample, detections per marker)
+            if not options:
                 continue
-            full = list(rows)
-            for j, (d, _) in enumerate(choice):
-                full[self._others[j]] = d
-            samples = [s for _, s in choice if s >= 0]
-            q_start = q.copy()
-            if samples:  # start the joints where the markers' loci met their detections
-                q_start[7:] = np.mean(self._joint_samples[samples], axis=0)
-            completions.append((len(used), tuple(full), model.pinocchio_from_configuration(q_start)))
-        completions.sort(key=lambda c: -c[0])
-        return [(rows_, start) for _, rows_, start in completions]
+            fits = []
+            for _, _, sample, chosen in options[:3]:  # the distinct assignments that explain most markers
+                trial = list(rows)
+                for marker, index in zip(group.markers, chosen):
+                    trial[marker] = int(free[index]) if index >= 0 else -1
+                start = q.copy()
+                start[[7 + model.joint_names.index(name) for name in group.chain]] = group.samples[sample]
+                solves += 1
+                fitted = self._fit(centres, tuple(trial), model.pinocchio_from_configuration(start))
+                if fitted is not None:
+                    fits.append(fitted)
+            if not fits:
+                continue
+            fits.sort(key=lambda c: c.cost)
+            best = fits[0]
+            rivals = [f for f in fits[1:] if f.n == best.n and not _same_naming(best.rows, f.rows)]
+            if rivals and (rivals[0].cost - best.cost) / self.pixel_sigma**2 < self.ambiguity_chi2:
+                ambiguous += [
+                    model.marker_names[m] for m in group.markers if best.rows[m] >= 0 or rivals[0].rows[m] >= 0
+                ]
+                continue  # two namings of this link fit as well: leave its rings unnamed
+            rows = list(best.rows)
+            q = model.configuration_from_pinocchio(best.q_pin)
+        return tuple(rows), model.pinocchio_from_configuration(q), tuple(ambiguous), solves
 
-    @staticmethod
-    def _scale_px(predicted: np.ndarray) -> float:
-        finite = predicted[np.all(np.isfinite(predicted), axis=1)]
-        return float(np.ptp(finite, axis=0).max()) if len(finite) > 1 else 0.0
-
-    def _solve(self, centres: np.ndarray, rows: tuple[int, ...], start_pin: np.ndarray) -> _Candidate | None:
+    def _fit(
+        self, centres: np.ndarray, rows: tuple[int, ...], start_pin: np.ndarray, check: bool = True
+    ) -> _Candidate | None:
+        """Solve a naming; with ``check``, None unless every ring fits within ``inlier_px`` and faces the camera."""
         model = self.model
         measured = np.full((len(rows), 2), np.nan)
         for marker, row in enumerate(rows):
@@ -372,7 +580,7 @@ class Associator:
         if visible.sum() < 3:
             return None
         active = model.marker_support[visible].any(axis=0)
-        if 2 * visible.sum() <= active.sum():
+        if check and 2 * visible.sum() <= active.sum():
             return None  # no redundancy: any naming would fit exactly, nothing is checked
         problem = Problem(measured, visible, active)
 
@@ -383,11 +591,74 @@ class Associator:
         if not in_front(start, 0.01):
             return None
         solution = solve_least_squares(model, evaluate, problem, start, max_iterations=40, tolerance_px=1e-3)
-        e = problem.error(solution.reprojection).reshape(-1, 2)
-        if not np.all(np.isfinite(e)) or float(np.max(np.hypot(e[:, 0], e[:, 1]))) > self.inlier_px:
+        norms = problem.marker_errors(solution.reprojection)
+        if not np.all(np.isfinite(norms)):
             return None
-        q = model.configuration_from_pinocchio(solution.reprojection.q_pin)
-        facing = np.einsum("ij,ij->i", model.marker_normals(q), model.marker_positions(q))
-        if np.any(facing[visible] >= 0.0):
-            return None  # a ring seen from behind: printed on a surface, it would be hidden
+        if check:
+            if float(norms.max()) > self.inlier_px:
+                return None
+            q = model.configuration_from_pinocchio(solution.reprojection.q_pin)
+            facing = np.einsum("ij,ij->i", model.marker_normals(q), model.marker_positions(q))
+            if np.any(facing[visible] >= 0.0):
+                return None  # a ring seen from behind: printed on a surface, it would be hidden
         return _Candidate(rows, solution.reprojection.q_pin, solution.cost, int(visible.sum()))
+
+
+def _assignments(loci: np.ndarray, free: np.ndarray, gate: float) -> list[tuple[int, float, int, tuple[int, ...]]]:
+    """Distinct assignments of a group's markers to free detections over the joint samples, best first.
+
+    Args:
+        loci: (S, g, 2) the group's markers in the image at each joint sample [px].
+        free: (F, 2) the free detections [px].
+        gate: largest distance of a detection to a marker's locus point [px].
+
+    Returns:
+        (markers matched, their total distance, the best sample, detection index per marker or -1),
+        most matched first, each assignment once.
+    """
+    distance = np.linalg.norm(loci[:, :, None, :] - free[None, None, :, :], axis=3)  # (S, g, F)
+    distance = np.where(np.isfinite(distance), distance, np.inf)
+    nearest = np.argmin(distance, axis=2)  # (S, g)
+    gap = np.take_along_axis(distance, nearest[..., None], axis=2)[..., 0]
+    chosen = np.where(gap <= gate, nearest, -1)
+    # two markers of the group on one detection: the nearer keeps it
+    for a, b in itertools.combinations(range(chosen.shape[1]), 2):
+        clash = (chosen[:, a] >= 0) & (chosen[:, a] == chosen[:, b])
+        loser = np.where(gap[:, a] <= gap[:, b], b, a)
+        chosen[clash, loser[clash]] = -1
+    count = (chosen >= 0).sum(axis=1)
+    total = np.where(chosen >= 0, gap, 0.0).sum(axis=1)
+    best: dict[tuple[int, ...], tuple[int, float, int]] = {}
+    for s in np.flatnonzero(count > 0):
+        key = tuple(int(x) for x in chosen[s])
+        entry = (int(count[s]), float(total[s]), int(s))
+        if key not in best or (entry[0], -entry[1]) > (best[key][0], -best[key][1]):
+            best[key] = entry
+    options = [(c, d, s, key) for key, (c, d, s) in best.items()]
+    options.sort(key=lambda o: (-o[0], o[1]))
+    if options:
+        top = options[0][0]
+        options = [o for o in options if o[0] == top]
+    return options
+
+
+def _sub_naming(rows: tuple[int, ...], bigger: tuple[int, ...]) -> bool:
+    """Every marker ``rows`` names is named the same in ``bigger``."""
+    return all(r < 0 or r == b for r, b in zip(rows, bigger))
+
+
+def _same_naming(a: tuple[int, ...], b: tuple[int, ...]) -> bool:
+    """The two namings (detection per marker) give no detection two different names."""
+    name_a = {row: marker for marker, row in enumerate(a) if row >= 0}
+    name_b = {row: marker for marker, row in enumerate(b) if row >= 0}
+    return all(name_b.get(row, marker) == marker for row, marker in name_a.items())
+
+
+def _scale_px(predicted: np.ndarray) -> float:
+    finite = predicted[np.all(np.isfinite(predicted), axis=1)]
+    return float(np.ptp(finite, axis=0).max()) if len(finite) > 1 else 0.0
+
+
+def _cross2(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Z of the cross product of 2D vectors (..., 2)."""
+    return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]

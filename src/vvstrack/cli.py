@@ -7,11 +7,13 @@ Exit status 0 on success, 2 on bad input with one line on stderr naming the file
 from __future__ import annotations
 
 import argparse
+import importlib.util
+import math
 import sys
 import time
 from collections import Counter
 from pathlib import Path
-from typing import TYPE_CHECKING, Sequence
+from typing import TYPE_CHECKING, Callable, Iterable, Iterator, Sequence
 
 import numpy as np
 
@@ -19,11 +21,30 @@ from .exceptions import InputError, VvstrackError
 
 if TYPE_CHECKING:
     from .camera import Camera
+    from .io.sources import Frame
+
+#: What each optional command needs beyond the core install, and the extra that brings it.
+EXTRAS = {"demo": ("demo", ("mujoco", "matplotlib")), "report": ("demo", ("matplotlib",))}
 
 
 class _Parser(argparse.ArgumentParser):
     def error(self, message: str) -> None:  # one line, exit 2, as for any bad input
         self.exit(2, f"vvstrack: {message} (see vvstrack {self.prog.split()[-1]} --help)\n")
+
+
+def _number(low: float, high: float, unit: str) -> Callable[[str], float]:
+    """An argparse type: a finite number in [low, high]."""
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text[:40]!r} is not a number") from None
+        if not (math.isfinite(value) and low <= value <= high):
+            raise argparse.ArgumentTypeError(f"{text[:40]} is not between {low:g} and {high:g} {unit}")
+        return value
+
+    return parse
 
 
 def _build_parser() -> argparse.ArgumentParser:
@@ -35,7 +56,7 @@ def _build_parser() -> argparse.ArgumentParser:
 
     demo = commands.add_parser("demo", help="the paper's drawer experiment, simulated")
     demo.add_argument("--out", type=Path, default=Path("vvstrack-demo"), help="output folder")
-    demo.add_argument("--seconds", type=float, default=15.0, help="length of the run [s]")
+    demo.add_argument("--seconds", type=_number(1 / 30, 3600, "s"), default=15.0, help="length of the run [s]")
     demo.add_argument("--no-render", action="store_true", help="projected centres with noise, no OpenGL")
 
     track = commands.add_parser("track", help="estimate the configuration frame by frame")
@@ -45,7 +66,10 @@ def _build_parser() -> argparse.ArgumentParser:
     source.add_argument("--input", help="video, image folder, image, ROS 1/2 bag (.bag, .mcap, folder) or camera index")
     source.add_argument("--detections", type=Path, help="detections CSV (t,marker,u,v)")
     track.add_argument("--mode", choices=("converge", "paper"), default="converge")
-    track.add_argument("--fps", type=float, default=30.0, help="frame rate when frames carry no timestamps")
+    track.add_argument("--fps", type=_number(1e-3, 1e5, "frames/s"), default=30.0,
+                       help="frame rate when frames carry no timestamps")  # fmt: skip
+    track.add_argument("--pixel-sigma", type=_number(1e-4, 100, "px"), default=None,
+                       help="the detector's noise per coordinate [px], if known (default: measured)")  # fmt: skip
     track.add_argument("--image-topic", help="image topic of the bag (when it has several)")
     track.add_argument("--camera-frame", help="frame_id of the camera in the output bag (default: the input's)")
     track.add_argument("--overlay", action="store_true", help="also write overlay.mp4: the model on the frames")
@@ -55,9 +79,12 @@ def _build_parser() -> argparse.ArgumentParser:
     detect = commands.add_parser("detect", help="detect ring markers")
     detect.add_argument("--input", required=True, help="image, image folder, video, bag or camera index")
     detect.add_argument("--camera", type=Path, help="camera file: undistorted fits, and 3D with --diameter")
-    detect.add_argument("--ratio", type=float, default=0.4, help="inner / outer diameter of the rings")
-    detect.add_argument("--diameter", type=float, help="outer diameter of the rings [m] (3D columns)")
-    detect.add_argument("--fps", type=float, default=30.0, help="frame rate when frames carry no timestamps")
+    detect.add_argument(
+        "--ratio", type=_number(0.06, 0.94, ""), default=0.4, help="inner / outer diameter of the rings"
+    )
+    detect.add_argument("--diameter", type=_number(1e-4, 100, "m"), help="outer diameter of the rings [m] (3D columns)")
+    detect.add_argument("--fps", type=_number(1e-3, 1e5, "frames/s"), default=30.0,
+                        help="frame rate when frames carry no timestamps")  # fmt: skip
     detect.add_argument("--image-topic", help="image topic of the bag (when it has several)")
     detect.add_argument("--out", type=Path, default=Path("."), help="output folder")
 
@@ -81,11 +108,36 @@ def _status_summary(counts: Counter[str]) -> str:
     return ", ".join(f"{counts[s]} {s}" for s in ("ok", "degraded", "lost", "ambiguous") if counts[s] or s == "ok")
 
 
+def _in_order(frames: Iterable[Frame], source: object) -> Iterator[Frame]:
+    """The frames, refusing one whose timestamp does not come after the previous one's."""
+    last = -math.inf
+    for frame in frames:
+        if not (math.isfinite(frame.t) and frame.t > last):
+            where = getattr(source, "path", "input")
+            raise InputError(
+                where, frame.name, f"timestamp {frame.t!r} s does not come after the frame before ({last} s)"
+            )
+        last = frame.t
+        yield frame
+
+
+def _require_extra(command: str) -> None:
+    """Refuse a command whose optional dependencies are not installed, naming the extra."""
+    if command not in EXTRAS:
+        return
+    extra, modules = EXTRAS[command]
+    missing = [module for module in modules if importlib.util.find_spec(module) is None]
+    if missing:
+        raise InputError(
+            "install", f"vvstrack {command}", f"needs {', '.join(missing)}: pip install 'vvstrack[{extra}]'"
+        )
+
+
 def _track_detections(args: argparse.Namespace) -> int:
     from contextlib import ExitStack
 
     from .camera import Camera
-    from .detect.rings import Detections
+    from .detect.detections import Detections
     from .estimate import Estimator
     from .io.csv_files import EstimatesWriter, read_detections
     from .model import ArticulatedModel
@@ -97,8 +149,7 @@ def _track_detections(args: argparse.Namespace) -> int:
     camera = Camera.from_file(args.camera)
     frames = read_detections(args.detections, model.marker_names)
     out = _output_folder(args.out)
-    estimator = Estimator(model, camera, mode=args.mode)
-    tracker: Tracker | None = None  # names frames of unnamed detections (prediction, then PnP search)
+    tracker = Tracker(model, camera, estimator=Estimator(model, camera, mode=args.mode, pixel_sigma=args.pixel_sigma))
     counts: Counter[str] = Counter()
     start = time.perf_counter()
     with ExitStack() as files:
@@ -110,11 +161,10 @@ def _track_detections(args: argparse.Namespace) -> int:
             bag = files.enter_context(PoseBagWriter(out / "rosbag", model, camera_frame))
         sink = files.enter_context(EstimatesWriter(out / "estimates.csv", model.joint_names))
         for frame in frames:
-            if frame.named or not len(frame.unnamed):
-                state = estimator.update(frame.named, frame.t)
-            else:
-                tracker = tracker or Tracker(model, camera, mode=args.mode)
-                state = tracker.process_detections(Detections.from_centres(frame.unnamed), frame.t)
+            if frame.named or not len(frame.unnamed):  # a detector that names its rings
+                state = tracker.process_named(frame.named, frame.t).state
+            else:  # unnamed rings: prediction while tracking, the start-up search otherwise
+                state = tracker.process_detections(Detections.from_centres(frame.unnamed), frame.t).state
             counts[state.status] += 1
             sink.write(state)
             if bag is not None:
@@ -154,7 +204,7 @@ def _detect(args: argparse.Namespace) -> int:
     counts = []
     start = time.perf_counter()
     with DetectionsWriter(out / "detections.csv", extra) as sink:
-        for frame in source:
+        for frame in _in_order(source, source):
             if camera is not None:
                 _check_size(camera, frame.image, frame.name)
             rings = detector.detect(frame.image)
@@ -185,6 +235,7 @@ def _camera_for(args: argparse.Namespace, source: object) -> Camera:
 def _track_images(args: argparse.Namespace) -> int:
     from contextlib import ExitStack
 
+    from .estimate import Estimator
     from .io.csv_files import DetectionsWriter, EstimatesWriter
     from .io.progress import Progress
     from .io.sources import open_source
@@ -194,7 +245,7 @@ def _track_images(args: argparse.Namespace) -> int:
     model = ArticulatedModel.from_markers_file(args.markers)
     source = open_source(args.input, args.fps, args.image_topic)
     camera = _camera_for(args, source)
-    tracker = Tracker(model, camera, mode=args.mode)
+    tracker = Tracker(model, camera, estimator=Estimator(model, camera, mode=args.mode, pixel_sigma=args.pixel_sigma))
     out = _output_folder(args.out)
     camera_frame = args.camera_frame or getattr(source, "frame_id", "") or "camera_optical_frame"
     counts: Counter[str] = Counter()
@@ -213,21 +264,21 @@ def _track_images(args: argparse.Namespace) -> int:
             from .io.overlay import Overlay, OverlayVideo
 
             video = files.enter_context(OverlayVideo(out / "overlay.mp4", Overlay(model, camera), args.fps))
-        for frame in source:
+        for frame in _in_order(source, source):
             _check_size(camera, frame.image, frame.name)
-            state = tracker.process(frame.image, frame.t)
+            result = tracker.process(frame.image, frame.t)
+            state, rings = result.state, result.detections
             counts[state.status] += 1
             estimates.write(state)
-            rings = tracker.detections
-            if rings is not None and len(rings):
-                rows = [(name or "", u, v) for name, (u, v) in zip(tracker.names, rings.centres)]
+            if len(rings):
+                rows = [(name or "", u, v) for name, (u, v) in zip(result.names, rings.centres)]
                 extras = np.column_stack((rings.quality, rings.positions[:, 0]))
                 detections.write(frame.t, rows, extras.tolist())
             if bag is not None:
                 bag.write(state, frame.stamp_ns)
             if video is not None:
-                video.write(frame.image, state, rings, tracker.names)
-            progress.update(sum(counts.values()), state.status)
+                video.write(frame.image, state, rings, result.names)
+            progress.update(sum(counts.values()), str(state.status))
     frames = sum(counts.values())
     elapsed = time.perf_counter() - start
     summary = _status_summary(counts)
@@ -244,17 +295,14 @@ def _track_images(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
+    _require_extra(args.command)
     if args.command == "demo":
-        from .sim.demo import run_demo
+        from .demo import run_demo
 
-        if args.seconds <= 0:
-            raise InputError("argument", "--seconds", f"must be positive, got {args.seconds}")
         run_demo(_output_folder(args.out), seconds=args.seconds, render=not args.no_render, stream=sys.stdout,
                  progress=sys.stderr)  # fmt: skip
         return 0
     if args.command == "track":
-        if args.fps <= 0:
-            raise InputError("argument", "--fps", f"must be positive, got {args.fps}")
         if args.detections is not None:
             return _track_detections(args)
         return _track_images(args)

@@ -9,25 +9,36 @@ Tangent ``v`` (shape (6 + n,)): Pinocchio's free-flyer twist ``(linear, angular)
 joint velocities. ``integrate(q, v)`` is Pinocchio's ``integrate``.
 
 Because the free-flyer is the pose of F_o in F_c, Pinocchio's "world" frame is the camera frame here.
+The markers file is read by :mod:`vvstrack.markers_file`, the URDF checked and edited by
+:mod:`vvstrack.urdf`; this module owns the layout and the kinematics.
 """
 
 from __future__ import annotations
 
 import math
-import xml.etree.ElementTree as ET
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Mapping, Sequence
 
 import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
 
-from ._fields import check_matrix, check_number, check_vector, load_yaml_mapping, require
+from ._fields import check_name
 from .exceptions import InputError
+from .markers_file import MAX_LENGTH_M, InitialGuess, Marker, VirtualJoint, read_markers_file
+from .rotations import quaternion_xyzw_from_matrix
+from .urdf import Urdf, build_pinocchio_model, resolve_uri
+
+__all__ = ["BASE_LINK", "RESERVED_NAMES", "ArticulatedModel", "Marker", "VirtualJoint"]
 
 #: Name given to the floating base link when the markers file declares a ``base_frame``.
 BASE_LINK = "vvstrack_base"
+
+#: Names the outputs use for other quantities (``State.standard_deviations``, the estimates file's
+#: columns): a joint cannot take them, nor any name starting with ``std_``.
+RESERVED_NAMES = frozenset(
+    ("t", "status", "x", "y", "z", "qx", "qy", "qz", "qw", "rx", "ry", "rz", "error_px", "n_markers", "n_rejected")
+)
 
 _PRISMATIC = {"JointModelPX", "JointModelPY", "JointModelPZ", "JointModelPrismaticUnaligned"}
 _REVOLUTE = {"JointModelRX", "JointModelRY", "JointModelRZ", "JointModelRevoluteUnaligned"}
@@ -39,102 +50,28 @@ _CONTINUOUS = {
 }
 
 
-@dataclass(frozen=True)
-class Marker:
-    """A marker: a point of interest on a link, with its outward normal.
-
-    Attributes:
-        name: marker name, as detections name it.
-        link: the link it is fixed to.
-        position: (3,) its centre in the link frame [m].
-        normal: (3,) unit normal in the link frame, pointing out of the surface.
-        type: marker type (``whycon`` rings by default).
-        outer_diameter: outer diameter of the ring [m].
-        inner_diameter: inner (white) diameter of the ring [m].
-    """
-
-    name: str
-    link: str
-    position: np.ndarray
-    normal: np.ndarray
-    type: str = "whycon"
-    outer_diameter: float = 0.04
-    inner_diameter: float = 0.016
-
-
-@dataclass(frozen=True)
-class VirtualJoint:
-    """An unknown distance or angle modelled as an extra joint (paper, Sect. IV).
-
-    Attributes:
-        name: joint name.
-        type: ``prismatic`` or ``revolute``.
-        parent: existing link the joint hangs from.
-        child: new link the joint creates (markers may be fixed to it).
-        origin: (4, 4) placement of the joint in the parent link frame.
-        axis: (3,) unit axis in the joint frame.
-        limits: (lower, upper) [m] or [rad].
-    """
-
-    name: str
-    type: str
-    parent: str
-    child: str
-    origin: np.ndarray
-    axis: np.ndarray
-    limits: tuple[float, float]
-
-
-def _rotation_from_field(data: Mapping[str, Any], source: Path, prefix: str) -> np.ndarray:
-    """Rotation from ``rotation`` (3x3) or ``rpy`` [rad]; identity when neither is given."""
-    if data.get("rotation") is not None:
-        R = check_matrix(data["rotation"], 3, 3, source, prefix + "rotation")
-        if not np.allclose(R.T @ R, np.eye(3), atol=1e-6) or np.linalg.det(R) < 0.0:
-            raise InputError(source, prefix + "rotation", "is not a rotation matrix (orthonormal, det +1)")
-        U, _, Vt = np.linalg.svd(R)  # re-orthonormalise the printed digits
-        return U @ Vt
-    if data.get("rpy") is not None:
-        return pin.rpy.rpyToMatrix(*check_vector(data["rpy"], 3, source, prefix + "rpy"))
-    return np.eye(3)
-
-
-def _unit(value: Any, source: Path, field: str) -> np.ndarray:
-    vector = check_vector(value, 3, source, field)
-    norm = float(np.linalg.norm(vector))
-    if norm < 1e-12:
-        raise InputError(source, field, "must be a non-zero vector")
-    return vector / norm
-
-
-def _origin_element(parent: ET.Element, transform: np.ndarray) -> None:
-    rpy = pin.rpy.matrixToRpy(transform[:3, :3])
-    ET.SubElement(
-        parent,
-        "origin",
-        xyz=" ".join(repr(float(x)) for x in transform[:3, 3]),
-        rpy=" ".join(repr(float(x)) for x in rpy),
-    )
-
-
 class ArticulatedModel:
     """Kinematic model of an articulated object seen by a camera.
 
-    Build it with :meth:`from_markers_file` (the usual way) or directly from a URDF and marker list.
+    Build it with :meth:`from_markers_file` (the usual way) or directly from a URDF and marker list. The
+    URDF is read, checked and edited once (virtual joints added, re-rooted at F_o), and Pinocchio's model
+    built once from the edited XML (:attr:`urdf_xml`).
 
     Args:
-        urdf: path of the URDF file.
+        urdf: path of the URDF file (or a ``package://`` URI).
         markers: the markers, at least one.
-        base_frame: (4, 4) placement of the estimated base frame F_o in the root link frame, or None
-            to use the root link frame.
+        base_frame: (4, 4) placement of the estimated base frame F_o in ``base_parent`` (default: the
+            root link), or None to use the root link frame.
+        base_parent: the link ``base_frame`` is given in; it must be the root link or fixed to it.
         virtual_joints: extra joints for unknown distances or angles.
-        initial_guess: user-layout configuration (7 + n,) to start from, or None for
-            :meth:`default_guess`.
+        initial_guess: user-layout configuration (7 + n,) or the markers file's :class:`InitialGuess`;
+            None for :meth:`default_guess`.
         package_paths: package name -> folder, to resolve ``package://`` URIs.
         source: the file to name in error messages (the markers file).
 
     Raises:
-        InputError: the URDF is missing or malformed, a link or joint name is unknown, a joint type is
-            not supported, or a value is out of range.
+        InputError: the URDF is missing or malformed, a link or joint name is unknown or reserved, a
+            joint type is not supported, or a value is out of range.
     """
 
     def __init__(
@@ -143,59 +80,55 @@ class ArticulatedModel:
         markers: Sequence[Marker],
         *,
         base_frame: npt.ArrayLike | None = None,
+        base_parent: str | None = None,
         virtual_joints: Sequence[VirtualJoint] = (),
-        initial_guess: npt.ArrayLike | None = None,
+        initial_guess: npt.ArrayLike | InitialGuess | None = None,
         package_paths: Mapping[str, str | Path] | None = None,
         source: str | Path | None = None,
     ) -> None:
         self.package_paths = {k: Path(v) for k, v in (package_paths or {}).items()}
         self.source = Path(source) if source is not None else Path(urdf)
-        self.urdf_path = self.resolve_uri(str(urdf))
         self.virtual_joints = tuple(virtual_joints)
         self.markers = tuple(markers)
         if not self.markers:
             raise InputError(self.source, "markers", "at least one marker is needed")
+        for marker in self.markers:
+            check_name(marker.name, self.source, "markers.name")
         names = [m.name for m in self.markers]
         if len(set(names)) != len(names):
             duplicate = next(n for n in names if names.count(n) > 1)
             raise InputError(self.source, "markers", f"marker name {duplicate!r} is used twice")
 
-        root, tree = self._read_urdf()
-        self.robot_name = str(tree.get("name") or self.urdf_path.stem)
-        links = {link.get("name") for link in tree.iter("link")}
-        joints = {joint.get("name") for joint in tree.iter("joint")}
-        for joint in self.virtual_joints:
-            if joint.parent not in links:
-                raise InputError(
-                    self.source,
-                    f"virtual_joints.{joint.name}.parent",
-                    f"link {joint.parent!r} is not in {self.urdf_path.name} (links: {sorted(links)})",
-                )
-            if joint.child in links or joint.name in joints:
-                raise InputError(
-                    self.source,
-                    f"virtual_joints.{joint.name}",
-                    f"name {joint.child if joint.child in links else joint.name!r} already in the URDF",
-                )
-            self._append_virtual_joint(tree, joint)
-            links.add(joint.child)
-            joints.add(joint.name)
+        document = Urdf.read(self.resolve_uri(str(urdf)), self.source)
+        self.urdf_path = document.path
+        self.robot_name = document.name
+        #: The URDF's own root link (F_o is placed relative to it by :attr:`base_frame`).
+        self.root_link = document.root_link
+        self._mesh_files = document.mesh_files(self.package_paths)
+        self._add_virtual_joints(document)
         for marker in self.markers:
-            if marker.link not in links:
+            if marker.link not in document.links:
                 raise InputError(
                     self.source,
                     f"markers.{marker.name}.link",
-                    f"link {marker.link!r} is not in {self.urdf_path.name} (links: {sorted(links)})",
+                    f"link {marker.link!r} is not in {self.urdf_path.name} (links: {sorted(document.links)})",
                 )
-        self.base_frame = np.eye(4) if base_frame is None else np.asarray(base_frame, dtype=float)
+        #: (4, 4) placement of F_o in the root link frame.
+        self.base_frame = self._base_in_root(document, base_frame, base_parent)
         if base_frame is not None:
-            self._reroot(tree, root)
-        self.root_link = root
-        self.model = self._build(tree)
+            document.add_root(BASE_LINK, np.linalg.inv(self.base_frame))
+        #: The edited URDF that Pinocchio reads (virtual joints, F_o as the root link).
+        self.urdf_xml = document.to_xml()
+        self.model = build_pinocchio_model(document)
         self.data = self.model.createData()
         self._index_joints()
         self._index_markers()
-        self.initial_guess = self.default_guess() if initial_guess is None else self.check_configuration(initial_guess)
+        if isinstance(initial_guess, InitialGuess):
+            self.initial_guess = self._configuration_from_guess(initial_guess)
+        elif initial_guess is None:
+            self.initial_guess = self.default_guess()
+        else:
+            self.initial_guess = self.check_configuration(initial_guess)
 
     # -- construction -------------------------------------------------------------------------------
 
@@ -206,131 +139,51 @@ class ArticulatedModel:
         Raises:
             InputError: naming the markers file (or the URDF) and the field that is wrong.
         """
-        path = Path(path)
-        data = load_yaml_mapping(path)
-        folder = path.parent
-        urdf_value = require(data, "urdf", path)
-        if not isinstance(urdf_value, str):
-            raise InputError(path, "urdf", f"expected a path, got {urdf_value!r}")
-        package_paths_value = data.get("package_paths") or {}
-        if not isinstance(package_paths_value, dict):
-            raise InputError(path, "package_paths", "expected a mapping package name -> folder")
-        package_paths = {str(k): folder / str(v) for k, v in package_paths_value.items()}
-        urdf = urdf_value if urdf_value.startswith("package://") else str(folder / urdf_value)
+        spec = read_markers_file(path)
+        return cls(
+            spec.urdf,
+            spec.markers,
+            base_frame=spec.base_frame,
+            base_parent=spec.base_parent,
+            virtual_joints=spec.virtual_joints,
+            initial_guess=spec.initial_guess,
+            package_paths=spec.package_paths,
+            source=spec.path,
+        )
 
-        defaults = data.get("defaults") or {}
-        if not isinstance(defaults, dict):
-            raise InputError(path, "defaults", "expected a mapping")
-        markers_value = require(data, "markers", path)
-        if not isinstance(markers_value, list) or not markers_value:
-            raise InputError(path, "markers", "expected a non-empty list of markers")
-        markers = [cls._parse_marker(item, i, defaults, path) for i, item in enumerate(markers_value)]
-
-        virtual_value = data.get("virtual_joints") or []
-        if not isinstance(virtual_value, list):
-            raise InputError(path, "virtual_joints", "expected a list")
-        virtual = [cls._parse_virtual_joint(item, i, path) for i, item in enumerate(virtual_value)]
-
-        base_frame = None
-        base_parent = None
-        if data.get("base_frame") is not None:
-            base = data["base_frame"]
-            if not isinstance(base, dict):
-                raise InputError(path, "base_frame", "expected a mapping (parent, xyz, rotation or rpy)")
-            base_parent = require(base, "parent", path, "base_frame.")
-            base_frame = np.eye(4)
-            base_frame[:3, :3] = _rotation_from_field(base, path, "base_frame.")
-            base_frame[:3, 3] = check_vector(base.get("xyz", [0, 0, 0]), 3, path, "base_frame.xyz")
-
-        model = cls(urdf, markers, virtual_joints=virtual, package_paths=package_paths, source=path)
-        if base_frame is not None:
-            # base_frame is given in its parent link: express it in the root link frame.
-            model = cls(
-                urdf,
-                markers,
-                base_frame=model._link_in_root(str(base_parent), "base_frame.parent") @ base_frame,
-                virtual_joints=virtual,
-                package_paths=package_paths,
-                source=path,
+    def _add_virtual_joints(self, document: Urdf) -> None:
+        for joint in self.virtual_joints:
+            field = f"virtual_joints.{joint.name}"
+            links = document.links
+            if joint.parent not in links:
+                raise InputError(
+                    self.source,
+                    f"{field}.parent",
+                    f"link {joint.parent!r} is not in {self.urdf_path.name} (links: {sorted(links)})",
+                )
+            if joint.child in links or joint.name in document.joints:
+                taken = joint.child if joint.child in links else joint.name
+                raise InputError(self.source, field, f"name {taken!r} already in the URDF")
+            document.add_joint(
+                joint.name, joint.type, joint.parent, joint.child, joint.origin, joint.axis, joint.limits
             )
-        if data.get("initial_guess") is not None:
-            model.initial_guess = model._parse_initial_guess(data["initial_guess"], path)
-        return model
 
-    @staticmethod
-    def _parse_marker(item: Any, index: int, defaults: Mapping[str, Any], path: Path) -> Marker:
-        if not isinstance(item, dict):
-            raise InputError(path, f"markers[{index}]", "expected a mapping (name, link, xyz, normal)")
-        name = require(item, "name", path, f"markers[{index}].")
-        field = f"markers.{name}."
-        link = require(item, "link", path, field)
-        settings = {**defaults, **item}
-        outer = check_number(settings.get("outer_diameter", 0.04), path, field + "outer_diameter", positive=True)
-        inner = check_number(settings.get("inner_diameter", 0.4 * outer), path, field + "inner_diameter", positive=True)
-        if inner >= outer:
-            raise InputError(path, field + "inner_diameter", f"must be smaller than outer_diameter ({outer})")
-        return Marker(
-            name=str(name),
-            link=str(link),
-            position=check_vector(require(item, "xyz", path, field), 3, path, field + "xyz"),
-            normal=_unit(item.get("normal", [0, 0, 1]), path, field + "normal"),
-            type=str(settings.get("type", "whycon")),
-            outer_diameter=outer,
-            inner_diameter=inner,
-        )
-
-    @staticmethod
-    def _parse_virtual_joint(item: Any, index: int, path: Path) -> VirtualJoint:
-        if not isinstance(item, dict):
-            raise InputError(path, f"virtual_joints[{index}]", "expected a mapping")
-        name = str(require(item, "name", path, f"virtual_joints[{index}]."))
-        field = f"virtual_joints.{name}."
-        kind = require(item, "type", path, field)
-        if kind not in ("prismatic", "revolute"):
-            raise InputError(path, field + "type", f"must be prismatic or revolute, got {kind!r}")
-        origin = np.eye(4)
-        origin[:3, :3] = _rotation_from_field(item, path, field)
-        origin[:3, 3] = check_vector(item.get("xyz", [0, 0, 0]), 3, path, field + "xyz")
-        limits = check_vector(require(item, "limits", path, field), 2, path, field + "limits")
-        if not limits[0] < limits[1]:
-            raise InputError(path, field + "limits", f"lower must be below upper, got {list(limits)}")
-        return VirtualJoint(
-            name=name,
-            type=str(kind),
-            parent=str(require(item, "parent", path, field)),
-            child=str(require(item, "child", path, field)),
-            origin=origin,
-            axis=_unit(require(item, "axis", path, field), path, field + "axis"),
-            limits=(float(limits[0]), float(limits[1])),
-        )
-
-    def _parse_initial_guess(self, value: Any, path: Path) -> np.ndarray:
-        if not isinstance(value, dict):
-            raise InputError(path, "initial_guess", "expected a mapping (position, quaternion_xyzw, joints)")
-        q = self.default_guess()
-        if value.get("position") is not None:
-            q[:3] = check_vector(value["position"], 3, path, "initial_guess.position")
-        if value.get("quaternion_xyzw") is not None:
-            quaternion = check_vector(value["quaternion_xyzw"], 4, path, "initial_guess.quaternion_xyzw")
-            if np.linalg.norm(quaternion) < 1e-9:
-                raise InputError(path, "initial_guess.quaternion_xyzw", "must be a non-zero quaternion")
-            q[3:7] = quaternion / np.linalg.norm(quaternion)
-        joints = value.get("joints") or {}
-        if not isinstance(joints, dict):
-            raise InputError(path, "initial_guess.joints", "expected a mapping joint name -> value")
-        for name, joint_value in joints.items():
-            if name not in self.joint_names:
-                raise InputError(
-                    path, f"initial_guess.joints.{name}", f"no such joint (joints: {list(self.joint_names)})"
-                )
-            number = check_number(joint_value, path, f"initial_guess.joints.{name}")
-            lower, upper = self.joint_limits[name]
-            if not lower <= number <= upper:
-                raise InputError(
-                    path, f"initial_guess.joints.{name}", f"{number} is outside the limits [{lower}, {upper}]"
-                )
-            q[7 + self.joint_names.index(name)] = number
-        return q
+    def _base_in_root(self, document: Urdf, base_frame: npt.ArrayLike | None, base_parent: str | None) -> np.ndarray:
+        if base_frame is None:
+            return np.eye(4)
+        placement = np.asarray(base_frame, dtype=float)
+        if placement.shape != (4, 4) or not np.all(np.isfinite(placement)):
+            raise InputError(self.source, "base_frame", "expected a finite 4 x 4 placement")
+        if base_parent is None:
+            return placement
+        if base_parent not in document.links:
+            raise InputError(self.source, "base_frame.parent", f"link {base_parent!r} is not in {self.urdf_path.name}")
+        parent_in_root = document.fixed_placement_in_root(base_parent)
+        if parent_in_root is None:
+            raise InputError(
+                self.source, "base_frame.parent", f"link {base_parent!r} must be the root link or fixed to it"
+            )
+        return parent_in_root @ placement
 
     def resolve_uri(self, uri: str) -> Path:
         """Resolve a ``package://name/rest`` URI with :attr:`package_paths`; other paths are returned as is.
@@ -338,91 +191,16 @@ class ArticulatedModel:
         Raises:
             InputError: the package is not in ``package_paths``.
         """
-        if uri.startswith("file://"):
-            return Path(uri[len("file://") :])
-        if not uri.startswith("package://"):
-            return Path(uri)
-        package, _, rest = uri[len("package://") :].partition("/")
-        if package not in self.package_paths:
-            raise InputError(
-                self.source,
-                "package_paths",
-                f"no folder for package {package!r} (needed by {uri}); known: {sorted(self.package_paths)}",
-            )
-        return self.package_paths[package] / rest
+        return resolve_uri(uri, self.package_paths, self.source)
 
     def mesh_files(self) -> dict[str, Path]:
-        """Visual mesh of each link that has one, with ``package://`` URIs resolved."""
-        _, tree = self._read_urdf()
-        meshes = {}
-        for link in tree.iter("link"):
-            mesh = link.find("visual/geometry/mesh")
-            if mesh is not None and mesh.get("filename"):
-                meshes[str(link.get("name"))] = self.resolve_uri(str(mesh.get("filename")))
-        return meshes
+        """Visual mesh of each link that has one, ``package://`` URIs and relative paths resolved."""
+        return dict(self._mesh_files)
 
-    def _read_urdf(self) -> tuple[str, ET.Element]:
-        try:
-            tree = ET.parse(self.urdf_path).getroot()
-        except FileNotFoundError:
-            raise InputError(self.source, "urdf", f"{self.urdf_path} does not exist") from None
-        except ET.ParseError as error:
-            raise InputError(self.urdf_path, "XML", f"not valid XML ({error})") from None
-        if tree.tag != "robot":
-            raise InputError(self.urdf_path, "robot", f"the top element is <{tree.tag}>, not <robot>")
-        links = [link.get("name") for link in tree.iter("link")]
-        children = set()
-        for joint in tree.iter("joint"):
-            name = joint.get("name")
-            kind = joint.get("type")
-            if kind in ("floating", "planar"):
-                raise InputError(self.urdf_path, f"joint {name}", f"type {kind!r} is not supported")
-            child = joint.find("child")
-            parent = joint.find("parent")
-            if child is None or parent is None or not child.get("link") or not parent.get("link"):
-                raise InputError(self.urdf_path, f"joint {name}", "needs <parent link=...> and <child link=...>")
-            if child.get("link") not in links or parent.get("link") not in links:
-                raise InputError(self.urdf_path, f"joint {name}", "names a link the URDF does not define")
-            children.add(child.get("link"))
-        roots = [link for link in links if link not in children]
-        if len(roots) != 1:
-            raise InputError(self.urdf_path, "links", f"expected one root link, found {roots}")
-        return str(roots[0]), tree
-
-    @staticmethod
-    def _append_virtual_joint(tree: ET.Element, joint: VirtualJoint) -> None:
-        ET.SubElement(tree, "link", name=joint.child)
-        element = ET.SubElement(tree, "joint", name=joint.name, type=joint.type)
-        ET.SubElement(element, "parent", link=joint.parent)
-        ET.SubElement(element, "child", link=joint.child)
-        _origin_element(element, joint.origin)
-        ET.SubElement(element, "axis", xyz=" ".join(repr(float(x)) for x in joint.axis))
-        ET.SubElement(
-            element, "limit", lower=repr(joint.limits[0]), upper=repr(joint.limits[1]), effort="0", velocity="0"
-        )
-
-    def _reroot(self, tree: ET.Element, root: str) -> None:
-        """Make F_o the floating link: a new root link with the old root fixed below it."""
-        ET.SubElement(tree, "link", name=BASE_LINK)
-        element = ET.SubElement(tree, "joint", name=f"{BASE_LINK}_to_{root}", type="fixed")
-        ET.SubElement(element, "parent", link=BASE_LINK)
-        ET.SubElement(element, "child", link=root)
-        _origin_element(element, np.linalg.inv(self.base_frame))
-
-    def _build(self, tree: ET.Element) -> pin.Model:
-        try:
-            return pin.buildModelFromXML(ET.tostring(tree, encoding="unicode"), pin.JointModelFreeFlyer())
-        except (ValueError, RuntimeError) as error:
-            raise InputError(self.urdf_path, "URDF", f"Pinocchio cannot read it ({error})") from None
-
-    def _link_in_root(self, link: str, field: str) -> np.ndarray:
-        """(4, 4) placement of a link in the root link frame; the link must be fixed to the root."""
-        if not self.model.existBodyName(link):
-            raise InputError(self.source, field, f"link {link!r} is not in {self.urdf_path.name}")
-        frame = self.model.frames[self.model.getBodyId(link)]
-        if frame.parentJoint != 1:
-            raise InputError(self.source, field, f"link {link!r} must be the root link or fixed to it")
-        return frame.placement.homogeneous
+    @property
+    def base_in_root(self) -> pin.SE3:
+        """Placement of F_o in the URDF's root link frame (:attr:`base_frame` as an SE3)."""
+        return pin.SE3(self.base_frame[:3, :3].copy(), self.base_frame[:3, 3].copy())
 
     def _index_joints(self) -> None:
         model = self.model
@@ -432,6 +210,13 @@ class ArticulatedModel:
             joint = model.joints[joint_id]
             kind = joint.shortname()
             name = model.names[joint_id]
+            if name in RESERVED_NAMES or name.startswith("std_"):
+                raise InputError(
+                    self.urdf_path if name not in {j.name for j in self.virtual_joints} else self.source,
+                    f"joint {name}",
+                    "the name is taken by an output column (t, status, x ... qw, rx, ry, rz, error_px, n_markers, "
+                    "n_rejected, std_*): rename the joint",
+                )
             if kind in _PRISMATIC:
                 kinds.append("prismatic")
             elif kind in _REVOLUTE:
@@ -462,6 +247,7 @@ class ArticulatedModel:
         self._idx_q = np.array(idx_q, dtype=int)
         self._continuous = np.array([k == "continuous" for k in kinds], dtype=bool)
         self._bounded_q = self._idx_q[~self._continuous]
+        self._bounded_v = np.array(idx_v, dtype=int)[~self._continuous]
         self._bounded_lower = self.lower[~self._continuous]
         self._bounded_upper = self.upper[~self._continuous]
         #: Index in the tangent vector of each joint's velocity.
@@ -484,11 +270,37 @@ class ArticulatedModel:
         self.marker_index = {name: i for i, name in enumerate(self.marker_names)}
         #: (p, 6 + n) True where marker i moves with tangent component j.
         self.marker_support = mask
-        self._support_rows = mask[:, None, :].astype(float)  # (p, 1, nv), to mask A in place
         self._marker_joint = np.array(joint_ids, dtype=int)
+        #: Names of the markers rigidly attached to the base (they move with no joint).
+        self.base_marker_names: tuple[str, ...] = tuple(
+            m for m, joint in zip(self.marker_names, self._marker_joint) if joint == 1
+        )
         self._marker_local = np.array(local)  # (p, 3) in the parent joint frame
         self._marker_joints_used = sorted(set(joint_ids))
         self._marker_group = np.array([self._marker_joints_used.index(j) for j in joint_ids], dtype=int)
+        self._marker_frames = [model.frames[model.getBodyId(m.link)] for m in self.markers]
+        #: Per marker, the joints that move it, root first (empty for the base markers).
+        self.marker_chains: tuple[tuple[str, ...], ...] = tuple(
+            tuple(model.names[j] for j in model.supports[joint] if j >= 2) for joint in joint_ids
+        )
+
+    def _configuration_from_guess(self, guess: InitialGuess) -> np.ndarray:
+        q = self.default_guess()
+        if guess.position is not None:
+            q[:3] = guess.position
+        if guess.quaternion_xyzw is not None:
+            q[3:7] = guess.quaternion_xyzw
+        for name, value in guess.joints.items():
+            field = f"initial_guess.joints.{name}"
+            if name not in self.joint_names:
+                raise InputError(self.source, field, f"no such joint (joints: {list(self.joint_names)})")
+            lower, upper = self.joint_limits[name]
+            if not lower <= value <= upper:
+                raise InputError(self.source, field, f"{value} is outside the limits [{lower}, {upper}]")
+            if not abs(value) <= MAX_LENGTH_M:
+                raise InputError(self.source, field, f"{value} is not a plausible joint value")
+            q[7 + self.joint_names.index(name)] = value
+        return q
 
     # -- configurations -----------------------------------------------------------------------------
 
@@ -520,6 +332,8 @@ class ArticulatedModel:
             raise InputError("argument", "q", f"expected {self.nq} values (7 + {self.nq - 7} joints), got {q.size}")
         if not np.all(np.isfinite(q)):
             raise InputError("argument", "q", "contains non-finite values")
+        if np.abs(q[:3]).max() > MAX_LENGTH_M or (q.size > 7 and np.abs(q[7:]).max() > MAX_LENGTH_M):
+            raise InputError("argument", "q", f"values beyond {MAX_LENGTH_M:g} m are not a plausible configuration")
         norm = np.linalg.norm(q[3:7])
         if norm < 1e-9:
             raise InputError("argument", "q[3:7]", "the quaternion is zero")
@@ -566,13 +380,41 @@ class ArticulatedModel:
         q[7:] = np.clip(q[7:], self.lower, self.upper)
         return q
 
-    def _clip_pin(self, q_pin: np.ndarray) -> np.ndarray:
+    def clip_pinocchio(self, q_pin: np.ndarray) -> np.ndarray:
+        """Clip the bounded joints of a Pinocchio configuration to their limits, in place; returns it."""
         q_pin[self._bounded_q] = np.clip(q_pin[self._bounded_q], self._bounded_lower, self._bounded_upper)
         return q_pin
 
+    def blocked_by_limits(self, q_pin: np.ndarray, dv: np.ndarray) -> np.ndarray:
+        """(nv,) True for the bounded joints that sit at a limit (Pinocchio q) and that ``dv`` pushes beyond it."""
+        blocked = np.zeros(self.nv, dtype=bool)
+        if len(self._bounded_v):
+            q = q_pin[self._bounded_q]
+            d = dv[self._bounded_v]
+            span = 1e-12 * (1.0 + np.abs(q))
+            at_lower = (q <= self._bounded_lower + span) & (d < 0.0)
+            at_upper = (q >= self._bounded_upper - span) & (d > 0.0)
+            blocked[self._bounded_v] = at_lower | at_upper
+        return blocked
+
+    def configuration_from_pose(
+        self, rotation: npt.ArrayLike, position: npt.ArrayLike, joints: npt.ArrayLike | None = None
+    ) -> np.ndarray:
+        """User configuration (7 + n,) with F_o at ``rotation`` (3, 3) and ``position`` (3,) [m] in F_c.
+
+        Joints (n,) are taken from ``joints``, or from the initial guess.
+        """
+        q = self.initial_guess.copy()
+        q[:3] = np.asarray(position, dtype=float).reshape(3)
+        q[3:7] = quaternion_xyzw_from_matrix(rotation)
+        if joints is not None:
+            q[7:] = np.asarray(joints, dtype=float).reshape(-1)
+        return q
+
     # -- kinematics ---------------------------------------------------------------------------------
 
-    def _positions_pin(self, q_pin: np.ndarray) -> np.ndarray:
+    def marker_positions_pinocchio(self, q_pin: np.ndarray) -> np.ndarray:
+        """Marker centres (p, 3) in F_c [m] at a Pinocchio configuration (model.nq,)."""
         pin.forwardKinematics(self.model, self.data, q_pin)
         return self._gather_positions()
 
@@ -583,8 +425,8 @@ class ArticulatedModel:
         T = placements[self._marker_group]  # (p, 4, 4): placement of each marker's joint
         return np.einsum("pij,pj->pi", T[:, :3, :3], self._marker_local) + T[:, :3, 3]
 
-    def _kinematics_pin(self, q_pin: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Marker centres (p, 3) in F_c and the (6, nv) Jacobian of every joint in F_c.
+    def compute_marker_kinematics(self, q_pin: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Marker centres (p, 3) in F_c and the (6, nv) Jacobian of every joint in F_c, at a Pinocchio q.
 
         computeJointJacobians runs the forward kinematics and returns every joint's motion subspace
         expressed in the world (= camera) frame at the world origin, so a point P of a body moves with
@@ -595,7 +437,7 @@ class ArticulatedModel:
         return self._gather_positions(), J
 
     def _jacobians_pin(self, q_pin: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        positions, J = self._kinematics_pin(q_pin)
+        positions, J = self.compute_marker_kinematics(q_pin)
         J_lin = J[:3].T  # (nv, 3)
         J_ang = J[3:].T
         point_jacobians = J_lin[None] + np.cross(J_ang[None], positions[:, None, :])  # (p, nv, 3)
@@ -604,15 +446,14 @@ class ArticulatedModel:
 
     def marker_positions(self, q: npt.ArrayLike) -> np.ndarray:
         """Marker centres in the camera frame F_c, shape (p, 3) [m], rows in :attr:`marker_names` order."""
-        return self._positions_pin(self.pinocchio_from_configuration(q))
+        return self.marker_positions_pinocchio(self.pinocchio_from_configuration(q))
 
     def marker_normals(self, q: npt.ArrayLike) -> np.ndarray:
         """Marker unit normals in the camera frame F_c, shape (p, 3)."""
         model, data = self.model, self.data
         pin.forwardKinematics(model, data, self.pinocchio_from_configuration(q))
         normals = np.empty((len(self.markers), 3))
-        for i, marker in enumerate(self.markers):
-            frame = model.frames[model.getBodyId(marker.link)]
+        for i, (marker, frame) in enumerate(zip(self.markers, self._marker_frames)):
             normals[i] = data.oMi[frame.parentJoint].rotation @ frame.placement.rotation @ marker.normal
         return normals
 
@@ -626,7 +467,3 @@ class ArticulatedModel:
                 ``P_i(integrate(q, dv)) ~= P_i(q) + J_i dv``.
         """
         return self._jacobians_pin(self.pinocchio_from_configuration(q))
-
-    def markers_on_link_of_root(self) -> tuple[str, ...]:
-        """Names of the markers rigidly attached to the base (they move with no joint)."""
-        return tuple(m for m, joint in zip(self.marker_names, self._marker_joint) if joint == 1)

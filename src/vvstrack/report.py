@@ -8,87 +8,34 @@ Every estimates file is one series; rows whose status is ``lost`` or ``ambiguous
 
 from __future__ import annotations
 
-import csv
-import math
 from pathlib import Path
 from typing import Mapping, Sequence
 
 import numpy as np
-import pinocchio as pin
 
-from .exceptions import InputError
-
-_POSE = ("x", "y", "z", "qx", "qy", "qz", "qw")
+from .io.csv_files import POSE_COLUMNS, EstimatesTable, read_estimates, read_table
+from .rotations import matrices_from_quaternions_xyzw, rpy_from_matrix
 
 
-def read_table(path: str | Path, required: Sequence[str]) -> dict[str, np.ndarray]:
-    """A CSV file as columns of floats (empty cells NaN; the ``status`` column kept as text).
-
-    Raises:
-        InputError: the file is missing or unreadable, a required column is absent, or a cell is not a
-            number.
-    """
-    path = Path(path)
-    try:
-        handle = path.open(newline="")
-    except OSError as error:
-        raise InputError(
-            path, "file", "does not exist" if isinstance(error, FileNotFoundError) else str(error)
-        ) from None
-    with handle:
-        reader = csv.DictReader(handle)
-        header = reader.fieldnames or []
-        missing = [column for column in required if column not in header]
-        if missing:
-            raise InputError(path, "header", f"missing column(s) {', '.join(missing)}")
-        rows = list(reader)
-    if not rows:
-        raise InputError(path, "rows", "the file has a header but no data")
-    table: dict[str, np.ndarray] = {}
-    for column in header:
-        if column == "status":
-            table[column] = np.array([row[column] for row in rows])
-            continue
-        values = np.empty(len(rows))
-        for line, row in enumerate(rows, start=2):
-            cell = (row.get(column) or "").strip()
-            try:
-                values[line - 2] = float(cell) if cell else math.nan
-            except ValueError:
-                raise InputError(path, f"line {line}, column {column}", f"{cell!r} is not a number") from None
-        table[column] = values
-    return table
-
-
-def read_estimates_table(path: str | Path) -> dict[str, np.ndarray]:
-    """An estimates CSV (DESIGN section 4) as columns; its joints are the columns between qw and error_px."""
-    return read_table(path, ["t", "status", *_POSE, "error_px", "n_markers"])
-
-
-def joint_columns(table: Mapping[str, np.ndarray]) -> list[str]:
-    """The joint columns of an estimates table, in file order."""
-    names = list(table)
-    return names[names.index("qw") + 1 : names.index("error_px")]
-
-
-def rpy_degrees(table: Mapping[str, np.ndarray]) -> np.ndarray:
-    """(N, 3) roll, pitch, yaw [deg] of the quaternion columns (NaN rows stay NaN)."""
-    out = np.full((len(table["t"]), 3), np.nan)
-    for k, (x, y, z, w) in enumerate(zip(table["qx"], table["qy"], table["qz"], table["qw"])):
-        if np.isfinite([x, y, z, w]).all():
-            out[k] = np.degrees(pin.rpy.matrixToRpy(pin.Quaternion(w, x, y, z).normalized().toRotationMatrix()))
-    return np.unwrap(out, period=360.0, axis=0) if np.isfinite(out).all() else out
+def rpy_degrees(table: Mapping[str, np.ndarray] | EstimatesTable) -> np.ndarray:
+    """(N, 3) roll, pitch, yaw [deg] of the quaternion columns (NaN rows stay NaN), unwrapped."""
+    quaternions = np.column_stack([table[c] for c in ("qx", "qy", "qz", "qw")])
+    out = np.full((len(quaternions), 3), np.nan)
+    finite = np.all(np.isfinite(quaternions), axis=1) & (np.linalg.norm(np.nan_to_num(quaternions), axis=1) > 0)
+    for k, R in zip(np.flatnonzero(finite), matrices_from_quaternions_xyzw(quaternions[finite])):
+        out[k] = np.degrees(rpy_from_matrix(R))
+    return np.unwrap(out, period=360.0, axis=0) if finite.all() else out
 
 
 def write_figures(
-    series: Mapping[str, Mapping[str, np.ndarray]],
+    series: Mapping[str, EstimatesTable],
     out: Path,
     truth: Mapping[str, np.ndarray] | None = None,
 ) -> list[Path]:
     """Draw Fig. 3-7 for one or more estimate series; returns the PNG files written.
 
     Args:
-        series: label -> estimates table (:func:`read_estimates_table`).
+        series: label -> estimates table (:func:`vvstrack.io.read_estimates`).
         out: folder for the PNG files.
         truth: table with ``t``, the pose columns and the joints (and optionally ``command``).
     """
@@ -101,8 +48,7 @@ def write_figures(
     styles = ["-", "--", ":", "-."]
     colours = ["tab:blue", "tab:green", "tab:red", "tab:purple"]
     labels = list(series)
-    first = series[labels[0]]
-    joints = joint_columns(first)
+    joints = list(series[labels[0]].joint_names)
     written = []
 
     def plot_series(ax, column: str | None, values_of=None) -> None:  # noqa: ANN001
@@ -179,8 +125,8 @@ def write_figures(
 
 def report(estimates: Sequence[Path], out: Path, truth: Path | None = None) -> list[Path]:
     """Figures from estimates files (one series each, labelled by file name), with an optional truth."""
-    series = {Path(path).stem: read_estimates_table(path) for path in estimates}
+    series = {Path(path).stem: read_estimates(path) for path in estimates}
     truth_table = None
     if truth is not None:
-        truth_table = read_table(truth, ["t", *_POSE])
+        truth_table = read_table(truth, ["t", *POSE_COLUMNS])
     return write_figures(series, out, truth_table)

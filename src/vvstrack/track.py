@@ -1,9 +1,10 @@
 """The Tracker: images in, configurations out (detector -> associator -> estimator), over a stream.
 
 While the estimate holds, each frame re-measures the last rings where the model predicts them, names
-them by prediction and updates the estimator. At the start, and whenever the estimate is lost or
-ambiguous, it searches the whole image, names the rings with no prior (start-up search) and restarts
-the estimator from that solution. An ``ambiguous`` naming is reported as such and not used.
+them by prediction and updates the estimator; markers the estimator rejects lose their name, so a wrong
+name is not carried to the next frame. At the start, and whenever the estimate is lost or ambiguous,
+it searches the whole image, names the rings with no prior (start-up search, within its budget) and
+restarts the estimator from that solution. An ``ambiguous`` naming is reported as such and not used.
 """
 
 from __future__ import annotations
@@ -11,16 +12,45 @@ from __future__ import annotations
 import dataclasses
 import time
 from collections import Counter
+from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
 
 from .associate import Association, Associator
 from .camera import Camera
-from .detect.rings import Detections, RingDetector
+from .detect.detections import Detections
+from .detect.rings import RingDetector
 from .estimate import Estimator, State
 from .exceptions import InputError
 from .model import ArticulatedModel
+from .status import Status
+
+
+@dataclass(frozen=True)
+class TrackResult:
+    """What one frame gave.
+
+    Attributes:
+        state: the estimate (:class:`~vvstrack.State`).
+        detections: the rings found in the frame.
+        names: per detection, the marker it was named after, or None.
+        association: the start-up search's answer when one ran this frame, else None.
+    """
+
+    state: State
+    detections: Detections
+    names: tuple[str | None, ...]
+    association: Association | None = None
+
+    @property
+    def status(self) -> Status:
+        """The estimate's status."""
+        return self.state.status
+
+    def named(self) -> dict[str, tuple[float, float]]:
+        """Marker name -> (u, v) [px] of the named detections."""
+        return {n: (float(u), float(v)) for n, (u, v) in zip(self.names, self.detections.centres) if n is not None}
 
 
 class Tracker:
@@ -29,11 +59,10 @@ class Tracker:
     Args:
         model: the articulated model (its markers file gives the rings' size and ratio).
         camera: the calibrated camera.
-        mode: estimator mode, ``converge`` or ``paper``.
+        estimator: the estimator (default: :class:`vvstrack.Estimator` in converged mode, with the pixel
+            noise estimated from the fits).
         detector: ring detector (default: one for the model's rings, with 3D).
-        associator: naming (default: :class:`Associator` with the same pixel noise).
-        pixel_sigma: detector noise per coordinate [px]; scales the covariance and the ambiguity test.
-        **estimator_options: passed to :class:`vvstrack.Estimator` (gain, feedforward, ...).
+        associator: naming (default: :class:`~vvstrack.associate.Associator` with its defaults).
 
     Raises:
         InputError: markers of different types or sizes (one detector serves one ring design), or a
@@ -45,11 +74,9 @@ class Tracker:
         model: ArticulatedModel,
         camera: Camera,
         *,
-        mode: str = "converge",
+        estimator: Estimator | None = None,
         detector: RingDetector | None = None,
         associator: Associator | None = None,
-        pixel_sigma: float = 0.1,
-        **estimator_options: object,
     ) -> None:
         self.model = model
         self.camera = camera
@@ -62,12 +89,9 @@ class Tracker:
                 raise InputError(model.source, "markers.type", f"the ring detector reads 'whycon' rings, not {kind!r}")
             detector = RingDetector(inner / outer, camera=camera, outer_diameter=outer)
         self.detector = detector
-        self.associator = associator or Associator(model, camera, pixel_sigma=max(pixel_sigma, 0.3))
-        self.estimator = Estimator(model, camera, mode=mode, pixel_sigma=pixel_sigma, **estimator_options)  # type: ignore[arg-type]
-        self.detections: Detections | None = None
-        self.names: tuple[str | None, ...] = ()
-        self.association: Association | None = None
-        self.state: State | None = None
+        self.associator = associator or Associator(model, camera)
+        self.estimator = estimator or Estimator(model, camera)
+        self.last: TrackResult | None = None
         #: seconds spent in each stage since construction: detect, name, estimate
         self.timing = {"detect": 0.0, "name": 0.0, "estimate": 0.0}
         #: while rings are left unnamed and markers missing, search again at most this often [frames]
@@ -81,58 +105,69 @@ class Tracker:
     def reset(self) -> None:
         """Forget the stream; the next frame starts with a full search."""
         self.estimator.reset()
-        self.detections = None
-        self.names = ()
-        self.association = None
-        self.state = None
+        self.last = None
 
-    def process(self, image: npt.ArrayLike, t: float) -> State:
-        """Detect, name and estimate on one image taken at time ``t`` [s].
-
-        After the call, :attr:`detections` and :attr:`names` hold this frame's rings and their names.
-        """
+    def process(self, image: npt.ArrayLike, t: float) -> TrackResult:
+        """Detect, name and estimate on one image taken at time ``t`` [s]."""
         p = len(self.model.marker_names)
         start = time.perf_counter()
-        if self._tracking() and self.detections is not None and np.all(np.isfinite(self.detections.outer)):
-            predicted = self.associator.predict(self.state.q)  # type: ignore[union-attr]
+        last = self.last
+        if self._tracking() and last is not None and np.all(np.isfinite(last.detections.outer)):
+            predicted = self.associator.predict(last.state.q)
             where = [
                 predicted[self.model.marker_index[name]] if name is not None else centre
-                for name, centre in zip(self.names, self.detections.centres)
+                for name, centre in zip(last.names, last.detections.centres)
             ]
             # rings not seen last frame are looked for in the whole image every few frames only
             self._frame += 1
-            expected = p if self._frame % self.search_every == 0 else len(self.detections)
-            detections = self.detector.track(image, self.detections, expected=expected, predicted=np.array(where))
+            expected = p if self._frame % self.search_every == 0 else len(last.detections)
+            detections = self.detector.track(image, last.detections, expected=expected, predicted=np.array(where))
         else:
             detections = self.detector.detect(image, expected=p)
         self.timing["detect"] += time.perf_counter() - start
         return self.process_detections(detections, t)
 
-    def process_detections(self, detections: Detections, t: float) -> State:
+    def process_named(self, named: dict[str, tuple[float, float]], t: float) -> TrackResult:
+        """Estimate from detections a detector already named (marker name -> (u, v) [px]).
+
+        The naming is trusted as given except for what the estimator rejects; the stream continues
+        with prediction for later unnamed frames.
+        """
+        start = time.perf_counter()
+        state = self.estimator.update(named, t)
+        self.timing["estimate"] += time.perf_counter() - start
+        detections = Detections.from_centres(np.array(list(named.values()), dtype=float).reshape(-1, 2))
+        self.last = TrackResult(state, detections, _without(tuple(named), state.rejected))
+        return self.last
+
+    def process_detections(self, detections: Detections, t: float) -> TrackResult:
         """Name and estimate from one frame's unnamed detections (e.g. :meth:`Detections.from_centres`)."""
         if self._tracking():
+            assert self.last is not None
             start = time.perf_counter()
-            names = self.associator.track(detections.centres, self.state.q)  # type: ignore[union-attr]
+            names = self.associator.track(detections.centres, self.last.state.q)
             named = {n: c for n, c in zip(names, detections.centres) if n is not None}
             self.timing["name"] += time.perf_counter() - start
             if len(named) >= 3:
-                self.detections, self.names = detections, names
                 start = time.perf_counter()
-                self.state = self.estimator.update(named, t)
+                state = self.estimator.update(named, t)
                 self.timing["estimate"] += time.perf_counter() - start
-                if self.state.status != "lost":
-                    self._reacquire(detections, names, t)
-                    return self.state
+                if state.status.has_estimate:
+                    self.last = TrackResult(state, detections, _without(names, state.rejected))
+                    self._reacquire(detections, t)
+                    return self.last
                 self.estimator.reset()  # a tracked naming that no longer fits: search this very frame
         return self._search(detections, t)
 
-    def _reacquire(self, detections: Detections, names: tuple[str | None, ...], t: float) -> None:
+    def _reacquire(self, detections: Detections, t: float) -> None:
         """Search again when rings are left unnamed while markers are missing.
 
         A marker may have come back far from its prediction (its joint moved while it was hidden). On
         the first such frame, then every ``reacquire_frames`` frames, the start-up search runs on the
-        frame; a naming that explains more markers replaces the tracked one.
+        frame; a consistent naming that explains more markers replaces the tracked one.
         """
+        assert self.last is not None
+        names = self.last.names
         self._since_search += 1
         missing = len(self.model.marker_names) - sum(name is not None for name in names)
         unnamed = sum(name is None for name in names)
@@ -145,36 +180,51 @@ class Tracker:
         association = self.associator.search(detections)
         self.timing["name"] += time.perf_counter() - start
         better = sum(n is not None for n in association.names) > sum(n is not None for n in names)
-        if association.status == "found" and association.q is not None and better:
+        if association.status is Status.OK and association.q is not None and better:
             start = time.perf_counter()
-            self.estimator.reset(association.q)
-            self.association = association
-            self.names = association.names
-            self.state = self.estimator.update(association.named(detections.centres), t)
+            estimator = self.estimator
+            estimator.reset(association.q)
+            state = estimator.update(association.named(detections.centres), t)
             self.timing["estimate"] += time.perf_counter() - start
+            if state.status.has_estimate:
+                self.last = TrackResult(state, detections, _without(association.names, state.rejected), association)
 
     def _tracking(self) -> bool:
-        return self.state is not None and self.state.status in ("ok", "degraded")
+        return self.last is not None and self.last.state.status.has_estimate
 
-    def _search(self, detections: Detections, t: float) -> State:
+    def _search(self, detections: Detections, t: float) -> TrackResult:
         self._since_search = 0
         start = time.perf_counter()
         association = self.associator.search(detections)
         self.timing["name"] += time.perf_counter() - start
-        self.association = association
-        self.detections = detections
         start = time.perf_counter()
         try:
-            if association.status == "found" and association.q is not None:
-                self.names = association.names
+            if association.status is Status.OK and association.q is not None:
                 self.estimator.reset(association.q)
-                self.state = self.estimator.update(association.named(detections.centres), t)
-                return self.state
-            self.names = (None,) * len(detections)
+                state = self.estimator.update(association.named(detections.centres), t)
+                names = _without(association.names, state.rejected) if state.status.has_estimate else association.names
+                self.last = TrackResult(state, detections, names, association)
+                return self.last
             state = self.estimator.update({}, t)
-            if association.status == "ambiguous":
-                state = dataclasses.replace(state, status="ambiguous")
-            self.state = state
-            return state
+            if association.status is Status.AMBIGUOUS:
+                reason = (
+                    f"the rings can be named in two ways that fit as well (chi2 gap {association.runner_up_chi2:.1f})"
+                )
+                state = dataclasses.replace(state, status=Status.AMBIGUOUS, reasons=(reason,))
+            elif not association.complete:
+                state = dataclasses.replace(
+                    state, reasons=("the naming search ran out of its budget; it goes on next frame",)
+                )
+            elif len(detections) >= 3:
+                state = dataclasses.replace(state, reasons=("no naming of the rings fits the model",))
+            self.last = TrackResult(state, detections, (None,) * len(detections), association)
+            return self.last
         finally:
             self.timing["estimate"] += time.perf_counter() - start
+
+
+def _without(names: tuple[str | None, ...], rejected: tuple[str, ...]) -> tuple[str | None, ...]:
+    """The names with the rejected markers unnamed."""
+    if not rejected:
+        return names
+    return tuple(None if name in rejected else name for name in names)

@@ -1,5 +1,6 @@
 """Marker detectors: each returns :class:`Detections` for an image."""
 
-from .rings import Detections, RingDetector, grey_image
+from .detections import Detections
+from .rings import RingDetector, RingDetectorOptions, grey_image
 
-__all__ = ["Detections", "RingDetector", "grey_image"]
+__all__ = ["Detections", "RingDetector", "RingDetectorOptions", "grey_image"]

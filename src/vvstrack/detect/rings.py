@@ -19,11 +19,9 @@ Written from the published ideas of WhyCon (Krajnik et al., 2014) on OpenCV and 
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass
-from functools import cached_property
-from typing import Sequence
+from typing import NamedTuple
 
 import cv2
 import numpy as np
@@ -31,7 +29,8 @@ import numpy.typing as npt
 
 from ..camera import Camera
 from ..exceptions import InputError
-from .conics import circle_poses, ellipse_radii, ellipses_from_conics, fit_conics, projective_centres
+from .conics import ellipse_radii, ellipses_from_conics, fit_conics, projective_centres
+from .detections import Detections
 
 _RAYS = 48
 _SAMPLES = 13
@@ -42,155 +41,64 @@ _THRESHOLD_SEQUENCE = (128, 64, 192, 96, 160, 32, 224)
 
 
 @dataclass(frozen=True)
-class Detections:
-    """Rings found in one image (k of them, in no particular order; the rings are identical).
+class RingDetectorOptions:
+    """What the detector accepts as a ring: every acceptance threshold, named.
 
     Attributes:
-        centres: (k, 2) projected centres of the rings ``(u, v)`` [px].
-        outer: (k, 3, 3) conics of the outer edges, pixel coordinates.
-        inner: (k, 3, 3) conics of the inner edges, pixel coordinates.
-        quality: (k,) in [0, 1]: fraction of good edge rays times the agreement of fit and ratio.
-        thresholds: (k,) grey level midway between each ring's dark and light levels.
-        outer_normalised: (k, 3, 3) outer conics in undistorted normalised coordinates ``(X/Z, Y/Z)``;
-            None without a camera, or computed from ``camera_matrix`` when needed.
-        inner_normalised: the inner ones likewise.
-        outer_radius: the rings' outer radius [m], None if unknown (then no 3D).
-        blur_px: (k,) width (Gaussian sigma) of the outer edge's profile [px], None if not measured; it
-            corrects the apparent size for the shrinking of a blurred disc, ``sigma^2 / (2 R)``.
-        camera_matrix: (3, 3) K of a distortion-free camera, to normalise the conics on demand.
-        edge_radii: (k, 2, R) distance from each centre to the outer and inner edge along the detector's
-            rays [px] (where the next frame's measurement starts).
+        min_diameter_px: smallest outer diameter found by segmentation [px]; it sets the pyramid level
+            of the search (tracking measures smaller rings too).
+        max_diameter_px: largest outer diameter [px].
+        ratio_tolerance: accepted relative deviation of the measured inner/outer ratio from the design.
+        max_fit_error: largest RMS distance of edge points to their ellipse, relative to its semi-minor
+            axis (a square ring is about 0.05, a printed ring below 0.01).
+        min_contrast: smallest difference between a ring's dark and light grey levels [grey levels].
+        min_edge_fraction: fraction of the rays that must cross each edge cleanly.
+        max_offcentre: largest distance between the two ellipses' centres, relative to the outer
+            semi-minor axis.
+        max_shape_mismatch: largest difference of the two ellipses' axis ratios (concentric circles on
+            one plane have nearly the same).
     """
 
-    centres: np.ndarray
-    outer: np.ndarray
-    inner: np.ndarray
-    quality: np.ndarray
-    thresholds: np.ndarray
-    outer_normalised: np.ndarray | None = None
-    inner_normalised: np.ndarray | None = None
-    outer_radius: float | None = None
-    blur_px: np.ndarray | None = None
-    camera_matrix: np.ndarray | None = None
-    edge_radii: np.ndarray | None = None
+    min_diameter_px: float = 20.0
+    max_diameter_px: float = math.inf
+    ratio_tolerance: float = 0.2
+    max_fit_error: float = 0.025
+    min_contrast: float = 25.0
+    min_edge_fraction: float = 0.75
+    max_offcentre: float = 0.1
+    max_shape_mismatch: float = 0.2
 
-    _PER_RING = ("centres", "outer", "inner", "quality", "thresholds", "outer_normalised", "inner_normalised",
-                 "blur_px", "edge_radii")  # fmt: skip
+    def __post_init__(self) -> None:
+        if not self.min_diameter_px >= 6:
+            raise InputError("argument", "min_diameter_px", f"must be at least 6 px, got {self.min_diameter_px}")
+        if not self.max_diameter_px > self.min_diameter_px:
+            raise InputError("argument", "max_diameter_px", "must be above min_diameter_px")
+        for name in ("ratio_tolerance", "max_fit_error", "min_contrast", "max_offcentre", "max_shape_mismatch"):
+            if not getattr(self, name) > 0:
+                raise InputError("argument", name, f"must be positive, got {getattr(self, name)}")
+        if not 0 < self.min_edge_fraction <= 1:
+            raise InputError("argument", "min_edge_fraction", f"must be in (0, 1], got {self.min_edge_fraction}")
 
-    def __len__(self) -> int:
-        return len(self.centres)
 
-    @classmethod
-    def empty(cls, normalised: bool = False, outer_radius: float | None = None) -> Detections:
-        """No ring."""
-        conics = np.empty((0, 3, 3))
-        n = (conics, conics) if normalised else (None, None)
-        return cls(np.empty((0, 2)), conics, conics, np.empty(0), np.empty(0), *n, outer_radius, np.empty(0))
+class EdgeSamples(NamedTuple):
+    """Sub-pixel edge crossings along the rays of k rings (2k rows: outer edges, then inner edges).
 
-    @classmethod
-    def from_centres(cls, centres: npt.ArrayLike) -> Detections:
-        """Detections known only by their centres (k, 2) [px], e.g. read from a CSV file (no ellipses, no 3D)."""
-        centres = np.asarray(centres, dtype=float).reshape(-1, 2)
-        k = len(centres)
-        conics = np.full((k, 3, 3), np.nan)
-        return cls(centres, conics, conics.copy(), np.ones(k), np.full(k, np.nan))
+    Attributes:
+        x, y: (2k, R) edge points [px].
+        valid: (2k, R) rays with a clear crossing.
+        level: (2k, R) the mid-grey of each ray [grey levels].
+        radius: (2k, R) distance of each crossing from its ring's centre [px].
+        slope: (2k, R) grey-level slope at the crossing [grey levels / px] (for the blur).
+        contrast: (2k, R) half the difference of the light and dark levels [grey levels].
+    """
 
-    def subset(self, index: npt.ArrayLike) -> Detections:
-        """The rings at ``index`` (integer indices or a boolean mask)."""
-        index = np.asarray(index)
-        if index.dtype == bool:
-            if index.all():
-                return self
-        else:
-            index = index.astype(np.intp)
-        picked = {name: getattr(self, name) for name in self._PER_RING}
-        picked = {name: None if value is None else value[index] for name, value in picked.items()}
-        return dataclasses.replace(self, **picked)
-
-    @staticmethod
-    def concatenate(parts: Sequence[Detections]) -> Detections:
-        """One Detections from several of the same detector."""
-        parts = [part for part in parts if len(part)] or list(parts[:1])
-        if len(parts) == 1:
-            return parts[0]
-        joined = {}
-        for name in Detections._PER_RING:
-            values = [getattr(part, name) for part in parts]
-            joined[name] = None if any(v is None for v in values) else np.concatenate(values)
-        return dataclasses.replace(parts[0], **joined)
-
-    def ellipses(self, which: str = "outer") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Centres (k, 2), semi-axes (major, minor) (k, 2) [px] and major-axis angles (k,) [rad]."""
-        return ellipses_from_conics(self.outer if which == "outer" else self.inner)
-
-    @property
-    def diameters(self) -> np.ndarray:
-        """(k,) outer diameter along the major axis [px]."""
-        return 2.0 * self.ellipses()[1][:, 0]
-
-    @property
-    def has_3d(self) -> bool:
-        """Whether :attr:`positions` and :attr:`normals` are available (camera and ring size known)."""
-        known = self.outer_normalised is not None or self.camera_matrix is not None
-        return known and self.outer_radius is not None
-
-    @cached_property
-    def _normalised(self) -> tuple[np.ndarray, np.ndarray]:
-        if self.outer_normalised is not None and self.inner_normalised is not None:
-            return self.outer_normalised, self.inner_normalised
-        K = self.camera_matrix
-        assert K is not None
-        return K.T @ self.outer @ K, K.T @ self.inner @ K
-
-    @cached_property
-    def _poses(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        if not self.has_3d:
-            raise ValueError("3D needs the detector's camera and the rings' outer diameter")
-        if not len(self):
-            return np.empty((0, 2, 3)), np.empty((0, 2, 3)), np.empty(0, dtype=bool)
-        assert self.outer_radius is not None
-        outer_normalised, inner_normalised = self._normalised
-        positions, normals = circle_poses(outer_normalised, self.outer_radius)
-        if self.blur_px is not None:  # a blurred disc looks smaller by sigma^2 / (2 R): it is nearer
-            radius_px = np.sqrt(np.prod(ellipses_from_conics(self.outer)[1], axis=1))
-            positions = positions * (radius_px / (radius_px + 0.5 * self.blur_px**2 / radius_px))[:, None, None]
-        _, inner_normals = circle_poses(inner_normalised, self.outer_radius)  # (the radius only scales)
-        # the inner circle is concentric and coplanar: the true normal is one of its solutions too, while
-        # the false ones differ, but only by tenths of a degree even at close range: rarely decisive
-        cosines = np.abs(np.einsum("kad,kbd->kab", normals, inner_normals)).max(axis=2)
-        angles = np.arccos(np.clip(cosines, -1.0, 1.0))  # (k, 2)
-        order = np.where((angles[:, 1] < angles[:, 0])[:, None], [1, 0], [0, 1])
-        positions = np.take_along_axis(positions, order[..., None], axis=1)
-        normals = np.take_along_axis(normals, order[..., None], axis=1)
-        chosen = np.take_along_axis(angles, order, axis=1)
-        between = np.arccos(np.clip(np.abs(np.einsum("kd,kd->k", normals[:, 0], normals[:, 1])), 0.0, 1.0))
-        resolved = (chosen[:, 1] > 3.0 * chosen[:, 0] + np.radians(0.2)) & (between > np.radians(2.0))
-        return positions, normals, resolved
-
-    @property
-    def positions(self) -> np.ndarray:
-        """(k, 2, 3) ring centres in F_c [m], the two solutions of the circle-pose ambiguity.
-
-        The more likely comes first; the two differ by a few tenths of a percent of the distance.
-
-        Raises:
-            ValueError: without a camera and a ring diameter.
-        """
-        return self._poses[0]
-
-    @property
-    def normals(self) -> np.ndarray:
-        """(k, 2, 3) unit ring normals facing the camera, in the order of :attr:`positions`."""
-        return self._poses[1]
-
-    @property
-    def resolved(self) -> np.ndarray:
-        """(k,) whether the inner ellipse decided between the two poses (else the order is a guess).
-
-        Only strong perspective (a ring large in the image and tilted) decides; otherwise the model
-        (the other markers, :mod:`vvstrack.associate`) does.
-        """
-        return self._poses[2]
+    x: np.ndarray
+    y: np.ndarray
+    valid: np.ndarray
+    level: np.ndarray
+    radius: np.ndarray
+    slope: np.ndarray
+    contrast: np.ndarray
 
 
 def _translated(conics: np.ndarray, shift: np.ndarray) -> np.ndarray:
@@ -247,13 +155,7 @@ class RingDetector:
             lens distortion the ellipses are fitted in undistorted coordinates (so the centre stays
             exact).
         outer_diameter: the rings' outer diameter [m].
-        min_diameter_px: smallest outer diameter to find by segmentation [px]; it sets the pyramid level
-            of the search (tracking measures smaller rings too).
-        max_diameter_px: largest outer diameter [px] (default: no limit).
-        ratio_tolerance: accepted relative deviation of the measured inner/outer ratio.
-        max_fit_error: largest RMS distance of edge points to their ellipse, relative to its semi-minor
-            axis (a square ring is about 0.05, a printed ring below 0.01).
-        min_contrast: smallest difference between a ring's dark and light grey levels.
+        options: the acceptance thresholds (:class:`RingDetectorOptions`).
     """
 
     def __init__(
@@ -262,28 +164,18 @@ class RingDetector:
         *,
         camera: Camera | None = None,
         outer_diameter: float | None = None,
-        min_diameter_px: float = 20.0,
-        max_diameter_px: float = math.inf,
-        ratio_tolerance: float = 0.2,
-        max_fit_error: float = 0.025,
-        min_contrast: float = 25.0,
+        options: RingDetectorOptions | None = None,
     ) -> None:
         if not 0.05 < ratio < 0.95:
             raise InputError("argument", "ratio", f"inner/outer diameter ratio must be in (0.05, 0.95), got {ratio}")
-        if not min_diameter_px >= 6:
-            raise InputError("argument", "min_diameter_px", f"must be at least 6 px, got {min_diameter_px}")
-        if outer_diameter is not None and not outer_diameter > 0:
+        if outer_diameter is not None and not (outer_diameter > 0 and math.isfinite(outer_diameter)):
             raise InputError("argument", "outer_diameter", f"must be positive, got {outer_diameter}")
         self.ratio = float(ratio)
         self.camera = camera
         self.outer_diameter = outer_diameter
-        self.min_diameter_px = float(min_diameter_px)
-        self.max_diameter_px = float(max_diameter_px)
-        self.ratio_tolerance = float(ratio_tolerance)
-        self.max_fit_error = float(max_fit_error)
-        self.min_contrast = float(min_contrast)
+        self.options = options or RingDetectorOptions()
         # coarsest level where the smallest white centre still spans about 4 pixels
-        self.level = int(np.clip(math.floor(math.log2(max(min_diameter_px * ratio / 4.0, 1.0))), 0, 3))
+        self.level = int(np.clip(math.floor(math.log2(max(self.options.min_diameter_px * ratio / 4.0, 1.0))), 0, 3))
         self._undistort = camera is not None and not camera._distortion_free
         self._camera_matrix = None if camera is None else camera.matrix
 
@@ -403,8 +295,8 @@ class RingDetector:
         lengths = np.fromiter(map(len, contours), dtype=np.intp, count=len(contours))
         holes = np.flatnonzero(links[:, 3] >= 0)
         parents = links[holes, 3]
-        d_min = self.min_diameter_px / scale
-        d_max = self.max_diameter_px / scale
+        d_min = self.options.min_diameter_px / scale
+        d_max = self.options.max_diameter_px / scale
         r = self.ratio
         keep = (
             (lengths[holes] >= max(0.5 * math.pi * r * d_min, 4))
@@ -467,7 +359,7 @@ class RingDetector:
 
     def _edges(
         self, grey: np.ndarray, centres: np.ndarray, conics: np.ndarray, radii: np.ndarray | None = None
-    ) -> tuple[np.ndarray, ...]:
+    ) -> EdgeSamples:
         """Sub-pixel crossings of the edges with the local mid-grey along rays from the centres.
 
         Args:
@@ -477,12 +369,7 @@ class RingDetector:
             radii: (2k, R) where along each ray the edges are expected [px] (default: from the conics).
 
         Returns:
-            x, y: (2k, R) edge points, outer edges first [px].
-            valid: (2k, R) rays with a clear crossing.
-            level: (2k, R) the mid-grey of each ray.
-            s: (2k, R) distance of each crossing from its centre [px].
-            slope: (2k, R) grey-level slope at the crossing [grey / px] (for the blur).
-            contrast: (2k, R) light minus dark level [grey].
+            The crossings, outer edges first (:class:`EdgeSamples`).
         """
         k = len(centres)
         R, S = _RAYS, _SAMPLES
@@ -516,14 +403,14 @@ class RingDetector:
         with np.errstate(invalid="ignore", divide="ignore"):
             s = samples.reshape(M, S)[rows, j] + (level - p0) / rise * steps
         contrast = 0.5 * (light - dark)
-        valid = crossing[rows, j] & (contrast >= self.min_contrast)
+        valid = crossing[rows, j] & (contrast >= self.options.min_contrast)
         if near_border:  # rays leaving the image sample the replicated border: not edges
             X, Y = X.reshape(M, S), Y.reshape(M, S)
             valid &= (X[:, 0] >= 0) & (X[:, -1] >= 0) & (X[:, 0] <= width - 1) & (X[:, -1] <= width - 1)
             valid &= (Y[:, 0] >= 0) & (Y[:, -1] >= 0) & (Y[:, 0] <= height - 1) & (Y[:, -1] <= height - 1)
         s = np.where(valid, s, 0.0).reshape(2 * k, R)
         shape = (2 * k, R)
-        return (
+        return EdgeSamples(
             both[:, 0, None] + s * dx,
             both[:, 1, None] + s * dy,
             valid.reshape(shape),
@@ -552,8 +439,8 @@ class RingDetector:
         """
         k = len(centres)
         for _ in range(passes):
-            x, y, valid, level, s, slope, contrast = self._edges(grey, centres, conics, radii)
-            conics, rms = fit_conics(x, y, valid, refit_above=0.5)
+            edges = self._edges(grey, centres, conics, radii)
+            conics, rms = fit_conics(edges.x, edges.y, edges.valid, refit_above=0.5)
             moved = projective_centres(conics[:k], conics[k:])
             shift = np.linalg.norm(moved - centres, axis=1)
             centres = np.where(np.isfinite(moved), moved, centres)
@@ -562,6 +449,7 @@ class RingDetector:
                 break
         e, axes, _ = ellipses_from_conics(conics)
         R = _RAYS
+        valid, level = edges.valid, edges.level
         count = valid.sum(axis=1)
         with np.errstate(invalid="ignore", divide="ignore"):
             outer_axes, inner_axes = axes[:k], axes[k:]
@@ -571,44 +459,46 @@ class RingDetector:
             offcentre = np.linalg.norm(e[:k] - e[k:], axis=1) / outer_axes[:, 1]
             shape = np.abs(inner_axes[:, 1] / inner_axes[:, 0] - outer_axes[:, 1] / outer_axes[:, 0])
             fraction = np.fmin(count[:k], count[k:]) / R
+            options = self.options
             ok = (
-                (fraction >= 0.75)
-                & (fit <= self.max_fit_error)
-                & (ratio_error <= self.ratio_tolerance)
-                & (offcentre <= 0.1)
-                & (shape <= 0.2)
-                & (2 * outer_axes[:, 0] <= self.max_diameter_px)
+                (fraction >= options.min_edge_fraction)
+                & (fit <= options.max_fit_error)
+                & (ratio_error <= options.ratio_tolerance)
+                & (offcentre <= options.max_offcentre)
+                & (shape <= options.max_shape_mismatch)
+                & (2 * outer_axes[:, 0] <= options.max_diameter_px)
                 & np.all((centres >= 0) & (centres <= (grey.shape[1] - 1, grey.shape[0] - 1)), axis=1)
             )
-            agreement = np.clip(1.0 - fit / self.max_fit_error, 0.0, 1.0)
-            agreement *= np.clip(1.0 - ratio_error / self.ratio_tolerance, 0.0, 1.0)
+            agreement = np.clip(1.0 - fit / options.max_fit_error, 0.0, 1.0)
+            agreement *= np.clip(1.0 - ratio_error / options.ratio_tolerance, 0.0, 1.0)
             quality = (count[:k] * count[k:] / R**2) * np.sqrt(agreement)
             weights = valid[:k] | valid[k:]  # mean mid-grey of the ring's good rays
             thresholds = np.sum(weights * (level[:k] + level[k:]), axis=1) / (2.0 * np.sum(weights, axis=1))
             # a Gaussian-blurred step of contrast C has the largest slope C / (sigma sqrt(2 pi))
-            blur_rays = np.where(valid[:k], contrast[:k] / (slope[:k] * np.sqrt(2 * np.pi)), 0.0)
+            blur_rays = np.where(valid[:k], edges.contrast[:k] / (edges.slope[:k] * np.sqrt(2 * np.pi)), 0.0)
             blur = np.sum(blur_rays, axis=1) / np.maximum(count[:k], 1)
         quality = np.where(quality > 0, quality, 0.0)
         outer_n = inner_n = camera_matrix = None
         if self.camera is not None:
             if self._undistort:
-                centres, outer_n, inner_n = self._undistorted(x, y, valid, centres)
+                centres, outer_n, inner_n = self._undistorted(edges, centres)
             else:
                 camera_matrix = self._camera_matrix
         radius = None if self.outer_diameter is None else 0.5 * self.outer_diameter
-        edge_radii = np.stack((s[:k], s[k:]), axis=1)
+        edge_radii = np.stack((edges.radius[:k], edges.radius[k:]), axis=1)
         detections = Detections(centres, conics[:k], conics[k:], quality, thresholds, outer_n, inner_n, radius, blur,
                                 camera_matrix, edge_radii)  # fmt: skip
         return detections, ok
 
-    def _undistorted(
-        self, x: np.ndarray, y: np.ndarray, valid: np.ndarray, centres: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _undistorted(self, edges: EdgeSamples, centres: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Ellipses refitted in undistorted normalised coordinates; the exact centre mapped back to pixels."""
         assert self.camera is not None
         k = len(centres)
+        x, y = edges.x, edges.y
         xy = self.camera.normalised(np.column_stack((x.reshape(-1), y.reshape(-1))))
-        conics, _ = fit_conics(xy[:, 0].reshape(x.shape), xy[:, 1].reshape(x.shape), valid, reject=0.5 / self.camera.fx)
+        conics, _ = fit_conics(
+            xy[:, 0].reshape(x.shape), xy[:, 1].reshape(x.shape), edges.valid, reject=0.5 / self.camera.fx
+        )
         centre_n = projective_centres(conics[:k], conics[k:])
         pixels = self.camera.project(np.column_stack((centre_n, np.ones(k))))
         return np.where(np.isfinite(pixels), pixels, centres), conics[:k], conics[k:]

@@ -1,20 +1,34 @@
 """Estimation of an articulated object's configuration from marker centres (paper Sect. III-V)."""
 
 from .bounds import camera_frame_pose_covariance, covariance_from_jacobian, cramer_rao_bound
-from .estimator import STATUSES, Estimator, State
+from .estimator import Estimator, State
 from .gain import AdaptiveGain
+from .noise import NoiseScale
+from .pnp import PnpPose, pnp_poses
 from .rigid import RigidBaseline, RigidEstimate, kabsch, kabsch_batch
+from .robust import CauchyLoss, HuberLoss, RobustLoss, SquaredLoss, TukeyLoss
+from .solve import Solution, SolverStatus, solve_least_squares
 
 __all__ = [
-    "STATUSES",
     "AdaptiveGain",
+    "CauchyLoss",
     "Estimator",
+    "HuberLoss",
+    "NoiseScale",
+    "PnpPose",
     "RigidBaseline",
     "RigidEstimate",
+    "RobustLoss",
+    "Solution",
+    "SolverStatus",
+    "SquaredLoss",
     "State",
+    "TukeyLoss",
     "camera_frame_pose_covariance",
     "covariance_from_jacobian",
     "cramer_rao_bound",
     "kabsch",
     "kabsch_batch",
+    "pnp_poses",
+    "solve_least_squares",
 ]

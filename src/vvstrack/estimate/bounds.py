@@ -17,6 +17,7 @@ from scipy.linalg.lapack import dpotrf, dpotri
 
 from ..camera import Camera
 from ..model import ArticulatedModel
+from ..rotations import matrix_from_quaternion_xyzw
 from .problem import compute_reprojection
 
 
@@ -35,6 +36,10 @@ def covariance_from_jacobian(A: np.ndarray, active: np.ndarray, pixel_sigma: flo
     """
     nv = active.shape[0]
     information = A.T @ A
+    if not np.all(np.isfinite(information)):  # a degenerate configuration (markers at infinity)
+        covariance = np.zeros((nv, nv))
+        covariance[np.flatnonzero(active), np.flatnonzero(active)] = np.inf
+        return covariance, False
     factor, info = dpotrf(information, lower=0)
     diagonal = np.abs(factor.diagonal())
     full_rank = info == 0 and diagonal.min() > 1e-6 * diagonal.max()
@@ -42,7 +47,10 @@ def covariance_from_jacobian(A: np.ndarray, active: np.ndarray, pixel_sigma: flo
         inverse, _ = dpotri(factor, lower=0)
         inverse = np.triu(inverse) + np.triu(inverse, 1).T
     else:
-        inverse = np.linalg.pinv(information, hermitian=True)
+        try:
+            inverse = np.linalg.pinv(information, hermitian=True)
+        except np.linalg.LinAlgError:
+            inverse = np.diag(np.full(len(information), np.inf))
     if active.all():
         return pixel_sigma**2 * inverse, bool(full_rank)
     covariance = np.zeros((nv, nv))
@@ -97,14 +105,7 @@ def camera_frame_pose_covariance(
         covariance: (6 + n, 6 + n) tangent covariance (base twist in F_o first).
         offset: (3,) origin of the reported frame in F_o [m] (default: F_o itself).
     """
-    x, y, z, w = np.asarray(quaternion_xyzw, dtype=float)
-    R = np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-        ]
-    )
+    R = matrix_from_quaternion_xyzw(quaternion_xyzw)
     B = np.zeros((6, 6))
     B[:3, :3] = R
     B[3:, 3:] = R

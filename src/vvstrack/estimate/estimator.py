@@ -6,16 +6,27 @@ Two modes share the same error and articulation matrix (:mod:`vvstrack.estimate.
   estimate (:mod:`vvstrack.estimate.solve`);
 - ``paper``: one step of the paper's VVS law per frame (eq. 5, 6; :mod:`vvstrack.estimate.vvs`).
 
-Both start with a converged solve (first frame, and after the estimate was lost) from the initial guess
-and from PnP solutions of the base markers, so a bad initial guess cannot make them diverge; set
-``startup=False`` to run the paper's law from the initial guess as the paper does.
+Both start with a converged solve (first frame, and after the estimate was lost) from the initial guess,
+the last estimate and PnP solutions of the base markers, so a bad initial guess cannot make them
+diverge; set ``startup=False`` to run the paper's law from the initial guess as the paper does.
+
+**Trust** (converged mode). A frame's least-squares fit is tested against the pixel noise (chi-square
+of the whole residual and of each marker, :mod:`vvstrack.estimate.checks`). When it fails, a robust
+fit (Cauchy M-estimator, iteratively reweighted) from the warm start finds the markers that do not
+belong; they are rejected, the rest is fitted again by least squares (so the estimate and its
+covariance are those of the inlier set) and tested again, dropping the worst marker while the test
+fails. ``ok`` means: a redundant inlier set that passes the test, every estimated joint observed, a
+unique choice of rejected markers, no jump of many sigma from the last frame with a marginal fit, and a
+plausible solution (rings of a detectable size). Anything less is ``degraded`` with its reasons, or
+``lost``. Paper mode weights its law robustly (Comport et al. 2006); its estimate lags by design, so
+its status uses the error threshold instead of the chi-square test.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Mapping
+from typing import Mapping, NamedTuple
 
 import numpy as np
 import numpy.typing as npt
@@ -24,14 +35,16 @@ import pinocchio as pin
 from ..camera import Camera
 from ..exceptions import InputError
 from ..model import ArticulatedModel
+from ..status import Status
 from .bounds import camera_frame_pose_covariance, covariance_from_jacobian
+from .checks import chi_square_quantile, mahalanobis_squared, residuals_consistent
 from .gain import AdaptiveGain
+from .noise import NoiseScale
+from .pnp import pnp_poses
 from .problem import Problem, Reprojection, compute_reprojection
-from .solve import in_front, solve_least_squares
+from .robust import CauchyLoss, RobustLoss
+from .solve import Solution, SolverStatus, in_front, robust_scale, solve_least_squares
 from .vvs import integrate_trapezoid, vvs_velocity
-
-#: Statuses an estimate can have (``ambiguous`` comes from the Tracker: two namings of the rings fit).
-STATUSES = ("ok", "degraded", "lost", "ambiguous")
 
 
 @dataclass(frozen=True)
@@ -40,35 +53,45 @@ class State:
 
     Attributes:
         t: timestamp of the frame [s].
-        status: ``ok``; ``degraded`` (fewer constraints than needed for a checked estimate: a joint is
-            unobserved, no redundant measurement, a rank-deficient A, or a large error); ``lost`` (no
-            estimate this frame: fewer than 3 markers, or the solve did not fit the detections).
-        q: (7 + n,) configuration (x, y, z, qx, qy, qz, qw, joints...) [m, -, rad or m]; when lost, the
-            last estimate (or the initial guess), not a measurement of this frame. The
-            :class:`vvstrack.Tracker` adds ``ambiguous``: the rings could be named in two ways that fit
-            equally well, so no estimate is given (q as for ``lost``).
-        error_px: RMS reprojection error of the visible markers [px] (NaN when lost).
-        error_norm: ``||e||``, the norm of the stacked VVS error [px] (NaN when lost).
-        covariance: (6 + n, 6 + n) tangent-space covariance ``sigma^2 (A^T A)^-1`` (base twist in F_o,
-            then joints); zero rows for locked joints, infinite variance for unobserved ones.
-        residuals: marker name -> (du, dv) = projected - detected [px], visible markers only.
-        unobserved: joints no visible marker depends on (kept at their last value).
+        status: :class:`~vvstrack.Status`: ``ok`` (checked), ``degraded`` (an estimate that is not a
+            checked one, see :attr:`reasons`), ``lost`` (no estimate this frame) or, from the
+            :class:`vvstrack.Tracker`, ``ambiguous`` (two namings of the rings fit as well).
+        q: (7 + n,) configuration (x, y, z, qx, qy, qz, qw, joints...) [m, -, rad or m]; when lost or
+            ambiguous, the last estimate (or the initial guess), not a measurement of this frame.
+        error_px: RMS reprojection error of the inlier markers [px] (NaN when lost).
+        error_norm: ``||e||``, the norm of the stacked VVS error of the inliers [px] (NaN when lost).
+        covariance: (6 + n, 6 + n) tangent-space covariance ``sigma^2 (A^T A)^-1`` of the inlier set
+            (base twist in F_o, then joints); zero rows for locked joints, infinite variance for
+            unobserved ones.
+        residuals: marker name -> (du, dv) = projected - detected [px], every named marker (rejected
+            ones included).
+        rejected: names of the markers left out as inconsistent with the others.
+        unobserved: joints no inlier marker depends on (kept at their last value).
+        reasons: why the status is not ``ok`` (empty when it is).
         iterations: linear solves done this frame.
         velocity: (6 + n,) tangent velocity estimate [m/s, rad/s] (paper mode: v_k of eq. 5).
         joint_names: names of ``q[7:]``.
+        chi2: ``||e||^2 / sigma^2`` of the inliers (NaN when lost).
+        dof: redundancy ``2 m - k`` of the inlier set.
+        noise_px: the pixel noise sigma the tests and the covariance used [px].
     """
 
     t: float
-    status: str
+    status: Status
     q: np.ndarray
     error_px: float
     error_norm: float
     covariance: np.ndarray
     residuals: dict[str, tuple[float, float]] = field(default_factory=dict)
+    rejected: tuple[str, ...] = ()
     unobserved: tuple[str, ...] = ()
+    reasons: tuple[str, ...] = ()
     iterations: int = 0
     velocity: np.ndarray | None = None
     joint_names: tuple[str, ...] = ()
+    chi2: float = math.nan
+    dof: int = 0
+    noise_px: float = math.nan
 
     @property
     def position(self) -> np.ndarray:
@@ -87,8 +110,13 @@ class State:
 
     @property
     def n_markers(self) -> int:
-        """Number of markers used this frame."""
-        return len(self.residuals)
+        """Number of markers used this frame (the inliers)."""
+        return len(self.residuals) - len(self.rejected)
+
+    @property
+    def n_rejected(self) -> int:
+        """Number of named markers rejected this frame."""
+        return len(self.rejected)
 
     @property
     def pose_covariance_camera(self) -> np.ndarray:
@@ -106,6 +134,22 @@ class State:
         return deviations
 
 
+#: Iterations a least-squares solve gets when its result is only tested (a consistent one needs 2-4).
+_TEST_BUDGET = 8
+
+
+class _Fit(NamedTuple):
+    """A frame's fit: the solution on the inlier set."""
+
+    solution: Solution
+    problem: Problem  # the inlier problem
+    measured: np.ndarray  # (p, 2) every named marker's centre, rejected ones included
+    rejected: np.ndarray  # (p,) markers rejected
+    consistent: bool  # the inlier set passes the chi-square test
+    ambiguous: tuple[str, ...]  # markers that could be rejected instead of the rejected ones
+    iterations: int
+
+
 class Estimator:
     """Configuration of an articulated object from its markers' image centres, frame after frame.
 
@@ -120,16 +164,24 @@ class Estimator:
         locked_joints: joint name -> known value (e.g. from an encoder); not estimated, update them with
             ``update(..., joints=...)``.
         startup: start (and restart after loss) with a converged solve.
-        pixel_sigma: detector noise per coordinate [px], scales the covariance.
+        pixel_sigma: the detector's noise per coordinate [px] if known; None (the default) estimates
+            it from the residuals (:class:`~vvstrack.estimate.noise.NoiseScale`). It scales the
+            covariance and sets the consistency tests.
+        loss: the robust loss of the outlier search (default Cauchy).
+        false_alarm: probability that a correct frame fails the chi-square test (per test).
         period: sampling time [s] assumed for the first frame of paper mode without start-up.
         max_error_px: above this RMS error an estimate is ``degraded`` [px].
         lost_error_px: a converged solve ending above this RMS error is ``lost`` [px].
         max_iterations: per frame, converged mode.
         tolerance_px: converged mode stops when a step moves no marker by more than this [px].
         min_depth: markers are kept at least this far in front of the camera [m].
+        min_ring_px: an estimate whose inlier rings would be smaller than this in the image is not a
+            plausible detection: ``lost`` [px].
+        motion_limits: (speed [m/s], angular speed [rad/s]) a frame-to-frame change is compared to in
+            the innovation test (joints: the first for prismatic, the second for revolute).
 
     Raises:
-        InputError: unknown mode, joint name, or a bad initial guess.
+        InputError: unknown mode, joint name, or a bad initial guess or setting.
     """
 
     def __init__(
@@ -143,29 +195,51 @@ class Estimator:
         initial_guess: npt.ArrayLike | None = None,
         locked_joints: Mapping[str, float] | None = None,
         startup: bool = True,
-        pixel_sigma: float = 1.0,
+        pixel_sigma: float | None = None,
+        loss: RobustLoss | None = None,
+        false_alarm: float = 1e-4,
         period: float = 1.0 / 30.0,
         max_error_px: float = 5.0,
         lost_error_px: float = 10.0,
         max_iterations: int = 30,
         tolerance_px: float = 1e-2,
         min_depth: float = 0.01,
+        min_ring_px: float = 3.0,
+        motion_limits: tuple[float, float] = (0.5, 2.0),
     ) -> None:
         if mode not in ("converge", "paper"):
             raise InputError("argument", "mode", f"must be 'converge' or 'paper', got {mode!r}")
+        for name, value in (
+            ("false_alarm", false_alarm),
+            ("period", period),
+            ("max_error_px", max_error_px),
+            ("lost_error_px", lost_error_px),
+            ("tolerance_px", tolerance_px),
+            ("min_depth", min_depth),
+            ("min_ring_px", min_ring_px),
+            *zip(("motion_limits[0]", "motion_limits[1]"), motion_limits),
+        ):
+            if not (math.isfinite(float(value)) and float(value) > 0):
+                raise InputError("argument", name, f"must be a positive number, got {value}")
+        if not false_alarm < 0.5:
+            raise InputError("argument", "false_alarm", f"must be below 0.5, got {false_alarm}")
         self.model = model
         self.camera = camera
         self.mode = mode
         self.gain = gain or AdaptiveGain()
         self.feedforward = feedforward
         self.startup = startup
-        self.pixel_sigma = float(pixel_sigma)
+        self.noise = NoiseScale(pixel_sigma)
+        self.loss = loss or CauchyLoss()
+        self.false_alarm = float(false_alarm)
         self.period = float(period)
         self.max_error_px = float(max_error_px)
         self.lost_error_px = float(lost_error_px)
         self.max_iterations = int(max_iterations)
         self.tolerance_px = float(tolerance_px)
         self.min_depth = float(min_depth)
+        self.min_ring_px = float(min_ring_px)
+        self.motion_limits = (float(motion_limits[0]), float(motion_limits[1]))
         guess = model.initial_guess if initial_guess is None else model.check_configuration(initial_guess)
         self.initial_guess = model.clip_to_limits(guess)
         self._locked = np.zeros(model.nv, dtype=bool)
@@ -173,14 +247,21 @@ class Estimator:
         for name, value in (locked_joints or {}).items():
             self._check_joint(name)
             self._locked[model.velocity_index[name]] = True
-            self._locked_values[name] = float(value)
-        self._base_points = self._base_points_in_base_frame()
+            self._locked_values[name] = self._check_value(name, value)
+        self._base_rows, self._base_points = self._base_points_in_base_frame()
+        self._ring_diameters = np.array([m.outer_diameter for m in model.markers])
+        self._motion_variance = self._motion_allowance()
         self.reset()
+
+    @property
+    def pixel_sigma(self) -> float:
+        """The pixel noise per coordinate in use now [px] (known, or estimated from the fits)."""
+        return self.noise.value
 
     # -- public -------------------------------------------------------------------------------------
 
     def reset(self, q: npt.ArrayLike | None = None) -> None:
-        """Forget the history; the next update starts again (from ``q`` if given)."""
+        """Forget the history; the next update starts again (from ``q`` if given). The noise estimate stays."""
         if q is not None:
             self.initial_guess = self.model.clip_to_limits(self.model.check_configuration(q))
         self._current: Reprojection = self._evaluate(self._with_locked(self._pin(self.initial_guess)))
@@ -190,6 +271,7 @@ class Estimator:
         self._velocity = np.zeros(self.model.nv)
         self._base_velocity = np.zeros(3)
         self._last_measured: np.ndarray | None = None
+        self._last_covariance: np.ndarray | None = None
         self.state: State | None = None
 
     def update(
@@ -211,17 +293,20 @@ class Estimator:
             InputError: unknown marker or joint name, bad array shape, or a timestamp that does not
                 increase.
         """
-        t = float(t)
+        try:
+            t = float(t)
+        except (TypeError, ValueError, OverflowError):
+            raise InputError("argument", "t", f"timestamp must be a number, got {t!r}") from None
         if not math.isfinite(t):
             raise InputError("argument", "t", f"timestamp must be finite, got {t}")
         if self._last_t is not None and t <= self._last_t:
             raise InputError("argument", "t", f"timestamps must increase: {t} after {self._last_t}")
         measured = self._measurement_array(detections)
-        for name in joints or {}:
+        for name, value in (joints or {}).items():
             self._check_joint(name)
             if not self._locked[self.model.velocity_index[name]]:
                 raise InputError("argument", f"joints.{name}", "only locked joints take values from outside")
-        self._locked_values.update({name: float(value) for name, value in (joints or {}).items()})
+            self._locked_values[name] = self._check_value(name, value)
         Ts = self.period if self._last_t is None else t - self._last_t
         self._last_t = t
         visible = np.all(np.isfinite(measured), axis=1)
@@ -229,147 +314,320 @@ class Estimator:
             self._current = self._evaluate(self._with_locked(self._current.q_pin.copy()))
 
         if visible.sum() < 3:
-            return self._lost(t, measured)
+            return self._lost(t, measured, "fewer than 3 markers")
         observed = self.model.marker_support[visible].any(axis=0)
         problem = Problem(measured, visible, observed & ~self._locked)
-        iterations = 0
         velocity = None
         previous_q = self._current.q_pin
+        continuing = self._has_estimate and not self._needs_start
         if self._needs_start and (self.startup or self.mode == "converge"):
-            solution = self._start(problem)
-            if solution is None:
-                return self._lost(t, measured)
-            self._current, iterations = solution
+            fit = self._start(problem)
+            if fit is None:
+                return self._lost(t, measured, "no configuration fits the detections")
+            self._current = fit.solution.reprojection
             self._velocity[:] = 0.0
             self._base_velocity[:] = 0.0
         elif self.mode == "converge":
-            solution = solve_least_squares(
-                self.model,
-                self._evaluate,
-                problem,
-                self._current,
-                max_iterations=self.max_iterations,
-                tolerance_px=self.tolerance_px,
-                min_depth=self.min_depth,
-            )
-            self._current, iterations = solution.reprojection, solution.iterations
-            if self._rms(problem, self._current) > self.lost_error_px:
+            fit = self._fit(problem, self._current)
+            if self._rms(fit) > self.lost_error_px:
                 self._needs_start = True
-                return self._lost(t, measured)
+                return self._lost(t, measured, f"the fit ends {self._rms(fit):.1f} px from the detections")
+            self._current = fit.solution.reprojection
             if self._has_estimate:
                 velocity = pin.difference(self.model.model, previous_q, self._current.q_pin) / Ts
         else:
-            velocity = self._paper_step(problem, Ts)
-            iterations = 1
+            fit = self._paper_step(problem, Ts)
+            velocity = self._velocity.copy()
+        implausible = self._implausible(fit)
+        if implausible:
+            self._needs_start = True
+            return self._lost(t, measured, implausible)
+        state = self._make_state(t, fit, velocity, previous_q if continuing else None, Ts)
         self._needs_start = False
         self._has_estimate = True
         self._last_measured = measured
-        self.state = self._make_state(t, problem, iterations, velocity)
-        return self.state
+        self._last_covariance = state.covariance
+        if self.mode == "converge":  # every named marker, so the estimate does not depend on the rejections
+            self.noise.observe(problem.marker_errors(self._current), problem.dof)
+        self.state = state
+        return state
 
-    # -- steps --------------------------------------------------------------------------------------
+    # -- fits ---------------------------------------------------------------------------------------
 
-    def _start(self, problem: Problem) -> tuple[Reprojection, int] | None:
-        """Converged solves from the initial guess, the last estimate and PnP poses; keep the best."""
+    def _solve(self, problem: Problem, start: Reprojection, robust: bool, budget: int | None = None) -> Solution:
+        return solve_least_squares(
+            self.model,
+            self._evaluate,
+            problem,
+            start,
+            loss=self.loss if robust else None,
+            noise_px=self.noise.value,
+            max_iterations=budget or self.max_iterations,
+            tolerance_px=self.tolerance_px,
+            min_depth=self.min_depth,
+        )
+
+    def _consistent(self, problem: Problem, solution: Solution) -> bool:
+        norms = problem.marker_errors(solution.reprojection)
+        return residuals_consistent(solution.cost, norms, problem.dof, self.noise.value, self.false_alarm)[0]
+
+    def _fit(self, problem: Problem, start: Reprojection, robust_start: Solution | None = None) -> _Fit:
+        """Least squares; if inconsistent with the noise, reject the markers a robust fit disowns and refit.
+
+        Args:
+            problem: every visible marker.
+            start: the warm start.
+            robust_start: a robust solution already computed from ``start`` (start-up), or None.
+        """
+        none = np.zeros(len(self.model.markers), dtype=bool)
+        # a consistent frame converges in a few Gauss-Newton steps; one with a gross error converges
+        # slowly (a large-residual problem) and fails the test anyway: it gets a short budget
+        solution = self._solve(problem, start, robust=False, budget=_TEST_BUDGET)
+        iterations = solution.iterations
+        if solution.status is not SolverStatus.MAX_ITERATIONS and self._consistent(problem, solution):
+            return _Fit(solution, problem, problem.measured, none, True, (), iterations)
+        robust = robust_start or self._solve(problem, start, robust=True)
+        iterations += 0 if robust_start is not None else robust.iterations
+        threshold = math.sqrt(chi_square_quantile(2, self.false_alarm)) * self.noise.value
+        norms = np.full(len(self.model.markers), -np.inf)
+        norms[problem.visible] = problem.marker_errors(robust.reprojection)
+        inliers = problem.visible & (norms <= threshold)
+        if inliers.sum() < 3:  # the robust fit disowns nearly everything: keep its three best markers
+            inliers = problem.visible & (norms <= np.sort(norms[problem.visible])[min(2, problem.n_visible - 1)])
+        current = robust.reprojection
+        while True:
+            subset = problem.restricted(inliers, self._locked, self.model.marker_support)
+            solution = self._solve(subset, current, robust=False)
+            iterations += solution.iterations
+            consistent = self._consistent(subset, solution)
+            if consistent or subset.dof <= 0 or inliers.sum() <= 3:
+                break
+            worst = np.full(len(self.model.markers), -np.inf)
+            worst[inliers] = subset.marker_errors(solution.reprojection)
+            inliers = inliers.copy()
+            inliers[int(np.argmax(worst))] = False
+            current = solution.reprojection
+        rejected = problem.visible & ~inliers
+        ambiguous: tuple[str, ...] = ()
+        if rejected.any() and consistent:
+            ambiguous, extra = self._alternatives(problem, inliers, rejected, solution)
+            iterations += extra
+        return _Fit(solution, subset, problem.measured, rejected, consistent, ambiguous, iterations)
+
+    def _alternatives(
+        self, problem: Problem, inliers: np.ndarray, rejected: np.ndarray, solution: Solution
+    ) -> tuple[tuple[str, ...], int]:
+        """Markers that could be rejected instead: swapping one for a rejected one passes the test too."""
+        names = self.model.marker_names
+        ambiguous: list[str] = []
+        iterations = 0
+        for x in np.flatnonzero(rejected):
+            for y in np.flatnonzero(inliers):
+                swapped = inliers.copy()
+                swapped[x], swapped[y] = True, False
+                subset = problem.restricted(swapped, self._locked, self.model.marker_support)
+                if subset.dof <= 0 or not self._may_pass(subset, solution.reprojection):
+                    continue
+                other = self._solve(subset, solution.reprojection, robust=False, budget=_TEST_BUDGET)
+                iterations += other.iterations
+                if other.status is not SolverStatus.MAX_ITERATIONS and self._consistent(subset, other):
+                    ambiguous += [names[x], names[y]]
+        return tuple(dict.fromkeys(ambiguous)), iterations
+
+    def _may_pass(self, problem: Problem, at: Reprojection) -> bool:
+        """Whether one Gauss-Newton step from ``at`` could bring ``problem`` near passing the test (a cheap filter)."""
+        e = problem.error(at)
+        A = problem.jacobian(at)
+        step = np.linalg.lstsq(A, -e, rcond=1e-10)[0]
+        predicted = e + A @ step
+        limit = 4.0 * chi_square_quantile(problem.dof, self.false_alarm) * self.noise.value**2
+        return float(predicted @ predicted) <= limit
+
+    def _start(self, problem: Problem) -> _Fit | None:
+        """Robust solves from the initial guess, the last estimate and PnP poses; the best one is fitted."""
         candidates = [self._with_locked(self._pin(self.initial_guess))]
         if self._has_estimate:
             candidates.append(self._current.q_pin.copy())
         candidates += self._pnp_candidates(problem)
-        best = None
+        best: Solution | None = None
+        best_objective = math.inf
         iterations = 0
         for q_pin in candidates:
             start = self._evaluate(q_pin)
             if not in_front(start, self.min_depth):
                 continue
-            solution = solve_least_squares(
-                self.model,
-                self._evaluate,
-                problem,
-                start,
-                max_iterations=max(self.max_iterations, 50),
-                tolerance_px=self.tolerance_px,
-                min_depth=self.min_depth,
-            )
+            solution = self._solve(problem, start, robust=True, budget=max(self.max_iterations, 50))
             iterations += solution.iterations
-            if best is None or solution.cost < best.cost:
-                best = solution
-        if best is None or self._rms(problem, best.reprojection) > self.lost_error_px:
+            norms = problem.marker_errors(solution.reprojection)
+            objective = float(np.sum(self.loss.rho(norms / self.noise.value)))
+            if objective < best_objective:
+                best, best_objective = solution, objective
+        if best is None:
             return None
-        return best.reprojection, iterations
+        fit = self._fit(problem, best.reprojection, robust_start=best)
+        fit = fit._replace(iterations=fit.iterations + iterations)
+        if self._rms(fit) > self.lost_error_px:
+            return None
+        return fit
 
-    def _paper_step(self, problem: Problem, Ts: float) -> np.ndarray:
-        """One update of the VVS law (eq. 5) integrated with eq. 6."""
+    def _paper_step(self, problem: Problem, Ts: float) -> _Fit:
+        """One update of the VVS law (eq. 5), robustly weighted, integrated with eq. 6."""
         e = problem.error(self._current)
         A = problem.jacobian(self._current)
+        norms = problem.marker_errors(self._current)
+        scale = robust_scale(norms, self.noise.value)
+        weights = self.loss.weight(norms / scale)
         feedforward = None
         if self.feedforward and self._last_measured is not None:
             rate = (problem.measured - self._last_measured) / Ts
             feedforward = np.nan_to_num(rate[problem.visible]).reshape(-1)
         velocity = np.zeros(self.model.nv)
-        velocity[problem.active] = vvs_velocity(A, e, self.gain(float(np.linalg.norm(e))), feedforward)
-        scale = 1.0
+        weighted = weights if weights.min(initial=1.0) < 0.999 else None
+        velocity[problem.active] = vvs_velocity(A, e, self.gain(float(np.linalg.norm(e))), feedforward, weighted)
+        scale_step = 1.0
         for _ in range(12):  # shorten the step until every marker stays in front of the camera
             step = integrate_trapezoid(
-                self.model, self._current.q_pin, scale * velocity, self._velocity, self._base_velocity, Ts
+                self.model, self._current.q_pin, scale_step * velocity, self._velocity, self._base_velocity, Ts
             )
-            candidate = self._evaluate(self.model._clip_pin(step.q_pin))
+            candidate = self._evaluate(self.model.clip_pinocchio(step.q_pin))
             if in_front(candidate, self.min_depth):
                 self._current = candidate
                 self._velocity = step.velocity
                 self._base_velocity = step.base_velocity
                 break
-            scale *= 0.5
-        return self._velocity.copy()
+            scale_step *= 0.5
+        # markers the robust weights disown are reported as rejected and left out of the covariance; the
+        # residual of a one-step estimate carries this frame's noise and the estimate's own (about as
+        # much): the test allows for twice the variance
+        threshold = math.sqrt(2.0 * chi_square_quantile(2, self.false_alarm))
+        rejected = np.zeros(len(self.model.markers), dtype=bool)
+        rejected[np.flatnonzero(problem.visible)[norms / scale > threshold]] = True
+        inliers = problem.visible & ~rejected
+        subset = problem if not rejected.any() else problem.restricted(inliers, self._locked, self.model.marker_support)
+        e_in = subset.error(self._current)
+        solution = Solution(self._current, float(e_in @ e_in), 1, SolverStatus.MAX_ITERATIONS, weights)  # one step
+        return _Fit(solution, subset, problem.measured, rejected, True, (), 1)
 
-    def _lost(self, t: float, measured: np.ndarray) -> State:
-        self._needs_start = True
-        self._velocity[:] = 0.0
-        self._base_velocity[:] = 0.0
-        self._last_measured = None
-        covariance = np.diag(np.full(self.model.nv, np.inf))
-        self.state = State(
-            t=t,
-            status="lost",
-            q=self._user(self._current.q_pin),
-            error_px=math.nan,
-            error_norm=math.nan,
-            covariance=covariance,
-            joint_names=self.model.joint_names,
-        )
-        return self.state
+    # -- states -------------------------------------------------------------------------------------
 
-    def _make_state(self, t: float, problem: Problem, iterations: int, velocity: np.ndarray | None) -> State:
+    def _implausible(self, fit: _Fit) -> str:
+        """Why a solution cannot be what the camera saw (empty if it can): rings too small to be detected."""
+        problem = fit.problem
+        depths = fit.solution.reprojection.depths[problem.visible]
+        diameters_px = self.camera.fx * self._ring_diameters[problem.visible] / depths
+        if not np.all(np.isfinite(diameters_px)) or float(diameters_px.max(initial=0.0)) < self.min_ring_px:
+            return f"implausible: the rings would be {float(diameters_px.max(initial=0.0)):.2g} px across"
+        return ""
+
+    def _make_state(
+        self, t: float, fit: _Fit, velocity: np.ndarray | None, previous: np.ndarray | None, Ts: float
+    ) -> State:
         model = self.model
-        e = problem.error(self._current)
-        A = problem.jacobian(self._current)
-        covariance, full_rank = covariance_from_jacobian(A, problem.active, self.pixel_sigma)
+        problem = fit.problem
+        reprojection = fit.solution.reprojection
+        noise = self.noise.value
+        e = problem.error(reprojection)
+        A = problem.jacobian(reprojection)
+        covariance, full_rank = covariance_from_jacobian(A, problem.active, noise)
+        reasons: list[str] = []
         unobserved_mask = ~problem.active & ~self._locked
         unobserved: tuple[str, ...] = ()
         if unobserved_mask.any():
             covariance[unobserved_mask, unobserved_mask] = np.inf
             unobserved = tuple(n for n in model.joint_names if unobserved_mask[model.velocity_index[n]])
-        residual_rows = e.reshape(-1, 2)
-        visible_names = [name for name, seen in zip(model.marker_names, problem.visible) if seen]
-        residuals = dict(zip(visible_names, map(tuple, residual_rows.tolist())))
+            reasons.append(f"unobserved: {', '.join(unobserved)}")
+        named = np.flatnonzero(problem.visible | fit.rejected)
+        residual_rows = reprojection.pixels[named] - fit.measured[named]
+        residuals = {model.marker_names[i]: (float(du), float(dv)) for i, (du, dv) in zip(named, residual_rows)}
         squared_norm = float(e @ e)
-        error_px = math.sqrt(squared_norm / len(visible_names))
-        redundant = A.shape[0] > A.shape[1]
-        degraded = bool(unobserved) or not full_rank or not redundant or error_px > self.max_error_px
+        error_px = math.sqrt(squared_norm / problem.n_visible)
+        chi2 = squared_norm / noise**2
+        rejected = tuple(model.marker_names[i] for i in np.flatnonzero(fit.rejected))
+        if not full_rank:
+            reasons.append("rank-deficient: the markers seen do not fix every estimated parameter")
+        if problem.dof <= 0:
+            reasons.append("no redundant measurement: nothing checks the fit")
+        elif not fit.consistent:
+            reasons.append(f"residuals inconsistent with {noise:.2g} px noise (chi2 {chi2:.1f}, dof {problem.dof})")
+        if fit.ambiguous:
+            reasons.append(f"which marker to reject is ambiguous ({', '.join(fit.ambiguous)})")
+        if error_px > self.max_error_px:
+            reasons.append(f"error {error_px:.2f} px above {self.max_error_px:g} px")
+        if previous is not None and self.mode == "converge" and self._last_covariance is not None:
+            jump = self._innovation(previous, reprojection.q_pin, covariance, Ts)
+            marginal = bool(rejected) or problem.dof <= 0 or chi2 > chi_square_quantile(problem.dof, 0.05)
+            if jump is not None and marginal:
+                reasons.append(f"a jump of {jump:.0f} sigma from the last frame with a marginal fit")
         return State(
             t=t,
-            status="degraded" if degraded else "ok",
-            q=self._user(self._current.q_pin),
+            status=Status.DEGRADED if reasons else Status.OK,
+            q=self._user(reprojection.q_pin),
             error_px=error_px,
             error_norm=math.sqrt(squared_norm),
             covariance=covariance,
             residuals=residuals,
+            rejected=rejected,
             unobserved=unobserved,
-            iterations=iterations,
+            reasons=tuple(reasons),
+            iterations=fit.iterations,
             velocity=velocity,
             joint_names=model.joint_names,
+            chi2=chi2,
+            dof=problem.dof,
+            noise_px=noise,
         )
 
+    def _innovation(self, previous: np.ndarray, current: np.ndarray, covariance: np.ndarray, Ts: float) -> float | None:
+        """Sigma of the change from the last estimate (constant-velocity prediction) if it is a jump, else None."""
+        predicted = pin.integrate(self.model.model, previous, self._velocity_prior * Ts)
+        d = pin.difference(self.model.model, predicted, current)
+        d[self._locked] = 0.0  # the encoders move those
+        assert self._last_covariance is not None
+        total = covariance + self._last_covariance + np.diag(self._motion_variance * Ts * Ts)
+        m2 = mahalanobis_squared(d, total)
+        if m2 > chi_square_quantile(self.model.nv, self.false_alarm):
+            return math.sqrt(m2)
+        return None
+
+    def _lost(self, t: float, measured: np.ndarray, reason: str) -> State:
+        self._needs_start = True
+        self._velocity[:] = 0.0
+        self._base_velocity[:] = 0.0
+        self._last_measured = None
+        self._last_covariance = None
+        covariance = np.diag(np.full(self.model.nv, np.inf))
+        self.state = State(
+            t=t,
+            status=Status.LOST,
+            q=self._user(self._current.q_pin),
+            error_px=math.nan,
+            error_norm=math.nan,
+            covariance=covariance,
+            reasons=(reason,),
+            joint_names=self.model.joint_names,
+            noise_px=self.noise.value,
+        )
+        return self.state
+
     # -- helpers ------------------------------------------------------------------------------------
+
+    def _motion_allowance(self) -> np.ndarray:
+        """(nv,) variance rates [unit^2/s^2] of the motion the innovation test allows between frames."""
+        speed, angular = self.motion_limits
+        rates = np.empty(self.model.nv)
+        rates[:3] = speed**2
+        rates[3:6] = angular**2
+        for name in self.model.joint_names:
+            kind = self.model.joint_types[name]
+            rates[self.model.velocity_index[name]] = (speed if kind == "prismatic" else angular) ** 2
+        return rates
+
+    @property
+    def _velocity_prior(self) -> np.ndarray:
+        state = self.state
+        if state is None or state.velocity is None or not np.all(np.isfinite(state.velocity)):
+            return np.zeros(self.model.nv)
+        return np.asarray(state.velocity)
 
     def _evaluate(self, q_pin: np.ndarray) -> Reprojection:
         return compute_reprojection(self.model, self.camera, q_pin)
@@ -382,13 +640,22 @@ class Estimator:
         q.flags.writeable = False
         return q
 
-    def _rms(self, problem: Problem, reprojection: Reprojection) -> float:
-        e = problem.error(reprojection).reshape(-1, 2)
-        return float(np.sqrt(np.mean(np.sum(e * e, axis=1))))
+    @staticmethod
+    def _rms(fit: _Fit) -> float:
+        return math.sqrt(fit.solution.cost / max(fit.problem.n_visible, 1))
 
     def _check_joint(self, name: str) -> None:
         if name not in self.model.joint_names:
             raise InputError("argument", f"joints.{name}", f"no such joint (joints: {list(self.model.joint_names)})")
+
+    def _check_value(self, name: str, value: object) -> float:
+        try:
+            number = float(value)  # type: ignore[arg-type]
+        except (TypeError, ValueError, OverflowError):
+            raise InputError("argument", f"joints.{name}", f"expected a number, got {value!r}") from None
+        if not math.isfinite(number):
+            raise InputError("argument", f"joints.{name}", f"must be finite, got {number}")
+        return number
 
     def _with_locked(self, q_pin: np.ndarray) -> np.ndarray:
         if not self._locked_values:
@@ -396,7 +663,7 @@ class Estimator:
         q = self.model.configuration_from_pinocchio(q_pin)
         for name, value in self._locked_values.items():
             q[7 + self.model.joint_names.index(name)] = value
-        return self._pin(q)
+        return self._pin(self.model.clip_to_limits(q))
 
     def _measurement_array(self, detections: Mapping[str, npt.ArrayLike] | npt.ArrayLike) -> np.ndarray:
         p = len(self.model.marker_names)
@@ -407,43 +674,41 @@ class Estimator:
                     raise InputError(
                         "argument", "detections", f"unknown marker {name!r} (markers: {list(self.model.marker_names)})"
                     )
-                measured[self.model.marker_index[name]] = np.asarray(uv, dtype=float).reshape(2)
+                try:
+                    measured[self.model.marker_index[name]] = np.asarray(uv, dtype=float).reshape(2)
+                except (TypeError, ValueError):
+                    raise InputError("argument", f"detections.{name}", f"expected (u, v), got {uv!r}") from None
         else:
-            measured = np.array(detections, dtype=float)
+            try:
+                measured = np.array(detections, dtype=float)
+            except (TypeError, ValueError):
+                raise InputError("argument", "detections", "expected a (p, 2) array of pixels") from None
             if measured.shape != (p, 2):
                 raise InputError("argument", "detections", f"expected shape ({p}, 2), got {measured.shape}")
         measured[~np.all(np.isfinite(measured), axis=1)] = np.nan
         return measured
 
     def _base_points_in_base_frame(self) -> tuple[np.ndarray, np.ndarray]:
-        """Indices and F_o coordinates (at the initial guess's joints) of the base markers."""
+        """Rows and F_o coordinates (at the initial guess's joints) of the base markers."""
         positions = self.model.marker_positions(self.model.at_base_origin(self.initial_guess))
-        rows = np.array([self.model.marker_index[n] for n in self.model.markers_on_link_of_root()], dtype=int)
+        rows = np.array([self.model.marker_index[n] for n in self.model.base_marker_names], dtype=int)
         return rows, positions[rows] if rows.size else np.zeros((0, 3))
 
     def _pnp_candidates(self, problem: Problem) -> list[np.ndarray]:
-        """Base poses from OpenCV's PnP on the visible base markers (both planar solutions)."""
-        import cv2
-
-        rows, points = self._base_points
+        """Base poses from PnP on the visible base markers: all of them, and each set leaving one out."""
+        rows = self._base_rows
         seen = problem.visible[rows] if rows.size else np.zeros(0, dtype=bool)
         if seen.sum() < 4:
             return []
-        object_points = points[seen]
-        normalised = self.camera.normalised(problem.measured[rows[seen]]).reshape(-1, 1, 2)
-        centred = object_points - object_points.mean(axis=0)
-        planar = np.linalg.svd(centred, compute_uv=False)[-1] < 1e-6
-        method = cv2.SOLVEPNP_IPPE if planar else cv2.SOLVEPNP_SQPNP
-        try:
-            _, rvecs, tvecs, _ = cv2.solvePnPGeneric(object_points, normalised, np.eye(3), None, flags=method)
-        except cv2.error:
-            return []
+        points = self._base_points[seen]
+        pixels = problem.measured[rows[seen]]
+        poses = pnp_poses(self.camera, points, pixels)
+        if not poses or poses[0].error_px > 3.0 * self.noise.value + 1.0:
+            for k in range(len(points)):  # one wrong base marker must not spoil every start
+                keep = np.arange(len(points)) != k
+                poses += pnp_poses(self.camera, points[keep], pixels[keep])
         candidates = []
-        for rvec, tvec in zip(rvecs, tvecs):
-            q = self.initial_guess.copy()
-            q[:3] = np.asarray(tvec).reshape(3)
-            quaternion = pin.Quaternion(cv2.Rodrigues(np.asarray(rvec))[0])
-            quaternion.normalize()
-            q[3:7] = quaternion.coeffs()
+        for pose in poses:
+            q = self.model.configuration_from_pose(pose.rotation, pose.position, self.initial_guess[7:])
             candidates.append(self._with_locked(self._pin(q)))
         return candidates

@@ -40,7 +40,7 @@ def compute_reprojection(model: ArticulatedModel, camera: Camera, q_pin: np.ndar
     (v, w) in F_c, ``d . dP = [d, P x d] . (v, w)``: the classic interaction matrix of a point, applied
     to the joint Jacobians (and masked by the joints each marker depends on).
     """
-    P, J = model._kinematics_pin(q_pin)
+    P, J = model.compute_marker_kinematics(q_pin)
     pixels, D = camera.project_with_jacobian(P)
     G = np.empty((P.shape[0], 2, 6))
     G[:, :, :3] = D
@@ -49,7 +49,7 @@ def compute_reprojection(model: ArticulatedModel, camera: Camera, q_pin: np.ndar
     G[:, :, 4] = Z * D[:, :, 0] - X * D[:, :, 2]
     G[:, :, 5] = X * D[:, :, 1] - Y * D[:, :, 0]
     A = np.matmul(G, J)
-    A *= model._support_rows
+    A *= model.marker_support[:, None, :]
     return Reprojection(q_pin, pixels, A, P[:, 2])
 
 
@@ -71,6 +71,37 @@ class Problem:
         object.__setattr__(self, "_all_visible", bool(self.visible.all()))
         object.__setattr__(self, "_all_active", bool(self.active.all()))
         object.__setattr__(self, "_n_active", int(self.active.sum()))
+
+    @property
+    def n_visible(self) -> int:
+        """m, the number of markers measured in this frame."""
+        return int(self.visible.sum())
+
+    @property
+    def n_active(self) -> int:
+        """k, the number of tangent components estimated in this frame."""
+        return self._n_active
+
+    @property
+    def dof(self) -> int:
+        """Redundancy ``2 m - k``: the degrees of freedom of the residual (0 or less: nothing is checked)."""
+        return 2 * self.n_visible - self._n_active
+
+    def restricted(self, visible: np.ndarray, locked: np.ndarray, support: np.ndarray) -> Problem:
+        """The same measurements with only ``visible`` markers, and the columns they can move.
+
+        Args:
+            visible: (p,) markers to keep.
+            locked: (nv,) columns never estimated.
+            support: (p, nv) the model's marker support.
+        """
+        measured = np.where(visible[:, None], self.measured, np.nan)
+        return Problem(measured, visible, support[visible].any(axis=0) & ~locked)
+
+    def marker_errors(self, reprojection: Reprojection) -> np.ndarray:
+        """Residual norm of each visible marker, shape (m,) [px]."""
+        e = self.error(reprojection).reshape(-1, 2)
+        return np.sqrt(e[:, 0] * e[:, 0] + e[:, 1] * e[:, 1])
 
     def error(self, reprojection: Reprojection) -> np.ndarray:
         """Stacked error ``s(q) - s*`` of the visible markers, shape (2 m,) [px]."""

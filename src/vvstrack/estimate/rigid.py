@@ -14,9 +14,9 @@ from typing import Mapping, Sequence
 
 import numpy as np
 import numpy.typing as npt
-import pinocchio as pin
 
 from ..model import ArticulatedModel
+from ..rotations import quaternion_xyzw_from_matrix
 
 
 def kabsch(points_in_base: npt.ArrayLike, points_in_camera: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
@@ -98,12 +98,11 @@ class RigidBaseline:
         distance_pairs: Sequence[tuple[str, str]] | None = None,
     ) -> None:
         self.model = model
-        q = np.array(model.initial_guess if reference is None else reference, dtype=float)
-        q[:7] = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)  # base pose identity: F_c coincides with F_o
-        self.reference = q
+        self.reference = model.at_base_origin(reference)  # base pose identity: F_c coincides with F_o
+        q = self.reference
         positions, J = model.marker_jacobians(q)
         self.points_in_base = positions
-        self.base_markers = model.markers_on_link_of_root()
+        self.base_markers = model.base_marker_names
         support = model.marker_support
         # A joint's opening is read off a marker that moves with that joint and no other joint.
         self.opening_markers: dict[str, tuple[int, np.ndarray]] = {}
@@ -160,6 +159,4 @@ class RigidBaseline:
             for a, b in self.distance_pairs
             if a in points_in_camera and b in points_in_camera
         }
-        quaternion = pin.Quaternion(R)
-        quaternion.normalize()
-        return RigidEstimate(p, np.array(quaternion.coeffs()), joints, distances, rms)
+        return RigidEstimate(p, quaternion_xyzw_from_matrix(R), joints, distances, rms)

@@ -18,6 +18,7 @@ import numpy as np
 import pinocchio as pin
 
 from ..model import ArticulatedModel
+from ..rotations import matrix_from_quaternion_xyzw, matrix_from_rotation_vector, quaternion_xyzw_from_matrix
 
 
 class VvsStep(NamedTuple):
@@ -34,16 +35,30 @@ class VvsStep(NamedTuple):
     base_velocity: np.ndarray
 
 
-def vvs_velocity(A: np.ndarray, e: np.ndarray, gain: float, feedforward: np.ndarray | None = None) -> np.ndarray:
-    """Eq. 5 on the active columns: ``-gain A^+ e (+ A^+ sdot*)``.
+def vvs_velocity(
+    A: np.ndarray,
+    e: np.ndarray,
+    gain: float,
+    feedforward: np.ndarray | None = None,
+    weights: np.ndarray | None = None,
+) -> np.ndarray:
+    """Eq. 5 on the active columns: ``-gain A^+ e (+ A^+ sdot*)``, robustly weighted when asked.
+
+    With per-marker weights W (IRLS weights of a robust loss) the pseudo-inverse is the weighted one,
+    ``(W^1/2 A)^+ W^1/2``, as in robust virtual visual servoing (Comport et al. 2006).
 
     Args:
         A: (2 m, k) articulation matrix.
         e: (2 m,) error ``s(q) - s*`` [px].
         gain: lambda [1/s].
         feedforward: (2 m,) ``sdot*`` [px/s], or None.
+        weights: (m,) marker weights in [0, 1], or None for all 1.
     """
     target = -gain * e if feedforward is None else feedforward - gain * e
+    if weights is not None:
+        root = np.repeat(np.sqrt(weights), 2)
+        A = A * root[:, None]
+        target = target * root
     return np.linalg.lstsq(A, target, rcond=1e-10)[0]
 
 
@@ -56,13 +71,11 @@ def integrate_trapezoid(
     Ts: float,
 ) -> VvsStep:
     """Eq. 6: trapezoid for position and joints, exponential map for the orientation."""
-    R = pin.Quaternion(q_pin[6], q_pin[3], q_pin[4], q_pin[5]).toRotationMatrix()
+    R = matrix_from_quaternion_xyzw(q_pin[3:7])
     base_velocity = R @ velocity[:3]
     new = np.array(q_pin)
     new[:3] = q_pin[:3] + (base_velocity + previous_base_velocity) * (Ts / 2.0)
-    rotation = pin.Quaternion(R @ pin.exp3(velocity[3:6] * Ts))
-    rotation.normalize()
-    new[3:7] = rotation.coeffs()  # (x, y, z, w)
+    new[3:7] = quaternion_xyzw_from_matrix(R @ matrix_from_rotation_vector(velocity[3:6] * Ts))
     joint_step = np.zeros(model.nv)
     joint_step[6:] = (velocity[6:] + previous_velocity[6:]) * (Ts / 2.0)
     if model.nv > 6:

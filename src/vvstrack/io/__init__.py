@@ -1,6 +1,14 @@
 """Sources and sinks: files, recordings and cameras in; CSV, ROS 2 bags and overlay videos out."""
 
-from .csv_files import DetectionFrame, DetectionsWriter, EstimatesWriter, read_detections, read_estimates
+from .csv_files import (
+    DetectionFrame,
+    DetectionsWriter,
+    EstimatesTable,
+    EstimatesWriter,
+    read_detections,
+    read_estimates,
+    read_table,
+)
 from .overlay import Overlay, OverlayVideo
 from .ros_bag import PoseBagWriter, root_pose_in_camera
 from .sources import BagSource, Frame, FrameSource, LiveSource, McapStreamSource, open_source
@@ -9,6 +17,7 @@ __all__ = [
     "BagSource",
     "DetectionFrame",
     "DetectionsWriter",
+    "EstimatesTable",
     "EstimatesWriter",
     "Frame",
     "FrameSource",
@@ -20,5 +29,6 @@ __all__ = [
     "open_source",
     "read_detections",
     "read_estimates",
+    "read_table",
     "root_pose_in_camera",
 ]

@@ -1,23 +1,27 @@
-"""CSV files of DESIGN section 4: detections in and out, estimates out.
+"""CSV files of DESIGN section 4: detections in and out, estimates out and back in.
 
 Detections: ``t,marker,u,v`` one row per detected marker per frame (extra columns allowed).
 Estimates: ``t,status,x,y,z,qx,qy,qz,qw,<joints>,error_px,n_markers`` then standard deviations
-``std_x,std_y,std_z,std_rx,std_ry,std_rz,std_<joint>`` (position and rotation vector in F_c). Lost frames
-(and ambiguous ones) keep their row, with empty pose and error columns. Every row is flushed as it is written, so an
-interrupted run leaves a valid file.
+``std_x,std_y,std_z,std_rx,std_ry,std_rz,std_<joint>`` (position and rotation vector in F_c), then
+``n_rejected`` (markers the estimator left out). Lost frames (and ambiguous ones) keep their row, with
+empty pose and error columns; a value that is not finite is written as an empty cell. Every row is
+flushed as it is written, so an interrupted run leaves a valid file. :func:`read_estimates` is the one
+reader of that file (reports, the demo, tests).
 """
 
 from __future__ import annotations
 
 import csv
+import io
 import math
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
-from typing import IO, Iterator, Sequence
+from typing import IO, Sequence
 
 import numpy as np
 
+from .._fields import read_text_file
 from ..estimate import State
 from ..exceptions import InputError
 
@@ -43,9 +47,9 @@ def _number(text: str, path: Path, line: int, column: str) -> float:
     try:
         value = float(text)
     except ValueError:
-        raise InputError(path, f"line {line}, column {column}", f"{text!r} is not a number") from None
-    if not math.isfinite(value):
-        raise InputError(path, f"line {line}, column {column}", f"{text!r} is not a finite number")
+        raise InputError(path, f"line {line}, column {column}", f"{text[:40]!r} is not a number") from None
+    if not math.isfinite(value) or abs(value) > 1e12:
+        raise InputError(path, f"line {line}, column {column}", f"{text[:40]!r} is not a finite, plausible number")
     return value
 
 
@@ -60,60 +64,57 @@ def read_detections(path: str | Path, marker_names: Sequence[str] | None = None)
         InputError: naming the file, the line and the column that is wrong.
     """
     path = Path(path)
-    try:
-        handle = path.open(newline="")
-    except FileNotFoundError:
-        raise InputError(path, "file", "does not exist") from None
-    except OSError as error:
-        raise InputError(path, "file", f"cannot be read ({error})") from None
+    text = read_text_file(path)
     known = set(marker_names) if marker_names is not None else None
     frames: list[DetectionFrame] = []
-    with handle:
-        reader = csv.reader(handle)
-        try:
-            header = [name.strip() for name in next(reader)]
-        except StopIteration:
-            raise InputError(path, "header", "the file is empty") from None
-        except (csv.Error, UnicodeDecodeError) as error:
-            raise InputError(path, "line 1", f"not a CSV file ({error})") from None
-        missing = [column for column in DETECTION_COLUMNS if column not in header]
-        if missing:
-            raise InputError(path, "header", f"missing column(s) {', '.join(missing)} (need t,marker,u,v)")
-        column = {name: header.index(name) for name in DETECTION_COLUMNS}
-        t_now: float | None = None
-        named: dict[str, tuple[float, float]] = {}
-        unnamed: list[tuple[float, float]] = []
-        try:
-            for row in reader:
-                line = reader.line_num
-                if not row or all(not cell.strip() for cell in row):
-                    continue
-                if len(row) < len(header):
-                    raise InputError(path, f"line {line}", f"expected {len(header)} columns, got {len(row)}")
-                t = _number(row[column["t"]], path, line, "t")
-                u = _number(row[column["u"]], path, line, "u")
-                v = _number(row[column["v"]], path, line, "v")
-                name = row[column["marker"]].strip()
-                if t_now is None or t != t_now:
-                    if t_now is not None:
-                        if t < t_now:
-                            raise InputError(path, f"line {line}, column t", f"time goes back ({t} after {t_now})")
-                        frames.append(DetectionFrame(t_now, named, np.array(unnamed).reshape(-1, 2)))
-                    t_now, named, unnamed = t, {}, []
-                if not name:
-                    unnamed.append((u, v))
-                    continue
-                if known is not None and name not in known:
-                    raise InputError(
-                        path, f"line {line}, column marker", f"unknown marker {name!r} (markers: {sorted(known)})"
-                    )
-                if name in named:
-                    raise InputError(path, f"line {line}, column marker", f"marker {name!r} twice at t = {t}")
-                named[name] = (u, v)
-        except (csv.Error, UnicodeDecodeError) as error:
-            raise InputError(path, f"line {reader.line_num}", f"not a valid CSV row ({error})") from None
-        if t_now is not None:
-            frames.append(DetectionFrame(t_now, named, np.array(unnamed).reshape(-1, 2)))
+    reader = csv.reader(io.StringIO(text, newline=""))
+    try:
+        header = [name.strip() for name in next(reader)]
+    except StopIteration:
+        raise InputError(path, "header", "the file is empty") from None
+    except csv.Error as error:
+        raise InputError(path, "line 1", f"not a CSV file ({error})") from None
+    missing = [column for column in DETECTION_COLUMNS if column not in header]
+    if missing:
+        raise InputError(path, "header", f"missing column(s) {', '.join(missing)} (need t,marker,u,v)")
+    for name in DETECTION_COLUMNS:
+        if header.count(name) > 1:
+            raise InputError(path, "header", f"column {name!r} is named twice")
+    column = {name: header.index(name) for name in DETECTION_COLUMNS}
+    t_now: float | None = None
+    named: dict[str, tuple[float, float]] = {}
+    unnamed: list[tuple[float, float]] = []
+    try:
+        for row in reader:
+            line = reader.line_num
+            if not row or all(not cell.strip() for cell in row):
+                continue
+            if len(row) < len(header):
+                raise InputError(path, f"line {line}", f"expected {len(header)} columns, got {len(row)}")
+            t = _number(row[column["t"]], path, line, "t")
+            u = _number(row[column["u"]], path, line, "u")
+            v = _number(row[column["v"]], path, line, "v")
+            name = row[column["marker"]].strip()
+            if t_now is None or t != t_now:
+                if t_now is not None:
+                    if t < t_now:
+                        raise InputError(path, f"line {line}, column t", f"time goes back ({t} after {t_now})")
+                    frames.append(DetectionFrame(t_now, named, np.array(unnamed).reshape(-1, 2)))
+                t_now, named, unnamed = t, {}, []
+            if not name:
+                unnamed.append((u, v))
+                continue
+            if known is not None and name not in known:
+                raise InputError(
+                    path, f"line {line}, column marker", f"unknown marker {name[:40]!r} (markers: {sorted(known)})"
+                )
+            if name in named:
+                raise InputError(path, f"line {line}, column marker", f"marker {name!r} twice at t = {t}")
+            named[name] = (u, v)
+    except csv.Error as error:
+        raise InputError(path, f"line {reader.line_num}", f"not a valid CSV row ({error})") from None
+    if t_now is not None:
+        frames.append(DetectionFrame(t_now, named, np.array(unnamed).reshape(-1, 2)))
     if not frames:
         raise InputError(path, "rows", "no detections in the file")
     return frames
@@ -132,7 +133,7 @@ class DetectionsWriter:
     def write(self, t: float, rows: Sequence[tuple[str, float, float]], extras: Sequence[Sequence[float]] = ()) -> None:
         """Write one frame: rows of (marker name or "", u, v), and per row the extra values."""
         for k, (name, u, v) in enumerate(rows):
-            extra = [repr(float(x)) for x in extras[k]] if extras else []
+            extra = [_cell(x) for x in extras[k]] if extras else []
             self._writer.writerow([repr(float(t)), name, repr(float(u)), repr(float(v)), *extra])
         self._handle.flush()
 
@@ -169,6 +170,7 @@ def estimate_columns(joint_names: Sequence[str]) -> list[str]:
         "std_ry",
         "std_rz",
         *(f"std_{name}" for name in joint_names),
+        "n_rejected",
     ]
 
 
@@ -182,26 +184,31 @@ class EstimatesWriter:
     def __init__(self, path: str | Path, joint_names: Sequence[str]) -> None:
         self.path = Path(path)
         self.joint_names = tuple(joint_names)
+        columns = estimate_columns(self.joint_names)
+        for name in columns:
+            if columns.count(name) > 1:  # checked before the file is opened: nothing written is lost
+                raise InputError(self.path, "header", f"column {name!r} would be written twice: rename the joint")
         self._handle: IO[str] = self.path.open("w", newline="")
         self._writer = csv.writer(self._handle)
         self._writer.writerow(estimate_columns(self.joint_names))
         self._handle.flush()
 
     def write(self, state: State) -> None:
-        """Write a state; a lost or ambiguous one keeps t, status and n_markers only."""
-        if state.status in ("lost", "ambiguous"):
+        """Write a state; a lost or ambiguous one keeps t, status and the counts only."""
+        if not state.status.has_estimate:
             empty = [""] * (7 + len(self.joint_names) + 1)
-            row = [repr(state.t), state.status, *empty, "0", *[""] * (6 + len(self.joint_names))]
+            row = [repr(state.t), str(state.status), *empty, "0", *[""] * (6 + len(self.joint_names)), "0"]
         else:
             deviations = state.standard_deviations
             row = [
                 repr(state.t),
-                state.status,
+                str(state.status),
                 *(_cell(x) for x in state.q),
                 _cell(state.error_px),
                 str(state.n_markers),
                 *(_cell(deviations[key]) for key in ("x", "y", "z", "rx", "ry", "rz")),
                 *(_cell(deviations[name]) for name in self.joint_names),
+                str(state.n_rejected),
             ]
         self._writer.writerow(row)
         self._handle.flush()
@@ -217,7 +224,99 @@ class EstimatesWriter:
         self.close()
 
 
-def read_estimates(path: str | Path) -> Iterator[dict[str, str]]:
-    """Rows of an estimates CSV as dictionaries of strings (for reports and tests)."""
-    with Path(path).open(newline="") as handle:
-        yield from csv.DictReader(handle)
+def read_table(path: str | Path, required: Sequence[str]) -> dict[str, np.ndarray]:
+    """A CSV file as columns of floats (empty cells NaN; a ``status`` column kept as text).
+
+    Raises:
+        InputError: the file is missing or unreadable, a required column is absent, a column is named
+            twice, or a cell is not a number.
+    """
+    path = Path(path)
+    text = read_text_file(path)
+    try:
+        rows = list(csv.reader(io.StringIO(text, newline="")))
+    except csv.Error as error:
+        raise InputError(path, "file", f"not a CSV file ({error})") from None
+    if not rows:
+        raise InputError(path, "header", "the file is empty")
+    header = [name.strip() for name in rows[0]]
+    for name in header:
+        if header.count(name) > 1:
+            raise InputError(path, "header", f"column {name!r} is named twice")
+    missing = [column for column in required if column not in header]
+    if missing:
+        raise InputError(path, "header", f"missing column(s) {', '.join(missing)}")
+    body = [row for row in rows[1:] if any(cell.strip() for cell in row)]
+    if not body:
+        raise InputError(path, "rows", "the file has a header but no data")
+    table: dict[str, np.ndarray] = {}
+    for c, column in enumerate(header):
+        cells = [(row[c] if c < len(row) else "").strip() for row in body]
+        if column == "status":
+            table[column] = np.array(cells)
+            continue
+        values = np.empty(len(body))
+        for line, cell in enumerate(cells, start=2):
+            try:
+                values[line - 2] = float(cell) if cell else math.nan
+            except ValueError:
+                raise InputError(path, f"line {line}, column {column}", f"{cell[:40]!r} is not a number") from None
+        table[column] = values
+    return table
+
+
+POSE_COLUMNS = ("x", "y", "z", "qx", "qy", "qz", "qw")
+
+
+@dataclass(frozen=True)
+class EstimatesTable:
+    """An estimates CSV read back: its columns, and which of them are joints.
+
+    Attributes:
+        columns: column name -> values (N,) (NaN in empty cells; ``status`` as text).
+        joint_names: the joint columns, in file order (between ``qw`` and ``error_px``).
+    """
+
+    columns: dict[str, np.ndarray]
+    joint_names: tuple[str, ...]
+
+    def __getitem__(self, column: str) -> np.ndarray:
+        return self.columns[column]
+
+    def __contains__(self, column: object) -> bool:
+        return column in self.columns
+
+    def __len__(self) -> int:
+        return len(self.columns["t"])
+
+    @property
+    def t(self) -> np.ndarray:
+        """(N,) timestamps [s]."""
+        return self.columns["t"]
+
+    @property
+    def status(self) -> np.ndarray:
+        """(N,) status of each row, as text."""
+        return self.columns["status"]
+
+    @property
+    def has_estimate(self) -> np.ndarray:
+        """(N,) rows that carry a pose (``ok`` and ``degraded``)."""
+        return np.isin(self.status, ("ok", "degraded"))
+
+    def configurations(self) -> np.ndarray:
+        """(N, 7 + n) configurations ``(x, y, z, qx, qy, qz, qw, joints...)``; NaN rows where lost."""
+        return np.column_stack([self.columns[c] for c in (*POSE_COLUMNS, *self.joint_names)])
+
+
+def read_estimates(path: str | Path) -> EstimatesTable:
+    """Read an estimates CSV (DESIGN section 4) written by vvstrack or any tool that follows it.
+
+    Raises:
+        InputError: naming the file, and the column or line that is wrong.
+    """
+    table = read_table(path, ["t", "status", *POSE_COLUMNS, "error_px", "n_markers"])
+    names = list(table)
+    if names.index("error_px") < names.index("qw"):
+        raise InputError(path, "header", "the joint columns lie between qw and error_px: error_px comes first")
+    return EstimatesTable(table, tuple(names[names.index("qw") + 1 : names.index("error_px")]))

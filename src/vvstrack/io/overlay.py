@@ -14,7 +14,7 @@ import numpy as np
 import pinocchio as pin
 
 from ..camera import Camera
-from ..detect.rings import Detections
+from ..detect.detections import Detections
 from ..estimate import State
 from ..model import ArticulatedModel
 
@@ -84,7 +84,7 @@ class Overlay:
     ) -> np.ndarray:
         """A BGR copy of ``image`` with the wireframe and markers at ``state`` and the detections."""
         canvas = cv2.cvtColor(image, cv2.COLOR_GRAY2BGR) if image.ndim == 2 else image.copy()
-        if state is not None and state.status not in ("lost", "ambiguous"):
+        if state is not None and state.status.has_estimate:
             model = self.model
             q_pin = model.pinocchio_from_configuration(state.q)
             pin.framesForwardKinematics(model.model, model.data, q_pin)
@@ -109,7 +109,7 @@ class Overlay:
                                 0.4, YELLOW, 1, cv2.LINE_AA)  # fmt: skip
         if state is not None:
             label = f"t {state.t:.2f} s  {state.status}"
-            if state.status not in ("lost", "ambiguous"):
+            if state.status.has_estimate:
                 label += f"  {state.error_px:.2f} px  " + "  ".join(f"{k} {v:.3f}" for k, v in state.joints.items())
             cv2.rectangle(canvas, (0, 0), (canvas.shape[1], 22), (30, 30, 30), -1)
             cv2.putText(canvas, label, (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (240, 240, 240), 1, cv2.LINE_AA)

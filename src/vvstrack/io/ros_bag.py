@@ -16,6 +16,7 @@ run ends.
 
 from __future__ import annotations
 
+import math
 import shutil
 from pathlib import Path
 from types import TracebackType
@@ -32,10 +33,20 @@ from ..model import ArticulatedModel
 def root_pose_in_camera(model: ArticulatedModel, state: State) -> tuple[pin.SE3, np.ndarray]:
     """The URDF root link's pose in F_c and its (6, 6) covariance in ROS order, from an estimate."""
     T_c_o = pin.XYZQUATToSE3(np.asarray(state.q[:7], dtype=float))
-    T_root_o = pin.SE3(model.base_frame[:3, :3].copy(), model.base_frame[:3, 3].copy())
-    T_o_root = T_root_o.inverse()
+    T_o_root = model.base_in_root.inverse()
     covariance = camera_frame_pose_covariance(state.quaternion, state.covariance, offset=T_o_root.translation)
     return T_c_o * T_o_root, covariance
+
+
+def _nanoseconds(t: float) -> int:
+    """A timestamp [s] as ROS time [ns] (0 to 2^63 ns, about 292 years).
+
+    Raises:
+        InputError: a time a ROS stamp cannot hold.
+    """
+    if not (math.isfinite(t) and 0.0 <= t < 9.2e9):
+        raise InputError("argument", "t", f"{t} s cannot be a ROS timestamp (0 to 9.2e9 s)")
+    return int(round(t * 1e9))
 
 
 class PoseBagWriter:
@@ -87,10 +98,10 @@ class PoseBagWriter:
 
     def write(self, state: State, stamp_ns: int | None = None) -> None:
         """Write one estimate (nothing for a lost or ambiguous one), stamped ``stamp_ns`` or ``state.t``."""
-        if state.status in ("lost", "ambiguous"):
+        if not state.status.has_estimate:
             return
         T = self._types.types
-        ns = int(round(state.t * 1e9)) if stamp_ns is None else int(stamp_ns)
+        ns = _nanoseconds(state.t) if stamp_ns is None else int(stamp_ns)
         header = T["std_msgs/msg/Header"](
             stamp=T["builtin_interfaces/msg/Time"](sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000),
             frame_id=self.camera_frame,

@@ -9,6 +9,7 @@ gives (the command line's ``--fps``). A frame that cannot be decoded ends the st
 from __future__ import annotations
 
 import csv
+import io
 import math
 import os
 import re
@@ -19,10 +20,28 @@ from typing import Any, Iterator
 import cv2
 import numpy as np
 
+from .._fields import read_text_file
 from ..exceptions import InputError
 
 os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")  # FFmpeg's own messages would add lines to ours
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", ".ppm", ".webp")
+
+
+#: Frame rates a recording can have [frames / s].
+FPS_RANGE = (1e-3, 1e5)
+
+
+def check_fps(fps: float) -> float:
+    """A frame rate in :data:`FPS_RANGE` [1/s].
+
+    Raises:
+        InputError: naming ``--fps``.
+    """
+    if not (math.isfinite(fps) and FPS_RANGE[0] <= fps <= FPS_RANGE[1]):
+        raise InputError(
+            "argument", "--fps", f"must be between {FPS_RANGE[0]:g} and {FPS_RANGE[1]:g} frames/s, got {fps}"
+        )
+    return float(fps)
 
 
 @dataclass(frozen=True)
@@ -54,22 +73,38 @@ def _read_image(path: Path) -> np.ndarray:
 
 
 def _folder_timestamps(folder: Path, files: list[Path]) -> dict[str, float] | None:
+    """The folder's ``timestamps.csv`` (``file,t``), checked: finite, one per image, increasing in image order."""
     path = folder / "timestamps.csv"
     if not path.exists():
         return None
+    text = read_text_file(path)
     stamps: dict[str, float] = {}
-    with path.open(newline="") as handle:
-        reader = csv.DictReader(handle)
+    try:
+        reader = csv.DictReader(io.StringIO(text, newline=""))
         if reader.fieldnames is None or not {"file", "t"} <= set(reader.fieldnames):
             raise InputError(path, "header", "expected columns 'file' and 't'")
-        for line, row in enumerate(reader, start=2):
+        for row in reader:
+            line = reader.line_num
+            name, value = (row.get("file") or "").strip(), (row.get("t") or "").strip()
+            if name in stamps:
+                raise InputError(path, f"line {line}, column file", f"{name[:60]!r} has a second timestamp")
             try:
-                stamps[row["file"]] = float(row["t"])
-            except (TypeError, ValueError):
-                raise InputError(path, f"line {line}, column t", f"{row['t']!r} is not a number") from None
+                stamps[name] = float(value)
+            except ValueError:
+                raise InputError(path, f"line {line}, column t", f"{value[:40]!r} is not a number") from None
+            if not math.isfinite(stamps[name]) or abs(stamps[name]) > 1e10:
+                raise InputError(path, f"line {line}, column t", f"{value[:40]!r} is not a finite time in seconds")
+    except csv.Error as error:
+        raise InputError(path, "file", f"not a CSV file ({error})") from None
     missing = [f.name for f in files if f.name not in stamps]
     if missing:
         raise InputError(path, "file", f"no timestamp for {missing[0]} ({len(missing)} images without one)")
+    ordered = [stamps[f.name] for f in files]
+    for previous, current, image in zip(ordered, ordered[1:], files[1:]):
+        if not current > previous:
+            raise InputError(
+                path, f"file {image.name}", f"t = {current} does not come after the image before ({previous})"
+            )
     return stamps
 
 
@@ -85,8 +120,7 @@ class FrameSource:
     """
 
     def __init__(self, path: str | Path, fps: float = 30.0) -> None:
-        if not (fps > 0 and math.isfinite(fps)):
-            raise InputError("argument", "--fps", f"must be positive, got {fps}")
+        check_fps(fps)
         self.path = Path(path)
         self.fps = float(fps)
         self.camera = None  # only bags carry their camera

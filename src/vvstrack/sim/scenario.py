@@ -1,9 +1,10 @@
-"""A simulated drawer experiment without rendering: truth trajectory and noisy marker detections.
+"""The paper's drawer experiment as a trajectory: the view, the head's sway, the commands, the drawer.
 
 It stands for the paper's Sect. V set-up: the printer seen obliquely from above by a 30 Hz camera on a
-swaying head, the drawer opened, closed and opened again, the two drawer rings 0.20 m apart. Detections
-are the true marker centres projected by the camera, with Gaussian pixel noise; each ring's own 3D
-estimate (for the SVD baseline) gets the noise a ring of its apparent size would have.
+swaying head, the drawer opened, closed and opened again, the two drawer rings 0.20 m apart. The demo
+(:mod:`vvstrack.demo`) drives the same view, sway and commands in MuJoCo, closed loop;
+:func:`simulate` gives the open-loop frames with the rings measured by
+:func:`vvstrack.sim.synthetic.measure_rings`, for tests and benchmarks that need no physics.
 """
 
 from __future__ import annotations
@@ -14,7 +15,15 @@ import numpy as np
 import pinocchio as pin
 
 from ..camera import Camera
+from ..detect.detections import Detections
 from ..model import ArticulatedModel
+from ..rotations import (
+    matrix_from_quaternion_xyzw,
+    matrix_from_rotation_vector,
+    matrix_from_rpy,
+    quaternion_xyzw_from_matrix,
+)
+from .synthetic import measure_rings
 
 #: The drawer commands of the default scenario: (time [s], target opening [m]).
 DEFAULT_SCHEDULE = ((0.0, 0.0), (3.0, 0.10), (7.0, 0.03), (11.0, 0.12))
@@ -27,16 +36,21 @@ class SimulatedFrame:
     Attributes:
         t: timestamp [s].
         q: (7 + n,) true configuration.
-        detections: marker name -> noisy (u, v) [px], markers in the image only.
-        points: marker name -> noisy 3D centre in F_c [m] (the detector's own estimate).
+        rings: the measured rings (random order, with 3D).
+        names: the marker each ring is (the truth).
         command: drawer target at that time [m].
     """
 
     t: float
     q: np.ndarray
-    detections: dict[str, tuple[float, float]]
-    points: dict[str, np.ndarray]
+    rings: Detections
+    names: tuple[str, ...]
     command: float
+
+    @property
+    def detections(self) -> dict[str, tuple[float, float]]:
+        """Marker name -> measured (u, v) [px], as a detector that names its rings would give."""
+        return {name: (float(u), float(v)) for name, (u, v) in zip(self.names, self.rings.centres)}
 
 
 def oblique_view(model: ArticulatedModel, distance: float = 0.75, pitch_deg: float = 30.0) -> np.ndarray:
@@ -47,9 +61,8 @@ def oblique_view(model: ArticulatedModel, distance: float = 0.75, pitch_deg: flo
     slightly yawed.
     """
     q = model.initial_guess.copy()
-    rotation = pin.rpy.rpyToMatrix(np.deg2rad(pitch_deg), np.deg2rad(12.0), 0.0)
     q[:3] = (0.03, 0.12, distance)
-    q[3:7] = pin.Quaternion(rotation).coeffs()
+    q[3:7] = quaternion_xyzw_from_matrix(matrix_from_rpy(np.deg2rad([pitch_deg, 12.0, 0.0])))
     return q
 
 
@@ -62,7 +75,7 @@ def command_at(schedule: tuple[tuple[float, float], ...], t: float) -> float:
 def head_sway(t: float) -> pin.SE3:
     """Motion of a standing humanoid's head about its rest pose at time t: millimetres, 0.2 degree."""
     translation = 0.003 * np.array([np.sin(0.7 * t), np.sin(0.5 * t + 1.0), 0.5 * np.sin(0.3 * t)])
-    rotation = pin.exp3(np.deg2rad(0.2) * np.array([np.sin(0.6 * t), np.sin(0.4 * t + 2.0), 0.0]))
+    rotation = matrix_from_rotation_vector(np.deg2rad(0.2) * np.array([np.sin(0.6 * t), np.sin(0.4 * t + 2.0), 0.0]))
     return pin.SE3(rotation, translation)
 
 
@@ -92,35 +105,25 @@ def simulate(
     distance_joint: str | None = "drawer_marker_distance",
     distance: float = 0.20,
 ) -> list[SimulatedFrame]:
-    """Frames of the drawer experiment (the markers of ``model`` must include the printer's)."""
+    """Frames of the drawer experiment, open loop (the markers of ``model`` must include the printer's).
+
+    The rings are measured with ``noise_px`` [px] of Gaussian noise on each centre coordinate.
+    """
     rng = np.random.default_rng(seed)
     t = np.arange(int(round(seconds * fps))) / fps
     opening = drawer_trajectory(t, schedule)
     base = oblique_view(model)
-    rotation = pin.Quaternion(base[6], base[3], base[4], base[5]).toRotationMatrix()
+    rotation = matrix_from_quaternion_xyzw(base[3:7])
     drawer_index = 7 + model.joint_names.index(drawer_joint)
     frames = []
     for k, time in enumerate(t):
         q = base.copy()
         sway = head_sway(float(time))
         q[:3] += sway.translation
-        q[3:7] = pin.Quaternion(sway.rotation @ rotation).coeffs()
+        q[3:7] = quaternion_xyzw_from_matrix(sway.rotation @ rotation)
         q[drawer_index] = opening[k]
         if distance_joint is not None:
             q[7 + model.joint_names.index(distance_joint)] = distance
-        positions = model.marker_positions(q)
-        pixels = camera.project(positions)
-        detections, points = {}, {}
-        for i, name in enumerate(model.marker_names):
-            u, v = pixels[i]
-            if not (0.0 <= u <= camera.width - 1 and 0.0 <= v <= camera.height - 1):
-                continue
-            detections[name] = (float(u + rng.normal(0.0, noise_px)), float(v + rng.normal(0.0, noise_px)))
-            depth = positions[i, 2]
-            lateral = depth * noise_px / camera.fx
-            diameter_px = camera.fx * model.markers[i].outer_diameter / depth
-            along = depth * noise_px / diameter_px
-            direction = positions[i] / np.linalg.norm(positions[i])
-            points[name] = positions[i] + rng.normal(0.0, lateral, 3) + direction * rng.normal(0.0, along)
-        frames.append(SimulatedFrame(float(time), q, detections, points, command_at(schedule, float(time))))
+        rings, names = measure_rings(model, camera, q, rng, centre_noise_px=noise_px)
+        frames.append(SimulatedFrame(float(time), q, rings, names, command_at(schedule, float(time))))
     return frames

@@ -29,6 +29,13 @@ import pinocchio as pin
 from ..camera import Camera
 from ..exceptions import VvstrackError
 from ..model import ArticulatedModel
+from ..rotations import (
+    matrix_from_quaternion_xyzw,
+    matrix_from_rotation_vector,
+    quaternion_wxyz_from_xyzw,
+    quaternion_xyzw_from_matrix,
+    quaternion_xyzw_from_wxyz,
+)
 
 
 def ensure_gl() -> str:
@@ -55,27 +62,21 @@ class Hand:
     """Where the hand grasps: the handle on the drawer link and the play of the grasp.
 
     Attributes:
-        link: the drawer link the handle is fixed to.
+        link: the moving link the handle is fixed to (the caller's object decides).
         handle_xyz: (3,) centre of the handle bar in that link [m].
-        axis: (3,) the drawer's motion axis in that link (the bar lies across it).
+        axis: (3,) the motion axis of the link's joint in that link (the bar lies across it).
         backlash: play between the fingers and the bar along the axis, each side [m].
     """
 
-    link: str = "rack"
-    handle_xyz: tuple[float, float, float] = (0.1905, 0.0, 0.0)
+    link: str
+    handle_xyz: tuple[float, float, float]
     axis: tuple[float, float, float] = (1.0, 0.0, 0.0)
     backlash: float = 0.002
 
 
-def _matrix_from_quaternion_wxyz(quaternion: np.ndarray) -> np.ndarray:
-    w, x, y, z = quaternion
-    return pin.Quaternion(w, x, y, z).toRotationMatrix()
-
-
 def _quaternion_wxyz(R: np.ndarray) -> str:
-    q = pin.Quaternion(R)
-    q.normalize()
-    return f"{q.w!r} {q.x!r} {q.y!r} {q.z!r}"
+    """MJCF text ``"w x y z"`` of a rotation matrix."""
+    return " ".join(repr(float(v)) for v in quaternion_wxyz_from_xyzw(quaternion_xyzw_from_matrix(R)))
 
 
 def _vector(values: np.ndarray) -> str:
@@ -109,8 +110,8 @@ class DrawerScene:
         camera: intrinsics and image size of the head camera.
         view: (7 + n,) the pose of F_o in the camera frame at rest (joints ignored): where the head
             looks from.
+        hand: the grasp (which link, where its handle is).
         virtual_values: physical value of each virtual joint (e.g. the true marker distance) [m, rad].
-        hand: the grasp.
         damping: viscous damping of the object's joints [N s/m].
         friction: dry friction of the object's joints [N].
         timestep: physics step [s].
@@ -122,9 +123,9 @@ class DrawerScene:
         model: ArticulatedModel,
         camera: Camera,
         view: np.ndarray,
+        hand: Hand,
         *,
         virtual_values: dict[str, float] | None = None,
-        hand: Hand | None = None,
         damping: float = 15.0,
         friction: float = 1.5,
         timestep: float = 1.0 / 600.0,
@@ -135,12 +136,12 @@ class DrawerScene:
         self._mujoco = mujoco
         self.model = model
         self.camera = camera
-        self.hand = hand or Hand()
+        self.hand = hand
         self.virtual_values = dict(virtual_values or {})
         self.timestep = timestep
         # where F_o and the camera are in the world: the object's root link is the world origin
         T_c_o = pin.XYZQUATToSE3(np.asarray(view, float)[:7])
-        self._T_w_o = pin.SE3(model.base_frame[:3, :3].copy(), model.base_frame[:3, 3].copy())
+        self._T_w_o = model.base_in_root
         self.T_w_c_rest = self._T_w_o * T_c_o.inverse()
         xml = self._build_xml(damping, friction)
         self.mj = mujoco.MjModel.from_xml_string(xml)
@@ -158,7 +159,9 @@ class DrawerScene:
         self._camera_id = int(self.mj.camera("vvstrack_camera").id)
         mujoco.mj_forward(self.mj, self.data)
         self.hand_rest = self.data.mocap_pos[self._hand_mocap].copy()
-        self._hand_rotation = _matrix_from_quaternion_wxyz(self.data.mocap_quat[self._hand_mocap])
+        self._hand_rotation = matrix_from_quaternion_xyzw(
+            quaternion_xyzw_from_wxyz(self.data.mocap_quat[self._hand_mocap])
+        )
         self.time = 0.0
         self.hand_offset = 0.0  # along the drawer axis from the rest position [m]
         self.renderer = None
@@ -204,7 +207,7 @@ class DrawerScene:
             if joint.type == "prismatic":
                 local_R, local_p = np.eye(3), joint.axis * value
             else:
-                local_R, local_p = pin.exp3(joint.axis * value), np.zeros(3)
+                local_R, local_p = matrix_from_rotation_vector(joint.axis * value), np.zeros(3)
             p = joint.origin[:3, 3] + R @ (local_p + local_R @ position)
             return self._marker_placement(joint.parent, p, R @ local_R @ normal)
         return link, position, normal
@@ -339,8 +342,7 @@ class DrawerScene:
         """Place the camera (optical frame) in the world."""
         self.data.mocap_pos[self._head_mocap] = T_w_c.translation
         R_mj = T_w_c.rotation @ _OPTICAL_FROM_MUJOCO
-        q = pin.Quaternion(R_mj)
-        self.data.mocap_quat[self._head_mocap] = (q.w, q.x, q.y, q.z)
+        self.data.mocap_quat[self._head_mocap] = quaternion_wxyz_from_xyzw(quaternion_xyzw_from_matrix(R_mj))
 
     def step(self, hand_velocity: float, duration: float) -> None:
         """Advance the physics by ``duration`` [s], the hand moving along the drawer axis [m/s]."""
@@ -353,8 +355,8 @@ class DrawerScene:
             self.time += self.timestep
         self.data.mocap_pos[self._arm_mocap] = self.data.mocap_pos[self._hand_mocap]
         swing = self.arm_swing(self.time)
-        R = self._hand_rotation @ pin.exp3(np.array([0.0, 0.0, swing]))
-        self.data.mocap_quat[self._arm_mocap] = [float(x) for x in _quaternion_wxyz(R).split()]
+        R = self._hand_rotation @ matrix_from_rotation_vector(np.array([0.0, 0.0, swing]))
+        self.data.mocap_quat[self._arm_mocap] = quaternion_wxyz_from_xyzw(quaternion_xyzw_from_matrix(R))
 
     @staticmethod
     def arm_swing(t: float) -> float:
@@ -373,6 +375,22 @@ class DrawerScene:
             raise VvstrackError("this scene was built without a renderer")
         self.renderer.update_scene(self.data, camera=self._camera_id)
         return np.ascontiguousarray(self.renderer.render()[:, :, ::-1])
+
+    def forward(self) -> None:
+        """Update MuJoCo's derived quantities (placements) after the head or the hand moved."""
+        self._mujoco.mj_forward(self.mj, self.data)
+
+    def hides(self, marker: str, point: np.ndarray) -> bool:
+        """Whether something other than the marker's own ring lies between the camera and ``point`` (F_c) [m]."""
+        mujoco = self._mujoco
+        T_w_c = self.camera_pose()
+        start = T_w_c.translation
+        direction = T_w_c.act(np.asarray(point, dtype=float)) - start
+        length = float(np.linalg.norm(direction))
+        geom = np.array([-1], dtype=np.int32)
+        distance = mujoco.mj_ray(self.mj, self.data, start, direction / length, None, 1, -1, geom)
+        name = mujoco.mj_id2name(self.mj, mujoco.mjtObj.mjOBJ_GEOM, int(geom[0])) or ""
+        return bool(0 <= distance < length - 1e-3 and not name.startswith(f"vvstrack_{marker}_"))
 
     def camera_pose(self) -> pin.SE3:
         """The camera's optical frame in the world."""

@@ -7,14 +7,16 @@ viewing ray with the pad's plane, so perspective is exact.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
+from typing import Callable
 
 import cv2
 import numpy as np
 
 from ..camera import Camera
 from ..detect.conics import fit_conics, projective_centres
-from ..detect.rings import Detections
+from ..detect.detections import Detections
 from ..model import ArticulatedModel
 
 
@@ -165,6 +167,55 @@ def ring_detections(
     return Detections(
         pixels, conics[:k], conics[k:], quality, thresholds, normalised[:k], normalised[k:], 0.5 * outer_diameter
     )
+
+
+def measure_rings(
+    model: ArticulatedModel,
+    camera: Camera,
+    q: np.ndarray,
+    rng: np.random.Generator,
+    *,
+    centre_noise_px: float = 0.0,
+    edge_noise_px: float = 0.05,
+    hidden: Callable[[int], bool] | None = None,
+) -> tuple[Detections, tuple[str, ...]]:
+    """The model's rings at configuration q as a detector measures them, without rendering.
+
+    A ring is measured when it lies whole inside the image, faces the camera and ``hidden(i)`` (marker
+    index) is not true; the rings come in a random order, as a detector gives them, measured by
+    :func:`ring_detections` (edge-point noise), with optional extra noise on the centres (a detector
+    noisier than ours).
+
+    Returns:
+        detections: the measured rings, with their 3D.
+        names: the marker each ring is (the truth, for tests).
+    """
+    positions = model.marker_positions(q)
+    normals = model.marker_normals(q)
+    pixels = camera.project(positions)
+    keep = []
+    for i, marker in enumerate(model.markers):
+        u, v = pixels[i]
+        radius_px = camera.fx * 0.5 * marker.outer_diameter / positions[i, 2]
+        inside = radius_px <= u <= camera.width - 1 - radius_px and radius_px <= v <= camera.height - 1 - radius_px
+        if inside and normals[i] @ positions[i] < 0.0 and not (hidden is not None and hidden(i)):
+            keep.append(i)
+    rows = [keep[k] for k in rng.permutation(len(keep))]
+    marker = model.markers[0]
+    detections = ring_detections(
+        camera,
+        positions[rows],
+        normals[rows],
+        outer_diameter=marker.outer_diameter,
+        ratio=marker.inner_diameter / marker.outer_diameter,
+        edge_noise_px=edge_noise_px,
+        rng=rng,
+    )
+    if centre_noise_px > 0 and len(rows):
+        detections = dataclasses.replace(
+            detections, centres=detections.centres + rng.normal(0.0, centre_noise_px, detections.centres.shape)
+        )
+    return detections, tuple(model.marker_names[i] for i in rows)
 
 
 def model_rings(model: ArticulatedModel, q: np.ndarray) -> list[RingPose]:

@@ -18,45 +18,40 @@ import csv
 import math
 import sys
 import time
-from dataclasses import dataclass
-from importlib import resources
 from pathlib import Path
 from typing import TYPE_CHECKING, TextIO
 
 import cv2
 import numpy as np
-import pinocchio as pin
 
-from ..camera import Camera
-from ..estimate import Estimator, RigidBaseline, State
-from ..estimate.rigid import RigidEstimate
-from ..io.csv_files import DetectionsWriter, EstimatesWriter
-from ..io.progress import Progress
-from ..model import ArticulatedModel
-from ..track import Tracker
-from .controller import DrawerController
-from .scenario import DEFAULT_SCHEDULE, command_at, head_sway, oblique_view
-from .synthetic import ring_detections
+from .camera import Camera
+from .data import load_printer
+from .estimate import Estimator, RigidBaseline, State
+from .estimate.rigid import RigidEstimate
+from .io.csv_files import DetectionsWriter, EstimatesWriter, read_estimates, read_table
+from .io.progress import Progress
+from .model import ArticulatedModel
+from .rotations import angle_between, matrix_from_quaternion_xyzw
+from .sim.controller import DrawerController
+from .sim.scenario import DEFAULT_SCHEDULE, command_at, head_sway, oblique_view
+from .sim.scene import DrawerScene, Hand, ensure_gl
+from .sim.synthetic import measure_rings
+from .status import Status
+from .track import Tracker
 
 if TYPE_CHECKING:
-    from ..detect.rings import Detections
-    from .scene import DrawerScene
+    from .detect.detections import Detections
 
 FPS = 30.0
 FEEDFORWARD = True  # the paper's law in full: eq. 5 with its anticipatory term A+ s*'
 DISTANCE = 0.20  # the physical distance of the two drawer rings [m]
+DRAWER_JOINT = "rack"
+DISTANCE_JOINT = "drawer_marker_distance"
 
 
-def default_files() -> tuple[Path, Path]:
-    """The markers file of the paper's printer and the Xtion camera file shipped with the package."""
-    data = Path(str(resources.files("vvstrack") / "data"))
-    return data / "objects" / "printer.markers.yaml", data / "xtion.yaml"
-
-
-def default_model_and_camera() -> tuple[ArticulatedModel, Camera]:
-    """The paper's printer and camera, from the files shipped with the package."""
-    markers_file, camera_file = default_files()
-    return ArticulatedModel.from_markers_file(markers_file), Camera.from_file(camera_file)
+def printer_hand() -> Hand:
+    """The grasp of the printer's drawer: the handle bar on the ``rack`` link, 2 mm of play each side."""
+    return Hand(link=DRAWER_JOINT, handle_xyz=(0.1905, 0.0, 0.0), axis=(1.0, 0.0, 0.0), backlash=0.002)
 
 
 def camera_image(image: np.ndarray, rng: np.random.Generator, blur_px: float = 0.6, noise: float = 2.0) -> np.ndarray:
@@ -64,10 +59,6 @@ def camera_image(image: np.ndarray, rng: np.random.Generator, blur_px: float = 0
     blurred = cv2.GaussianBlur(image.astype(np.float32), (0, 0), blur_px)
     noisy = blurred + rng.normal(0.0, noise, blurred.shape).astype(np.float32)
     return np.clip(noisy, 0, 255).round().astype(np.uint8)
-
-
-def _lost_like(state: State) -> bool:
-    return state.status in ("lost", "ambiguous")
 
 
 def _svd_state(t: float, fit: RigidEstimate | None, used: list[str], baseline: RigidBaseline) -> State:
@@ -80,7 +71,9 @@ def _svd_state(t: float, fit: RigidEstimate | None, used: list[str], baseline: R
     nv = model.nv
     unknown = np.full((nv, nv), np.nan)
     if fit is None:
-        return State(t, "lost", model.initial_guess.copy(), math.nan, math.nan, unknown, joint_names=model.joint_names)
+        return State(
+            t, Status.LOST, model.initial_guess.copy(), math.nan, math.nan, unknown, joint_names=model.joint_names
+        )
     q = model.initial_guess.copy()
     q[:3] = fit.position
     q[3:7] = fit.quaternion_xyzw
@@ -91,7 +84,7 @@ def _svd_state(t: float, fit: RigidEstimate | None, used: list[str], baseline: R
     for i, name in enumerate(model.joint_names):
         q[7 + i] = values.get(name, math.nan)
     residuals = {name: (math.nan, math.nan) for name in used}
-    return State(t, "ok", q, math.nan, math.nan, unknown, residuals, joint_names=model.joint_names)
+    return State(t, Status.OK, q, math.nan, math.nan, unknown, residuals, joint_names=model.joint_names)
 
 
 def _rms(values: list[float]) -> float:
@@ -99,16 +92,14 @@ def _rms(values: list[float]) -> float:
 
 
 def _errors(states: list[State], truths: list[np.ndarray], model: ArticulatedModel, after: float) -> dict[str, float]:
-    drawer = 7 + model.joint_names.index("rack")
-    distance = 7 + model.joint_names.index("drawer_marker_distance")
+    drawer = 7 + model.joint_names.index(DRAWER_JOINT)
+    distance = 7 + model.joint_names.index(DISTANCE_JOINT)
     position, angle, opening, gap = [], [], [], []
     for state, q in zip(states, truths):
-        if _lost_like(state) or state.t < after:
+        if not state.status.has_estimate or state.t < after:
             continue
         position.append(float(np.linalg.norm(state.q[:3] - q[:3])))
-        R_hat = pin.Quaternion(state.q[6], *state.q[3:6]).normalized().toRotationMatrix()
-        R_true = pin.Quaternion(q[6], *q[3:6]).normalized().toRotationMatrix()
-        angle.append(float(np.linalg.norm(pin.log3(R_true.T @ R_hat))))
+        angle.append(angle_between(matrix_from_quaternion_xyzw(q[3:7]), matrix_from_quaternion_xyzw(state.q[3:7])))
         if math.isfinite(state.q[drawer]):
             opening.append(state.q[drawer] - q[drawer])
         if math.isfinite(state.q[distance]):
@@ -125,55 +116,20 @@ def _errors(states: list[State], truths: list[np.ndarray], model: ArticulatedMod
 def convergence_time(states: list[State], threshold_px: float = 1.0) -> float:
     """Time from the first frame to the first estimate whose RMS error is below ``threshold_px`` [s]."""
     for state in states:
-        if not _lost_like(state) and state.error_px < threshold_px:
+        if state.status.has_estimate and state.error_px < threshold_px:
             return state.t - states[0].t
     return math.inf
 
 
-@dataclass
-class _Measured:
-    """What the simulated detector gives in ``render=False`` mode."""
-
-    rng: np.random.Generator
-    edge_noise_px: float = 0.05
-
-
-def _simulated_detections(
-    scene: DrawerScene, model: ArticulatedModel, camera: Camera, q: np.ndarray, measured: _Measured
+def _simulated_rings(
+    scene: DrawerScene, model: ArticulatedModel, camera: Camera, q: np.ndarray, rng: np.random.Generator
 ) -> Detections:
-    """Rings as the detector would measure them: visible (in the image, facing, not occluded) ones."""
-    import mujoco
-
+    """Rings as the detector would measure them: in the image, facing the camera, not hidden in the scene."""
     positions = model.marker_positions(q)
-    normals = model.marker_normals(q)
-    pixels = camera.project(positions)
-    T_w_c = scene.camera_pose()
-    keep = []
-    for i, marker in enumerate(model.markers):
-        u, v = pixels[i]
-        radius_px = camera.fx * 0.5 * marker.outer_diameter / positions[i, 2]
-        if not (radius_px <= u <= camera.width - 1 - radius_px and radius_px <= v <= camera.height - 1 - radius_px):
-            continue
-        if normals[i] @ positions[i] >= 0.0:
-            continue
-        start = T_w_c.translation
-        target = T_w_c.act(positions[i])
-        direction = target - start
-        geom = np.array([-1], dtype=np.int32)
-        distance = mujoco.mj_ray(scene.mj, scene.data, start, direction / np.linalg.norm(direction), None, 1, -1, geom)
-        name = mujoco.mj_id2name(scene.mj, mujoco.mjtObj.mjOBJ_GEOM, int(geom[0])) or ""
-        if (
-            distance >= 0
-            and distance < np.linalg.norm(direction) - 1e-3
-            and not name.startswith(f"vvstrack_{marker.name}_")
-        ):
-            continue  # something is in front of the ring
-        keep.append(i)
-    order = measured.rng.permutation(len(keep))
-    rows = [keep[k] for k in order]
-    return ring_detections(
-        camera, positions[rows], normals[rows], edge_noise_px=measured.edge_noise_px, rng=measured.rng
+    detections, _ = measure_rings(
+        model, camera, q, rng, hidden=lambda i: scene.hides(model.marker_names[i], positions[i])
     )
+    return detections
 
 
 def run_demo(
@@ -191,23 +147,21 @@ def run_demo(
     Raises:
         VvstrackError: rendering asked for but no OpenGL library available.
     """
-    from .scene import DrawerScene, ensure_gl
-
     if render:
         ensure_gl()
-    model, camera = default_model_and_camera()
+    model, camera = load_printer()
     out.mkdir(parents=True, exist_ok=True)
-    scene = DrawerScene(model, camera, oblique_view(model), virtual_values={"drawer_marker_distance": DISTANCE},
+    scene = DrawerScene(model, camera, oblique_view(model), printer_hand(), virtual_values={DISTANCE_JOINT: DISTANCE},
                         render=render)  # fmt: skip
-    tracker = Tracker(model, camera, mode="converge", pixel_sigma=0.1 if render else 0.05)
+    tracker = Tracker(model, camera, estimator=Estimator(model, camera, pixel_sigma=0.1 if render else 0.05))
     # the paper's law (eq. 5 with its feed-forward term, eq. 6) from the paper's q0, with its gains
     paper = Estimator(model, camera, mode="paper", startup=False, feedforward=FEEDFORWARD, pixel_sigma=0.1)
     baseline = RigidBaseline(model)
     controller = DrawerController()
-    measured = _Measured(np.random.default_rng(seed))
+    rng = np.random.default_rng(seed)
     overlay = None
     if render:
-        from ..io.overlay import Overlay
+        from .io.overlay import Overlay
 
         overlay = Overlay(model, camera)
     frames = int(round(seconds * FPS))
@@ -220,7 +174,7 @@ def run_demo(
     control_from = math.inf
     settled = 0
     bar = Progress(frames, progress)
-    drawer = 7 + model.joint_names.index("rack")
+    drawer = 7 + model.joint_names.index(DRAWER_JOINT)
     dt = 1.0 / FPS
     with (
         EstimatesWriter(out / "estimates.csv", model.joint_names) as converge_file,
@@ -234,36 +188,31 @@ def run_demo(
         for k in range(frames):
             t = k * dt
             scene.set_head(scene.T_w_c_rest * head_sway(t))
-            scene._mujoco.mj_forward(scene.mj, scene.data)
+            scene.forward()
             q_true = scene.truth()
             start = time.perf_counter()
             if render:
-                image = camera_image(scene.render(), measured.rng)
+                image = camera_image(scene.render(), rng)
                 timing["render"] += time.perf_counter() - start
-                state = tracker.process(image, t)
+                result = tracker.process(image, t)
             else:
-                state = tracker.process_detections(_simulated_detections(scene, model, camera, q_true, measured), t)
-            rings = tracker.detections
-            names = tracker.names
-            named = {n: c for n, c in zip(names, rings.centres) if n is not None} if rings is not None else {}
+                result = tracker.process_detections(_simulated_rings(scene, model, camera, q_true, rng), t)
+            state, rings, names = result.state, result.detections, result.names
+            named = result.named()
             start = time.perf_counter()
             paper_state = paper.update(named, t)
             timing["paper"] += time.perf_counter() - start
             start = time.perf_counter()
-            points = (
-                {n: p for n, p in zip(names, rings.positions[:, 0]) if n is not None}
-                if rings is not None and len(rings)
-                else {}
-            )
+            points = {n: p for n, p in zip(names, rings.positions[:, 0]) if n is not None} if len(rings) else {}
             svd_state = _svd_state(t, baseline.fit(points) if len(points) >= 3 else None, list(points), baseline)
             timing["svd"] += time.perf_counter() - start
             # control on the converged estimate, once it has converged
-            converged = state.status in ("ok", "degraded") and state.error_px < 1.0
+            converged = state.status.has_estimate and state.error_px < 1.0
             settled = settled + 1 if converged else 0
             if settled >= 15 and not math.isfinite(control_from):
                 control_from = t
             target = command_at(schedule, t)
-            opening = float(state.q[drawer]) if not _lost_like(state) else None
+            opening = float(state.q[drawer]) if state.status.has_estimate else None
             velocity = controller.update(opening, target, dt) if math.isfinite(control_from) else 0.0
             start = time.perf_counter()
             scene.step(velocity, dt)
@@ -273,7 +222,7 @@ def run_demo(
                                  (svd_file, svd_state, "svd")):  # fmt: skip
                 sink.write(s)
                 states[key].append(s)
-            if rings is not None and len(rings):
+            if len(rings):
                 detections_file.write(
                     t,
                     [(n or "", u, v) for n, (u, v) in zip(names, rings.centres)],
@@ -289,12 +238,12 @@ def run_demo(
     if strip:
         cv2.imwrite(str(out / "overlay.png"), np.vstack([np.hstack(strip[:3]), np.hstack(strip[3:6])]))
     summary = _summary(states, truths, commands, schedule, control_from, timing, tracker, frames, model)
-    from ..report import read_estimates_table, read_table, write_figures
+    from .report import write_figures
 
     series = {
-        "VVS converged": read_estimates_table(out / "estimates.csv"),
-        "VVS paper law": read_estimates_table(out / "estimates-paper.csv"),
-        "SVD baseline": read_estimates_table(out / "estimates-svd.csv"),
+        "VVS converged": read_estimates(out / "estimates.csv"),
+        "VVS paper law": read_estimates(out / "estimates-paper.csv"),
+        "SVD baseline": read_estimates(out / "estimates-svd.csv"),
     }
     write_figures(series, out, read_table(out / "truth.csv", ["t", "x", "y", "z", "qx", "qy", "qz", "qw"]))
     if stream is not None:
@@ -319,7 +268,7 @@ def _summary(
         after = max(converged_at, 1.0) if math.isfinite(converged_at) else math.inf
         summary[key] = _errors(series, truths, model, after)
         summary[key]["convergence_s"] = converged_at if key != "svd" else math.nan
-    drawer = 7 + model.joint_names.index("rack")
+    drawer = 7 + model.joint_names.index(DRAWER_JOINT)
     times = np.arange(frames) / FPS
     reached = {}
     starts = [start for start, _ in schedule] + [math.inf]

@@ -1,0 +1,39 @@
+"""The files shipped with the package: the reference paper's printer (URDF, meshes, markers) and camera.
+
+The printer model is from mc_rtc_ros_data (BSD-2, its LICENSE is kept beside it); the camera file has
+the Asus Xtion intrinsics of the paper (640 x 480, fx = fy = 570.3422).
+"""
+
+from __future__ import annotations
+
+from importlib import resources
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from ..camera import Camera
+    from ..model import ArticulatedModel
+
+__all__ = ["load_printer", "printer_markers_path", "xtion_camera_path"]
+
+
+def _folder() -> Path:
+    return Path(str(resources.files(__name__)))
+
+
+def printer_markers_path() -> Path:
+    """The markers file of the paper's printer: six rings, the drawer joint, the virtual distance joint."""
+    return _folder() / "objects" / "printer.markers.yaml"
+
+
+def xtion_camera_path() -> Path:
+    """The ROS camera_calibration file of the paper's Asus Xtion camera."""
+    return _folder() / "xtion.yaml"
+
+
+def load_printer() -> tuple[ArticulatedModel, Camera]:
+    """The paper's printer and its camera, read from the shipped files."""
+    from ..camera import Camera
+    from ..model import ArticulatedModel
+
+    return ArticulatedModel.from_markers_file(printer_markers_path()), Camera.from_file(xtion_camera_path())

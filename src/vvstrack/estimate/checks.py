@@ -1,0 +1,61 @@
+"""The tests behind a status: residuals against the noise (chi-square), a jump against the motion (innovation).
+
+With independent Gaussian pixel noise of standard deviation sigma per coordinate, the squared residual
+norm of a least-squares fit with ``dof = 2 m - k`` degrees of freedom, divided by sigma^2, follows a
+chi-square law with ``dof`` degrees; one marker's squared residual over sigma^2 follows (at most) a
+chi-square law with 2. A fit that exceeds the quantile of a small false-alarm probability is not
+consistent with the noise: a marker is wrong (an outlier, a wrong name) or the model is.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+
+import numpy as np
+from scipy.special import chdtri
+
+
+@lru_cache(maxsize=256)
+def chi_square_quantile(dof: int, false_alarm: float) -> float:
+    """X such that a chi-square variable with ``dof`` degrees exceeds x with probability ``false_alarm``."""
+    if dof <= 0:
+        return np.inf
+    return float(chdtri(dof, false_alarm))
+
+
+def residuals_consistent(
+    cost: float, marker_norms: np.ndarray, dof: int, noise_px: float, false_alarm: float
+) -> tuple[bool, float]:
+    """Chi-square test of a fit: the whole residual and every single marker's.
+
+    Args:
+        cost: ``||e||^2`` of the fit [px^2].
+        marker_norms: (m,) each marker's residual norm [px].
+        dof: ``2 m - k``.
+        noise_px: sigma per coordinate [px].
+        false_alarm: probability of failing a correct fit (each test).
+
+    Returns:
+        passed: both tests pass (always, when dof <= 0: nothing can be checked).
+        chi2: ``cost / sigma^2``.
+    """
+    chi2 = cost / noise_px**2
+    if dof <= 0:
+        return True, chi2
+    worst = float(np.max(marker_norms, initial=0.0)) ** 2 / noise_px**2
+    passed = chi2 <= chi_square_quantile(dof, false_alarm) and worst <= chi_square_quantile(2, false_alarm)
+    return passed, chi2
+
+
+def mahalanobis_squared(difference: np.ndarray, covariance: np.ndarray) -> float:
+    """``d^T C^-1 d`` over the components with a finite, positive variance (the others are left out)."""
+    variance = np.diag(covariance)
+    keep = np.isfinite(variance) & (variance > 0)
+    if not keep.any():
+        return 0.0
+    C = covariance[np.ix_(keep, keep)]
+    d = difference[keep]
+    try:
+        return float(d @ np.linalg.solve(C, d))
+    except np.linalg.LinAlgError:
+        return float(np.sum(d * d / variance[keep]))

@@ -1,0 +1,76 @@
+"""The pixel noise that the tests and the covariance assume: given by the user, or measured from the fits.
+
+A known detector noise (``pixel_sigma``) is used as is. Otherwise the noise is estimated from the
+residuals of the recent frames, because on a real object the calibration and the measured marker
+positions add their own errors to the detector's, and no number fixed in advance fits every set-up:
+each frame with redundancy gives ``median ||e_i||^2 2 m / (2 ln 2 dof)`` (the median of a 2D Gaussian
+norm, shrunk by the fit's ``dof / 2m``), robust to a minority of wrong markers; the running median of
+the last frames, never below a floor, is the estimate. Until enough frames are seen the prior is used.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+
+import numpy as np
+
+from ..exceptions import InputError
+
+_TWO_LN_2 = 2.0 * math.log(2.0)
+
+
+class NoiseScale:
+    """Pixel noise per coordinate [px]: known, or a running robust estimate from the fits' residuals.
+
+    Args:
+        known: the detector noise if known [px]; None to estimate it.
+        prior: the estimate before ``min_frames`` frames are seen [px].
+        floor: the estimate never goes below this [px] (noise-free synthetic data would make it zero).
+        window: frames the running median is taken over.
+        min_frames: frames needed before the estimate replaces the prior.
+
+    Raises:
+        InputError: a non-positive or non-finite value.
+    """
+
+    def __init__(
+        self,
+        known: float | None = None,
+        *,
+        prior: float = 0.5,
+        floor: float = 0.02,
+        window: int = 90,
+        min_frames: int = 10,
+    ) -> None:
+        for name, value in (("pixel_sigma", known), ("noise prior", prior), ("noise floor", floor)):
+            if value is not None and not (math.isfinite(value) and value > 0):
+                raise InputError("argument", name, f"must be a positive number of pixels, got {value}")
+        self.known = None if known is None else float(known)
+        self.prior = float(prior)
+        self.floor = float(floor)
+        self.min_frames = int(min_frames)
+        self._samples: deque[float] = deque(maxlen=int(window))
+
+    @property
+    def value(self) -> float:
+        """The noise to use now [px]."""
+        if self.known is not None:
+            return self.known
+        if len(self._samples) < self.min_frames:
+            return self.prior
+        return max(self.floor, math.sqrt(float(np.median(self._samples))))
+
+    @property
+    def estimated(self) -> bool:
+        """Whether :attr:`value` comes from the data (not known, not the prior)."""
+        return self.known is None and len(self._samples) >= self.min_frames
+
+    def observe(self, marker_norms: np.ndarray, dof: int) -> None:
+        """Add one frame's fit: the residual norms (m,) [px] of its markers and its redundancy ``2 m - k``."""
+        m = len(marker_norms)
+        if self.known is not None or dof < 2 or m < 3:
+            return
+        variance = float(np.median(np.square(marker_norms))) * 2.0 * m / (_TWO_LN_2 * dof)
+        if math.isfinite(variance):
+            self._samples.append(variance)
