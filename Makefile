@@ -11,7 +11,7 @@ HAS_GL := $(PYTHON) -c "import ctypes.util, sys; sys.exit(not (ctypes.util.find_
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e '.[test,dev]'
+	$(BIN)/python -m pip install --quiet -e '.[demo,test,dev]'
 	touch $(STAMP)
 
 # Software OpenGL for MuJoCo's renderer: installed when run as root, else one clear message.
@@ -43,8 +43,8 @@ bench: $(STAMP)
 	$(BIN)/python bench/detector.py
 
 lint: $(STAMP)
-	$(BIN)/ruff check src tests bench
-	$(BIN)/ruff format --check src tests bench
+	$(BIN)/ruff check src tests bench examples
+	$(BIN)/ruff format --check src tests bench examples
 
 clean:
 	rm -rf $(VENV) vvstrack-demo .pytest_cache .ruff_cache

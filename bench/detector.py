@@ -18,8 +18,8 @@ import time  # noqa: E402
 
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
-from vvstrack.sim.demo import default_model_and_camera  # noqa: E402
 
+from vvstrack.data import load_printer  # noqa: E402
 from vvstrack.detect import RingDetector  # noqa: E402
 from vvstrack.sim.scenario import oblique_view  # noqa: E402
 from vvstrack.sim.synthetic import model_rings, render_rings  # noqa: E402
@@ -55,7 +55,7 @@ def aruco_frame(size_px: int, rng: np.random.Generator) -> np.ndarray:
 
 
 def main() -> None:
-    model, camera = default_model_and_camera()
+    model, camera = load_printer()
     rng = np.random.default_rng(0)
     q = oblique_view(model)
     rings = model_rings(model, q)

@@ -16,9 +16,9 @@ import time  # noqa: E402
 
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
-from vvstrack.sim.demo import default_model_and_camera  # noqa: E402
 
 import vvstrack as vt  # noqa: E402
+from vvstrack.data import load_printer  # noqa: E402
 from vvstrack.sim.scenario import oblique_view  # noqa: E402
 
 cv2.setNumThreads(1)
@@ -37,7 +37,7 @@ def best_of(function, repeats: int = 5) -> float:
 
 
 def main() -> None:
-    model, camera = default_model_and_camera()
+    model, camera = load_printer()
     rng = np.random.default_rng(0)
     q = oblique_view(model)
     truth = camera.project(model.marker_positions(q))

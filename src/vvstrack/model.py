@@ -250,6 +250,8 @@ class ArticulatedModel:
         self._bounded_v = np.array(idx_v, dtype=int)[~self._continuous]
         self._bounded_lower = self.lower[~self._continuous]
         self._bounded_upper = self.upper[~self._continuous]
+        self._near_lower = self._bounded_lower + 1e-12 * (1.0 + np.abs(self._bounded_lower))
+        self._near_upper = self._bounded_upper - 1e-12 * (1.0 + np.abs(self._bounded_upper))
         #: Index in the tangent vector of each joint's velocity.
         self.velocity_index: dict[str, int] = dict(zip(names, idx_v))
 
@@ -388,13 +390,12 @@ class ArticulatedModel:
     def blocked_by_limits(self, q_pin: np.ndarray, dv: np.ndarray) -> np.ndarray:
         """(nv,) True for the bounded joints that sit at a limit (Pinocchio q) and that ``dv`` pushes beyond it."""
         blocked = np.zeros(self.nv, dtype=bool)
-        if len(self._bounded_v):
-            q = q_pin[self._bounded_q]
+        q = q_pin[self._bounded_q]
+        at_lower = q <= self._near_lower
+        at_upper = q >= self._near_upper
+        if at_lower.any() or at_upper.any():
             d = dv[self._bounded_v]
-            span = 1e-12 * (1.0 + np.abs(q))
-            at_lower = (q <= self._bounded_lower + span) & (d < 0.0)
-            at_upper = (q >= self._bounded_upper - span) & (d > 0.0)
-            blocked[self._bounded_v] = at_lower | at_upper
+            blocked[self._bounded_v] = (at_lower & (d < 0.0)) | (at_upper & (d > 0.0))
         return blocked
 
     def configuration_from_pose(

@@ -15,7 +15,14 @@ import pinocchio as pin
 
 def matrix_from_quaternion_xyzw(quaternion_xyzw: npt.ArrayLike) -> np.ndarray:
     """(3, 3) rotation matrix of a quaternion ``(x, y, z, w)`` (normalised first)."""
-    return matrices_from_quaternions_xyzw(np.asarray(quaternion_xyzw, dtype=float).reshape(1, 4))[0]
+    x, y, z, w = np.asarray(quaternion_xyzw, dtype=float).reshape(4) / np.linalg.norm(quaternion_xyzw)
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
 
 
 def matrices_from_quaternions_xyzw(quaternions_xyzw: npt.ArrayLike) -> np.ndarray:

@@ -9,6 +9,7 @@ and, to first order, the covariance of the least-squares estimate. Both live in 
 
 from __future__ import annotations
 
+from functools import lru_cache
 from typing import Collection
 
 import numpy as np
@@ -19,6 +20,11 @@ from ..camera import Camera
 from ..model import ArticulatedModel
 from ..rotations import matrix_from_quaternion_xyzw
 from .problem import compute_reprojection
+
+
+@lru_cache(maxsize=32)
+def _lower_indices(n: int) -> tuple[np.ndarray, np.ndarray]:
+    return np.tril_indices(n, -1)
 
 
 def covariance_from_jacobian(A: np.ndarray, active: np.ndarray, pixel_sigma: float) -> tuple[np.ndarray, bool]:
@@ -45,7 +51,8 @@ def covariance_from_jacobian(A: np.ndarray, active: np.ndarray, pixel_sigma: flo
     full_rank = info == 0 and diagonal.min() > 1e-6 * diagonal.max()
     if full_rank:
         inverse, _ = dpotri(factor, lower=0)
-        inverse = np.triu(inverse) + np.triu(inverse, 1).T
+        below = _lower_indices(len(inverse))
+        inverse[below] = inverse.T[below]  # dpotri fills the upper triangle
     else:
         try:
             inverse = np.linalg.pinv(information, hermitian=True)

@@ -347,8 +347,9 @@ class Estimator:
         self._has_estimate = True
         self._last_measured = measured
         self._last_covariance = state.covariance
-        if self.mode == "converge":  # every named marker, so the estimate does not depend on the rejections
-            self.noise.observe(problem.marker_errors(self._current), problem.dof)
+        if self.mode == "converge" and self.noise.known is None:  # every named marker: not the rejections
+            e = problem.error(self._current)
+            self.noise.observe(float(e @ e), problem.dof)
         self.state = state
         return state
 
@@ -475,14 +476,20 @@ class Estimator:
         e = problem.error(self._current)
         A = problem.jacobian(self._current)
         norms = problem.marker_errors(self._current)
+        # the law is weighted only when a marker stands out from the others (the scale follows their
+        # median, so a large error of every marker, the start-up transient, is not one): otherwise the
+        # paper's law runs as printed
+        threshold = math.sqrt(2.0 * chi_square_quantile(2, self.false_alarm))
         scale = robust_scale(norms, self.noise.value)
-        weights = self.loss.weight(norms / scale)
+        weights = np.ones(problem.n_visible)
+        if float(norms.max(initial=0.0)) > threshold * scale:
+            weights = self.loss.weight(norms / scale)
         feedforward = None
         if self.feedforward and self._last_measured is not None:
             rate = (problem.measured - self._last_measured) / Ts
             feedforward = np.nan_to_num(rate[problem.visible]).reshape(-1)
         velocity = np.zeros(self.model.nv)
-        weighted = weights if weights.min(initial=1.0) < 0.999 else None
+        weighted = weights if weights.min(initial=1.0) < 1.0 else None
         velocity[problem.active] = vvs_velocity(A, e, self.gain(float(np.linalg.norm(e))), feedforward, weighted)
         scale_step = 1.0
         for _ in range(12):  # shorten the step until every marker stays in front of the camera
@@ -499,7 +506,6 @@ class Estimator:
         # markers the robust weights disown are reported as rejected and left out of the covariance; the
         # residual of a one-step estimate carries this frame's noise and the estimate's own (about as
         # much): the test allows for twice the variance
-        threshold = math.sqrt(2.0 * chi_square_quantile(2, self.false_alarm))
         rejected = np.zeros(len(self.model.markers), dtype=bool)
         rejected[np.flatnonzero(problem.visible)[norms / scale > threshold]] = True
         inliers = problem.visible & ~rejected
@@ -553,10 +559,10 @@ class Estimator:
             reasons.append(f"which marker to reject is ambiguous ({', '.join(fit.ambiguous)})")
         if error_px > self.max_error_px:
             reasons.append(f"error {error_px:.2f} px above {self.max_error_px:g} px")
-        if previous is not None and self.mode == "converge" and self._last_covariance is not None:
+        marginal = bool(rejected) or problem.dof <= 0 or chi2 > chi_square_quantile(problem.dof, 0.05)
+        if marginal and previous is not None and self.mode == "converge" and self._last_covariance is not None:
             jump = self._innovation(previous, reprojection.q_pin, covariance, Ts)
-            marginal = bool(rejected) or problem.dof <= 0 or chi2 > chi_square_quantile(problem.dof, 0.05)
-            if jump is not None and marginal:
+            if jump is not None:
                 reasons.append(f"a jump of {jump:.0f} sigma from the last frame with a marginal fit")
         return State(
             t=t,

@@ -3,9 +3,10 @@
 A known detector noise (``pixel_sigma``) is used as is. Otherwise the noise is estimated from the
 residuals of the recent frames, because on a real object the calibration and the measured marker
 positions add their own errors to the detector's, and no number fixed in advance fits every set-up:
-each frame with redundancy gives ``median ||e_i||^2 2 m / (2 ln 2 dof)`` (the median of a 2D Gaussian
-norm, shrunk by the fit's ``dof / 2m``), robust to a minority of wrong markers; the running median of
-the last frames, never below a floor, is the estimate. Until enough frames are seen the prior is used.
+each frame with redundancy gives ``||e||^2 / dof`` (unbiased for sigma^2), divided by the median of
+``chi2_dof / dof`` so that the running median over the last frames estimates sigma^2 without bias. The
+median over frames ignores the frames a wrong marker spoils (as long as they are fewer than half); it
+never goes below a floor. Until enough frames are seen the prior is used.
 """
 
 from __future__ import annotations
@@ -16,8 +17,7 @@ from collections import deque
 import numpy as np
 
 from ..exceptions import InputError
-
-_TWO_LN_2 = 2.0 * math.log(2.0)
+from .checks import chi_square_quantile
 
 
 class NoiseScale:
@@ -66,11 +66,10 @@ class NoiseScale:
         """Whether :attr:`value` comes from the data (not known, not the prior)."""
         return self.known is None and len(self._samples) >= self.min_frames
 
-    def observe(self, marker_norms: np.ndarray, dof: int) -> None:
-        """Add one frame's fit: the residual norms (m,) [px] of its markers and its redundancy ``2 m - k``."""
-        m = len(marker_norms)
-        if self.known is not None or dof < 2 or m < 3:
+    def observe(self, cost: float, dof: int) -> None:
+        """Add one frame's fit: ``||e||^2`` [px^2] of its markers and its redundancy ``2 m - k``."""
+        if self.known is not None or dof < 1:
             return
-        variance = float(np.median(np.square(marker_norms))) * 2.0 * m / (_TWO_LN_2 * dof)
+        variance = cost / dof / (chi_square_quantile(dof, 0.5) / dof)
         if math.isfinite(variance):
             self._samples.append(variance)
