@@ -57,6 +57,7 @@ def write_bag(path: Path, frames: int = 10) -> None:
 
 
 def main(argv: list[str]) -> int:
+    """Run the example on ``argv`` (the script's arguments); returns the exit status."""
     out = Path(argv[argv.index("--out") + 1]) if "--out" in argv else Path(tempfile.mkdtemp()) / "results"
     bags = [a for i, a in enumerate(argv) if not a.startswith("--") and (i == 0 or argv[i - 1] != "--out")]
     bag = Path(bags[0]) if bags else Path(tempfile.mkdtemp()) / "camera_bag"

@@ -22,6 +22,7 @@ from vvstrack.sim import simulate
 
 
 def main(argv: list[str]) -> int:
+    """Run the example on ``argv`` (the script's arguments); returns the exit status."""
     model, camera = load_printer()  # your own: vt.ArticulatedModel.from_markers_file("obj.markers.yaml")
     if argv:
         path = Path(argv[0])

@@ -37,6 +37,7 @@ def synthetic_video(model: vt.ArticulatedModel, camera: vt.Camera, path: Path, f
 
 
 def main(argv: list[str]) -> int:
+    """Run the example on ``argv`` (the script's arguments); returns the exit status."""
     model, camera = load_printer()
     out = Path(argv[argv.index("--out") + 1]) if "--out" in argv else Path("drawer.png")
     videos = [a for i, a in enumerate(argv) if not a.startswith("--") and (i == 0 or argv[i - 1] != "--out")]
