@@ -37,9 +37,8 @@ def main(argv: list[str]) -> int:
         state = estimator.update(frame.named, frame.t)  # marker name -> (u, v) [px]
         counts[str(state.status)] += 1
     print(f"frames: {sum(counts.values())}, ok: {counts['ok']}")
-    print(
-        f"drawer opening at t = {state.t:.2f} s: {state.joints['rack']:.3f} m (+- {state.standard_deviations['rack']:.4f})"
-    )
+    rack, sigma = state.joints["rack"], state.standard_deviations["rack"]  # [m]
+    print(f"drawer opening at t = {state.t:.2f} s: {rack:.3f} m (+- {sigma:.4f})")
     print(f"measured pixel noise: {estimator.pixel_sigma:.2f} px")
     return 0
 
