@@ -34,6 +34,7 @@ import itertools
 import math
 import time
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
@@ -83,6 +84,13 @@ class Association:
         return {name: (float(c[0]), float(c[1])) for name, c in zip(self.names, centres) if name is not None}
 
 
+class _Rings(NamedTuple):
+    """One frame's rings as the search uses them."""
+
+    centres: np.ndarray  # (k, 2) [px]
+    positions: np.ndarray | None  # (k, 2, 3) both circle-pose solutions in F_c [m], or None without 3D
+
+
 @dataclass
 class _Candidate:
     rows: tuple[int, ...]  # detection index per model marker, -1 when unassigned
@@ -100,6 +108,8 @@ class _Group:
     markers: np.ndarray  # (g,) marker indices
     samples: np.ndarray  # (S, len(chain)) joint values
     loci: np.ndarray  # (S, g, 3) marker positions in F_o at each sample
+    centre: np.ndarray  # (3,) centre of the loci's bounding sphere in F_o
+    radius: float  # its radius [m]
 
 
 @dataclass
@@ -109,9 +119,13 @@ class _Budget:
     hypotheses: int
     seconds: float
     start: float = field(default_factory=time.thread_time)
+    truncated: bool = False  # some hypotheses were not generated
 
     def spent(self) -> bool:
-        return self.hypotheses <= 0 or time.thread_time() - self.start > self.seconds
+        if self.hypotheses <= 0 or time.thread_time() - self.start > self.seconds:
+            self.truncated = True
+            return True
+        return False
 
 
 class Associator:
@@ -176,6 +190,7 @@ class Associator:
         self._anchor_triples = self._conditioned_triples()
         self._groups = self._marker_groups(at_origin)
         self._affine = self._affine_frame()
+        self._plane_coordinates = self._in_plane(self._anchor_points)
         self._resume = 0
 
     # -- construction -------------------------------------------------------------------------------
@@ -216,8 +231,20 @@ class Associator:
                 q = at_origin.copy()
                 q[columns] = values
                 loci[s] = model.marker_positions(q)[markers]
-            groups.append(_Group(chain, np.array(markers, dtype=np.intp), samples, loci))
+            points = loci.reshape(-1, 3)
+            centre = 0.5 * (points.min(axis=0) + points.max(axis=0))
+            radius = float(np.linalg.norm(points - centre, axis=1).max())
+            groups.append(_Group(chain, np.array(markers, dtype=np.intp), samples, loci, centre, radius))
         return groups
+
+    @staticmethod
+    def _in_plane(points: np.ndarray) -> np.ndarray:
+        """Coordinates (m, 2) of points (m, 3) in the basis of their best-fitting plane [m]."""
+        if len(points) < 3:
+            return np.zeros((len(points), 2))
+        centred = points - points.mean(axis=0)
+        basis = np.linalg.svd(centred)[2][:2]  # the two directions of largest spread
+        return centred @ basis.T
 
     def _affine_frame(self) -> tuple[np.ndarray, np.ndarray, float] | None:
         """For coplanar base markers: a base triple, the others' affine coordinates in it, its image orientation.
@@ -317,7 +344,7 @@ class Associator:
                 continue
             trial = list(rows)
             trial[marker] = candidate
-            fitted = self._fit(centres, tuple(trial), start, check=False)
+            fitted = self._fit(_Rings(centres, None), tuple(trial), start, check=False)
             if fitted is not None:
                 costs.append((fitted.cost, candidate))
         rows = list(rows)
@@ -339,15 +366,13 @@ class Associator:
         """
         k = len(detections)
         centres = detections.centres
+        rings = _Rings(centres, detections.positions if detections.has_3d and k else None)
         budget = _Budget(self.max_hypotheses, self.budget_s if budget_s is None else float(budget_s))
         if k < 3 or len(self._anchors) < 3:
             return Association((None,) * k, Status.LOST)
         # base namings implied by the pose hypotheses, most base markers first, each once
-        namings: dict[tuple[int, ...], np.ndarray] = {}
-        for q_pin in self._base_hypotheses(detections, budget):
-            rows = self._base_naming(centres, q_pin)
-            if rows is not None and rows not in namings:
-                namings[rows] = q_pin
+        R, t = self._base_hypotheses(detections, budget)
+        namings = self._base_namings(rings, R, t)
         ordered = sorted(namings.items(), key=lambda item: -sum(r >= 0 for r in item[0]))
         if self._resume and self._resume < len(ordered):  # the last search ran out: begin where it stopped
             ordered = ordered[self._resume :] + ordered[: self._resume]
@@ -355,10 +380,8 @@ class Associator:
         valid: list[tuple[int, ...]] = []
         best_n = 0
         tried = 0
-        complete = True
         for base_rows, q_pin in ordered:
             if budget.spent():
-                complete = False
                 break
             tried += 1
             named = sum(r >= 0 for r in base_rows)
@@ -366,30 +389,41 @@ class Associator:
                 continue  # cannot name as many markers as a solution already found
             if any(_sub_naming(base_rows, bigger) for bigger in valid):
                 continue  # its base markers are named within a solution already found
+            if best_n and self._reachable(rings, base_rows, q_pin) < best_n:
+                continue  # the loci of its joint markers reach too few detections to rival the best
             if named > 3:  # over-determined: the base markers alone must fit
                 budget.hypotheses -= 1
-                base = self._fit(centres, base_rows, q_pin)
+                base = self._fit(rings, base_rows, q_pin)
                 if base is None:
                     continue
                 q_pin = base.q_pin
-            rows, q_start, ambiguous, spent = self._grow(centres, base_rows, q_pin)
+            rows, q_start, ambiguous, spent, grown = self._grow(rings, base_rows, q_pin)
             budget.hypotheses -= spent
             if rows in candidates or any(_sub_naming(rows, bigger) for bigger in valid):
                 continue
-            budget.hypotheses -= 1
-            candidate = self._fit(centres, rows, q_start)
+            if grown is not None and grown.rows == rows:
+                candidate: _Candidate | None = grown  # the last link's solve was of the whole naming
+            else:
+                budget.hypotheses -= 1
+                candidate = self._fit(rings, rows, q_start)
             if candidate is not None:
                 candidate.ambiguous = ambiguous
                 candidates[rows] = candidate
                 valid.append(rows)
                 best_n = max(best_n, candidate.n)
         solved = self.max_hypotheses - budget.hypotheses
+        complete = not budget.truncated
         if not candidates:
             self._resume = (self._resume + tried) % max(len(ordered), 1) if not complete else 0
             return Association((None,) * k, Status.LOST, hypotheses=solved, complete=complete)
-        self._resume = 0
         ranked = sorted(candidates.values(), key=lambda c: (-c.n, c.cost))
         best = ranked[0]
+        if not complete and (rings.positions is None or best.n < min(k, len(self.model.markers))):
+            # the budget ran out before a rival could be ruled out (without the rings' 3D, even a full
+            # naming may have one): no guess
+            self._resume = (self._resume + tried) % max(len(ordered), 1)
+            return Association((None,) * k, Status.LOST, hypotheses=solved, complete=False)
+        self._resume = 0
         gap = math.inf
         for other in ranked[1:]:
             if other.n < best.n:
@@ -407,8 +441,8 @@ class Associator:
         error_px = math.sqrt(best.cost / best.n)
         return Association(tuple(names), status, q, error_px, gap, solved, best.ambiguous, complete)
 
-    def _base_hypotheses(self, detections: Detections, budget: _Budget) -> list[np.ndarray]:
-        """Base poses (Pinocchio configurations, joints at the initial guess) that fit base markers, best first."""
+    def _base_hypotheses(self, detections: Detections, budget: _Budget) -> tuple[np.ndarray, np.ndarray]:
+        """Base poses (H, 3, 3) rotations and (H, 3) positions of F_o that fit base markers, best first."""
         if detections.has_3d:
             return self._hypotheses_3d(detections)
         return self._hypotheses_2d(detections.centres, budget)
@@ -416,7 +450,7 @@ class Associator:
     def _q_pin(self, R: np.ndarray, t: np.ndarray) -> np.ndarray:
         return self.model.pinocchio_from_configuration(self.model.configuration_from_pose(R, t))
 
-    def _hypotheses_3d(self, detections: Detections) -> list[np.ndarray]:
+    def _hypotheses_3d(self, detections: Detections) -> tuple[np.ndarray, np.ndarray]:
         """Rigid fits of base-marker triples to detection triples whose pairwise distances match."""
         positions = detections.positions[:, 0]
         depth = np.abs(positions[:, 2])
@@ -438,7 +472,7 @@ class Associator:
             model_sets.append(np.broadcast_to(self._anchor_points[[a, b, c]], (len(rows), 3, 3)))
             triple_of.append(np.full(len(rows), t))
         if not detected_sets:
-            return []
+            return np.zeros((0, 3, 3)), np.zeros((0, 3))
         R, t, rms = kabsch_batch(np.concatenate(model_sets), np.concatenate(detected_sets))
         triples = self._anchor_triples[np.concatenate(triple_of)]
         good = rms < 0.01 + 0.02 * float(np.median(depth))
@@ -447,19 +481,19 @@ class Associator:
         points = np.einsum("nij,nmj->nmi", R, self._anchor_points[triples]) + t[:, None, :]
         good &= np.all(np.einsum("nmi,nmi->nm", normals, points) < 0, axis=1)
         order = np.flatnonzero(good)[np.argsort(rms[good])]
-        return [self._q_pin(R[i], t[i]) for i in order]
+        return R[order], t[order]
 
-    def _hypotheses_2d(self, centres: np.ndarray, budget: _Budget) -> list[np.ndarray]:
+    def _hypotheses_2d(self, centres: np.ndarray, budget: _Budget) -> tuple[np.ndarray, np.ndarray]:
         """PnP on base-marker quadruples: affine-predicted ones for coplanar markers, else enumerated."""
         k = len(centres)
         poses = []
         if self._affine is not None and k > 4:
             for rows in self._affine_quadruples(centres, budget):
-                anchors = self._affine[0][: len(rows)]
+                anchors = self._affine[0][:4]
                 for pose in pnp_poses(
                     self.camera, self._anchor_points[anchors], centres[rows], max_error_px=self.inlier_px
                 ):
-                    poses.append((pose.error_px, self._q_pin(pose.rotation, pose.position)))
+                    poses.append(pose)
         else:
             m = min(len(self._anchors), 4)
             for anchors in itertools.combinations(range(len(self._anchors)), m):
@@ -468,15 +502,26 @@ class Associator:
                         break
                     found = pnp_poses(self.camera, self._anchor_points[list(anchors)], centres[list(rows)],
                                       max_error_px=self.inlier_px)  # fmt: skip
-                    poses += [(pose.error_px, self._q_pin(pose.rotation, pose.position)) for pose in found]
-        return [q for _, q in sorted(poses, key=lambda p: p[0])]
+                    poses += found
+        poses.sort(key=lambda pose: pose.error_px)
+        if not poses:
+            return np.zeros((0, 3, 3)), np.zeros((0, 3))
+        return np.array([pose.rotation for pose in poses]), np.array([pose.position for pose in poses])
 
     def _affine_quadruples(self, centres: np.ndarray, budget: _Budget, most: int = 400) -> list[np.ndarray]:
-        """Detection rows for the affine frame's markers (a, b, c, others...), the best-predicted first."""
+        """Detection rows for the affine frame's first four markers, the most plausible first.
+
+        Every ordered triple of detections predicts where the fourth coplanar marker is under weak
+        perspective; the nearest detection completes it if it lies within a quarter of the triangle's
+        size. The quadruples are then ranked by how well their homography from the markers' plane
+        factors as a calibrated camera's, ``K [r1 r2 t]`` with r1, r2 orthogonal and of equal norm (the
+        two constraints four points give beyond a homography), and the best ``most`` are returned.
+        """
         assert self._affine is not None
         _, coordinates, orientation = self._affine
+        alpha, beta = coordinates[0]
         k = len(centres)
-        found: list[tuple[float, np.ndarray]] = []
+        quadruples = []
         pairs = np.array([(b, c) for b in range(k) for c in range(k) if b != c], dtype=np.intp)
         for i in range(k):
             if budget.spent():
@@ -487,70 +532,151 @@ class Associator:
             right = np.sign(_cross2(e1, e2)) == orientation
             j, m, e1, e2 = j[right], m[right], e1[right], e2[right]
             size = np.maximum(np.linalg.norm(e1, axis=1), np.linalg.norm(e2, axis=1))
-            rows = [np.full(len(j), i), j, m]
-            error = np.zeros(len(j))
-            for alpha, beta in coordinates:
-                predicted = centres[i] + alpha * e1 + beta * e2
-                gap = np.linalg.norm(predicted[:, None, :] - centres[None, :, :], axis=2)
-                gap[np.arange(len(j)), i] = gap[np.arange(len(j)), j] = gap[np.arange(len(j)), m] = np.inf
-                nearest = np.argmin(gap, axis=1)
-                rows.append(nearest)
-                error = np.maximum(error, gap[np.arange(len(j)), nearest] / np.maximum(size, 1e-9))
-            ok = error < 0.25
-            for index in np.flatnonzero(ok):
-                quadruple = np.array([r[index] for r in rows], dtype=np.intp)
-                if len(set(quadruple.tolist())) == len(quadruple):
-                    found.append((float(error[index]), quadruple))
-        found.sort(key=lambda item: item[0])
-        return [rows for _, rows in found[:most]]
+            predicted = centres[i] + alpha * e1 + beta * e2
+            gap = np.linalg.norm(predicted[:, None, :] - centres[None, :, :], axis=2)
+            index = np.arange(len(j))
+            gap[index, i] = gap[index, j] = gap[index, m] = np.inf
+            nearest = np.argmin(gap, axis=1)
+            ok = gap[index, nearest] < 0.25 * np.maximum(size, 1e-9)
+            quadruples.append(np.column_stack((np.full(ok.sum(), i), j[ok], m[ok], nearest[ok])))
+        if not quadruples or not sum(len(q) for q in quadruples):
+            return []
+        rows = np.concatenate(quadruples)
+        if len(rows) > most:
+            budget.truncated = True  # hypotheses were left out: the search cannot claim to be complete
+        score = self._homography_scores(self.camera.normalised(centres)[rows])
+        return list(rows[np.argsort(score)[:most]])
 
-    def _base_naming(self, centres: np.ndarray, q_pin: np.ndarray) -> tuple[int, ...] | None:
-        """Detection per marker (-1: none) for the base markers predicted at a pose; None under 3."""
+    def _homography_scores(self, image: np.ndarray) -> np.ndarray:
+        """How far (T,) homographies from the plane of four markers to points (T, 4, 2) are from a camera's."""
+        assert self._affine is not None
+        order = self._affine[0][:4]
+        plane = self._plane_coordinates[order]  # (4, 2)
+        T = len(image)
+        A = np.zeros((T, 8, 8))
+        X, Y = plane[:, 0], plane[:, 1]
+        x, y = image[:, :, 0], image[:, :, 1]
+        A[:, 0::2, 0], A[:, 0::2, 1], A[:, 0::2, 2] = X, Y, 1.0
+        A[:, 1::2, 3], A[:, 1::2, 4], A[:, 1::2, 5] = X, Y, 1.0
+        A[:, 0::2, 6], A[:, 0::2, 7] = -x * X, -x * Y
+        A[:, 1::2, 6], A[:, 1::2, 7] = -y * X, -y * Y
+        b = image.reshape(T, 8)
+        with np.errstate(all="ignore"):
+            h = np.linalg.solve(A + 1e-12 * np.eye(8), b[..., None])[..., 0]
+        h1 = np.stack((h[:, 0], h[:, 3], h[:, 6]), axis=1)
+        h2 = np.stack((h[:, 1], h[:, 4], h[:, 7]), axis=1)
+        n1, n2 = np.linalg.norm(h1, axis=1), np.linalg.norm(h2, axis=1)
+        with np.errstate(all="ignore"):
+            score = np.abs(np.einsum("ti,ti->t", h1, h2)) / (n1 * n2) + np.abs(np.log(n1 / n2))
+        return np.where(np.isfinite(score), score, np.inf)
+
+    def _base_namings(self, rings: _Rings, R: np.ndarray, t: np.ndarray) -> dict[tuple[int, ...], np.ndarray]:
+        """The distinct base namings the poses predict (detection per marker, -1: none; 3 named at least).
+
+        Each pose names a base marker after the nearest detection inside a gate around its predicted
+        pixel (and, with the rings' own 3D, near its predicted 3D), every detection once. Returns naming ->
+        the Pinocchio configuration of its first (best) pose.
+        """
         model = self.model
-        predicted = self.camera.project(model.marker_positions_pinocchio(q_pin))
-        rows = [-1] * len(model.marker_names)
-        distance = np.linalg.norm(centres[:, None, :] - predicted[None, self._anchors, :], axis=2)
+        namings: dict[tuple[int, ...], np.ndarray] = {}
+        if not len(R):
+            return namings
+        points = np.einsum("nij,aj->nai", R, self._anchor_points) + t[:, None, :]  # (H, a, 3)
+        pixels = self.camera.project(points.reshape(-1, 3)).reshape(len(R), -1, 2)
+        distance = np.linalg.norm(rings.centres[None, :, None, :] - pixels[:, None, :, :], axis=3)  # (H, k, a)
         distance = np.where(np.isfinite(distance), distance, np.inf)
-        cost = np.where(distance <= 3 * self.inlier_px + 0.05 * _scale_px(predicted), distance, 1e6)
-        detection, anchor = linear_sum_assignment(cost)
-        for d, a in zip(detection, anchor):
-            if cost[d, a] < 1e6:
-                rows[self._anchors[a]] = int(d)
-        return tuple(rows) if sum(r >= 0 for r in rows) >= 3 else None
+        spread = np.ptp(np.nan_to_num(pixels), axis=1).max(axis=1)  # (H,) the base's size in the image
+        inside = distance <= (3 * self.inlier_px + 0.05 * spread)[:, None, None]
+        if rings.positions is not None:
+            own = rings.positions[:, 0]  # (k, 3)
+            gap = np.linalg.norm(own[None, :, None, :] - points[:, None, :, :], axis=3)
+            inside &= gap <= (0.01 + 2 * self.depth_tolerance * np.abs(own[:, 2]))[None, :, None]
+        cost = np.where(inside, distance, np.inf)
+        nearest = np.argmin(cost, axis=1)  # (H, a)
+        found = np.isfinite(np.take_along_axis(cost, nearest[:, None, :], axis=1)[:, 0, :])
+        chosen = np.where(found, nearest, -1)
+        ordered = np.sort(np.where(chosen >= 0, chosen, -1 - np.arange(chosen.shape[1])), axis=1)
+        for h in np.flatnonzero(np.any(ordered[:, 1:] == ordered[:, :-1], axis=1)):
+            # two markers on one detection: the optimal assignment decides
+            detection, anchor = linear_sum_assignment(np.where(inside[h], distance[h], 1e6))
+            keep = inside[h][detection, anchor]
+            chosen[h] = -1
+            chosen[h, anchor[keep]] = detection[keep]
+        valid = np.flatnonzero((chosen >= 0).sum(axis=1) >= 3)
+        if not len(valid):
+            return namings
+        _, first = np.unique(chosen[valid], axis=0, return_index=True)
+        for h in valid[np.sort(first)]:  # each naming once, from its best pose
+            rows = [-1] * len(model.marker_names)
+            for a, d in enumerate(chosen[h]):
+                if d >= 0:
+                    rows[self._anchors[a]] = int(d)
+            namings[tuple(rows)] = self._q_pin(R[h], t[h])
+        return namings
+
+    def _group_options(
+        self, rings: _Rings, rows: list[int] | tuple[int, ...], q: np.ndarray, group: _Group
+    ) -> tuple[np.ndarray, list[tuple[int, float, int, tuple[int, ...]]]]:
+        """The free detections, and the group's assignments to them that explain most markers at base pose q.
+
+        With the rings' own 3D, a detection whose 3D is outside the sphere bounding the group's loci is not
+        free for it (a distractor ring at another depth).
+        """
+        free = np.array([d for d in range(len(rings.centres)) if d not in rows], dtype=np.intp)
+        if not len(free):
+            return free, []
+        R = matrix_from_quaternion_xyzw(q[3:7])
+        allowed = None
+        in_camera = group.loci @ R.T + q[:3]  # (S, g, 3)
+        if rings.positions is not None:  # a ring's own 3D must be near the locus point it would be
+            points = rings.positions[free, 0]  # (F, 3)
+            tolerance = 0.01 + 2 * self.depth_tolerance * np.abs(points[:, 2])
+            near = np.linalg.norm(points - (R @ group.centre + q[:3]), axis=1) <= group.radius + tolerance
+            free, points, tolerance = free[near], points[near], tolerance[near]
+            if not len(free):
+                return free, []
+            allowed = np.linalg.norm(in_camera[:, :, None, :] - points[None, None], axis=3) <= tolerance  # (S, g, F)
+        loci = self.camera.project(in_camera.reshape(-1, 3)).reshape(len(group.samples), -1, 2)
+        gate = 2 * self.inlier_px + 0.1 * _scale_px(self.camera.project(self.model.marker_positions(q)))
+        return free, _assignments(loci, rings.centres[free], gate, allowed)
+
+    def _reachable(self, rings: _Rings, base_rows: tuple[int, ...], q_pin: np.ndarray) -> int:
+        """An upper bound of the markers a base naming can grow to: its own and what the loci can reach."""
+        q = self.model.configuration_from_pinocchio(q_pin)
+        reach = sum(r >= 0 for r in base_rows)
+        for group in self._groups:
+            _, options = self._group_options(rings, base_rows, q, group)
+            reach += options[0][0] if options else 0
+        return reach
 
     def _grow(
-        self, centres: np.ndarray, base_rows: tuple[int, ...], q_pin: np.ndarray
-    ) -> tuple[tuple[int, ...], np.ndarray, tuple[str, ...], int]:
+        self, rings: _Rings, base_rows: tuple[int, ...], q_pin: np.ndarray
+    ) -> tuple[tuple[int, ...], np.ndarray, tuple[str, ...], int, _Candidate | None]:
         """Add the joint-dependent markers a link at a time.
 
         Returns:
-            The naming, the configuration to solve it from, the markers left unnamed as ambiguous, and
-            the number of solves spent.
+            The naming, the configuration to solve it from, the markers left unnamed as ambiguous, the
+            number of solves spent, and the solved candidate of the last link added (None if none was).
         """
         model = self.model
         rows = list(base_rows)
         ambiguous: list[str] = []
         solves = 0
+        last: _Candidate | None = None
         q = model.configuration_from_pinocchio(q_pin)
         for group in self._groups:
-            free = np.array([d for d in range(len(centres)) if d not in rows], dtype=np.intp)
-            if not len(free):
-                break
-            R = matrix_from_quaternion_xyzw(q[3:7])
-            loci = self.camera.project((group.loci @ R.T + q[:3]).reshape(-1, 3)).reshape(len(group.samples), -1, 2)
-            gate = 2 * self.inlier_px + 0.1 * _scale_px(self.camera.project(model.marker_positions(q)))
-            options = _assignments(loci, centres[free], gate)  # (count, distance, sample, detections per marker)
+            free, options = self._group_options(rings, rows, q, group)
             if not options:
                 continue
             fits = []
-            for _, _, sample, chosen in options[:3]:  # the distinct assignments that explain most markers
+            for _, _, sample, chosen in options[:8]:  # the distinct assignments that explain most markers
                 trial = list(rows)
                 for marker, index in zip(group.markers, chosen):
                     trial[marker] = int(free[index]) if index >= 0 else -1
                 start = q.copy()
                 start[[7 + model.joint_names.index(name) for name in group.chain]] = group.samples[sample]
                 solves += 1
-                fitted = self._fit(centres, tuple(trial), model.pinocchio_from_configuration(start))
+                fitted = self._fit(rings, tuple(trial), model.pinocchio_from_configuration(start))
                 if fitted is not None:
                     fits.append(fitted)
             if not fits:
@@ -565,17 +691,20 @@ class Associator:
                 continue  # two namings of this link fit as well: leave its rings unnamed
             rows = list(best.rows)
             q = model.configuration_from_pinocchio(best.q_pin)
-        return tuple(rows), model.pinocchio_from_configuration(q), tuple(ambiguous), solves
+            last = best
+        return tuple(rows), model.pinocchio_from_configuration(q), tuple(ambiguous), solves, last
 
     def _fit(
-        self, centres: np.ndarray, rows: tuple[int, ...], start_pin: np.ndarray, check: bool = True
+        self, rings: _Rings, rows: tuple[int, ...], start_pin: np.ndarray, check: bool = True
     ) -> _Candidate | None:
-        """Solve a naming; with ``check``, None unless every ring fits within ``inlier_px`` and faces the camera."""
+        """Solve a naming; with ``check``, None unless every ring fits within ``inlier_px``, faces the camera
+        and, with the rings' own 3D, lies where its marker is (either circle-pose solution).
+        """
         model = self.model
         measured = np.full((len(rows), 2), np.nan)
         for marker, row in enumerate(rows):
             if row >= 0:
-                measured[marker] = centres[row]
+                measured[marker] = rings.centres[row]
         visible = np.all(np.isfinite(measured), axis=1)
         if visible.sum() < 3:
             return None
@@ -590,7 +719,7 @@ class Associator:
         start = evaluate(start_pin)
         if not in_front(start, 0.01):
             return None
-        solution = solve_least_squares(model, evaluate, problem, start, max_iterations=40, tolerance_px=1e-3)
+        solution = solve_least_squares(model, evaluate, problem, start, max_iterations=40, tolerance_px=1e-2)
         norms = problem.marker_errors(solution.reprojection)
         if not np.all(np.isfinite(norms)):
             return None
@@ -598,19 +727,29 @@ class Associator:
             if float(norms.max()) > self.inlier_px:
                 return None
             q = model.configuration_from_pinocchio(solution.reprojection.q_pin)
-            facing = np.einsum("ij,ij->i", model.marker_normals(q), model.marker_positions(q))
+            positions = model.marker_positions(q)
+            facing = np.einsum("ij,ij->i", model.marker_normals(q), positions)
             if np.any(facing[visible] >= 0.0):
                 return None  # a ring seen from behind: printed on a surface, it would be hidden
+            if rings.positions is not None:
+                named = np.flatnonzero(visible)
+                own = rings.positions[[rows[m] for m in named]]  # (m, 2, 3)
+                gap = np.linalg.norm(own - positions[named, None, :], axis=2).min(axis=1)
+                if np.any(gap > 0.01 + 2 * self.depth_tolerance * np.abs(own[:, 0, 2])):
+                    return None  # a ring whose own 3D is elsewhere: another ring in the line of sight
         return _Candidate(rows, solution.reprojection.q_pin, solution.cost, int(visible.sum()))
 
 
-def _assignments(loci: np.ndarray, free: np.ndarray, gate: float) -> list[tuple[int, float, int, tuple[int, ...]]]:
+def _assignments(
+    loci: np.ndarray, free: np.ndarray, gate: float, allowed: np.ndarray | None = None
+) -> list[tuple[int, float, int, tuple[int, ...]]]:
     """Distinct assignments of a group's markers to free detections over the joint samples, best first.
 
     Args:
         loci: (S, g, 2) the group's markers in the image at each joint sample [px].
         free: (F, 2) the free detections [px].
         gate: largest distance of a detection to a marker's locus point [px].
+        allowed: (S, g, F) which detections may take each marker at each sample (their own 3D agrees).
 
     Returns:
         (markers matched, their total distance, the best sample, detection index per marker or -1),
@@ -618,6 +757,8 @@ def _assignments(loci: np.ndarray, free: np.ndarray, gate: float) -> list[tuple[
     """
     distance = np.linalg.norm(loci[:, :, None, :] - free[None, None, :, :], axis=3)  # (S, g, F)
     distance = np.where(np.isfinite(distance), distance, np.inf)
+    if allowed is not None:
+        distance = np.where(allowed, distance, np.inf)
     nearest = np.argmin(distance, axis=2)  # (S, g)
     gap = np.take_along_axis(distance, nearest[..., None], axis=2)[..., 0]
     chosen = np.where(gap <= gate, nearest, -1)
