@@ -697,8 +697,10 @@ class Associator:
     def _fit(
         self, rings: _Rings, rows: tuple[int, ...], start_pin: np.ndarray, check: bool = True
     ) -> _Candidate | None:
-        """Solve a naming; with ``check``, None unless every ring fits within ``inlier_px``, faces the camera
-        and, with the rings' own 3D, lies where its marker is (either circle-pose solution).
+        """Solve a naming; with ``check``, None unless every named ring fits.
+
+        Fitting means: within ``inlier_px``, facing the camera and, with the rings' own 3D, where its
+        marker is (either circle-pose solution).
         """
         model = self.model
         measured = np.full((len(rows), 2), np.nan)
