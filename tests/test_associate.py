@@ -104,7 +104,7 @@ def test_tracking_assignment_follows_the_prediction(printer: vt.ArticulatedModel
     pixels = camera.project(printer.marker_positions(moved))
     order = rng.permutation(6)
     centres = np.vstack((pixels[order], [[5.0, 5.0]]))  # and a stray detection far from any marker
-    names = associator.track(centres, q)
+    names = associator.track(centres, q).names
     assert names == tuple(printer.marker_names[i] for i in order) + (None,)
 
 

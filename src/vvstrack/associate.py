@@ -41,6 +41,7 @@ from scipy.optimize import linear_sum_assignment
 
 from .camera import Camera
 from .detect.detections import Detections
+from .estimate.checks import chi_square_quantile
 from .estimate.pnp import is_planar, pnp_poses
 from .estimate.problem import Problem, compute_reprojection
 from .estimate.rigid import kabsch_batch
@@ -49,6 +50,24 @@ from .exceptions import InputError
 from .model import ArticulatedModel
 from .rotations import matrix_from_quaternion_xyzw, matrix_from_rotation_vector
 from .status import Status
+
+#: Largest homography score of a plausible quadruple of coplanar base markers (orthogonality + log norm ratio).
+_HOMOGRAPHY_TOLERANCE = 0.2
+
+#: Redundant coordinates a naming from centres alone needs to be trusted when the search was cut short.
+_TRUSTED_DOF = 6
+
+
+class Naming(NamedTuple):
+    """Names of one frame's detections while tracking.
+
+    Attributes:
+        names: per detection, the marker it is, or None.
+        withheld: markers seen but left unnamed because two detections fit them as well.
+    """
+
+    names: tuple[str | None, ...]
+    withheld: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -97,6 +116,7 @@ class _Candidate:
     q_pin: np.ndarray
     cost: float
     n: int
+    dof: int = 0  # redundancy 2 n - k of the solve
     ambiguous: tuple[str, ...] = ()
 
 
@@ -287,22 +307,24 @@ class Associator:
         """(p, 2) pixels of the model's markers at configuration q (NaN behind the camera)."""
         return self.camera.project(self.model.marker_positions(q))
 
-    def track(self, centres: np.ndarray, q: np.ndarray) -> tuple[str | None, ...]:
+    def track(self, centres: np.ndarray, q: np.ndarray) -> Naming:
         """Names of detections (k, 2) [px] by optimal assignment to the markers predicted at q.
 
         A marker with more than one detection inside its gate is named by the fit of the whole
-        configuration, or left unnamed when its candidates fit as well.
+        configuration, or left unnamed (and listed in ``withheld``) when its candidates fit as well.
         """
         centres = np.asarray(centres, float).reshape(-1, 2)
-        predicted = self.predict(q)
-        rows, contested = self._assign(centres, predicted)
+        rows, contested = self._assign(centres, self.predict(q))
+        withheld = []
         for marker, candidates in contested.items():
             rows = self._resolve(centres, rows, marker, candidates, q)
+            if rows[marker] < 0:
+                withheld.append(self.model.marker_names[marker])
         names: list[str | None] = [None] * len(centres)
         for marker, row in enumerate(rows):
             if row >= 0:
                 names[row] = self.model.marker_names[marker]
-        return tuple(names)
+        return Naming(tuple(names), tuple(withheld))
 
     def _gate(self, predicted: np.ndarray) -> float:
         finite = predicted[np.all(np.isfinite(predicted), axis=1)]
@@ -406,6 +428,8 @@ class Associator:
             else:
                 budget.hypotheses -= 1
                 candidate = self._fit(rings, rows, q_start)
+            if candidate is not None and rings.positions is None and not self._consistent(candidate):
+                candidate = None  # from centres alone nothing else checks a naming: it must fit the noise
             if candidate is not None:
                 candidate.ambiguous = ambiguous
                 candidates[rows] = candidate
@@ -418,9 +442,10 @@ class Associator:
             return Association((None,) * k, Status.LOST, hypotheses=solved, complete=complete)
         ranked = sorted(candidates.values(), key=lambda c: (-c.n, c.cost))
         best = ranked[0]
-        if not complete and (rings.positions is None or best.n < min(k, len(self.model.markers))):
-            # the budget ran out before a rival could be ruled out (without the rings' 3D, even a full
-            # naming may have one): no guess
+        full = best.n == min(k, len(self.model.markers))
+        if not complete and not (full and (rings.positions is not None or best.dof >= _TRUSTED_DOF)):
+            # the budget ran out before a rival could be ruled out: only a full naming checked by the
+            # rings' 3D, or by enough redundant coordinates, is trusted; otherwise no guess
             self._resume = (self._resume + tried) % max(len(ordered), 1)
             return Association((None,) * k, Status.LOST, hypotheses=solved, complete=False)
         self._resume = 0
@@ -432,14 +457,61 @@ class Associator:
                 continue
             gap = (other.cost - best.cost) / self.pixel_sigma**2
             break
+        gap = min(gap, self._symmetric_rival(centres, best))
+        q = self.model.configuration_from_pinocchio(best.q_pin)
+        rows, unsure = self._verify(centres, best.rows, q)
         names: list[str | None] = [None] * k
-        for marker, row in enumerate(best.rows):
+        for marker, row in enumerate(rows):
             if row >= 0:
                 names[row] = self.model.marker_names[marker]
-        q = self.model.configuration_from_pinocchio(best.q_pin)
         status = Status.AMBIGUOUS if gap < self.ambiguity_chi2 else Status.OK
         error_px = math.sqrt(best.cost / best.n)
-        return Association(tuple(names), status, q, error_px, gap, solved, best.ambiguous, complete)
+        return Association(tuple(names), status, q, error_px, gap, solved, best.ambiguous + unsure, complete)
+
+    def _symmetric_rival(self, centres: np.ndarray, best: _Candidate) -> float:
+        """Chi-square gap to the best other naming of the same rings among the base markers (inf if none).
+
+        A naming of base markers alone may have a twin: the layout turned onto itself (a rectangle turned by
+        180 degrees). Each permutation of the named rings among those markers is solved by PnP.
+        """
+        named = [m for m in self._anchors if best.rows[m] >= 0]
+        if best.n != len(named) or len(named) < 4 or len(named) > 6:
+            return math.inf  # joint markers named too: they break any symmetry of the base
+        index = [int(np.flatnonzero(self._anchors == m)[0]) for m in named]
+        points = self._anchor_points[index]
+        pixels = centres[[best.rows[m] for m in named]]
+        gap = math.inf
+        for permutation in itertools.permutations(range(len(named))):
+            if permutation == tuple(range(len(named))):
+                continue
+            for pose in pnp_poses(self.camera, points, pixels[list(permutation)], max_error_px=self.inlier_px):
+                normals = self._anchor_normals[index] @ pose.rotation.T
+                if np.all(np.einsum("ij,ij->i", normals, points @ pose.rotation.T + pose.position) < 0):
+                    cost = len(named) * pose.error_px**2
+                    gap = min(gap, (cost - best.cost) / self.pixel_sigma**2)
+        return gap
+
+    def _consistent(self, candidate: _Candidate) -> bool:
+        """The naming's residual passes the chi-square test with the detector's noise (false alarm 1e-4)."""
+        return candidate.cost / self.pixel_sigma**2 <= chi_square_quantile(candidate.dof, 1e-4)
+
+    def _verify(self, centres: np.ndarray, rows: tuple[int, ...], q: np.ndarray) -> tuple[list[int], tuple[str, ...]]:
+        """A found naming checked as tracking checks it.
+
+        A marker with another detection in its gate is named by the fit of the whole configuration, or
+        left unnamed when both fit as well.
+        """
+        rows = list(rows)
+        _, contested = self._assign(centres, self.predict(q))
+        unsure = []
+        for marker, candidates in contested.items():
+            if rows[marker] < 0:
+                continue
+            resolved = self._resolve(centres, rows, marker, candidates, q)
+            if resolved[marker] != rows[marker]:
+                unsure.append(self.model.marker_names[marker])
+            rows = resolved
+        return rows, tuple(unsure)
 
     def _base_hypotheses(self, detections: Detections, budget: _Budget) -> tuple[np.ndarray, np.ndarray]:
         """Base poses (H, 3, 3) rotations and (H, 3) positions of F_o that fit base markers, best first."""
@@ -508,14 +580,16 @@ class Associator:
             return np.zeros((0, 3, 3)), np.zeros((0, 3))
         return np.array([pose.rotation for pose in poses]), np.array([pose.position for pose in poses])
 
-    def _affine_quadruples(self, centres: np.ndarray, budget: _Budget, most: int = 400) -> list[np.ndarray]:
+    def _affine_quadruples(self, centres: np.ndarray, budget: _Budget, most: int = 100) -> list[np.ndarray]:
         """Detection rows for the affine frame's first four markers, the most plausible first.
 
         Every ordered triple of detections predicts where the fourth coplanar marker is under weak
         perspective; the nearest detection completes it if it lies within a quarter of the triangle's
         size. The quadruples are then ranked by how well their homography from the markers' plane
         factors as a calibrated camera's, ``K [r1 r2 t]`` with r1, r2 orthogonal and of equal norm (the
-        two constraints four points give beyond a homography), and the best ``most`` are returned.
+        two constraints four points give beyond a homography): those within
+        :data:`_HOMOGRAPHY_TOLERANCE` (true ones score below 0.1 at 0.5 px noise, random ones above 0.45 in
+        99 % of cases), the best ``most`` first.
         """
         assert self._affine is not None
         _, coordinates, orientation = self._affine
@@ -542,10 +616,11 @@ class Associator:
         if not quadruples or not sum(len(q) for q in quadruples):
             return []
         rows = np.concatenate(quadruples)
-        if len(rows) > most:
-            budget.truncated = True  # hypotheses were left out: the search cannot claim to be complete
         score = self._homography_scores(self.camera.normalised(centres)[rows])
-        return list(rows[np.argsort(score)[:most]])
+        plausible = np.flatnonzero(score <= _HOMOGRAPHY_TOLERANCE)
+        if len(plausible) > most:
+            budget.truncated = True  # hypotheses were left out: the search cannot claim to be complete
+        return list(rows[plausible[np.argsort(score[plausible])][:most]])
 
     def _homography_scores(self, image: np.ndarray) -> np.ndarray:
         """How far (T,) homographies from the plane of four markers to points (T, 4, 2) are from a camera's."""
@@ -739,7 +814,7 @@ class Associator:
                 gap = np.linalg.norm(own - positions[named, None, :], axis=2).min(axis=1)
                 if np.any(gap > 0.01 + 2 * self.depth_tolerance * np.abs(own[:, 0, 2])):
                     return None  # a ring whose own 3D is elsewhere: another ring in the line of sight
-        return _Candidate(rows, solution.reprojection.q_pin, solution.cost, int(visible.sum()))
+        return _Candidate(rows, solution.reprojection.q_pin, solution.cost, int(visible.sum()), problem.dof)
 
 
 def _assignments(

@@ -145,12 +145,12 @@ class Tracker:
         if self._tracking():
             assert self.last is not None
             start = time.perf_counter()
-            names = self.associator.track(detections.centres, self.last.state.q)
+            names, withheld = self.associator.track(detections.centres, self.last.state.q)
             named = {n: c for n, c in zip(names, detections.centres) if n is not None}
             self.timing["name"] += time.perf_counter() - start
             if len(named) >= 3:
                 start = time.perf_counter()
-                state = self.estimator.update(named, t)
+                state = self.estimator.update(named, t, withheld=withheld)
                 self.timing["estimate"] += time.perf_counter() - start
                 if state.status.has_estimate:
                     self.last = TrackResult(state, detections, _without(names, state.rejected))
@@ -184,7 +184,7 @@ class Tracker:
             start = time.perf_counter()
             estimator = self.estimator
             estimator.reset(association.q)
-            state = estimator.update(association.named(detections.centres), t)
+            state = estimator.update(association.named(detections.centres), t, withheld=association.ambiguous_markers)
             self.timing["estimate"] += time.perf_counter() - start
             if state.status.has_estimate:
                 self.last = TrackResult(state, detections, _without(association.names, state.rejected), association)
@@ -201,7 +201,9 @@ class Tracker:
         try:
             if association.status is Status.OK and association.q is not None:
                 self.estimator.reset(association.q)
-                state = self.estimator.update(association.named(detections.centres), t)
+                state = self.estimator.update(
+                    association.named(detections.centres), t, withheld=association.ambiguous_markers
+                )
                 names = _without(association.names, state.rejected) if state.status.has_estimate else association.names
                 self.last = TrackResult(state, detections, names, association)
                 return self.last

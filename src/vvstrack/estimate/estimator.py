@@ -25,8 +25,9 @@ its status uses the error threshold instead of the chi-square test.
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass, field
-from typing import Mapping, NamedTuple
+from typing import Mapping, NamedTuple, Sequence
 
 import numpy as np
 import numpy.typing as npt
@@ -179,6 +180,8 @@ class Estimator:
             plausible detection: ``lost`` [px].
         motion_limits: (speed [m/s], angular speed [rad/s]) a frame-to-frame change is compared to in
             the innovation test (joints: the first for prismatic, the second for revolute).
+        precision_loss: a frame whose rejected markers leave a parameter's standard deviation more than
+            this many times its recent level (median over the last ok frames) is not ``ok``.
 
     Raises:
         InputError: unknown mode, joint name, or a bad initial guess or setting.
@@ -206,6 +209,7 @@ class Estimator:
         min_depth: float = 0.01,
         min_ring_px: float = 3.0,
         motion_limits: tuple[float, float] = (0.5, 2.0),
+        precision_loss: float = 1.5,
     ) -> None:
         if mode not in ("converge", "paper"):
             raise InputError("argument", "mode", f"must be 'converge' or 'paper', got {mode!r}")
@@ -217,6 +221,7 @@ class Estimator:
             ("tolerance_px", tolerance_px),
             ("min_depth", min_depth),
             ("min_ring_px", min_ring_px),
+            ("precision_loss", precision_loss),
             *zip(("motion_limits[0]", "motion_limits[1]"), motion_limits),
         ):
             if not (math.isfinite(float(value)) and float(value) > 0):
@@ -239,6 +244,7 @@ class Estimator:
         self.tolerance_px = float(tolerance_px)
         self.min_depth = float(min_depth)
         self.min_ring_px = float(min_ring_px)
+        self.precision_loss = float(precision_loss)
         self.motion_limits = (float(motion_limits[0]), float(motion_limits[1]))
         guess = model.initial_guess if initial_guess is None else model.check_configuration(initial_guess)
         self.initial_guess = model.clip_to_limits(guess)
@@ -250,7 +256,9 @@ class Estimator:
             self._locked_values[name] = self._check_value(name, value)
         self._base_rows, self._base_points = self._base_points_in_base_frame()
         self._ring_diameters = np.array([m.outer_diameter for m in model.markers])
+        self._parameter_names = ("x", "y", "z", "rx", "ry", "rz", *model.joint_names)
         self._motion_variance = self._motion_allowance()
+        self._precision: deque[np.ndarray] = deque(maxlen=60)  # recent ok frames' sigma / noise per parameter
         self.reset()
 
     @property
@@ -280,6 +288,7 @@ class Estimator:
         t: float,
         *,
         joints: Mapping[str, float] | None = None,
+        withheld: Sequence[str] = (),
     ) -> State:
         """Estimate the configuration from one frame's detections.
 
@@ -288,6 +297,8 @@ class Estimator:
                 rows for markers not seen.
             t: the frame's timestamp [s], increasing.
             joints: new values of locked joints (encoder readings).
+            withheld: markers seen but left out by the caller (a name the naming could not decide):
+                they count as rejected for the precision check and are named in the reasons.
 
         Raises:
             InputError: unknown marker or joint name, bad array shape, or a timestamp that does not
@@ -342,7 +353,7 @@ class Estimator:
         if implausible:
             self._needs_start = True
             return self._lost(t, measured, implausible)
-        state = self._make_state(t, fit, velocity, previous_q if continuing else None, Ts)
+        state = self._make_state(t, fit, velocity, previous_q if continuing else None, Ts, tuple(withheld))
         self._needs_start = False
         self._has_estimate = True
         self._last_measured = measured
@@ -526,7 +537,13 @@ class Estimator:
         return ""
 
     def _make_state(
-        self, t: float, fit: _Fit, velocity: np.ndarray | None, previous: np.ndarray | None, Ts: float
+        self,
+        t: float,
+        fit: _Fit,
+        velocity: np.ndarray | None,
+        previous: np.ndarray | None,
+        Ts: float,
+        withheld: tuple[str, ...] = (),
     ) -> State:
         model = self.model
         problem = fit.problem
@@ -559,11 +576,24 @@ class Estimator:
             reasons.append(f"which marker to reject is ambiguous ({', '.join(fit.ambiguous)})")
         if error_px > self.max_error_px:
             reasons.append(f"error {error_px:.2f} px above {self.max_error_px:g} px")
+        precision = np.sqrt(np.abs(np.diag(covariance))) / noise  # per unit of pixel noise
+        left_out = rejected + tuple(name for name in withheld if name not in rejected)
+        if left_out and len(self._precision) >= 10:
+            usual = np.median(np.array(self._precision), axis=0)
+            ratio = np.where(problem.active & (usual > 0), precision / np.where(usual > 0, usual, 1.0), 0.0)
+            worst = int(np.argmax(ratio))
+            if ratio[worst] > self.precision_loss:
+                reasons.append(
+                    f"leaving out {', '.join(left_out)} leaves {self._parameter_names[worst]} {ratio[worst]:.1f} x "
+                    "less precise than usual"
+                )
         marginal = bool(rejected) or problem.dof <= 0 or chi2 > chi_square_quantile(problem.dof, 0.05)
         if marginal and previous is not None and self.mode == "converge" and self._last_covariance is not None:
             jump = self._innovation(previous, reprojection.q_pin, covariance, Ts)
             if jump is not None:
                 reasons.append(f"a jump of {jump:.0f} sigma from the last frame with a marginal fit")
+        if not reasons and np.all(np.isfinite(precision)):
+            self._precision.append(precision)
         return State(
             t=t,
             status=Status.DEGRADED if reasons else Status.OK,
