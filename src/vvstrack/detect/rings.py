@@ -38,6 +38,10 @@ _DIRECTIONS = np.stack(
     (np.cos(np.arange(_RAYS) * 2 * np.pi / _RAYS), np.sin(np.arange(_RAYS) * 2 * np.pi / _RAYS)), axis=1
 )
 _THRESHOLD_SEQUENCE = (128, 64, 192, 96, 160, 32, 224)
+#: Rings whose blur variance exceeds this along some direction [px^2] get their edge points corrected.
+_BLUR_CORRECTION_PX2 = 1.5
+#: The fit tolerance doubles for every this much blur variance [px^2] (up to 16 px^2, 5 times).
+_BLUR_FIT_PX2 = 4.0
 
 
 @dataclass(frozen=True)
@@ -376,7 +380,7 @@ class RingDetector:
         dx, dy = _DIRECTIONS[:, 0], _DIRECTIONS[:, 1]
         both = np.concatenate((centres, centres))
         r = ellipse_radii(conics, both, dx, dy) if radii is None else radii  # (2k, R)
-        half_width = np.clip(0.45 * (r[:k] - r[k:]), 0.8, 3.0)
+        half_width = np.clip(0.45 * (r[:k] - r[k:]), 0.8, 4.5)
         step = np.concatenate((half_width, -half_width)) * (2.0 / (S - 1))  # profiles run dark to light
         samples = (r - step * (S // 2))[..., None] + step[..., None] * np.arange(S)  # (2k, R, S)
         M = 2 * k * R
@@ -420,6 +424,56 @@ class RingDetector:
             contrast.reshape(shape),
         )
 
+    def _deblurred(self, edges: EdgeSamples, centres: np.ndarray, conics: np.ndarray) -> tuple[EdgeSamples, np.ndarray]:
+        """Edge points moved back out by the shrinking a blur causes on curved edges.
+
+        A symmetric blur moves the mid-grey crossing of a curved edge inwards by ``v_t / (2 R)``, with R the
+        edge's radius and ``v_t`` the blur's variance along the edge's tangent; blur along the normal only
+        widens the edge. Each ring's blur is a 2 x 2 covariance (motion blur is strongly anisotropic),
+        fitted to the variances along the rays, ``n^T S n``, that the edge slopes measure (both edges of a
+        ring see the same blur). Inner and outer edges, of different radii, shrink differently, which would
+        bias the projective centre. Rings blurred by less than :data:`_BLUR_CORRECTION_PX2` keep their points.
+
+        Returns:
+            The corrected edges, and each ring's largest blur variance [px^2].
+        """
+        k = len(centres)
+        if not k:
+            return edges, np.zeros(0)
+        dx, dy = _DIRECTIONS[:, 0], _DIRECTIONS[:, 1]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            along = (edges.contrast / (edges.slope * np.sqrt(2 * np.pi))) ** 2  # (2k, R) variance along the ray
+            # a ray crossing the edge obliquely (a tilted ring) sees it wider by 1 / cos: back to the normal
+            gx = conics[:, 0, 0, None] * edges.x + conics[:, 0, 1, None] * edges.y + conics[:, 0, 2, None]
+            gy = conics[:, 1, 0, None] * edges.x + conics[:, 1, 1, None] * edges.y + conics[:, 1, 2, None]
+            cosine = np.abs(gx * dx + gy * dy) / np.hypot(gx, gy)
+            along = along * np.where(np.isfinite(cosine), cosine, 1.0) ** 2
+        use = edges.valid & np.isfinite(along) & (along < 100.0)
+        use = np.concatenate((use[:k], use[k:]), axis=1)  # (k, 2R): both edges of each ring
+        variance = np.concatenate((along[:k], along[k:]), axis=1)
+        basis = np.stack((np.tile(dx * dx, 2), np.tile(2 * dx * dy, 2), np.tile(dy * dy, 2)), axis=1)  # (2R, 3)
+        weighted = basis[None] * use[..., None]  # (k, 2R, 3)
+        normal = np.einsum("kri,krj->kij", weighted, weighted) + 1e-9 * np.eye(3)
+        sxx, sxy, syy = np.linalg.solve(
+            normal, np.einsum("kri,kr->ki", weighted, np.where(use, variance, 0.0))[..., None]
+        )[..., 0].T
+        largest = 0.5 * (sxx + syy) + np.hypot(0.5 * (sxx - syy), sxy)
+        blurred = largest > _BLUR_CORRECTION_PX2
+        if not blurred.any():
+            return edges, largest
+        tangent = np.clip(sxx[:, None] * dy * dy - 2 * sxy[:, None] * dx * dy + syy[:, None] * dx * dx, 0.0, None)
+        tangent = np.concatenate((tangent, tangent))  # (2k, R)
+        shift = np.where(
+            np.concatenate((blurred, blurred))[:, None] & edges.valid,
+            tangent / (2.0 * np.maximum(edges.radius, 1.0)),
+            0.0,
+        )
+        radius = edges.radius + shift
+        both = np.concatenate((centres, centres))
+        return edges._replace(
+            x=both[:, 0, None] + radius * dx, y=both[:, 1, None] + radius * dy, radius=radius
+        ), largest
+
     def _measure(
         self,
         grey: np.ndarray,
@@ -439,7 +493,7 @@ class RingDetector:
         """
         k = len(centres)
         for _ in range(passes):
-            edges = self._edges(grey, centres, conics, radii)
+            edges, blur_variance = self._deblurred(self._edges(grey, centres, conics, radii), centres, conics)
             conics, rms = fit_conics(edges.x, edges.y, edges.valid, refit_above=0.5)
             moved = projective_centres(conics[:k], conics[k:])
             shift = np.linalg.norm(moved - centres, axis=1)
@@ -453,23 +507,30 @@ class RingDetector:
         count = valid.sum(axis=1)
         with np.errstate(invalid="ignore", divide="ignore"):
             outer_axes, inner_axes = axes[:k], axes[k:]
-            # per ring: fit residual / size, ratio error, off-centre, shape mismatch (all small for a ring)
+            # per ring: fit residual / size, ratio error, off-centre, shape mismatch (all small for a ring);
+            # a blurred ring is not an ellipse any more (motion blur draws a stadium): the fit tolerance
+            # grows with the blur measured on the ring's own edges
             fit = np.fmax(rms[:k] / outer_axes[:, 1], rms[k:] / (inner_axes[:, 1] + 1.0))
+            options = self.options
+            fit_tolerance = options.max_fit_error * (1.0 + np.clip(blur_variance, 0.0, 16.0) / _BLUR_FIT_PX2)
             ratio_error = np.abs(np.sqrt(np.prod(inner_axes, axis=1) / np.prod(outer_axes, axis=1)) / self.ratio - 1.0)
             offcentre = np.linalg.norm(e[:k] - e[k:], axis=1) / outer_axes[:, 1]
             shape = np.abs(inner_axes[:, 1] / inner_axes[:, 0] - outer_axes[:, 1] / outer_axes[:, 0])
             fraction = np.fmin(count[:k], count[k:]) / R
-            options = self.options
+            # a blurred ring must be measured nearly all round (where rays fail, the blur outgrew the profiles)
+            # and keep its two ellipses concentric to half the usual tolerance
+            blurred = blur_variance > _BLUR_CORRECTION_PX2
+            needed = np.where(blurred, np.maximum(options.min_edge_fraction, 0.9), options.min_edge_fraction)
             ok = (
-                (fraction >= options.min_edge_fraction)
-                & (fit <= options.max_fit_error)
+                (fraction >= needed)
+                & (fit <= fit_tolerance)
                 & (ratio_error <= options.ratio_tolerance)
-                & (offcentre <= options.max_offcentre)
+                & (offcentre <= np.where(blurred, 0.5, 1.0) * options.max_offcentre)
                 & (shape <= options.max_shape_mismatch)
                 & (2 * outer_axes[:, 0] <= options.max_diameter_px)
                 & np.all((centres >= 0) & (centres <= (grey.shape[1] - 1, grey.shape[0] - 1)), axis=1)
             )
-            agreement = np.clip(1.0 - fit / options.max_fit_error, 0.0, 1.0)
+            agreement = np.clip(1.0 - fit / fit_tolerance, 0.0, 1.0)
             agreement *= np.clip(1.0 - ratio_error / options.ratio_tolerance, 0.0, 1.0)
             quality = (count[:k] * count[k:] / R**2) * np.sqrt(agreement)
             weights = valid[:k] | valid[k:]  # mean mid-grey of the ring's good rays
