@@ -9,7 +9,7 @@ import pytest
 import vvstrack as vt
 from vvstrack.detect import RingDetector, RingDetectorOptions, grey_image
 from vvstrack.detect.conics import ellipses_from_conics
-from vvstrack.sim.synthetic import facing_ring, render_rings, ring_detections
+from vvstrack.sim.synthetic import facing_ring, motion_blur, render_rings, ring_detections
 
 from .conftest import SHARED, xtion
 
@@ -241,3 +241,73 @@ def test_images_of_other_types_are_refused_with_a_clear_error() -> None:
     assert grey_image(np.full((20, 20), 65535, dtype=np.uint16)).max() == 255
     with pytest.raises(vt.InputError, match="ratio"):
         RingDetector(1.2)
+
+
+def blurred_scenes(length_px: float, trials: int, seed: int, jpeg: int | None = None) -> tuple[float, float, float]:
+    """Six rings 22-40 px across, tilted up to 60 degrees, smeared by ``length_px`` of motion blur in a
+    random direction (and JPEG-compressed at quality ``jpeg``): recall, centre RMS and worst error [px]."""
+    camera = xtion()
+    rng = np.random.default_rng(seed)
+    detector = RingDetector(0.4)
+    errors, found = [], 0
+    for _ in range(trials):
+        rings = []
+        for i in range(6):
+            depth = F * 0.04 / rng.uniform(22, 40)
+            u, v = 110 + (i % 3) * 210 + rng.uniform(-15, 15), 130 + (i // 3) * 220 + rng.uniform(-15, 15)
+            rings.append(facing_ring(camera, u, v, depth, rng.uniform(0, 60), rng.uniform(0, 360)))
+        image = render_rings(camera, rings, blur_px=0.6, noise=2.0, rng=rng)
+        if length_px:
+            image = motion_blur(image, length_px, rng.uniform(0, np.pi))
+        if jpeg is not None:
+            image = cv2.imdecode(cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, jpeg])[1], cv2.IMREAD_GRAYSCALE)
+        detections = detector.detect(image, expected=6)
+        truth = camera.project(np.array([ring.centre for ring in rings]))
+        if len(detections):
+            distance = np.linalg.norm(detections.centres[:, None] - truth[None], axis=2).min(axis=1)
+            assert np.all(distance < 5.0), "a detection that is no ring"
+            errors += list(distance)
+            found += len(distance)
+    errors = np.array(errors)
+    return (
+        found / (6 * trials),
+        float(np.sqrt(np.mean(errors**2))) if len(errors) else 0.0,
+        float(errors.max(initial=0)),
+    )
+
+
+@pytest.mark.slow
+def test_motion_blur_of_7_px_is_measured_and_stronger_blur_never_biases() -> None:
+    """7 px of motion blur: nearly every ring found, to a tenth of a pixel; up to 20 px: what is
+    accepted is within half a pixel (a ring that cannot be measured is rejected, not biased)."""
+    recall, rms, worst = blurred_scenes(7.0, trials=40, seed=3)
+    print(f"motion blur 7 px: recall {recall:.2f}, centre RMS {rms:.3f} px, worst {worst:.3f} px")
+    assert recall >= 0.95 and rms <= 0.1 and worst <= 0.5
+    for length in (10.0, 15.0, 20.0):
+        recall, rms, worst = blurred_scenes(length, trials=30, seed=4)
+        print(f"motion blur {length:.0f} px: recall {recall:.2f}, centre RMS {rms:.3f} px, worst {worst:.3f} px")
+        assert worst <= 0.5
+
+
+def test_strong_jpeg_compression() -> None:
+    recall, rms, worst = blurred_scenes(0.0, trials=20, seed=5, jpeg=30)
+    print(f"JPEG quality 30: recall {recall:.2f}, centre RMS {rms:.3f} px, worst {worst:.3f} px")
+    assert recall == 1.0 and rms <= 0.08 and worst <= 0.5
+
+
+@pytest.mark.parametrize("gap_px", [5.0, 8.0, 11.0])
+def test_two_rings_a_few_pixels_apart_are_both_found(gap_px: float) -> None:
+    camera = xtion()
+    rng = np.random.default_rng(int(gap_px))
+    for _ in range(10):
+        diameter = rng.uniform(26, 34)
+        depth = F * 0.04 / diameter
+        angle = rng.uniform(0, np.pi)
+        u, v = 320 + rng.uniform(-50, 50), 240 + rng.uniform(-50, 50)
+        step = diameter + gap_px
+        rings = [facing_ring(camera, u + s * step * np.cos(angle), v + s * step * np.sin(angle), depth,
+                             rng.uniform(0, 30), rng.uniform(0, 360), pad=1.2) for s in (0, 1)]  # fmt: skip
+        found = RingDetector(0.4).detect(render_rings(camera, rings, rng=rng), expected=2)
+        truth = camera.project(np.array([ring.centre for ring in rings]))
+        assert len(found) == 2
+        assert np.linalg.norm(found.centres[:, None] - truth[None], axis=2).min(axis=0).max() < 0.25

@@ -98,6 +98,23 @@ def render_rings(
     return np.clip(np.round(image), 0, 255).astype(np.uint8)
 
 
+def motion_blur(image: np.ndarray, length_px: float, angle: float) -> np.ndarray:
+    """The image smeared along a line of ``length_px`` [px] at ``angle`` [rad] (a moving camera's blur).
+
+    The kernel is the line sampled finely and splatted bilinearly, centred on its middle pixel, so the
+    blur moves nothing (its centroid is the kernel's centre).
+    """
+    half = int(np.ceil(length_px / 2)) + 1
+    kernel = np.zeros((2 * half + 1, 2 * half + 1))
+    s = np.linspace(-length_px / 2, length_px / 2, 401)
+    x, y = half + s * np.cos(angle), half + s * np.sin(angle)
+    x0, y0 = np.floor(x).astype(int), np.floor(y).astype(int)
+    fx, fy = x - x0, y - y0
+    for dx, dy, w in ((0, 0, (1 - fx) * (1 - fy)), (1, 0, fx * (1 - fy)), (0, 1, (1 - fx) * fy), (1, 1, fx * fy)):
+        np.add.at(kernel, (y0 + dy, x0 + dx), w)
+    return cv2.filter2D(image, -1, (kernel / kernel.sum()).astype(np.float32), borderType=cv2.BORDER_REPLICATE)
+
+
 def facing_ring(
     camera: Camera, u: float, v: float, depth: float, tilt_deg: float = 0.0, azimuth_deg: float = 0.0, **kw
 ) -> RingPose:
