@@ -16,12 +16,15 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
+import yaml
 
-from ._fields import check_number, load_yaml_mapping, require
+from ._fields import check_number, load_yaml_mapping, read_text_file, require
 from .exceptions import InputError
 
 #: Number of distortion coefficients of each model.
 DISTORTION_SIZES = {"plumb_bob": 5, "rational_polynomial": 8, "equidistant": 4}
+#: Shorter coefficient lists a calibration file may give (none; OpenCV's k1 k2 p1 p2 without k3).
+_FILE_COEFFICIENTS = {"plumb_bob": (0, 4), "rational_polynomial": (0,), "equidistant": (0,)}
 
 
 @dataclass(frozen=True)
@@ -57,7 +60,9 @@ class Camera:
         for key in ("fx", "fy", "cx", "cy", "skew"):
             check_number(getattr(self, key), "argument", f"camera {key}", positive=key in ("fx", "fy"))
         for key in ("width", "height"):
-            check_number(getattr(self, key), "argument", f"camera {key}", positive=True)
+            size = check_number(getattr(self, key), "argument", f"camera {key}", positive=True)
+            if size != int(size) or size > 100_000:
+                raise InputError("argument", f"camera {key}", f"must be a whole number of pixels, got {size}")
         if self.distortion_model not in DISTORTION_SIZES:
             raise InputError(
                 "argument",
@@ -92,12 +97,7 @@ class Camera:
             InputError: naming the file and the missing or wrong field.
         """
         path = Path(path)
-        try:
-            head = path.read_text(errors="replace")[:4096]
-        except FileNotFoundError:
-            raise InputError(path, "file", "does not exist") from None
-        except OSError as error:
-            raise InputError(path, "file", f"cannot be read ({error})") from None
+        head = read_text_file(path)[:4096]  # UTF-8 text, or one line saying where it is not
         if head.lstrip().startswith("%YAML:1.0") or "!!opencv-matrix" in head:
             return cls._from_opencv_yaml(path)
         return cls._from_ros_yaml(path)
@@ -142,57 +142,50 @@ class Camera:
 
     @classmethod
     def _from_opencv_yaml(cls, path: Path) -> Camera:
-        import cv2
+        """A camera from an OpenCV FileStorage YAML file (``%YAML:1.0`` or ``%YAML 1.2``, ``!!opencv-matrix``).
 
+        The file is read as YAML with the matrix tag understood, not by ``cv2.FileStorage``, which aborts
+        the process on some damaged files. Keys are matched case-insensitively.
+        """
+        text = "\n".join(line for line in read_text_file(path).splitlines() if not line.startswith("%YAML"))
         try:
-            storage = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
-        except cv2.error as error:
-            message = str(error).strip().splitlines()[-1] if str(error).strip() else "parse error"
-            raise InputError(path, "file", f"not a valid OpenCV FileStorage file ({message})") from None
-        try:
-            return cls._read_filestorage(path, storage)
-        except cv2.error as error:
-            message = str(error).strip().splitlines()[-1] if str(error).strip() else "parse error"
-            raise InputError(path, "file", f"not a valid OpenCV FileStorage file ({message})") from None
-        finally:
-            storage.release()
-
-    @classmethod
-    def _read_filestorage(cls, path: Path, storage: Any) -> Camera:
-        """Camera from an open cv2.FileStorage (keys matched case-insensitively)."""
-        keys = {key.lower(): key for key in storage.root().keys()}
-
-        def node(name: str) -> Any:
-            return storage.getNode(keys[name]) if name in keys else None
-
-        matrix_node = node("camera_matrix")
-        K = None if matrix_node is None else matrix_node.mat()
-        if K is None:
-            raise InputError(path, "camera_matrix", "missing (an !!opencv-matrix of 3 x 3)")
-        if K.shape != (3, 3):
-            raise InputError(path, "camera_matrix", f"expected 3 x 3, got {K.shape[0]} x {K.shape[1]}")
-        distortion_node = node("distortion_coefficients")
+            data = yaml.load(text, Loader=_OpenCvLoader)  # noqa: S506 - a SafeLoader with one more tag
+        except RecursionError:
+            raise InputError(path, "YAML", "nested too deeply") from None
+        except yaml.YAMLError as error:
+            mark = getattr(error, "problem_mark", None)
+            where = f"line {mark.line + 1}" if mark is not None else "YAML"
+            raise InputError(
+                path, where, f"not valid OpenCV FileStorage YAML ({getattr(error, 'problem', error)})"
+            ) from None
+        if not isinstance(data, dict):
+            raise InputError(path, "top level", "must be a mapping of fields")
+        data = {str(key).lower(): value for key, value in data.items()}
+        K = _matrix_field(require(data, "camera_matrix", path), 3, 3, path, "camera_matrix")
         coefficients = np.zeros(0)
-        if distortion_node is not None and distortion_node.mat() is not None:
-            coefficients = distortion_node.mat().reshape(-1)
-        model_node = node("distortion_model")
-        if model_node is not None and model_node.isString():
-            model = model_node.string()
-        else:
-            model = "rational_polynomial" if coefficients.size in (8,) else "plumb_bob"
+        if data.get("distortion_coefficients") is not None:
+            distortion = data["distortion_coefficients"]
+            coefficients = _matrix_field(distortion, 1, None, path, "distortion_coefficients", any_shape=True).reshape(
+                -1
+            )
+        model = data.get("distortion_model")
+        if model is None:
             if coefficients.size > 8:
                 raise InputError(
                     path,
                     "distortion_coefficients",
                     f"{coefficients.size} coefficients (thin-prism or tilt models) are not supported",
                 )
-        sizes = []
-        for key in ("image_width", "image_height"):
-            size_node = node(key)
-            if size_node is None or not size_node.isReal() and not size_node.isInt():
-                raise InputError(path, key, "missing")
-            sizes.append(size_node.real())
-        return cls._from_parts(path, K, model, coefficients, sizes[0], sizes[1], "")
+            model = "rational_polynomial" if coefficients.size == 8 else "plumb_bob"
+        return cls._from_parts(
+            path,
+            K,
+            str(model),
+            coefficients,
+            require(data, "image_width", path),
+            require(data, "image_height", path),
+            "",
+        )
 
     @classmethod
     def _from_parts(
@@ -210,9 +203,16 @@ class Camera:
         if model not in DISTORTION_SIZES:
             raise InputError(path, "distortion_model", f"{model!r} is not one of {sorted(DISTORTION_SIZES)}")
         size = DISTORTION_SIZES[model]
-        if coefficients.size > size and np.any(coefficients[size:]):
+        counts = _FILE_COEFFICIENTS[model]
+        if (
+            coefficients.size > size
+            and np.any(coefficients[size:])
+            or coefficients.size < size
+            and coefficients.size not in counts
+        ):
+            allowed = " or ".join(str(c) for c in sorted({*counts, size}))
             raise InputError(
-                path, "distortion_coefficients", f"{model} takes {size} coefficients, got {coefficients.size}"
+                path, "distortion_coefficients", f"{model} takes {allowed} coefficients, got {coefficients.size}"
             )
         try:
             return cls(
@@ -220,8 +220,8 @@ class Camera:
                 fy=float(K[1, 1]),
                 cx=float(K[0, 2]),
                 cy=float(K[1, 2]),
-                width=int(check_number(width, path, "image_width", positive=True)),
-                height=int(check_number(height, path, "image_height", positive=True)),
+                width=_pixels(width, path, "image_width"),
+                height=_pixels(height, path, "image_height"),
                 distortion_model=model,
                 distortion=tuple(float(c) for c in coefficients[:size]),
                 skew=float(K[0, 1]),
@@ -370,8 +370,34 @@ class Camera:
         return xd, yd, D
 
 
-def _matrix_field(value: Any, rows: int, cols: int | None, path: Path, field: str) -> np.ndarray:
-    """A ROS YAML matrix ``{rows, cols, data}`` (or a plain list) as an array."""
+def _pixels(value: Any, path: Path, field: str) -> int:
+    """An image size: a whole, positive number of pixels."""
+    size = check_number(value, path, field, positive=True)
+    if size != int(size) or size > 100_000:
+        raise InputError(path, field, f"must be a whole number of pixels, got {size}")
+    return int(size)
+
+
+def _last_line(error: Exception) -> str:
+    """The last line of an exception's message (OpenCV's messages span several), or its type."""
+    text = str(error).strip()
+    return text.splitlines()[-1][:200] if text else type(error).__name__
+
+
+class _OpenCvLoader(yaml.SafeLoader):
+    """PyYAML's safe loader that also reads OpenCV's ``!!opencv-matrix`` mappings (rows, cols, dt, data)."""
+
+
+_OpenCvLoader.add_constructor("tag:yaml.org,2002:opencv-matrix", yaml.SafeLoader.construct_mapping)
+
+
+def _matrix_field(
+    value: Any, rows: int, cols: int | None, path: Path, field: str, *, any_shape: bool = False
+) -> np.ndarray:
+    """A ROS YAML or OpenCV matrix ``{rows, cols, data}`` (or a plain list) as an array.
+
+    With ``any_shape``, a vector given as one row or one column is accepted (distortion coefficients).
+    """
     data = value.get("data") if isinstance(value, dict) else value
     if not isinstance(data, (list, tuple)):
         raise InputError(path, field, "expected a mapping with rows, cols and data")
@@ -381,6 +407,13 @@ def _matrix_field(value: Any, rows: int, cols: int | None, path: Path, field: st
         declared = (value.get("rows", rows), value.get("cols", expected_cols))
         if cols is not None and tuple(declared) != (rows, cols):
             raise InputError(path, field, f"expected {rows} x {cols}, got {declared[0]} x {declared[1]}")
+        if any_shape:
+            if not all(isinstance(d, int) and not isinstance(d, bool) and d >= 0 for d in declared):
+                raise InputError(path, field, f"rows and cols must be counts, got {declared[0]} x {declared[1]}")
+            if 1 not in declared or declared[0] * declared[1] != numbers.size:
+                raise InputError(
+                    path, field, f"expected one row or column of {numbers.size}, got {declared[0]} x {declared[1]}"
+                )
     if numbers.size != rows * expected_cols:
         raise InputError(path, field + ".data", f"expected {rows * expected_cols} numbers, got {numbers.size}")
     return numbers.reshape(rows, expected_cols)

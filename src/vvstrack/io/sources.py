@@ -13,6 +13,7 @@ import io
 import math
 import os
 import re
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterator
@@ -65,8 +66,20 @@ def _natural_key(path: Path) -> list[object]:
     return [int(part) if part.isdigit() else part for part in re.split(r"(\d+)", path.name)]
 
 
+@contextmanager
+def quiet_opencv() -> Iterator[None]:
+    """OpenCV's own log lines off while a file is decoded: the one-line error says what went wrong."""
+    previous = cv2.utils.logging.getLogLevel()
+    cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)
+    try:
+        yield
+    finally:
+        cv2.utils.logging.setLogLevel(previous)
+
+
 def _read_image(path: Path) -> np.ndarray:
-    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    with quiet_opencv():
+        image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if image is None:
         raise InputError(path, "image", "cannot be decoded (corrupt or not an image)")
     return image
@@ -140,7 +153,8 @@ class FrameSource:
             self.timestamps = None
             self.kind = "image"
         else:
-            capture = cv2.VideoCapture(str(self.path))
+            with quiet_opencv():
+                capture = cv2.VideoCapture(str(self.path))
             if not capture.isOpened():
                 raise InputError(self.path, "--input", "not an image, an image folder or a video OpenCV can open")
             capture.release()
@@ -190,7 +204,8 @@ IMAGE_TYPES = ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage")
 def _decode_image(message: Any, msgtype: str, where: str) -> np.ndarray:
     """BGR or grey uint8 pixels of a sensor_msgs Image or CompressedImage."""
     if msgtype.endswith("CompressedImage"):
-        image = cv2.imdecode(np.frombuffer(bytes(message.data), np.uint8), cv2.IMREAD_UNCHANGED)
+        with quiet_opencv():
+            image = cv2.imdecode(np.frombuffer(bytes(message.data), np.uint8), cv2.IMREAD_UNCHANGED)
         if image is None:
             raise InputError(where, "CompressedImage", f"cannot decode its {message.format!r} data")
         return image
@@ -327,12 +342,8 @@ class LiveSource:
     def __init__(self, index: int) -> None:
         self.path = Path(f"camera{index}")
         self.index = index
-        previous = cv2.utils.logging.getLogLevel()
-        cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_ERROR)  # our one line says it
-        try:
+        with quiet_opencv():  # our one line says it
             self._capture = cv2.VideoCapture(index)
-        finally:
-            cv2.utils.logging.setLogLevel(previous)
         if not self._capture.isOpened():
             raise InputError(f"camera {index}", "--input", "cannot be opened (no such device, or busy)")
 
