@@ -123,3 +123,48 @@ def test_kabsch_batch_recovers_rigid_transforms() -> None:
 def test_bad_noise_is_refused(printer: vt.ArticulatedModel, camera: vt.Camera) -> None:
     with pytest.raises(vt.InputError, match="pixel_sigma"):
         Associator(printer, camera, pixel_sigma=0.0)
+
+
+def clutter_rings(camera: vt.Camera, count: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """``count`` rings at random places in view, 0.4-1.5 m away, roughly facing the camera: (centres, normals)."""
+    centres, normals = [], []
+    for _ in range(count):
+        ray = np.linalg.inv(camera.matrix) @ [rng.uniform(20, 620), rng.uniform(20, 460), 1.0]
+        centre = ray * rng.uniform(0.4, 1.5)
+        normal = -centre / np.linalg.norm(centre) + rng.normal(0, 0.3, 3)
+        centres.append(centre)
+        normals.append(normal / np.linalg.norm(normal))
+    return np.array(centres).reshape(-1, 3), np.array(normals).reshape(-1, 3)
+
+
+@pytest.mark.slow
+def test_start_up_search_in_clutter_is_bounded_and_right(printer: vt.ArticulatedModel, camera: vt.Camera) -> None:
+    """40 stray rings and the printer's six in one frame: named right within the default budget (CPU time)."""
+    import time
+
+    associator = Associator(printer, camera)
+    rng = np.random.default_rng(5)
+    for count in (0, 10, 20, 40):
+        times, right, lost = [], 0, 0
+        for _ in range(20):
+            q = random_oblique_view(printer, rng)
+            stray_centres, stray_normals = clutter_rings(camera, count, rng)
+            centres = np.vstack((printer.marker_positions(q), stray_centres))
+            normals = np.vstack((printer.marker_normals(q), stray_normals))
+            order = rng.permutation(len(centres))
+            detections = ring_detections(camera, centres[order], normals[order], rng=rng)
+            truth = tuple(printer.marker_names[i] if i < 6 else None for i in order)
+            start = time.thread_time()
+            association = associator.search(detections)
+            times.append(time.thread_time() - start)
+            if association.status == "ok":
+                wrong = [(got, true) for got, true in zip(association.names, truth) if got is not None and got != true]
+                assert not wrong  # never a wrong name (a name may be withheld when a stray ring competes for it)
+                right += association.names == truth
+            else:
+                assert association.status == "lost" and not association.complete  # only the budget stops it
+                lost += 1
+        print(f"{count} stray rings + 6: median {1e3 * np.median(times):.1f} ms, worst {1e3 * max(times):.1f} ms "
+              f"(budget {1e3 * associator.budget_s:.0f} ms); {right} named right, {lost} out of budget")  # fmt: skip
+        assert max(times) < associator.budget_s + 0.01  # the budget bounds the search (to one solve)
+        assert right >= 17

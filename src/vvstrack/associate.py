@@ -413,16 +413,20 @@ class Associator:
                 continue  # its base markers are named within a solution already found
             if best_n and self._reachable(rings, base_rows, q_pin) < best_n:
                 continue  # the loci of its joint markers reach too few detections to rival the best
+            if budget.spent():
+                break
             if named > 3:  # over-determined: the base markers alone must fit
                 budget.hypotheses -= 1
                 base = self._fit(rings, base_rows, q_pin)
                 if base is None:
                     continue
                 q_pin = base.q_pin
-            rows, q_start, ambiguous, spent, grown = self._grow(rings, base_rows, q_pin)
+            rows, q_start, ambiguous, spent, grown = self._grow(rings, base_rows, q_pin, budget)
             budget.hypotheses -= spent
             if rows in candidates or any(_sub_naming(rows, bigger) for bigger in valid):
                 continue
+            if budget.truncated:
+                break  # the naming could not grow to the end: not a candidate
             if grown is not None and grown.rows == rows:
                 candidate: _Candidate | None = grown  # the last link's solve was of the whole naming
             else:
@@ -725,7 +729,7 @@ class Associator:
         return reach
 
     def _grow(
-        self, rings: _Rings, base_rows: tuple[int, ...], q_pin: np.ndarray
+        self, rings: _Rings, base_rows: tuple[int, ...], q_pin: np.ndarray, budget: _Budget
     ) -> tuple[tuple[int, ...], np.ndarray, tuple[str, ...], int, _Candidate | None]:
         """Add the joint-dependent markers a link at a time.
 
@@ -745,6 +749,8 @@ class Associator:
                 continue
             fits = []
             for _, _, sample, chosen in options[:8]:  # the distinct assignments that explain most markers
+                if budget.spent():
+                    break
                 trial = list(rows)
                 for marker, index in zip(group.markers, chosen):
                     trial[marker] = int(free[index]) if index >= 0 else -1

@@ -5,9 +5,11 @@ r"""Paper mode: the VVS law (eq. 5) and its integration (eq. 6), one update per 
 The base position and the joints are integrated with the trapezoid rule,
 ``p_k = p_{k-1} + (pdot_k + pdot_{k-1}) Ts / 2`` with ``pdot`` the base velocity in F_c, and the
 orientation with the closed-form exponential map ``R_k = R_{k-1} exp(omega_k Ts)`` (omega in F_o, the
-same as ``exp(Omega Ts) sigma`` with Omega in F_c). Eq. 6 prints ``Omega_{k-1}``; we read it as
-``Omega_k``, since with the previous velocity the first update would not rotate at all and the
-orientation would lag the position by one frame.
+same as ``exp(Omega Ts) sigma`` with Omega in F_c). The base velocity in F_c is the law's twist turned
+by the orientation it was computed at (the start of its step), so for a rotating base the position
+integrates to first order in Ts. Eq. 6 prints ``Omega_{k-1}``; we read it as ``Omega_k``, since with
+the previous velocity the first update would not rotate at all and the orientation would lag the
+position by one frame.
 """
 
 from __future__ import annotations

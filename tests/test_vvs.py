@@ -1,0 +1,103 @@
+"""The paper's law: the integration of eq. 6 against a closed-form motion, eq. 5, and the adaptive gain."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import vvstrack as vt
+from vvstrack.estimate import AdaptiveGain
+from vvstrack.estimate.vvs import integrate_trapezoid, vvs_velocity
+from vvstrack.rotations import matrix_from_quaternion_xyzw, matrix_from_rotation_vector, quaternion_xyzw_from_matrix
+
+
+def skew(w: np.ndarray) -> np.ndarray:
+    return np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+
+
+def constant_twist(q0: np.ndarray, v: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray]:
+    """Closed form of a constant body twist (v in F_o, w): R0 exp(w t) and p0 + R0 (int_0^t exp(w s) ds) v."""
+    w = v[3:6]
+    theta = np.linalg.norm(w) * t
+    W = skew(w)
+    n = np.linalg.norm(w)
+    integral = t * np.eye(3) + (1 - math.cos(theta)) / n**2 * W + (theta - math.sin(theta)) / n**3 * W @ W
+    R0 = matrix_from_quaternion_xyzw(q0[3:7])
+    return R0 @ matrix_from_rotation_vector(w * t), q0[:3] + R0 @ integral @ v[:3]
+
+
+def integrate(model: vt.ArticulatedModel, q0: np.ndarray, v: np.ndarray, Ts: float, steps: int) -> np.ndarray:
+    q_pin = model.pinocchio_from_configuration(q0)
+    previous = np.zeros(model.nv)
+    previous_base = matrix_from_quaternion_xyzw(q0[3:7]) @ v[:3]  # moving already at t = 0
+    previous[6:] = v[6:]
+    for _ in range(steps):
+        step = integrate_trapezoid(model, q_pin, v, previous, previous_base, Ts)
+        q_pin, previous, previous_base = step.q_pin, step.velocity, step.base_velocity
+    return model.configuration_from_pinocchio(q_pin)
+
+
+def test_eq6_integration_against_a_constant_twist(printer: vt.ArticulatedModel) -> None:
+    """Orientation exact (exponential map), joints exact (constant speed), position first order in Ts.
+
+    Eq. 6 as printed averages the base velocities (in F_c) the law gave at this step and the last one,
+    each turned into F_c with the orientation the law saw, at the start of its step: for a rotating base
+    that average lags by a step, so the position error halves with the step instead of falling by four.
+    """
+    q0 = printer.initial_guess.copy()
+    q0[3:7] = quaternion_xyzw_from_matrix(matrix_from_rotation_vector([0.3, -0.2, 0.1]))
+    v = np.array([0.05, -0.02, 0.03, 0.4, -0.3, 0.5, 0.02, -0.01])
+    R, p = constant_twist(q0, v, 1.0)
+    errors = []
+    for fps in (30, 60):
+        q = integrate(printer, q0, v, 1.0 / fps, fps)
+        angle = np.linalg.norm(
+            matrix_from_rotation_vector(np.zeros(3)) @ R.T @ matrix_from_quaternion_xyzw(q[3:7]) - np.eye(3)
+        )
+        assert angle < 1e-12
+        np.testing.assert_allclose(q[7:], q0[7:] + v[6:], atol=1e-12)
+        errors.append(np.linalg.norm(q[:3] - p))
+    assert errors[0] < 1e-3  # [m] after 1 s at 30 Hz, 0.7 rad/s
+    assert 1.8 < errors[0] / errors[1] < 2.2  # first order
+    q = integrate(printer, q0, np.concatenate((v[:3], [0.0, 0.0, 0.0], v[6:])), 1.0 / 30, 30)
+    np.testing.assert_allclose(q[:3], q0[:3] + matrix_from_quaternion_xyzw(q0[3:7]) @ v[:3], atol=1e-12)  # exact
+
+
+def test_eq5_drives_the_linearised_error_down_at_the_gain() -> None:
+    rng = np.random.default_rng(0)
+    A = rng.normal(size=(12, 8))
+    e = A @ rng.normal(size=8)  # an error the unknowns can explain
+    v = vvs_velocity(A, e, 3.0)
+    np.testing.assert_allclose(A @ v, -3.0 * e, atol=1e-9)  # e' = A v = -lambda e
+    feedforward = rng.normal(size=12)
+    v = vvs_velocity(A, e, 3.0, feedforward)
+    np.testing.assert_allclose(v, np.linalg.lstsq(A, feedforward - 3.0 * e, rcond=None)[0], atol=1e-9)
+    weights = rng.uniform(0.1, 1.0, 6)
+    root = np.repeat(np.sqrt(weights), 2)
+    expected = np.linalg.lstsq(A * root[:, None], -3.0 * e * root, rcond=None)[0]
+    np.testing.assert_allclose(vvs_velocity(A, e, 3.0, weights=weights), expected, atol=1e-9)
+
+
+@settings(max_examples=60, deadline=None)
+@given(high=st.floats(0.5, 20.0), low_fraction=st.floats(0.01, 0.9), slope=st.floats(0.0, 5.0), x=st.floats(0.0, 1e4))
+def test_adaptive_gain_profile(high: float, low_fraction: float, slope: float, x: float) -> None:
+    gain = AdaptiveGain(high, high * low_fraction, slope)
+    assert gain(0.0) == pytest.approx(high)
+    assert gain.lambda_min - 1e-12 <= gain(x) <= gain.lambda_max + 1e-12
+    assert gain(x + 1.0) <= gain(x) + 1e-12  # never increases with the error
+    h = 1e-6 * (gain.lambda_max - gain.lambda_min) / max(slope, 1.0)
+    assert (gain(h) - gain(0.0)) / h == pytest.approx(-slope, rel=1e-3, abs=1e-6)  # the slope at zero
+
+
+def test_adaptive_gain_limits_and_bad_settings() -> None:
+    gain = AdaptiveGain()
+    assert gain(0.0) == 5.0 and gain(1e6) == pytest.approx(2.0)
+    assert AdaptiveGain(3.0, 3.0)(10.0) == 3.0
+    with pytest.raises(vt.InputError, match="lambda_min"):
+        AdaptiveGain(2.0, 5.0)
+    with pytest.raises(vt.InputError, match="slope"):
+        AdaptiveGain(slope=-1.0)
