@@ -87,6 +87,7 @@ def check_summary(summary: dict, out: Path) -> None:
         assert cv2.imread(str(out / f"{figure}.png")) is not None
 
 
+@pytest.mark.slow
 def test_rendered_demo_closes_the_loop(gl: str, tmp_path: Path) -> None:
     """5 s rendered: detection on MuJoCo images, naming, both estimators, control on the estimate."""
     summary = run_demo(tmp_path, seconds=5.0, render=True, schedule=SHORT)

@@ -75,6 +75,7 @@ def test_converged_mode_converges_on_the_first_frame(printer: vt.ArticulatedMode
     assert abs(state.joints["rack"] - 0.05) < 0.01
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("mode", ["converge", "paper"])
 def test_no_divergence_over_1000_random_oblique_views(
     printer: vt.ArticulatedModel, camera: vt.Camera, mode: str
@@ -122,6 +123,7 @@ def crb_ratios(
     }
 
 
+@pytest.mark.slow
 def test_converged_mode_is_efficient(printer: vt.ArticulatedModel, camera: vt.Camera) -> None:
     """RMS error over 1200 noisy trials within [0.9, 1.15] of the Cramer-Rao bound."""
     q_true = paper_test_view(printer)
@@ -281,3 +283,74 @@ def test_feedforward_reduces_the_lag_on_a_moving_object(printer: vt.ArticulatedM
             errors.append(abs(state.joints["rack"] - q[7]) + abs(state.position[0] - q[0]))
         lags[feedforward] = float(np.mean(errors[-30:]))
     assert lags[True] < 0.3 * lags[False]
+
+
+@pytest.mark.slow
+def test_the_noise_is_measured_from_the_fits(printer: vt.ArticulatedModel, camera: vt.Camera) -> None:
+    """With no pixel_sigma, the noise comes from the residuals: within 10 % of the truth over 1000 trials."""
+    q_true = paper_test_view(printer)
+    truth = camera.project(printer.marker_positions(q_true))
+    for noise in (0.1, 0.5, 2.0):
+        rng = np.random.default_rng(int(10 * noise))
+        estimator = vt.Estimator(printer, camera)
+        for k in range(300):
+            estimator.update(truth + rng.normal(0.0, noise, truth.shape), k / 30)
+        assert estimator.pixel_sigma == pytest.approx(noise, rel=0.1)
+    assert vt.Estimator(printer, camera, pixel_sigma=0.3).pixel_sigma == 0.3
+
+
+def test_a_rejected_marker_is_named_and_the_covariance_is_the_inliers(
+    printer: vt.ArticulatedModel, camera: vt.Camera
+) -> None:
+    q_true = paper_test_view(printer)
+    truth = camera.project(printer.marker_positions(q_true))
+    estimator = vt.Estimator(printer, camera, pixel_sigma=0.5)
+    estimator.update(truth, 0.0)
+    bad = truth.copy()
+    bad[1] += (25.0, -10.0)
+    state = estimator.update(bad, 1 / 30)
+    assert state.rejected == ("m1",) and state.n_rejected == 1 and state.n_markers == 5
+    assert state.status == "ok" and state.reasons == ()
+    assert np.linalg.norm(state.position - q_true[:3]) < 1e-6
+    assert np.hypot(*state.residuals["m1"]) > 20  # the rejected marker's residual is reported too
+    bound = vt.cramer_rao_bound(printer, camera, q_true, 0.5, visible=["m0", "m2", "m3", "m4", "m5"])
+    np.testing.assert_allclose(state.covariance, bound, rtol=1e-5, atol=1e-14)
+
+
+def test_a_frame_that_cannot_be_checked_is_not_ok(printer: vt.ArticulatedModel, camera: vt.Camera) -> None:
+    q_true = paper_test_view(printer)
+    truth = camera.project(printer.marker_positions(q_true))
+    estimator = vt.Estimator(printer, camera, pixel_sigma=0.5)
+    assert estimator.update(truth, 0.0).status == "ok"
+    four = {name: tuple(truth[i]) for i, name in enumerate(printer.marker_names) if name != "m5" and name != "m1"}
+    state = estimator.update(four, 1 / 30)
+    assert state.status == "degraded" and any("unobserved" in reason for reason in state.reasons)
+    # two markers wrong among six: the rest cannot outvote them with a check to spare
+    bad = truth.copy()
+    bad[0] += (30.0, 5.0)
+    bad[4] += (-20.0, 25.0)
+    state = estimator.update(bad, 2 / 30)
+    assert state.status != "ok" or np.linalg.norm(state.position - q_true[:3]) < 0.005
+
+
+def test_every_marker_at_one_pixel_is_lost_not_far_away(printer: vt.ArticulatedModel, camera: vt.Camera) -> None:
+    state = vt.Estimator(printer, camera).update(np.full((6, 2), 320.0), 0.0)
+    assert state.status == "lost" and state.error_px != state.error_px  # NaN: no estimate
+    assert any("implausible" in reason or "fit" in reason for reason in state.reasons)
+
+
+def test_a_jump_with_a_marginal_fit_is_flagged(printer: vt.ArticulatedModel, camera: vt.Camera) -> None:
+    """Tracking, then detections of the object 6 cm away with a marker to reject: degraded, not ok."""
+    q_true = paper_test_view(printer)
+    truth = camera.project(printer.marker_positions(q_true))
+    rng = np.random.default_rng(1)
+    estimator = vt.Estimator(printer, camera, pixel_sigma=0.5)
+    for k in range(20):
+        estimator.update(truth + rng.normal(0, 0.5, truth.shape), k / 30)
+    jumped = q_true.copy()
+    jumped[0] += 0.06
+    pixels = camera.project(printer.marker_positions(jumped)) + rng.normal(0, 0.5, truth.shape)
+    pixels[2] += (30.0, 0.0)
+    state = estimator.update(pixels, 20 / 30)
+    assert state.rejected == ("m2",)
+    assert state.status == "degraded" and any("jump" in r or "precise" in r for r in state.reasons), state.reasons

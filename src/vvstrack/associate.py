@@ -421,12 +421,10 @@ class Associator:
                 if base is None:
                     continue
                 q_pin = base.q_pin
-            rows, q_start, ambiguous, spent, grown = self._grow(rings, base_rows, q_pin, budget)
+            rows, q_start, ambiguous, spent, grown = self._grow(rings, base_rows, q_pin)
             budget.hypotheses -= spent
             if rows in candidates or any(_sub_naming(rows, bigger) for bigger in valid):
                 continue
-            if budget.truncated:
-                break  # the naming could not grow to the end: not a candidate
             if grown is not None and grown.rows == rows:
                 candidate: _Candidate | None = grown  # the last link's solve was of the whole naming
             else:
@@ -729,7 +727,7 @@ class Associator:
         return reach
 
     def _grow(
-        self, rings: _Rings, base_rows: tuple[int, ...], q_pin: np.ndarray, budget: _Budget
+        self, rings: _Rings, base_rows: tuple[int, ...], q_pin: np.ndarray
     ) -> tuple[tuple[int, ...], np.ndarray, tuple[str, ...], int, _Candidate | None]:
         """Add the joint-dependent markers a link at a time.
 
@@ -749,8 +747,6 @@ class Associator:
                 continue
             fits = []
             for _, _, sample, chosen in options[:8]:  # the distinct assignments that explain most markers
-                if budget.spent():
-                    break
                 trial = list(rows)
                 for marker, index in zip(group.markers, chosen):
                     trial[marker] = int(free[index]) if index >= 0 else -1

@@ -97,10 +97,11 @@ class Tracker:
         #: while rings are left unnamed and markers missing, search again at most this often [frames]
         self.reacquire_frames = 15
         #: while tracking, the whole image is searched for missing rings every this many frames
-        self.search_every = 5
+        self.search_every = 3
         self._frame = 0
         self._since_search = 0
         self._was_missing = False
+        self._unnamed_at_search = 0
 
     def reset(self) -> None:
         """Forget the stream; the next frame starts with a full search."""
@@ -163,8 +164,9 @@ class Tracker:
         """Search again when rings are left unnamed while markers are missing.
 
         A marker may have come back far from its prediction (its joint moved while it was hidden). On
-        the first such frame, then every ``reacquire_frames`` frames, the start-up search runs on the
-        frame; a consistent naming that explains more markers replaces the tracked one.
+        the first such frame, whenever a ring more is left unnamed, and every ``reacquire_frames``
+        frames, the start-up search runs on the frame; a consistent naming that explains more markers
+        replaces the tracked one.
         """
         assert self.last is not None
         names = self.last.names
@@ -173,9 +175,12 @@ class Tracker:
         unnamed = sum(name is None for name in names)
         first = not self._was_missing
         self._was_missing = bool(missing and unnamed)
-        if not self._was_missing or (not first and self._since_search < self.reacquire_frames):
+        more = unnamed > self._unnamed_at_search  # a ring came into view since the last search
+        if not self._was_missing or (not first and not more and self._since_search < self.reacquire_frames):
+            self._unnamed_at_search = min(self._unnamed_at_search, unnamed)
             return
         self._since_search = 0
+        self._unnamed_at_search = unnamed
         start = time.perf_counter()
         association = self.associator.search(detections)
         self.timing["name"] += time.perf_counter() - start
