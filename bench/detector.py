@@ -29,13 +29,13 @@ FRAMES = 200
 
 
 def best_of(function, frames: list[np.ndarray], repeats: int = 5) -> float:
-    """Best mean time per frame [ms] over ``repeats`` passes (the least disturbed one)."""
+    """Best mean thread CPU time per frame [ms] over ``repeats`` passes (the least disturbed one)."""
     best = float("inf")
     for _ in range(repeats):
-        start = time.perf_counter()
+        start = time.thread_time()
         for frame in frames:
             function(frame)
-        best = min(best, (time.perf_counter() - start) / len(frames) * 1e3)
+        best = min(best, (time.thread_time() - start) / len(frames) * 1e3)
     return best
 
 

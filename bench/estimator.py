@@ -27,12 +27,12 @@ FRAMES = 3000
 
 
 def best_of(function, repeats: int = 5) -> float:
-    """Best mean time per call [us] over ``repeats`` runs of FRAMES calls (the least disturbed run)."""
+    """Best mean thread CPU time per call [us] over ``repeats`` runs of FRAMES calls (the least disturbed)."""
     best = float("inf")
     for _ in range(repeats):
-        start = time.perf_counter()
+        start = time.thread_time()
         function()
-        best = min(best, (time.perf_counter() - start) / FRAMES * 1e6)
+        best = min(best, (time.thread_time() - start) / FRAMES * 1e6)
     return best
 
 

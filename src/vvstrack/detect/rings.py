@@ -443,6 +443,11 @@ class RingDetector:
         dx, dy = _DIRECTIONS[:, 0], _DIRECTIONS[:, 1]
         with np.errstate(divide="ignore", invalid="ignore"):
             along = (edges.contrast / (edges.slope * np.sqrt(2 * np.pi))) ** 2  # (2k, R) variance along the ray
+            usable = edges.valid & (along < 100.0)
+            mean = np.sum(np.where(usable, along, 0.0), axis=1) / np.maximum(usable.sum(axis=1), 1)
+            mean = np.fmax(mean[:k], mean[k:])
+            if not np.any(mean > 0.8 * _BLUR_CORRECTION_PX2):  # sharp rings (the common case): nothing to do
+                return edges, mean
             # a ray crossing the edge obliquely (a tilted ring) sees it wider by 1 / cos: back to the normal
             gx = conics[:, 0, 0, None] * edges.x + conics[:, 0, 1, None] * edges.y + conics[:, 0, 2, None]
             gy = conics[:, 1, 0, None] * edges.x + conics[:, 1, 1, None] * edges.y + conics[:, 1, 2, None]
