@@ -173,9 +173,8 @@ class Urdf:
         origin_placement(joint, path)
         if kind == "fixed":
             return
-        axis = joint.find("axis")
-        vector = _numbers(axis, "xyz", "1 0 0", path, f"{where}: axis") if axis is not None else np.ones(1)
-        if not np.linalg.norm(vector) > 1e-12:
+        axis = joint.find("axis")  # URDF's default axis is x
+        if axis is not None and not np.linalg.norm(_numbers(axis, "xyz", "1 0 0", path, f"{where}: axis")) > 1e-12:
             raise InputError(path, f"{where}: axis", "is zero: a joint needs a direction")
         if kind in ("revolute", "prismatic"):
             limit = joint.find("limit")

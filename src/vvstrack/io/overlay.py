@@ -69,8 +69,6 @@ class Overlay:
         self.camera = camera
         self._edges: dict[str, np.ndarray] = {}
         for link, path in model.mesh_files().items():
-            if not path.is_absolute():
-                path = model.urdf_path.parent / path
             if path.suffix.lower() == ".stl" and path.exists():
                 self._edges[link] = _feature_edges(read_stl(path))
         self._frames = {link: model.model.getFrameId(link, pin.FrameType.BODY) for link in self._edges}
