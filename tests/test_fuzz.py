@@ -29,6 +29,7 @@ from vvstrack.data import printer_markers_path, xtion_camera_path
 from vvstrack.io import DetectionsWriter
 
 from .conftest import CABINET_MARKERS
+from .test_camera import OPENCV_1_0
 
 pytestmark = pytest.mark.slow
 CASES = 80  # per kind; seven kinds
@@ -219,26 +220,11 @@ def test_fuzz_ros_camera_files(base: Path, tmp_path: Path, capfd: pytest.Capture
     fuzz("ROS camera file", base, tmp_path, capfd, make)
 
 
-OPENCV = """%YAML:1.0
----
-image_width: 640
-image_height: 480
-camera_matrix: !!opencv-matrix
-   rows: 3
-   cols: 3
-   dt: d
-   data: [ 570.3422, 0., 319.5, 0., 570.3422, 239.5, 0., 0., 1. ]
-distortion_coefficients: !!opencv-matrix
-   rows: 1
-   cols: 5
-   dt: d
-   data: [ 0.01, -0.02, 0., 0., 0. ]
-"""
-
-
 def test_fuzz_opencv_camera_files(base: Path, tmp_path: Path, capfd: pytest.CaptureFixture[str]) -> None:
     def make(rng: random.Random, folder: Path) -> list[str]:
-        damaged = write(folder / "camera.yaml", mutate_text(OPENCV, rng, [*ADVERSARIAL, "f", "u", "!!opencv-matrix"]))
+        damaged = write(
+            folder / "camera.yaml", mutate_text(OPENCV_1_0, rng, [*ADVERSARIAL, "f", "u", "!!opencv-matrix"])
+        )
         return track_argv(
             base / "objects" / "printer.markers.yaml", damaged, base / "detections_in.csv", folder / "out"
         )

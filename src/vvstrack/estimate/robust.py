@@ -16,6 +16,11 @@ import numpy as np
 from ..exceptions import InputError
 
 
+def _check_positive(value: float, name: str) -> None:
+    if not value > 0:
+        raise InputError("argument", name, f"must be positive, got {value}")
+
+
 class RobustLoss(ABC):
     """rho(r) of a normalised residual norm r >= 0, with rho(r) ~ r^2 / 2 near 0."""
 
@@ -50,8 +55,7 @@ class HuberLoss(RobustLoss):
     k: float = 1.345
 
     def __post_init__(self) -> None:
-        if not self.k > 0:
-            raise InputError("argument", "HuberLoss.k", f"must be positive, got {self.k}")
+        _check_positive(self.k, "HuberLoss.k")
 
     def rho(self, r: np.ndarray) -> np.ndarray:  # noqa: D102
         return np.where(r <= self.k, 0.5 * r * r, self.k * (r - 0.5 * self.k))
@@ -71,8 +75,7 @@ class CauchyLoss(RobustLoss):
     c: float = 2.385
 
     def __post_init__(self) -> None:
-        if not self.c > 0:
-            raise InputError("argument", "CauchyLoss.c", f"must be positive, got {self.c}")
+        _check_positive(self.c, "CauchyLoss.c")
 
     def rho(self, r: np.ndarray) -> np.ndarray:  # noqa: D102
         return 0.5 * self.c * self.c * np.log1p((r / self.c) ** 2)
@@ -92,8 +95,7 @@ class TukeyLoss(RobustLoss):
     c: float = 4.685
 
     def __post_init__(self) -> None:
-        if not self.c > 0:
-            raise InputError("argument", "TukeyLoss.c", f"must be positive, got {self.c}")
+        _check_positive(self.c, "TukeyLoss.c")
 
     def rho(self, r: np.ndarray) -> np.ndarray:  # noqa: D102
         u = np.minimum(r / self.c, 1.0)
