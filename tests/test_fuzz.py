@@ -28,7 +28,6 @@ from vvstrack.cli import main
 from vvstrack.data import printer_markers_path, xtion_camera_path
 from vvstrack.io import DetectionsWriter
 
-from .conftest import CABINET_MARKERS
 from .test_camera import OPENCV_1_0
 
 pytestmark = pytest.mark.slow
@@ -380,4 +379,3 @@ def test_fuzz_targeted_cases(base: Path, tmp_path: Path, capfd: pytest.CaptureFi
         else:
             rows = list(csv.DictReader((folder / "out" / "estimates.csv").open()))
             assert rows[0]["status"] != "ok", rows[0]
-    assert CABINET_MARKERS.exists()

@@ -378,12 +378,6 @@ def _pixels(value: Any, path: Path, field: str) -> int:
     return int(size)
 
 
-def _last_line(error: Exception) -> str:
-    """The last line of an exception's message (OpenCV's messages span several), or its type."""
-    text = str(error).strip()
-    return text.splitlines()[-1][:200] if text else type(error).__name__
-
-
 class _OpenCvLoader(yaml.SafeLoader):
     """PyYAML's safe loader that also reads OpenCV's ``!!opencv-matrix`` mappings (rows, cols, dt, data)."""
 

@@ -108,10 +108,10 @@ def _status_summary(counts: Counter[str]) -> str:
     return ", ".join(f"{counts[s]} {s}" for s in ("ok", "degraded", "lost", "ambiguous") if counts[s] or s == "ok")
 
 
-def _in_order(frames: Iterable[Frame], source: object) -> Iterator[Frame]:
-    """The frames, refusing one whose timestamp does not come after the previous one's."""
+def _in_order(source: Iterable[Frame]) -> Iterator[Frame]:
+    """The source's frames, refusing one whose timestamp does not come after the previous one's."""
     last = -math.inf
-    for frame in frames:
+    for frame in source:
         if not (math.isfinite(frame.t) and frame.t > last):
             where = getattr(source, "path", "input")
             raise InputError(
@@ -204,7 +204,7 @@ def _detect(args: argparse.Namespace) -> int:
     counts = []
     start = time.perf_counter()
     with DetectionsWriter(out / "detections.csv", extra) as sink:
-        for frame in _in_order(source, source):
+        for frame in _in_order(source):
             if camera is not None:
                 _check_size(camera, frame.image, frame.name)
             rings = detector.detect(frame.image)
@@ -264,7 +264,7 @@ def _track_images(args: argparse.Namespace) -> int:
             from .io.overlay import Overlay, OverlayVideo
 
             video = files.enter_context(OverlayVideo(out / "overlay.mp4", Overlay(model, camera), args.fps))
-        for frame in _in_order(source, source):
+        for frame in _in_order(source):
             _check_size(camera, frame.image, frame.name)
             result = tracker.process(frame.image, frame.t)
             state, rings = result.state, result.detections

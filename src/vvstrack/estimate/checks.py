@@ -23,9 +23,7 @@ def chi_square_quantile(dof: int, false_alarm: float) -> float:
     return float(chdtri(dof, false_alarm))
 
 
-def residuals_consistent(
-    cost: float, marker_norms: np.ndarray, dof: int, noise_px: float, false_alarm: float
-) -> tuple[bool, float]:
+def residuals_consistent(cost: float, marker_norms: np.ndarray, dof: int, noise_px: float, false_alarm: float) -> bool:
     """Chi-square test of a fit: the whole residual and every single marker's.
 
     Args:
@@ -36,15 +34,12 @@ def residuals_consistent(
         false_alarm: probability of failing a correct fit (each test).
 
     Returns:
-        passed: both tests pass (always, when dof <= 0: nothing can be checked).
-        chi2: ``cost / sigma^2``.
+        Whether both tests pass (always, when dof <= 0: nothing can be checked).
     """
-    chi2 = cost / noise_px**2
     if dof <= 0:
-        return True, chi2
+        return True
     worst = float(np.max(marker_norms, initial=0.0)) ** 2 / noise_px**2
-    passed = chi2 <= chi_square_quantile(dof, false_alarm) and worst <= chi_square_quantile(2, false_alarm)
-    return passed, chi2
+    return cost / noise_px**2 <= chi_square_quantile(dof, false_alarm) and worst <= chi_square_quantile(2, false_alarm)
 
 
 def mahalanobis_squared(difference: np.ndarray, covariance: np.ndarray) -> float:

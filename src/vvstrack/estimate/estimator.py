@@ -381,7 +381,7 @@ class Estimator:
 
     def _consistent(self, problem: Problem, solution: Solution) -> bool:
         norms = problem.marker_errors(solution.reprojection)
-        return residuals_consistent(solution.cost, norms, problem.dof, self.noise.value, self.false_alarm)[0]
+        return residuals_consistent(solution.cost, norms, problem.dof, self.noise.value, self.false_alarm)
 
     def _fit(self, problem: Problem, start: Reprojection, robust_start: Solution | None = None) -> _Fit:
         """Least squares; if inconsistent with the noise, reject the markers a robust fit disowns and refit.

@@ -61,11 +61,6 @@ class NoiseScale:
             return self.prior
         return max(self.floor, math.sqrt(float(np.median(self._samples))))
 
-    @property
-    def estimated(self) -> bool:
-        """Whether :attr:`value` comes from the data (not known, not the prior)."""
-        return self.known is None and len(self._samples) >= self.min_frames
-
     def observe(self, cost: float, dof: int) -> None:
         """Add one frame's fit: ``||e||^2`` [px^2] of its markers and its redundancy ``2 m - k``."""
         if self.known is not None or dof < 1:
