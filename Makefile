@@ -8,7 +8,10 @@ HAS_GL := $(PYTHON) -c "import ctypes.util, sys; sys.exit(not (ctypes.util.find_
 
 .PHONY: demo demo-no-render test bench lint clean gl gl-if-root
 
-$(STAMP): pyproject.toml
+CORE_SOURCES := $(wildcard cpp/CMakeLists.txt cpp/*/*.cpp cpp/*/*.hpp cpp/include/vvstrack/*.hpp)
+
+# pip compiles the C++ core (cpp/) with scikit-build-core; a change to it reinstalls.
+$(STAMP): pyproject.toml $(CORE_SOURCES)
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -e '.[demo,test,dev]'

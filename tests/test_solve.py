@@ -7,7 +7,7 @@ import pytest
 
 import vvstrack as vt
 from vvstrack.estimate import CauchyLoss, HuberLoss, SolverStatus, SquaredLoss, TukeyLoss, solve_least_squares
-from vvstrack.estimate.problem import Problem, compute_reprojection
+from vvstrack.estimate.problem import Problem
 from vvstrack.sim import oblique_view
 
 
@@ -15,19 +15,16 @@ def setup(model: vt.ArticulatedModel, camera: vt.Camera, q_true: np.ndarray, off
     measured = camera.project(model.marker_positions(q_true))
     problem = Problem(measured, np.ones(len(model.markers), dtype=bool), np.ones(model.nv, dtype=bool))
 
-    def evaluate(q_pin: np.ndarray):  # noqa: ANN202
-        return compute_reprojection(model, camera, q_pin)
-
-    start = evaluate(model.pinocchio_from_configuration(model.integrate(q_true, offset)))
-    return problem, evaluate, start
+    start = model.pinocchio_from_configuration(model.integrate(q_true, offset))
+    return problem, start
 
 
 def test_a_known_minimum_is_found_and_converged(printer: vt.ArticulatedModel, camera: vt.Camera) -> None:
     q_true = oblique_view(printer)
     q_true[7:] = (0.05, 0.2)
     offset = np.array([0.02, -0.01, 0.03, 0.05, -0.04, 0.03, 0.02, 0.03])
-    problem, evaluate, start = setup(printer, camera, q_true, offset)
-    solution = solve_least_squares(printer, evaluate, problem, start, tolerance_px=1e-6)
+    problem, start = setup(printer, camera, q_true, offset)
+    solution = solve_least_squares(printer, camera, problem, start, tolerance_px=1e-6)
     assert solution.status is SolverStatus.CONVERGED and solution.converged
     assert solution.cost < 1e-12
     q = printer.configuration_from_pinocchio(solution.reprojection.q_pin)
@@ -38,9 +35,9 @@ def test_a_minimum_beyond_a_limit_converges_at_the_limit(printer: vt.Articulated
     """The drawer seen 5 cm beyond its upper limit: the solve ends at the limit, converged, not stalled."""
     q_true = oblique_view(printer)
     q_true[7:] = (0.25, 0.2)  # the rack's limit is 0.2 m
-    problem, evaluate, start = setup(printer, camera, q_true, np.zeros(printer.nv))
-    start = evaluate(printer.clip_pinocchio(start.q_pin.copy()))
-    solution = solve_least_squares(printer, evaluate, problem, start)
+    problem, start = setup(printer, camera, q_true, np.zeros(printer.nv))
+    start = printer.clip_pinocchio(start.copy())
+    solution = solve_least_squares(printer, camera, problem, start)
     q = printer.configuration_from_pinocchio(solution.reprojection.q_pin)
     assert q[7] == pytest.approx(printer.joint_limits["rack"][1], abs=1e-12)
     assert solution.status is SolverStatus.CONVERGED
@@ -49,27 +46,27 @@ def test_a_minimum_beyond_a_limit_converges_at_the_limit(printer: vt.Articulated
 def test_a_stall_is_not_convergence(printer: vt.ArticulatedModel, camera: vt.Camera) -> None:
     """No step is acceptable (markers must stay 10 m ahead): the damping reaches its cap, STALLED."""
     q_true = oblique_view(printer)
-    problem, evaluate, start = setup(printer, camera, q_true, np.full(printer.nv, 0.02))
-    solution = solve_least_squares(printer, evaluate, problem, start, min_depth=10.0, max_iterations=100)
+    problem, start = setup(printer, camera, q_true, np.full(printer.nv, 0.02))
+    solution = solve_least_squares(printer, camera, problem, start, min_depth=10.0, max_iterations=100)
     assert solution.status is SolverStatus.STALLED and not solution.converged
-    assert solution.reprojection is start
+    assert np.array_equal(solution.reprojection.q_pin, start)
 
 
 def test_the_iteration_budget(printer: vt.ArticulatedModel, camera: vt.Camera) -> None:
-    problem, evaluate, start = setup(printer, camera, oblique_view(printer), np.full(printer.nv, 0.05))
-    solution = solve_least_squares(printer, evaluate, problem, start, max_iterations=1)
+    problem, start = setup(printer, camera, oblique_view(printer), np.full(printer.nv, 0.05))
+    solution = solve_least_squares(printer, camera, problem, start, max_iterations=1)
     assert solution.status is SolverStatus.MAX_ITERATIONS and solution.iterations == 1
 
 
 def test_a_robust_loss_ignores_a_gross_outlier(printer: vt.ArticulatedModel, camera: vt.Camera) -> None:
     q_true = oblique_view(printer)
     q_true[7:] = (0.05, 0.2)
-    problem, evaluate, start = setup(printer, camera, q_true, np.full(printer.nv, 0.01))
+    problem, start = setup(printer, camera, q_true, np.full(printer.nv, 0.01))
     measured = problem.measured.copy()
     measured[2] += (30.0, -20.0)  # m2 36 px off
     problem = Problem(measured, problem.visible, problem.active)
-    squares = solve_least_squares(printer, evaluate, problem, start, noise_px=0.5)
-    robust = solve_least_squares(printer, evaluate, problem, start, loss=CauchyLoss(), noise_px=0.5)
+    squares = solve_least_squares(printer, camera, problem, start, noise_px=0.5)
+    robust = solve_least_squares(printer, camera, problem, start, loss=CauchyLoss(), noise_px=0.5)
     error = {}
     for name, solution in (("squares", squares), ("robust", robust)):
         q = printer.configuration_from_pinocchio(solution.reprojection.q_pin)

@@ -791,14 +791,9 @@ class Associator:
         if check and 2 * visible.sum() <= active.sum():
             return None  # no redundancy: any naming would fit exactly, nothing is checked
         problem = Problem(measured, visible, active)
-
-        def evaluate(q_pin: np.ndarray):  # noqa: ANN202
-            return compute_reprojection(model, self.camera, q_pin)
-
-        start = evaluate(start_pin)
-        if not in_front(start, 0.01):
+        if not in_front(compute_reprojection(model, self.camera, start_pin), 0.01):
             return None
-        solution = solve_least_squares(model, evaluate, problem, start, max_iterations=40, tolerance_px=1e-2)
+        solution = solve_least_squares(model, self.camera, problem, start_pin, max_iterations=40, tolerance_px=1e-2)
         norms = problem.marker_errors(solution.reprojection)
         if not np.all(np.isfinite(norms)):
             return None

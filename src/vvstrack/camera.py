@@ -11,6 +11,7 @@ is the centre of the top-left pixel. Distortion models are OpenCV's:
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 from typing import Any
 
@@ -18,6 +19,7 @@ import numpy as np
 import numpy.typing as npt
 import yaml
 
+from . import _core
 from ._fields import check_number, load_yaml_mapping, read_text_file, require
 from .exceptions import InputError
 
@@ -256,6 +258,11 @@ class Camera:
         """Pixels (N, 2) of points (N, 3) given in F_c [m]; NaN for points not in front (z <= 0)."""
         return self.project_with_jacobian(points)[0]
 
+    @cached_property
+    def core(self) -> _core.Camera:
+        """This camera in the compiled core (:mod:`vvstrack._core`), which does every projection."""
+        return _core.Camera(self.fx, self.fy, self.cx, self.cy, self.skew, self.distortion_model, list(self.distortion))
+
     def project_with_jacobian(self, points: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         """Pixels and their Jacobian with respect to the point.
 
@@ -266,38 +273,9 @@ class Camera:
             pixels: (N, 2) ``(u, v)`` [px]; NaN where z <= 0.
             jacobian: (N, 2, 3) ``d(u, v) / d(X, Y, Z)`` [px / m]; NaN where z <= 0.
         """
-        P = np.asarray(points, dtype=float).reshape(-1, 3)
-        Z = P[:, 2]
-        N = P.shape[0]
-        inv_z = np.divide(1.0, Z, out=np.full(N, np.nan), where=Z > 0.0)
-        x = P[:, 0] * inv_z
-        y = P[:, 1] * inv_z
-        jacobian = np.zeros((N, 2, 3))
-        pixels = np.empty((N, 2))
-        if self._distortion_free:  # the common case, in few operations: it is on the estimator's hot path
-            pixels[:, 0] = self.fx * x + self.skew * y + self.cx
-            pixels[:, 1] = self.fy * y + self.cy
-            jacobian[:, 0, 0] = self.fx * inv_z
-            jacobian[:, 0, 1] = self.skew * inv_z
-            jacobian[:, 0, 2] = -(pixels[:, 0] - self.cx) * inv_z
-            jacobian[:, 1, 1] = self.fy * inv_z
-            jacobian[:, 1, 2] = -(pixels[:, 1] - self.cy) * inv_z
-            if Z.min(initial=1.0) <= 0.0:
-                jacobian[Z <= 0.0] = np.nan
-            return pixels, jacobian
-        xd, yd, D = self._distort(x, y)  # D: (N, 2, 2) d(xd, yd) / d(x, y)
-        pixels[:, 0] = self.fx * xd + self.skew * yd + self.cx
-        pixels[:, 1] = self.fy * yd + self.cy
-        # d(x, y)/dP = [[1/z, 0, -x/z], [0, 1/z, -y/z]]
-        dn = np.zeros((N, 2, 3))
-        dn[:, 0, 0] = inv_z
-        dn[:, 1, 1] = inv_z
-        dn[:, 0, 2] = -x * inv_z
-        dn[:, 1, 2] = -y * inv_z
-        F = np.array([[self.fx, self.skew], [0.0, self.fy]])
-        jacobian = np.einsum("ab,nbc,ncd->nad", F, D, dn)
-        jacobian[~(Z > 0.0)] = np.nan
-        return pixels, jacobian
+        P = np.ascontiguousarray(points, dtype=float).reshape(-1, 3)
+        pixels, jacobian = self.core.project(P)
+        return pixels, jacobian.reshape(-1, 2, 3)
 
     def normalised(self, pixels: npt.ArrayLike, iterations: int = 20) -> np.ndarray:
         """Undistorted normalised image coordinates (N, 2) ``(X/Z, Y/Z)`` of pixels (N, 2) [px].
@@ -310,64 +288,20 @@ class Camera:
         xd = (uv[:, 0] - self.cx - self.skew * yd) / self.fx
         if self._distortion_free:
             return np.column_stack((xd, yd))
-        x, y = xd.copy(), yd.copy()
+        xy = np.column_stack((xd, yd))
+        target = xy.copy()
         for _ in range(iterations):
-            fx, fy, D = self._distort(x, y)
-            rx, ry = fx - xd, fy - yd
+            distorted, jacobian = self.core.distort(xy)
+            D = jacobian.reshape(-1, 2, 2)
+            rx, ry = distorted[:, 0] - target[:, 0], distorted[:, 1] - target[:, 1]
             det = D[:, 0, 0] * D[:, 1, 1] - D[:, 0, 1] * D[:, 1, 0]
             dx = (D[:, 1, 1] * rx - D[:, 0, 1] * ry) / det
             dy = (D[:, 0, 0] * ry - D[:, 1, 0] * rx) / det
-            x -= dx
-            y -= dy
+            xy[:, 0] -= dx
+            xy[:, 1] -= dy
             if np.nanmax(np.abs(dx) + np.abs(dy), initial=0.0) < 1e-13:
                 break
-        return np.column_stack((x, y))
-
-    def _distort(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Distorted normalised coordinates and their (N, 2, 2) Jacobian."""
-        N = x.shape[0]
-        D = np.empty((N, 2, 2))
-        if self.distortion_model == "equidistant":
-            k1, k2, k3, k4 = self.distortion
-            r2 = x * x + y * y
-            r = np.sqrt(r2)
-            theta = np.arctan(r)
-            t2 = theta * theta
-            poly = 1.0 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4)))
-            dpoly_dtheta = 1.0 + t2 * (3 * k1 + t2 * (5 * k2 + t2 * (7 * k3 + t2 * 9 * k4)))
-            small = r < 1e-8
-            safe_r = np.where(small, 1.0, r)
-            s = np.where(small, 1.0, theta * poly / safe_r)  # theta_d / r
-            # g = (ds/dr) / r, with its limit 2 (k1 - 1/3) at r = 0
-            ds_dr = (dpoly_dtheta / (1.0 + r2) * safe_r - theta * poly) / (safe_r * safe_r)
-            g = np.where(small, 2.0 * (k1 - 1.0 / 3.0), ds_dr / safe_r)
-            D[:, 0, 0] = s + g * x * x
-            D[:, 0, 1] = g * x * y
-            D[:, 1, 0] = g * x * y
-            D[:, 1, 1] = s + g * y * y
-            return s * x, s * y, D
-        k = self.distortion
-        k1, k2, p1, p2, k3 = k[:5]
-        r2 = x * x + y * y
-        numerator = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
-        dnumerator = k1 + r2 * (2 * k2 + r2 * 3 * k3)
-        if self.distortion_model == "rational_polynomial":
-            k4, k5, k6 = k[5:8]
-            denominator = 1.0 + r2 * (k4 + r2 * (k5 + r2 * k6))
-            ddenominator = k4 + r2 * (2 * k5 + r2 * 3 * k6)
-            radial = numerator / denominator
-            dradial = (dnumerator * denominator - numerator * ddenominator) / (denominator * denominator)
-        else:
-            radial = numerator
-            dradial = dnumerator
-        xy = x * y
-        xd = x * radial + 2 * p1 * xy + p2 * (r2 + 2 * x * x)
-        yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * xy
-        D[:, 0, 0] = radial + 2 * x * x * dradial + 2 * p1 * y + 6 * p2 * x
-        D[:, 0, 1] = 2 * xy * dradial + 2 * p1 * x + 2 * p2 * y
-        D[:, 1, 0] = 2 * xy * dradial + 2 * p1 * x + 2 * p2 * y
-        D[:, 1, 1] = radial + 2 * y * y * dradial + 6 * p1 * y + 2 * p2 * x
-        return xd, yd, D
+        return xy
 
 
 def _pixels(value: Any, path: Path, field: str) -> int:

@@ -23,6 +23,7 @@ import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
 
+from . import _core
 from ._fields import check_name
 from .exceptions import InputError
 from .markers_file import MAX_LENGTH_M, InitialGuess, Marker, VirtualJoint, read_markers_file
@@ -123,6 +124,9 @@ class ArticulatedModel:
         self.data = self.model.createData()
         self._index_joints()
         self._index_markers()
+        #: The joint tree handed to the compiled core (:mod:`vvstrack._core`), checked against
+        #: Pinocchio by the tests.
+        self.core = self._core_model()
         if isinstance(initial_guess, InitialGuess):
             self.initial_guess = self._configuration_from_guess(initial_guess)
         elif initial_guess is None:
@@ -284,6 +288,39 @@ class ArticulatedModel:
         #: Per marker, the joints that move it, root first (empty for the base markers).
         self.marker_chains: tuple[tuple[str, ...], ...] = tuple(
             tuple(model.names[j] for j in model.supports[joint] if j >= 2) for joint in joint_ids
+        )
+
+    def _core_model(self) -> _core.Model:
+        """The compiled core's joint tree: Pinocchio's joint placements, axes and limits, and the markers.
+
+        Each joint's axis is read from its motion subspace in its own frame (angular part for a
+        revolute or continuous joint, linear for a prismatic one), whatever joint class Pinocchio chose.
+        """
+        model = self.model
+        data = model.createData()
+        pin.computeJointJacobians(model, data, pin.neutral(model))
+        names = self.joint_names
+        rotations, translations, axes, parents = [], [], [], []
+        for joint_id in range(2, model.njoints):
+            placement = model.jointPlacements[joint_id]
+            rotations.append(placement.rotation)
+            translations.append(placement.translation)
+            subspace = pin.getJointJacobian(model, data, joint_id, pin.LOCAL)[:, model.joints[joint_id].idx_v]
+            kind = self.joint_types[model.names[joint_id]]
+            axes.append(subspace[:3] if kind == "prismatic" else subspace[3:])
+            parents.append(model.parents[joint_id] - 2)  # the free flyer (id 1) is the core's base, -1
+        n = len(names)
+        return _core.Model(
+            list(names),
+            np.array(parents, dtype=np.int32),
+            np.vstack(rotations) if n else np.zeros((0, 3)),
+            np.array(translations).reshape(n, 3),
+            [self.joint_types[name] for name in names],
+            np.array(axes).reshape(n, 3),
+            self.lower,
+            self.upper,
+            (self._marker_joint - 2).astype(np.int32),
+            self._marker_local,
         )
 
     def _configuration_from_guess(self, guess: InitialGuess) -> np.ndarray:

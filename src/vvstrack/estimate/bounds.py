@@ -9,26 +9,20 @@ and, to first order, the covariance of the least-squares estimate. Both live in 
 
 from __future__ import annotations
 
-from functools import lru_cache
 from typing import Collection
 
 import numpy as np
 import numpy.typing as npt
-from scipy.linalg.lapack import dpotrf, dpotri
 
+from .. import _core
 from ..camera import Camera
 from ..model import ArticulatedModel
 from ..rotations import matrix_from_quaternion_xyzw
 from .problem import compute_reprojection
 
 
-@lru_cache(maxsize=32)
-def _lower_indices(n: int) -> tuple[np.ndarray, np.ndarray]:
-    return np.tril_indices(n, -1)
-
-
 def covariance_from_jacobian(A: np.ndarray, active: np.ndarray, pixel_sigma: float) -> tuple[np.ndarray, bool]:
-    """``sigma^2 (A^T A)^-1`` on the active columns, embedded in (nv, nv) with zeros elsewhere.
+    """``sigma^2 (A^T A)^-1`` on the active columns, embedded in (nv, nv) with zeros elsewhere (in the core).
 
     Args:
         A: (2 m, k) articulation matrix on the k active columns [px per tangent unit].
@@ -36,33 +30,12 @@ def covariance_from_jacobian(A: np.ndarray, active: np.ndarray, pixel_sigma: flo
         pixel_sigma: pixel noise standard deviation per coordinate [px].
 
     Returns:
-        covariance: (nv, nv); where A^T A is singular, its pseudo-inverse (the unobservable
-            directions then get no variance from the data: check ``full_rank``).
-        full_rank: A^T A is numerically positive definite (condition number below 1e12).
+        covariance: (nv, nv) by Cholesky; where A^T A is singular, its pseudo-inverse (the
+            unobservable directions then get no variance from the data: check ``full_rank``); infinite
+            variances where A is not finite.
+        full_rank: A^T A is numerically positive definite (Cholesky pivots within 1e-6 of the largest).
     """
-    nv = active.shape[0]
-    information = A.T @ A
-    if not np.all(np.isfinite(information)):  # a degenerate configuration (markers at infinity)
-        covariance = np.zeros((nv, nv))
-        covariance[np.flatnonzero(active), np.flatnonzero(active)] = np.inf
-        return covariance, False
-    factor, info = dpotrf(information, lower=0)
-    diagonal = np.abs(factor.diagonal())
-    full_rank = info == 0 and diagonal.min() > 1e-6 * diagonal.max()
-    if full_rank:
-        inverse, _ = dpotri(factor, lower=0)
-        below = _lower_indices(len(inverse))
-        inverse[below] = inverse.T[below]  # dpotri fills the upper triangle
-    else:
-        try:
-            inverse = np.linalg.pinv(information, hermitian=True)
-        except np.linalg.LinAlgError:
-            inverse = np.diag(np.full(len(information), np.inf))
-    if active.all():
-        return pixel_sigma**2 * inverse, bool(full_rank)
-    covariance = np.zeros((nv, nv))
-    covariance[np.ix_(active, active)] = pixel_sigma**2 * inverse
-    return covariance, bool(full_rank)
+    return _core.covariance(np.ascontiguousarray(A, dtype=float), np.asarray(active, dtype=bool), float(pixel_sigma))
 
 
 def cramer_rao_bound(

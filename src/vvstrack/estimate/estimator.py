@@ -44,7 +44,7 @@ from .noise import NoiseScale
 from .pnp import pnp_poses
 from .problem import Problem, Reprojection, compute_reprojection
 from .robust import CauchyLoss, RobustLoss
-from .solve import Solution, SolverStatus, in_front, robust_scale, solve_least_squares
+from .solve import CORE_LOSSES, Solution, SolverStatus, in_front, robust_scale, solve_least_squares
 from .vvs import integrate_trapezoid, vvs_velocity
 
 
@@ -236,6 +236,8 @@ class Estimator:
         self.startup = startup
         self.noise = NoiseScale(pixel_sigma)
         self.loss = loss or CauchyLoss()
+        if getattr(self.loss, "name", None) not in CORE_LOSSES:
+            raise InputError("argument", "loss", f"the solver implements the losses {CORE_LOSSES}, got {self.loss!r}")
         self.false_alarm = float(false_alarm)
         self.period = float(period)
         self.max_error_px = float(max_error_px)
@@ -369,9 +371,9 @@ class Estimator:
     def _solve(self, problem: Problem, start: Reprojection, robust: bool, budget: int | None = None) -> Solution:
         return solve_least_squares(
             self.model,
-            self._evaluate,
+            self.camera,
             problem,
-            start,
+            start.q_pin,
             loss=self.loss if robust else None,
             noise_px=self.noise.value,
             max_iterations=budget or self.max_iterations,

@@ -10,9 +10,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from typing import NamedTuple
+from weakref import WeakKeyDictionary
 
 import numpy as np
 
+from .. import _core
 from ..camera import Camera
 from ..model import ArticulatedModel
 
@@ -32,25 +34,33 @@ class Reprojection(NamedTuple):
     A: np.ndarray
     depths: np.ndarray
 
+    @classmethod
+    def from_core(cls, values: tuple[np.ndarray, ...]) -> Reprojection:
+        """From the compiled core's ``(q, pixels, A (2p, nv), depths, positions)``."""
+        q, pixels, A, depths, _ = values
+        return cls(q, pixels, A.reshape(pixels.shape[0], 2, -1), depths)
+
+
+_solvers: WeakKeyDictionary[ArticulatedModel, dict[Camera, _core.Solver]] = WeakKeyDictionary()
+
+
+def core_solver(model: ArticulatedModel, camera: Camera) -> _core.Solver:
+    """The compiled solver of a model seen by a camera (one per pair, reused: it holds its buffers)."""
+    per_camera = _solvers.setdefault(model, {})
+    solver = per_camera.get(camera)
+    if solver is None:
+        solver = per_camera[camera] = _core.Solver(model.core, camera.core)
+    return solver
+
 
 def compute_reprojection(model: ArticulatedModel, camera: Camera, q_pin: np.ndarray) -> Reprojection:
-    """Project the markers at ``q_pin`` and chain the camera and kinematic Jacobians.
+    """Project the markers at ``q_pin`` and chain the camera and kinematic Jacobians (in the core).
 
     With ``d`` a row of ``d pixels / d P`` and the point velocity ``dP = v + w x P`` of a spatial twist
     (v, w) in F_c, ``d . dP = [d, P x d] . (v, w)``: the classic interaction matrix of a point, applied
-    to the joint Jacobians (and masked by the joints each marker depends on).
+    to the joint Jacobians of the joints that move each marker.
     """
-    P, J = model.compute_marker_kinematics(q_pin)
-    pixels, D = camera.project_with_jacobian(P)
-    G = np.empty((P.shape[0], 2, 6))
-    G[:, :, :3] = D
-    X, Y, Z = P[:, None, 0], P[:, None, 1], P[:, None, 2]
-    G[:, :, 3] = Y * D[:, :, 2] - Z * D[:, :, 1]
-    G[:, :, 4] = Z * D[:, :, 0] - X * D[:, :, 2]
-    G[:, :, 5] = X * D[:, :, 1] - Y * D[:, :, 0]
-    A = np.matmul(G, J)
-    A *= model.marker_support[:, None, :]
-    return Reprojection(q_pin, pixels, A, P[:, 2])
+    return Reprojection.from_core(core_solver(model, camera).reproject(np.asarray(q_pin, dtype=float)))
 
 
 @dataclass(frozen=True)

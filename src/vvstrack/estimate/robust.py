@@ -3,13 +3,16 @@ r"""Robust losses on the per-marker reprojection error: M-estimators for iterati
 A loss is applied to each marker's residual norm in units of the noise scale, ``r = ||e_i|| / s``; the
 solver minimises :math:`\sum_i s^2 \rho(r_i)` by reweighting the normal equations with
 :math:`w(r) = \rho'(r) / r` (Zhang's IRLS; Comport et al. 2006 for virtual visual servoing). The loss
-is a wrapper around the squared error, not a branch of the solver.
+is a wrapper around the squared error, not a branch of the solver. The compiled solver implements the
+four losses here by name (:attr:`RobustLoss.name`, :attr:`RobustLoss.parameter`); the Python methods
+serve the estimator's own bookkeeping (scores of start-up candidates, paper mode's weights).
 """
 
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 
@@ -24,6 +27,14 @@ def _check_positive(value: float, name: str) -> None:
 class RobustLoss(ABC):
     """rho(r) of a normalised residual norm r >= 0, with rho(r) ~ r^2 / 2 near 0."""
 
+    #: The loss's name in the compiled solver.
+    name: ClassVar[str]
+
+    @property
+    @abstractmethod
+    def parameter(self) -> float:
+        """The loss's one parameter, in noise units (its knee, scale or cut-off)."""
+
     @abstractmethod
     def rho(self, r: np.ndarray) -> np.ndarray:
         """The loss of each residual (same shape)."""
@@ -36,6 +47,12 @@ class RobustLoss(ABC):
 @dataclass(frozen=True)
 class SquaredLoss(RobustLoss):
     """Ordinary least squares: rho(r) = r^2 / 2, every weight 1."""
+
+    name: ClassVar[str] = "squared"
+
+    @property
+    def parameter(self) -> float:  # noqa: D102
+        return 1.0
 
     def rho(self, r: np.ndarray) -> np.ndarray:  # noqa: D102
         return 0.5 * r * r
@@ -53,6 +70,11 @@ class HuberLoss(RobustLoss):
     """
 
     k: float = 1.345
+    name: ClassVar[str] = "huber"
+
+    @property
+    def parameter(self) -> float:  # noqa: D102
+        return self.k
 
     def __post_init__(self) -> None:
         _check_positive(self.k, "HuberLoss.k")
@@ -73,6 +95,11 @@ class CauchyLoss(RobustLoss):
     """
 
     c: float = 2.385
+    name: ClassVar[str] = "cauchy"
+
+    @property
+    def parameter(self) -> float:  # noqa: D102
+        return self.c
 
     def __post_init__(self) -> None:
         _check_positive(self.c, "CauchyLoss.c")
@@ -93,6 +120,11 @@ class TukeyLoss(RobustLoss):
     """
 
     c: float = 4.685
+    name: ClassVar[str] = "tukey"
+
+    @property
+    def parameter(self) -> float:  # noqa: D102
+        return self.c
 
     def __post_init__(self) -> None:
         _check_positive(self.c, "TukeyLoss.c")

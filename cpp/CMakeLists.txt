@@ -1,0 +1,55 @@
+# vvstrack's compiled core: a C++17 library (Eigen only), its Python module (nanobind), and a C++
+# example and test. scikit-build-core builds it for pip; C++ users add_subdirectory() it or build it
+# alone (cmake -S cpp -B build/cpp).
+cmake_minimum_required(VERSION 3.18)
+project(vvstrack_core LANGUAGES CXX)
+
+set(CMAKE_CXX_STANDARD 17)
+set(CMAKE_CXX_STANDARD_REQUIRED ON)
+set(CMAKE_CXX_EXTENSIONS OFF)
+set(CMAKE_POSITION_INDEPENDENT_CODE ON)
+if(NOT CMAKE_BUILD_TYPE AND NOT CMAKE_CONFIGURATION_TYPES)
+  set(CMAKE_BUILD_TYPE Release)
+endif()
+
+# pip (scikit-build-core defines SKBUILD) builds the Python module; a plain CMake build the C++ side.
+if(DEFINED SKBUILD)
+  set(_from_pip ON)
+else()
+  set(_from_pip OFF)
+endif()
+option(VVSTRACK_PYTHON "Build the Python module vvstrack._core" ${_from_pip})
+if(_from_pip)
+  option(VVSTRACK_CPP_TESTS "Build the C++ example and test" OFF)
+else()
+  option(VVSTRACK_CPP_TESTS "Build the C++ example and test" ON)
+endif()
+
+# Eigen: the system's, or the cmeel-eigen wheel's (a build requirement of the Python package).
+find_package(Eigen3 3.3 CONFIG QUIET)
+if(NOT Eigen3_FOUND)
+  find_package(Python 3.10 COMPONENTS Interpreter REQUIRED)
+  execute_process(
+    COMMAND "${Python_EXECUTABLE}" -c "import sysconfig, sys; sys.stdout.write(sysconfig.get_paths()['purelib'])"
+    OUTPUT_VARIABLE _purelib)
+  find_package(Eigen3 3.3 CONFIG REQUIRED HINTS "${_purelib}/cmeel.prefix")
+endif()
+
+add_library(vvstrack_core STATIC src/kinematics.cpp src/camera.cpp src/solve.cpp)
+add_library(vvstrack::core ALIAS vvstrack_core)
+target_include_directories(vvstrack_core PUBLIC $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>)
+target_link_libraries(vvstrack_core PUBLIC Eigen3::Eigen)
+if(CMAKE_CXX_COMPILER_ID MATCHES "GNU|Clang")
+  target_compile_options(vvstrack_core PRIVATE -Wall -Wextra)
+endif()
+
+if(VVSTRACK_PYTHON)
+  find_package(Python 3.10 COMPONENTS Interpreter Development.Module REQUIRED)
+  execute_process(
+    COMMAND "${Python_EXECUTABLE}" -m nanobind --cmake_dir
+    OUTPUT_STRIP_TRAILING_WHITESPACE OUTPUT_VARIABLE nanobind_ROOT)
+  find_package(nanobind CONFIG REQUIRED)
+  nanobind_add_module(_core NB_STATIC python/bindings.cpp)
+  target_link_libraries(_core PRIVATE vvstrack_core)
+  install(TARGETS _core LIBRARY DESTINATION vvstrack)
+endif()

@@ -1,0 +1,174 @@
+// vvstrack's compiled core: the estimator frame of an articulated object seen through a camera.
+//
+// Conventions are those of the Python package (DESIGN.md section 3): the configuration q is in
+// Pinocchio's layout, (x, y, z, qx, qy, qz, qw) of the base frame F_o in the camera frame F_c, then
+// one value per joint ((cos, sin) for a continuous joint); the tangent v is the free-flyer twist
+// (linear, angular) in F_o, then one velocity per joint. The camera frame is the kinematic "world".
+//
+// Everything here is plain Eigen: the Python side hands over the joint tree Pinocchio built from the
+// URDF (tests check it against Pinocchio on every model); C++ users read a URDF with vvstrack/urdf.hpp.
+#pragma once
+
+#include <Eigen/Core>
+#include <array>
+#include <string>
+#include <vector>
+
+namespace vvstrack {
+
+using Vec2 = Eigen::Vector2d;
+using Vec3 = Eigen::Vector3d;
+using Mat3 = Eigen::Matrix3d;
+using RowMatrix = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
+using Mask = Eigen::Matrix<bool, Eigen::Dynamic, 1>;
+
+enum class JointType { Revolute, Continuous, Prismatic };
+
+/// One single-degree-of-freedom joint of the tree (fixed joints are merged into placements).
+struct Joint {
+  std::string name;
+  int parent = -1;                     ///< index of the parent joint, -1 for the floating base F_o
+  Mat3 rotation = Mat3::Identity();    ///< placement of the joint frame in its parent's frame
+  Vec3 translation = Vec3::Zero();
+  JointType type = JointType::Revolute;
+  Vec3 axis = Vec3::UnitZ();           ///< unit axis in the joint frame
+  double lower = -1e300, upper = 1e300;  ///< limits [rad or m], ignored for continuous joints
+};
+
+/// A marker centre, rigidly attached to a joint's frame.
+struct Marker {
+  std::string name;
+  int joint = -1;          ///< the joint whose frame carries it, -1 for F_o
+  Vec3 position = Vec3::Zero();  ///< in that frame [m]
+};
+
+/// The joint tree and its markers, with Pinocchio's configuration layout.
+class Model {
+ public:
+  /// Joints must be in topological order (a parent before its children); throws std::invalid_argument.
+  Model(std::vector<Joint> joints, std::vector<Marker> markers);
+
+  int nq() const { return nq_; }
+  int nv() const { return static_cast<int>(joints_.size()) + 6; }
+  int n_markers() const { return static_cast<int>(markers_.size()); }
+  const std::vector<Joint>& joints() const { return joints_; }
+  const std::vector<Marker>& markers() const { return markers_; }
+  int idx_q(int joint) const { return idx_q_[joint]; }
+  /// Joints that move marker i, root first.
+  const std::vector<int>& chain(int marker) const { return chains_[marker]; }
+
+  /// Base 1 m ahead on the optical axis, identity orientation, joints at 0 clipped to their limits.
+  Eigen::VectorXd neutral() const;
+  /// ``q (+) v`` on the configuration manifold, as Pinocchio's ``integrate`` computes it.
+  void integrate(const Eigen::VectorXd& q, const Eigen::VectorXd& v, Eigen::VectorXd& out) const;
+  /// Clip every bounded joint to its limits, in place.
+  void clip(Eigen::VectorXd& q) const;
+  /// True for the bounded joints sitting at a limit that ``dv`` pushes beyond (indexed by tangent).
+  void blocked_by_limits(const Eigen::VectorXd& q, const Eigen::VectorXd& dv, Mask& blocked) const;
+
+ private:
+  std::vector<Joint> joints_;
+  std::vector<Marker> markers_;
+  std::vector<int> idx_q_;
+  std::vector<std::vector<int>> chains_;
+  int nq_ = 7;
+};
+
+enum class Distortion { PlumbBob, RationalPolynomial, Equidistant };
+
+/// A calibrated pinhole camera with OpenCV's distortion models (coefficients in OpenCV's order).
+struct Camera {
+  double fx = 1, fy = 1, cx = 0, cy = 0, skew = 0;
+  Distortion model = Distortion::PlumbBob;
+  std::array<double, 8> k{};  ///< k1 k2 p1 p2 k3 k4 k5 k6, or k1 k2 k3 k4 (equidistant)
+
+  Camera() = default;
+  Camera(double fx, double fy, double cx, double cy, double skew, Distortion model, const std::vector<double>& k);
+  bool distortion_free() const { return distortion_free_; }
+  /// Pixel of a point in F_c and d(u, v) / d(X, Y, Z); false (and NaN) when z <= 0.
+  bool project(const Vec3& P, Vec2& uv, Eigen::Matrix<double, 2, 3>& J) const;
+  /// Distorted normalised coordinates of (x, y) = (X/Z, Y/Z) and d(xd, yd) / d(x, y).
+  void distort(double x, double y, double& xd, double& yd, Eigen::Matrix2d& D) const;
+
+ private:
+  bool distortion_free_ = true;
+};
+
+/// The model's markers seen through the camera at one configuration (every marker, seen or not).
+struct Reprojection {
+  Eigen::VectorXd q;        ///< configuration (nq)
+  RowMatrix pixels;         ///< (p, 2) [px]
+  RowMatrix A;              ///< (2 p, nv) d pixels / d v, rows (u_i, v_i) [px per tangent unit]
+  Eigen::VectorXd depths;   ///< (p) z in F_c [m]
+  RowMatrix positions;      ///< (p, 3) marker centres in F_c [m]
+};
+
+/// Projection and the articulation matrix A = (d proj / d P) (d P / d v) of every marker.
+void reproject(const Model& model, const Camera& camera, const Eigen::VectorXd& q, Reprojection& out);
+
+/// Robust losses on a marker's residual norm in noise units (rho(r) ~ r^2 / 2 near 0).
+enum class Loss { None, Squared, Huber, Cauchy, Tukey };
+double loss_rho(Loss loss, double c, double r);
+double loss_weight(Loss loss, double c, double r);
+
+enum class SolverStatus { Converged, MaxIterations, Stalled };
+
+struct SolveOptions {
+  Loss loss = Loss::None;     ///< None: least squares
+  double loss_parameter = 2.385;
+  double noise_px = 1.0;      ///< the robust scale never goes below it [px]
+  int max_iterations = 30;
+  double tolerance_px = 1e-3; ///< stop after an accepted step moving no marker more than this [px]
+  double min_depth = 0.01;    ///< every marker stays this far in front of the camera [m]
+};
+
+struct Solution {
+  Reprojection reprojection;  ///< at the final configuration
+  double cost = 0;            ///< ||e||^2, unweighted [px^2]
+  int iterations = 0;
+  SolverStatus status = SolverStatus::MaxIterations;
+  Eigen::VectorXd weights;    ///< (m) final weight of each visible marker
+};
+
+/// Levenberg-Marquardt on the reprojection error with joint limits, markers kept in front, and an
+/// optional M-estimator (IRLS). Holds its buffers: one solver per thread, reused frame after frame.
+class Solver {
+ public:
+  Solver(Model model, Camera camera);
+  const Model& model() const { return model_; }
+  const Camera& camera() const { return camera_; }
+
+  /// Minimise from q0 the error of the ``visible`` rows of ``measured`` (p, 2) on the ``active`` columns.
+  const Solution& solve(const Eigen::VectorXd& q0, const RowMatrix& measured, const Mask& visible, const Mask& active,
+                        const SolveOptions& options);
+  /// The reprojection at q (kept until the next call).
+  const Reprojection& reproject(const Eigen::VectorXd& q);
+
+ private:
+  struct Terms {
+    Eigen::VectorXd e, norms, weights;
+    double objective = 0;
+  };
+  void terms(const Reprojection& r, Terms& t, Loss loss, double c, double scale) const;
+  void normal_equations(const Reprojection& r, const Terms& t, bool weighted);
+  double robust_scale(const Eigen::VectorXd& norms, double noise) const;
+
+  Model model_;
+  Camera camera_;
+  Reprojection current_, candidate_, scratch_;
+  Solution solution_;
+  Terms terms_, new_terms_;
+  const RowMatrix* measured_ = nullptr;
+  std::vector<int> rows_, active_;
+  RowMatrix Aa_;
+  Eigen::MatrixXd H_, damped_;
+  Eigen::VectorXd g_, diagonal_, step_, dv_, q_next_;
+  mutable Eigen::VectorXd median_buffer_;
+};
+
+/// ``sigma^2 (A^T A)^-1`` of a (2 m, k) articulation matrix on its k active columns, embedded in
+/// (nv, nv) with zeros elsewhere; the pseudo-inverse where A^T A is singular. Returns full rank
+/// (Cholesky pivots within 1e-6 of the largest).
+bool covariance(const RowMatrix& A, const Mask& active, double sigma, Eigen::MatrixXd& out);
+
+}  // namespace vvstrack

@@ -1,0 +1,188 @@
+// vvstrack._core: the compiled core seen from Python (numpy arrays in and out).
+#include <nanobind/eigen/dense.h>
+#include <nanobind/nanobind.h>
+#include <nanobind/stl/string.h>
+#include <nanobind/stl/tuple.h>
+#include <nanobind/stl/vector.h>
+
+#include <stdexcept>
+
+#include "vvstrack/core.hpp"
+
+namespace nb = nanobind;
+using namespace nb::literals;
+using vvstrack::RowMatrix;
+
+namespace {
+
+using Array = Eigen::Ref<const RowMatrix>;
+using Vector = Eigen::Ref<const Eigen::VectorXd>;
+
+vvstrack::Model make_model(const std::vector<std::string>& names, const Eigen::VectorXi& parents, const Array& rotations,
+                           const Array& translations, const std::vector<std::string>& types, const Array& axes,
+                           const Vector& lower, const Vector& upper, const Eigen::VectorXi& marker_joints,
+                           const Array& marker_positions) {
+  const auto n = static_cast<Eigen::Index>(names.size());
+  if (parents.size() != n || rotations.rows() != 3 * n || translations.rows() != n || axes.rows() != n ||
+      static_cast<Eigen::Index>(types.size()) != n || lower.size() != n || upper.size() != n ||
+      marker_positions.rows() != marker_joints.size())
+    throw std::invalid_argument("Model: inconsistent array sizes");
+  std::vector<vvstrack::Joint> joints(n);
+  for (Eigen::Index j = 0; j < n; ++j) {
+    vvstrack::Joint& joint = joints[j];
+    joint.name = names[j];
+    joint.parent = parents[j];
+    joint.rotation = rotations.middleRows<3>(3 * j);
+    joint.translation = translations.row(j).transpose();
+    joint.axis = axes.row(j).transpose();
+    joint.lower = lower[j];
+    joint.upper = upper[j];
+    if (types[j] == "revolute")
+      joint.type = vvstrack::JointType::Revolute;
+    else if (types[j] == "continuous")
+      joint.type = vvstrack::JointType::Continuous;
+    else if (types[j] == "prismatic")
+      joint.type = vvstrack::JointType::Prismatic;
+    else
+      throw std::invalid_argument("Model: unknown joint type " + types[j]);
+  }
+  std::vector<vvstrack::Marker> markers(marker_joints.size());
+  for (Eigen::Index i = 0; i < marker_joints.size(); ++i) {
+    markers[i].joint = marker_joints[i];
+    markers[i].position = marker_positions.row(i).transpose();
+  }
+  return vvstrack::Model(std::move(joints), std::move(markers));
+}
+
+vvstrack::Distortion distortion(const std::string& name) {
+  if (name == "plumb_bob") return vvstrack::Distortion::PlumbBob;
+  if (name == "rational_polynomial") return vvstrack::Distortion::RationalPolynomial;
+  if (name == "equidistant") return vvstrack::Distortion::Equidistant;
+  throw std::invalid_argument("Camera: unknown distortion model " + name);
+}
+
+vvstrack::Loss loss(const std::string& name) {
+  if (name == "none") return vvstrack::Loss::None;
+  if (name == "squared") return vvstrack::Loss::Squared;
+  if (name == "huber") return vvstrack::Loss::Huber;
+  if (name == "cauchy") return vvstrack::Loss::Cauchy;
+  if (name == "tukey") return vvstrack::Loss::Tukey;
+  throw std::invalid_argument("unknown loss " + name);
+}
+
+/// (pixels, A, depths, positions) of a reprojection, as fresh arrays.
+nb::tuple reprojection_tuple(const vvstrack::Reprojection& r) {
+  return nb::make_tuple(Eigen::VectorXd(r.q), RowMatrix(r.pixels), RowMatrix(r.A), Eigen::VectorXd(r.depths),
+                        RowMatrix(r.positions));
+}
+
+}  // namespace
+
+NB_MODULE(_core, m) {
+  m.doc() = "vvstrack's compiled core: kinematics, projection, the estimator's solver and covariance.";
+  nb::register_exception_translator([](const std::exception_ptr& p, void*) {
+    try {
+      std::rethrow_exception(p);
+    } catch (const std::invalid_argument& e) {
+      PyErr_SetString(PyExc_ValueError, e.what());
+    }
+  });
+
+  nb::class_<vvstrack::Model>(m, "Model", "The joint tree (Pinocchio's layout) and the markers on it.")
+      .def(nb::new_([](const std::vector<std::string>& names, const Eigen::VectorXi& parents, const Array& rotations,
+                       const Array& translations, const std::vector<std::string>& types, const Array& axes,
+                       const Vector& lower, const Vector& upper, const Eigen::VectorXi& marker_joints,
+                       const Array& marker_positions) {
+             return make_model(names, parents, rotations, translations, types, axes, lower, upper, marker_joints,
+                               marker_positions);
+           }),
+           "names"_a, "parents"_a, "rotations"_a, "translations"_a, "types"_a, "axes"_a, "lower"_a, "upper"_a,
+           "marker_joints"_a, "marker_positions"_a)
+      .def_prop_ro("nq", &vvstrack::Model::nq)
+      .def_prop_ro("nv", &vvstrack::Model::nv)
+      .def("neutral", &vvstrack::Model::neutral)
+      .def("integrate",
+           [](const vvstrack::Model& model, const Eigen::VectorXd& q, const Eigen::VectorXd& v) {
+             if (q.size() != model.nq() || v.size() != model.nv()) throw std::invalid_argument("integrate: sizes");
+             Eigen::VectorXd out;
+             model.integrate(q, v, out);
+             return out;
+           })
+      .def("clip", [](const vvstrack::Model& model, Eigen::VectorXd q) {
+        model.clip(q);
+        return q;
+      });
+
+  nb::class_<vvstrack::Camera>(m, "Camera", "A pinhole camera with OpenCV's distortion models.")
+      .def(nb::new_([](double fx, double fy, double cx, double cy, double skew, const std::string& model,
+                       const std::vector<double>& k) {
+             return vvstrack::Camera(fx, fy, cx, cy, skew, distortion(model), k);
+           }),
+           "fx"_a, "fy"_a, "cx"_a, "cy"_a, "skew"_a, "model"_a, "coefficients"_a)
+      .def("project", [](const vvstrack::Camera& camera, const Array& points) {
+        if (points.cols() != 3) throw std::invalid_argument("project: expected (N, 3) points");
+        RowMatrix pixels(points.rows(), 2), J(2 * points.rows(), 3);
+        for (Eigen::Index i = 0; i < points.rows(); ++i) {
+          vvstrack::Vec2 uv;
+          Eigen::Matrix<double, 2, 3> D;
+          camera.project(points.row(i).transpose(), uv, D);
+          pixels.row(i) = uv.transpose();
+          J.middleRows<2>(2 * i) = D;
+        }
+        return nb::make_tuple(pixels, J);
+      }, "points"_a, "Pixels (N, 2) and d(u, v)/d(X, Y, Z) as (2N, 3); NaN for points not in front.")
+      .def("distort", [](const vvstrack::Camera& camera, const Array& xy) {
+        if (xy.cols() != 2) throw std::invalid_argument("distort: expected (N, 2) points");
+        RowMatrix out(xy.rows(), 2), J(2 * xy.rows(), 2);
+        for (Eigen::Index i = 0; i < xy.rows(); ++i) {
+          Eigen::Matrix2d D;
+          camera.distort(xy(i, 0), xy(i, 1), out(i, 0), out(i, 1), D);
+          J.middleRows<2>(2 * i) = D;
+        }
+        return nb::make_tuple(out, J);
+      }, "xy"_a, "Distorted normalised coordinates (N, 2) and their Jacobian (2N, 2).");
+
+  nb::class_<vvstrack::Solver>(m, "Solver", "The estimator's solver with its buffers, for one model and camera.")
+      .def(nb::init<vvstrack::Model, vvstrack::Camera>(), "model"_a, "camera"_a)
+      .def(
+          "reproject",
+          [](vvstrack::Solver& solver, const Eigen::VectorXd& q) {
+            if (q.size() != solver.model().nq()) throw std::invalid_argument("reproject: q has the wrong size");
+            return reprojection_tuple(solver.reproject(q));
+          },
+          "q"_a, "(q, pixels (p, 2), A (2p, nv), depths (p,), positions (p, 3)) at q.")
+      .def(
+          "solve",
+          [](vvstrack::Solver& solver, const Eigen::VectorXd& q, const RowMatrix& measured,
+             const Eigen::Matrix<bool, Eigen::Dynamic, 1>& visible, const Eigen::Matrix<bool, Eigen::Dynamic, 1>& active,
+             const std::string& loss_name, double loss_parameter, double noise_px, int max_iterations,
+             double tolerance_px, double min_depth) {
+            const vvstrack::Model& model = solver.model();
+            if (q.size() != model.nq() || measured.rows() != model.n_markers() || measured.cols() != 2 ||
+                visible.size() != model.n_markers() || active.size() != model.nv())
+              throw std::invalid_argument("solve: inconsistent sizes");
+            vvstrack::SolveOptions options;
+            options.loss = loss(loss_name);
+            options.loss_parameter = loss_parameter;
+            options.noise_px = noise_px;
+            options.max_iterations = max_iterations;
+            options.tolerance_px = tolerance_px;
+            options.min_depth = min_depth;
+            const vvstrack::Solution& s = solver.solve(q, measured, visible, active, options);
+            return nb::make_tuple(reprojection_tuple(s.reprojection), s.cost, s.iterations, static_cast<int>(s.status),
+                                  Eigen::VectorXd(s.weights));
+          },
+          "q"_a, "measured"_a, "visible"_a, "active"_a, "loss"_a, "loss_parameter"_a, "noise_px"_a,
+          "max_iterations"_a, "tolerance_px"_a, "min_depth"_a,
+          "Levenberg-Marquardt from q: ((q, pixels, A, depths, positions), cost, iterations, status, weights).");
+
+  m.def(
+      "covariance",
+      [](const RowMatrix& A, const Eigen::Matrix<bool, Eigen::Dynamic, 1>& active, double sigma) {
+        if (A.cols() != active.count()) throw std::invalid_argument("covariance: A's columns and active disagree");
+        Eigen::MatrixXd out;
+        const bool full_rank = vvstrack::covariance(A, active, sigma, out);
+        return nb::make_tuple(out, full_rank);
+      },
+      "A"_a, "active"_a, "sigma"_a, "(sigma^2 (A^T A)^-1 embedded in (nv, nv), full rank).");
+}

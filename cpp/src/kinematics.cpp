@@ -1,0 +1,188 @@
+// The joint tree: configuration layout, integration on the manifold, limits, and the reprojection of
+// every marker with its articulation matrix.
+#include <Eigen/Geometry>
+#include <cmath>
+#include <limits>
+#include <stdexcept>
+
+#include "vvstrack/core.hpp"
+
+namespace vvstrack {
+
+namespace {
+
+Mat3 skew(const Vec3& w) {
+  Mat3 S;
+  S << 0.0, -w.z(), w.y(), w.z(), 0.0, -w.x(), -w.y(), w.x(), 0.0;
+  return S;
+}
+
+/// Rotation by the angle whose cosine and sine are (c, s) about a unit axis (Rodrigues).
+Mat3 axis_rotation(const Vec3& a, double c, double s) {
+  return c * Mat3::Identity() + s * skew(a) + (1.0 - c) * a * a.transpose();
+}
+
+/// SE(3) exponential of a twist (v, w) in the body frame: rotation exp(w), translation V(w) v.
+void exp6(const Vec3& v, const Vec3& w, Mat3& R, Vec3& t) {
+  const double theta2 = w.squaredNorm();
+  const double theta = std::sqrt(theta2);
+  const Mat3 W = skew(w);
+  double a, b, c;  // sin(t)/t, (1 - cos t)/t^2, (t - sin t)/t^3
+  if (theta < 1e-4) {
+    a = 1.0 - theta2 / 6.0;
+    b = 0.5 - theta2 / 24.0;
+    c = 1.0 / 6.0 - theta2 / 120.0;
+  } else {
+    a = std::sin(theta) / theta;
+    b = (1.0 - std::cos(theta)) / theta2;
+    c = (theta - std::sin(theta)) / (theta2 * theta);
+  }
+  R = Mat3::Identity() + a * W + b * W * W;
+  t = (Mat3::Identity() + b * W + c * W * W) * v;
+}
+
+}  // namespace
+
+Model::Model(std::vector<Joint> joints, std::vector<Marker> markers)
+    : joints_(std::move(joints)), markers_(std::move(markers)) {
+  const int n = static_cast<int>(joints_.size());
+  for (int j = 0; j < n; ++j) {
+    const Joint& joint = joints_[j];
+    if (joint.parent < -1 || joint.parent >= j)
+      throw std::invalid_argument("joint " + joint.name + ": its parent must come before it");
+    if (std::abs(joint.axis.norm() - 1.0) > 1e-9) throw std::invalid_argument("joint " + joint.name + ": axis not unit");
+    if (joint.type != JointType::Continuous && !(joint.lower <= joint.upper))
+      throw std::invalid_argument("joint " + joint.name + ": lower limit above upper");
+    idx_q_.push_back(nq_);
+    nq_ += joint.type == JointType::Continuous ? 2 : 1;
+  }
+  for (const Marker& marker : markers_) {
+    if (marker.joint < -1 || marker.joint >= n) throw std::invalid_argument("marker " + marker.name + ": bad joint");
+    std::vector<int> chain;
+    for (int j = marker.joint; j >= 0; j = joints_[j].parent) chain.insert(chain.begin(), j);
+    chains_.push_back(std::move(chain));
+  }
+}
+
+Eigen::VectorXd Model::neutral() const {
+  Eigen::VectorXd q = Eigen::VectorXd::Zero(nq_);
+  q[2] = 1.0;
+  q[6] = 1.0;
+  for (std::size_t j = 0; j < joints_.size(); ++j) {
+    const Joint& joint = joints_[j];
+    if (joint.type == JointType::Continuous)
+      q[idx_q_[j]] = 1.0;
+    else
+      q[idx_q_[j]] = std::min(std::max(0.0, joint.lower), joint.upper);
+  }
+  return q;
+}
+
+void Model::integrate(const Eigen::VectorXd& q, const Eigen::VectorXd& v, Eigen::VectorXd& out) const {
+  out.resize(nq_);
+  // base: M exp6(v), the quaternion kept in q's hemisphere and normalised to first order (as Pinocchio)
+  const Eigen::Quaterniond quat(q[6], q[3], q[4], q[5]);
+  const Mat3 R0 = quat.toRotationMatrix();
+  Mat3 dR;
+  Vec3 dt;
+  exp6(v.head<3>(), v.segment<3>(3), dR, dt);
+  out.head<3>() = q.head<3>() + R0 * dt;
+  Eigen::Quaterniond result(Mat3(R0 * dR));
+  if (result.coeffs().dot(quat.coeffs()) < 0.0) result.coeffs() *= -1.0;
+  result.coeffs() *= (3.0 - result.coeffs().squaredNorm()) / 2.0;
+  out[3] = result.x();
+  out[4] = result.y();
+  out[5] = result.z();
+  out[6] = result.w();
+  for (std::size_t j = 0; j < joints_.size(); ++j) {
+    const int i = idx_q_[j];
+    const double w = v[6 + static_cast<int>(j)];
+    if (joints_[j].type == JointType::Continuous) {
+      const double c = q[i], s = q[i + 1], cw = std::cos(w), sw = std::sin(w);
+      double nc = cw * c - sw * s, ns = sw * c + cw * s;
+      const double scale = (3.0 - (nc * nc + ns * ns)) / 2.0;
+      out[i] = nc * scale;
+      out[i + 1] = ns * scale;
+    } else {
+      out[i] = q[i] + w;
+    }
+  }
+}
+
+void Model::clip(Eigen::VectorXd& q) const {
+  for (std::size_t j = 0; j < joints_.size(); ++j) {
+    const Joint& joint = joints_[j];
+    if (joint.type == JointType::Continuous) continue;
+    double& value = q[idx_q_[j]];
+    value = std::min(std::max(value, joint.lower), joint.upper);
+  }
+}
+
+void Model::blocked_by_limits(const Eigen::VectorXd& q, const Eigen::VectorXd& dv, Mask& blocked) const {
+  blocked.setConstant(nv(), false);
+  for (std::size_t j = 0; j < joints_.size(); ++j) {
+    const Joint& joint = joints_[j];
+    if (joint.type == JointType::Continuous) continue;
+    const double value = q[idx_q_[j]], d = dv[6 + static_cast<int>(j)];
+    const bool at_lower = value <= joint.lower + 1e-12 * (1.0 + std::abs(joint.lower));
+    const bool at_upper = value >= joint.upper - 1e-12 * (1.0 + std::abs(joint.upper));
+    blocked[6 + static_cast<int>(j)] = (at_lower && d < 0.0) || (at_upper && d > 0.0);
+  }
+}
+
+void reproject(const Model& model, const Camera& camera, const Eigen::VectorXd& q, Reprojection& out) {
+  const int p = model.n_markers(), nv = model.nv(), n = static_cast<int>(model.joints().size());
+  out.q = q;
+  out.pixels.resize(p, 2);
+  out.A.setZero(2 * p, nv);
+  out.depths.resize(p);
+  out.positions.resize(p, 3);
+  // joint frames in F_c (stack buffers would do for small trees; the tree size is not bounded here)
+  thread_local std::vector<Mat3> rotations;
+  thread_local std::vector<Vec3> origins, axes;
+  rotations.resize(n);
+  origins.resize(n);
+  axes.resize(n);
+  const Mat3 R0 = Eigen::Quaterniond(q[6], q[3], q[4], q[5]).toRotationMatrix();
+  const Vec3 p0 = q.head<3>();
+  for (int j = 0; j < n; ++j) {
+    const Joint& joint = model.joints()[j];
+    const Mat3& Rp = joint.parent < 0 ? R0 : rotations[joint.parent];
+    const Vec3& pp = joint.parent < 0 ? p0 : origins[joint.parent];
+    const int i = model.idx_q(j);
+    const Mat3 Rj = Rp * joint.rotation;
+    if (joint.type == JointType::Prismatic) {
+      rotations[j] = Rj;
+      origins[j] = pp + Rp * joint.translation + Rj * (joint.axis * q[i]);
+    } else {
+      const double c = joint.type == JointType::Continuous ? q[i] : std::cos(q[i]);
+      const double s = joint.type == JointType::Continuous ? q[i + 1] : std::sin(q[i]);
+      rotations[j] = Rj * axis_rotation(joint.axis, c, s);
+      origins[j] = pp + Rp * joint.translation;
+    }
+    axes[j] = Rj * joint.axis;
+  }
+  Eigen::Matrix<double, 2, 3> D;
+  Eigen::Matrix<double, 3, 3> base_rotation;
+  for (int m = 0; m < p; ++m) {
+    const Marker& marker = model.markers()[m];
+    const Vec3 P = marker.joint < 0 ? Vec3(R0 * marker.position + p0)
+                                    : Vec3(rotations[marker.joint] * marker.position + origins[marker.joint]);
+    out.positions.row(m) = P.transpose();
+    out.depths[m] = P.z();
+    Vec2 uv;
+    camera.project(P, uv, D);
+    out.pixels.row(m) = uv.transpose();
+    auto rows = out.A.middleRows<2>(2 * m);
+    rows.leftCols<3>() = D * R0;  // linear twist in F_o
+    base_rotation = -skew(P - p0) * R0;
+    rows.middleCols<3>(3) = D * base_rotation;  // angular twist in F_o
+    for (int j : model.chain(m)) {
+      const Joint& joint = model.joints()[j];
+      const Vec3 dP = joint.type == JointType::Prismatic ? axes[j] : Vec3(axes[j].cross(P - origins[j]));
+      rows.col(6 + j) = D * dP;
+    }
+  }
+}
+
+}  // namespace vvstrack

@@ -1,0 +1,276 @@
+// Levenberg-Marquardt on the VVS error (projected on the joint limits, markers kept in front, IRLS for
+// a robust loss), and the covariance of an estimate. The Python reference is estimate/solve.py's
+// documentation: the two agree to 1e-9 (tests/test_core.py).
+#include <Eigen/Cholesky>
+#include <Eigen/Eigenvalues>
+#include <algorithm>
+#include <cmath>
+#include <limits>
+
+#include "vvstrack/core.hpp"
+
+namespace vvstrack {
+
+namespace {
+constexpr double kMedianNorm = 1.1774100225154747;  // median norm of a 2D standard Gaussian, sqrt(2 ln 2)
+constexpr double kMaxDamping = 1e8;
+}  // namespace
+
+double loss_rho(Loss loss, double c, double r) {
+  switch (loss) {
+    case Loss::None:
+    case Loss::Squared:
+      return 0.5 * r * r;
+    case Loss::Huber:
+      return r <= c ? 0.5 * r * r : c * (r - 0.5 * c);
+    case Loss::Cauchy:
+      return 0.5 * c * c * std::log1p((r / c) * (r / c));
+    case Loss::Tukey: {
+      const double u = std::min(r / c, 1.0), v = 1.0 - u * u;
+      return c * c / 6.0 * (1.0 - v * v * v);
+    }
+  }
+  return 0.0;
+}
+
+double loss_weight(Loss loss, double c, double r) {
+  switch (loss) {
+    case Loss::None:
+    case Loss::Squared:
+      return 1.0;
+    case Loss::Huber:
+      return r <= c ? 1.0 : c / std::max(r, 1e-300);
+    case Loss::Cauchy:
+      return 1.0 / (1.0 + (r / c) * (r / c));
+    case Loss::Tukey: {
+      const double u = r / c;
+      return u < 1.0 ? (1.0 - u * u) * (1.0 - u * u) : 0.0;
+    }
+  }
+  return 1.0;
+}
+
+Solver::Solver(Model model, Camera camera) : model_(std::move(model)), camera_(camera) {}
+
+const Reprojection& Solver::reproject(const Eigen::VectorXd& q) {
+  vvstrack::reproject(model_, camera_, q, scratch_);
+  return scratch_;
+}
+
+double Solver::robust_scale(const Eigen::VectorXd& norms, double noise) const {
+  const Eigen::Index m = norms.size();
+  if (m == 0) return noise;
+  median_buffer_ = norms;
+  double* data = median_buffer_.data();
+  std::sort(data, data + m);
+  const double median = m % 2 ? data[m / 2] : 0.5 * (data[m / 2 - 1] + data[m / 2]);
+  return std::max(noise, median / kMedianNorm);
+}
+
+void Solver::terms(const Reprojection& r, Terms& t, Loss loss, double c, double scale) const {
+  const int m = static_cast<int>(rows_.size());
+  const RowMatrix& measured = *measured_;
+  t.e.resize(2 * m);
+  for (int i = 0; i < m; ++i) {
+    t.e[2 * i] = r.pixels(rows_[i], 0) - measured(rows_[i], 0);
+    t.e[2 * i + 1] = r.pixels(rows_[i], 1) - measured(rows_[i], 1);
+  }
+  if (loss == Loss::None) {
+    t.norms.resize(0);
+    t.weights.resize(0);
+    t.objective = t.e.squaredNorm();
+    return;
+  }
+  t.norms.resize(m);
+  t.weights.resize(m);
+  double sum = 0.0;
+  for (int i = 0; i < m; ++i) {
+    const double norm = std::sqrt(t.e[2 * i] * t.e[2 * i] + t.e[2 * i + 1] * t.e[2 * i + 1]);
+    t.norms[i] = norm;
+    t.weights[i] = loss_weight(loss, c, norm / scale);
+    sum += loss_rho(loss, c, norm / scale);
+  }
+  t.objective = 2.0 * scale * scale * sum;
+}
+
+void Solver::normal_equations(const Reprojection& r, const Terms& t, bool weighted) {
+  const int m = static_cast<int>(rows_.size()), k = static_cast<int>(active_.size());
+  Aa_.resize(2 * m, k);
+  for (int i = 0; i < m; ++i)
+    for (int a = 0; a < k; ++a) {
+      Aa_(2 * i, a) = r.A(2 * rows_[i], active_[a]);
+      Aa_(2 * i + 1, a) = r.A(2 * rows_[i] + 1, active_[a]);
+    }
+  if (weighted) {
+    thread_local RowMatrix WA;
+    WA = Aa_;
+    for (int i = 0; i < m; ++i) WA.middleRows<2>(2 * i) *= t.weights[i];
+    H_.noalias() = Aa_.transpose() * WA;
+    g_.noalias() = WA.transpose() * t.e;
+  } else {
+    H_.noalias() = Aa_.transpose() * Aa_;
+    g_.noalias() = Aa_.transpose() * t.e;
+  }
+  const double floor = 1e-12 * std::max(H_.maxCoeff(), 1.0);
+  diagonal_ = H_.diagonal().cwiseMax(floor);
+}
+
+const Solution& Solver::solve(const Eigen::VectorXd& q0, const RowMatrix& measured, const Mask& visible,
+                              const Mask& active, const SolveOptions& options) {
+  measured_ = &measured;
+  rows_.clear();
+  active_.clear();
+  for (int i = 0; i < visible.size(); ++i)
+    if (visible[i]) rows_.push_back(i);
+  for (int j = 0; j < active.size(); ++j)
+    if (active[j]) active_.push_back(j);
+  const int m = static_cast<int>(rows_.size()), k = static_cast<int>(active_.size());
+  const bool robust = options.loss != Loss::None;
+  const double c = options.loss_parameter;
+  vvstrack::reproject(model_, camera_, q0, current_);
+  Solution& out = solution_;
+  if (k == 0) {
+    terms(current_, terms_, Loss::None, c, 1.0);
+    out.reprojection = current_;
+    out.cost = terms_.e.squaredNorm();
+    out.iterations = 0;
+    out.status = SolverStatus::Converged;
+    out.weights.setOnes(m);
+    return out;
+  }
+  double scale = options.noise_px;
+  if (robust) {
+    terms(current_, terms_, Loss::None, c, 1.0);
+    Eigen::VectorXd norms(m);
+    for (int i = 0; i < m; ++i) norms[i] = terms_.e.segment<2>(2 * i).norm();
+    scale = robust_scale(norms, options.noise_px);
+  }
+  terms(current_, terms_, options.loss, c, scale);
+  double mu = 1e-6;
+  Mask blocked = Mask::Constant(k, false), limits(model_.nv());
+  int iterations = 0;
+  SolverStatus status = SolverStatus::MaxIterations;
+  normal_equations(current_, terms_, robust);
+  std::vector<int> free;
+  while (iterations < options.max_iterations) {
+    ++iterations;
+    free.clear();
+    for (int a = 0; a < k; ++a)
+      if (!blocked[a]) free.push_back(a);
+    const int f = static_cast<int>(free.size());
+    damped_.resize(f, f);
+    Eigen::VectorXd rhs(f);
+    for (int a = 0; a < f; ++a) {
+      for (int b = 0; b < f; ++b) damped_(a, b) = H_(free[a], free[b]);
+      damped_(a, a) += mu * diagonal_[free[a]];
+      rhs[a] = g_[free[a]];
+    }
+    Eigen::LLT<Eigen::MatrixXd> llt(damped_);
+    if (llt.info() != Eigen::Success) {
+      mu *= 10.0;
+      if (mu > kMaxDamping) {
+        status = SolverStatus::Stalled;
+        break;
+      }
+      continue;
+    }
+    step_ = llt.solve(rhs);
+    dv_.setZero(model_.nv());
+    for (int a = 0; a < f; ++a) dv_[active_[free[a]]] = -step_[a];
+    model_.blocked_by_limits(current_.q, dv_, limits);
+    bool newly = false;
+    for (int a = 0; a < f; ++a)
+      if (limits[active_[free[a]]]) {
+        blocked[free[a]] = true;
+        newly = true;
+      }
+    if (newly) continue;  // these joints sit at a limit the step pushes through: solve without them
+    double moved = 0.0;
+    for (int row = 0; row < 2 * m; ++row) {
+      double sum = 0.0;
+      for (int a = 0; a < f; ++a) sum += Aa_(row, free[a]) * step_[a];
+      moved = std::max(moved, std::abs(sum));
+    }
+    if (moved < 1e-9) {
+      status = SolverStatus::Converged;  // at the minimum already
+      break;
+    }
+    model_.integrate(current_.q, dv_, q_next_);
+    model_.clip(q_next_);
+    vvstrack::reproject(model_, camera_, q_next_, candidate_);
+    if (candidate_.depths.minCoeff() > options.min_depth) {
+      terms(candidate_, new_terms_, options.loss, c, scale);
+      if (new_terms_.objective <= terms_.objective) {
+        std::swap(current_, candidate_);
+        mu = std::max(mu * 0.1, 1e-9);
+        if (moved < options.tolerance_px) {
+          std::swap(terms_, new_terms_);
+          status = SolverStatus::Converged;
+          break;
+        }
+        if (robust) {  // the scale follows the fit down to the noise
+          scale = robust_scale(new_terms_.norms, options.noise_px);
+          terms(current_, new_terms_, options.loss, c, scale);
+        }
+        std::swap(terms_, new_terms_);
+        blocked.setConstant(false);
+        normal_equations(current_, terms_, robust);
+        continue;
+      }
+    }
+    mu *= 10.0;
+    if (mu > kMaxDamping) {
+      status = SolverStatus::Stalled;
+      break;
+    }
+  }
+  out.reprojection = current_;
+  out.cost = terms_.e.squaredNorm();
+  out.iterations = iterations;
+  out.status = status;
+  if (robust)
+    out.weights = terms_.weights;
+  else
+    out.weights.setOnes(m);
+  return out;
+}
+
+bool covariance(const RowMatrix& A, const Mask& active, double sigma, Eigen::MatrixXd& out) {
+  const int nv = static_cast<int>(active.size()), k = static_cast<int>(A.cols());
+  std::vector<int> columns;
+  for (int j = 0; j < nv; ++j)
+    if (active[j]) columns.push_back(j);
+  out.setZero(nv, nv);
+  const Eigen::MatrixXd information = A.transpose() * A;
+  if (!information.allFinite()) {  // a degenerate configuration (markers at infinity)
+    for (int j : columns) out(j, j) = std::numeric_limits<double>::infinity();
+    return false;
+  }
+  Eigen::MatrixXd inverse;
+  const Eigen::LLT<Eigen::MatrixXd> llt(information);
+  bool full_rank = false;
+  if (llt.info() == Eigen::Success && k > 0) {
+    const Eigen::VectorXd d = llt.matrixLLT().diagonal().cwiseAbs();
+    full_rank = d.minCoeff() > 1e-6 * d.maxCoeff();
+  }
+  if (full_rank) {
+    inverse = llt.solve(Eigen::MatrixXd::Identity(k, k));
+    inverse = 0.5 * (inverse + inverse.transpose()).eval();
+  } else {  // the pseudo-inverse (as numpy's pinv, hermitian, rcond 1e-15)
+    const Eigen::SelfAdjointEigenSolver<Eigen::MatrixXd> eigen(information);
+    if (eigen.info() != Eigen::Success) {
+      for (int j : columns) out(j, j) = std::numeric_limits<double>::infinity();
+      return false;
+    }
+    const Eigen::VectorXd s = eigen.eigenvalues().cwiseAbs();
+    const double cutoff = 1e-15 * (k ? s.maxCoeff() : 0.0);
+    Eigen::VectorXd inv_s(k);
+    for (int i = 0; i < k; ++i) inv_s[i] = s[i] > cutoff ? 1.0 / eigen.eigenvalues()[i] : 0.0;
+    inverse = eigen.eigenvectors() * inv_s.asDiagonal() * eigen.eigenvectors().transpose();
+  }
+  for (int a = 0; a < k; ++a)
+    for (int b = 0; b < k; ++b) out(columns[a], columns[b]) = sigma * sigma * inverse(a, b);
+  return full_rank;
+}
+
+}  // namespace vvstrack

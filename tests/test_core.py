@@ -1,0 +1,165 @@
+"""The compiled core against independent references: Pinocchio, OpenCV and the Python solver it replaced.
+
+Random kinematic trees (every joint type the package supports, fixed joints merged, unaligned axes) are
+written as URDF and read by Pinocchio; the core's marker pixels and articulation matrix must equal
+Pinocchio's Jacobians chained with OpenCV's projection Jacobian, its ``integrate`` Pinocchio's, and its
+Levenberg-Marquardt solve and covariance the reference of :mod:`tests.reference` to 1e-9.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+import vvstrack as vt
+from vvstrack.estimate import CauchyLoss, HuberLoss, SquaredLoss, TukeyLoss, covariance_from_jacobian
+from vvstrack.estimate.problem import Problem, compute_reprojection
+from vvstrack.estimate.solve import solve_least_squares
+
+from . import reference
+from .test_model import random_configuration
+from .test_problem import CAMERAS
+
+
+def random_tree_urdf(seed: int, n_joints: int) -> str:
+    """A URDF with ``n_joints`` joints of random type, parent, origin and axis (some aligned, some not)."""
+    rng = np.random.default_rng(seed)
+    links = ["base"]
+    joints = []
+    for k in range(n_joints):
+        kind = rng.choice(["revolute", "prismatic", "continuous", "fixed"])
+        parent = links[int(rng.integers(len(links)))]
+        child = f"l{k}"
+        xyz = rng.uniform(-0.2, 0.2, 3)
+        rpy = rng.uniform(-np.pi, np.pi, 3)
+        axis = np.eye(3)[int(rng.integers(3))] if rng.random() < 0.5 else rng.normal(size=3)
+        axis = axis / np.linalg.norm(axis)
+        limit = ""
+        if kind in ("revolute", "prismatic"):
+            lower = -rng.uniform(0.1, 1.5)
+            limit = f'<limit lower="{lower}" upper="{rng.uniform(0.1, 1.5)}" effort="1" velocity="1"/>'
+        joints.append(
+            f'<joint name="j{k}" type="{kind}"><parent link="{parent}"/><child link="{child}"/>'
+            f'<origin xyz="{" ".join(map(str, xyz))}" rpy="{" ".join(map(str, rpy))}"/>'
+            f'<axis xyz="{" ".join(map(str, axis))}"/>{limit}</joint>'
+        )
+        links.append(child)
+    body = "".join(f'<link name="{name}"/>' for name in links) + "".join(joints)
+    return f'<?xml version="1.0"?><robot name="tree">{body}</robot>'
+
+
+def random_tree(tmp_path: Path, seed: int, n_joints: int) -> vt.ArticulatedModel:
+    rng = np.random.default_rng(seed + 1)
+    urdf = tmp_path / f"tree{seed}.urdf"
+    urdf.write_text(random_tree_urdf(seed, n_joints))
+    links = ["base", *(f"l{k}" for k in range(n_joints))]
+    markers = [
+        vt.Marker(f"m{i}", link, rng.uniform(-0.1, 0.1, 3), np.array([0.0, 0.0, 1.0]))
+        for i, link in enumerate(links + links[1:])
+    ]
+    return vt.ArticulatedModel(urdf, markers)
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(seed=st.integers(0, 10_000), n_joints=st.integers(0, 7), camera_name=st.sampled_from(sorted(CAMERAS)))
+def test_reprojection_equals_pinocchio_and_opencv(tmp_path: Path, seed: int, n_joints: int, camera_name: str) -> None:
+    model = random_tree(tmp_path, seed, n_joints)
+    camera = CAMERAS[camera_name]
+    rng = np.random.default_rng(seed)
+    for _ in range(3):
+        q = random_configuration(model, rng)
+        q[:3] = (rng.uniform(-0.1, 0.1), rng.uniform(-0.1, 0.1), 3.0)  # every marker in front
+        q_pin = model.pinocchio_from_configuration(q)
+        core = compute_reprojection(model, camera, q_pin)
+        expected = reference.reprojection(model, camera, q_pin)
+        assert np.abs(core.pixels - expected.pixels).max() < 1e-9
+        assert np.abs(core.depths - expected.depths).max() < 1e-12
+        assert np.abs(core.A - expected.A).max() <= 1e-9 * max(1.0, np.abs(expected.A).max())
+        v = rng.normal(0.0, 0.5, model.nv)
+        assert np.abs(model.core.integrate(q_pin, v) - pin.integrate(model.model, q_pin, v)).max() < 1e-12
+
+
+LOSSES = {
+    "least squares": None,
+    "squared": SquaredLoss(),
+    "huber": HuberLoss(),
+    "cauchy": CauchyLoss(),
+    "tukey": TukeyLoss(),
+}
+
+
+@pytest.mark.parametrize("loss_name", sorted(LOSSES))
+@pytest.mark.parametrize("model_name", ["printer", "cabinet"])
+def test_solver_agrees_with_the_python_reference(
+    model_name: str, loss_name: str, request: pytest.FixtureRequest
+) -> None:
+    """Random problems (noise, an outlier, unseen markers, locked joints, starts beyond limits): same end."""
+    model = request.getfixturevalue(model_name)
+    loss = LOSSES[loss_name]
+    rng = np.random.default_rng(sorted(LOSSES).index(loss_name))
+    for trial in range(25):
+        camera = CAMERAS[sorted(CAMERAS)[trial % len(CAMERAS)]]
+        q_true = random_configuration(model, rng)
+        q_true[:3] = (rng.uniform(-0.05, 0.05), rng.uniform(-0.05, 0.05), rng.uniform(0.8, 1.2))
+        measured = reference.reprojection(model, camera, model.pinocchio_from_configuration(q_true)).pixels
+        measured = measured + rng.normal(0.0, 0.5, measured.shape)
+        if trial % 3 == 0:
+            measured[int(rng.integers(len(measured)))] += rng.normal(0.0, 30.0, 2)  # a gross error
+        visible = np.ones(len(model.markers), dtype=bool)
+        visible[rng.choice(len(visible), size=int(rng.integers(0, 3)), replace=False)] = False
+        measured[~visible] = np.nan
+        active = model.marker_support[visible].any(axis=0)
+        if trial % 4 == 1:
+            active[6 + int(rng.integers(model.nv - 6))] = False  # a locked joint
+        problem = Problem(measured, visible, active)
+        start = model.pinocchio_from_configuration(model.integrate(q_true, rng.normal(0.0, 0.03, model.nv)))
+        model.clip_pinocchio(start)
+        options = dict(loss=loss, noise_px=0.5, max_iterations=int(rng.integers(3, 40)), tolerance_px=1e-3)
+        ours = solve_least_squares(model, camera, problem, start, **options)  # type: ignore[arg-type]
+        theirs = reference.solve(
+            model,
+            lambda q, camera=camera: reference.reprojection(model, camera, q),
+            problem,
+            reference.reprojection(model, camera, start),
+            **options,  # type: ignore[arg-type]
+        )
+        assert (ours.status, ours.iterations) == (theirs.status, theirs.iterations), trial
+        assert np.abs(pin.difference(model.model, ours.reprojection.q_pin, theirs.reprojection.q_pin)).max() < 1e-9
+        assert abs(ours.cost - theirs.cost) <= 1e-9 * max(1.0, theirs.cost)
+        assert np.abs(ours.weights - theirs.weights).max(initial=0.0) < 1e-9
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 10_000), rank_loss=st.integers(0, 2), n_active=st.integers(1, 9))
+def test_covariance_equals_lapack(seed: int, rank_loss: int, n_active: int) -> None:
+    rng = np.random.default_rng(seed)
+    nv = 9
+    active = np.zeros(nv, dtype=bool)
+    active[rng.choice(nv, size=n_active, replace=False)] = True
+    A = rng.normal(0.0, 300.0, (2 * 6, n_active))
+    for k in range(min(rank_loss, n_active - 1)):
+        A[:, k] = A[:, k + 1] * 2.0  # a repeated column: singular information
+    ours, full_rank = covariance_from_jacobian(A, active, 0.7)
+    theirs, expected_full_rank = reference.covariance(A, active, 0.7)
+    assert full_rank == expected_full_rank
+    assert np.abs(ours - theirs).max() <= 1e-9 * np.abs(theirs).max()
+    assert np.all(ours[~active] == 0.0) and np.all(ours[:, ~active] == 0.0)
+
+
+def test_covariance_of_a_degenerate_matrix_is_infinite() -> None:
+    A = np.full((4, 2), np.inf)
+    covariance, full_rank = covariance_from_jacobian(A, np.array([True, False, True]), 1.0)
+    assert not full_rank
+    assert np.all(np.isinf(np.diag(covariance)[[0, 2]])) and covariance[1, 1] == 0.0
+
+
+def test_core_rejects_inconsistent_sizes(printer: vt.ArticulatedModel, camera: vt.Camera) -> None:
+    from vvstrack.estimate.problem import core_solver
+
+    with pytest.raises(ValueError, match="wrong size"):
+        core_solver(printer, camera).reproject(np.zeros(3))
