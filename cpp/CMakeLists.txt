@@ -26,14 +26,13 @@ else()
 endif()
 
 # Eigen: the system's, or the cmeel-eigen wheel's (a build requirement of the Python package).
-find_package(Eigen3 3.3 CONFIG QUIET)
-if(NOT Eigen3_FOUND)
-  find_package(Python 3.10 COMPONENTS Interpreter REQUIRED)
+find_package(Python 3.10 COMPONENTS Interpreter)
+if(Python_FOUND)
   execute_process(
     COMMAND "${Python_EXECUTABLE}" -c "import sysconfig, sys; sys.stdout.write(sysconfig.get_paths()['purelib'])"
     OUTPUT_VARIABLE _purelib)
-  find_package(Eigen3 3.3 CONFIG REQUIRED HINTS "${_purelib}/cmeel.prefix")
 endif()
+find_package(Eigen3 3.3 CONFIG REQUIRED HINTS "${_purelib}/cmeel.prefix")
 
 add_library(vvstrack_core STATIC src/kinematics.cpp src/camera.cpp src/solve.cpp)
 add_library(vvstrack::core ALIAS vvstrack_core)
@@ -52,4 +51,19 @@ if(VVSTRACK_PYTHON)
   nanobind_add_module(_core NB_STATIC python/bindings.cpp)
   target_link_libraries(_core PRIVATE vvstrack_core)
   install(TARGETS _core LIBRARY DESTINATION vvstrack)
+endif()
+
+# For C++ users: the URDF reader (tinyxml2), the example and the test program.
+if(VVSTRACK_CPP_TESTS)
+  find_package(tinyxml2 CONFIG REQUIRED HINTS "${_purelib}/cmeel.prefix")
+  add_library(vvstrack_urdf STATIC src/urdf.cpp)
+  add_library(vvstrack::urdf ALIAS vvstrack_urdf)
+  target_link_libraries(vvstrack_urdf PUBLIC vvstrack_core tinyxml2::tinyxml2)
+  get_target_property(_tinyxml2_library tinyxml2::tinyxml2 LOCATION)
+  get_filename_component(_tinyxml2_dir "${_tinyxml2_library}" DIRECTORY)
+  set(CMAKE_BUILD_RPATH "${_tinyxml2_dir}")
+  add_executable(vvstrack_estimate_frame examples/estimate_frame.cpp)
+  target_link_libraries(vvstrack_estimate_frame PRIVATE vvstrack_urdf)
+  add_executable(vvstrack_core_test tests/core_test.cpp)
+  target_link_libraries(vvstrack_core_test PRIVATE vvstrack_urdf)
 endif()

@@ -83,7 +83,8 @@ def solve(
     current = start
     if not problem.n_active:
         e = problem.error(current)
-        return Solution(current, float(e @ e), 0, SolverStatus.CONVERGED, np.ones(problem.n_visible))
+        n = problem.n_visible
+        return Solution(current, float(e @ e), 0, SolverStatus.CONVERGED, np.ones(n), problem.marker_errors(current))
     scale = robust_scale(problem.marker_errors(current), noise_px) if loss is not None else noise_px
 
     def terms(r: Reprojection, s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
@@ -150,4 +151,4 @@ def solve(
             status = SolverStatus.STALLED
             break
     weights = t[2] if loss is not None else np.ones(problem.n_visible)
-    return Solution(current, float(t[0] @ t[0]), iterations, status, weights)
+    return Solution(current, float(t[0] @ t[0]), iterations, status, weights, problem.marker_errors(current))

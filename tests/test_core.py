@@ -132,6 +132,7 @@ def test_solver_agrees_with_the_python_reference(
         assert np.abs(pin.difference(model.model, ours.reprojection.q_pin, theirs.reprojection.q_pin)).max() < 1e-9
         assert abs(ours.cost - theirs.cost) <= 1e-9 * max(1.0, theirs.cost)
         assert np.abs(ours.weights - theirs.weights).max(initial=0.0) < 1e-9
+        assert np.abs(ours.norms - theirs.norms).max(initial=0.0) < 1e-9
 
 
 @settings(max_examples=60, deadline=None)

@@ -70,10 +70,9 @@ vvstrack::Loss loss(const std::string& name) {
   throw std::invalid_argument("unknown loss " + name);
 }
 
-/// (pixels, A, depths, positions) of a reprojection, as fresh arrays.
+/// (q, pixels, A, depths) of a reprojection, as fresh arrays.
 nb::tuple reprojection_tuple(const vvstrack::Reprojection& r) {
-  return nb::make_tuple(Eigen::VectorXd(r.q), RowMatrix(r.pixels), RowMatrix(r.A), Eigen::VectorXd(r.depths),
-                        RowMatrix(r.positions));
+  return nb::make_tuple(Eigen::VectorXd(r.q), RowMatrix(r.pixels), RowMatrix(r.A), Eigen::VectorXd(r.depths));
 }
 
 }  // namespace
@@ -150,7 +149,7 @@ NB_MODULE(_core, m) {
             if (q.size() != solver.model().nq()) throw std::invalid_argument("reproject: q has the wrong size");
             return reprojection_tuple(solver.reproject(q));
           },
-          "q"_a, "(q, pixels (p, 2), A (2p, nv), depths (p,), positions (p, 3)) at q.")
+          "q"_a, "(q, pixels (p, 2), A (2p, nv), depths (p,)) at q.")
       .def(
           "solve",
           [](vvstrack::Solver& solver, const Eigen::VectorXd& q, const RowMatrix& measured,
@@ -170,11 +169,27 @@ NB_MODULE(_core, m) {
             options.min_depth = min_depth;
             const vvstrack::Solution& s = solver.solve(q, measured, visible, active, options);
             return nb::make_tuple(reprojection_tuple(s.reprojection), s.cost, s.iterations, static_cast<int>(s.status),
-                                  Eigen::VectorXd(s.weights));
+                                  Eigen::VectorXd(s.weights), Eigen::VectorXd(s.norms));
           },
           "q"_a, "measured"_a, "visible"_a, "active"_a, "loss"_a, "loss_parameter"_a, "noise_px"_a,
           "max_iterations"_a, "tolerance_px"_a, "min_depth"_a,
-          "Levenberg-Marquardt from q: ((q, pixels, A, depths, positions), cost, iterations, status, weights).");
+          "Levenberg-Marquardt from q: ((q, pixels, A, depths), cost, iterations, status, weights, norms).")
+      .def(
+          "summarize",
+          [](vvstrack::Solver& solver, const Eigen::VectorXd& q, const RowMatrix& measured,
+             const Eigen::Matrix<bool, Eigen::Dynamic, 1>& visible, const Eigen::Matrix<bool, Eigen::Dynamic, 1>& active,
+             double sigma, const Eigen::VectorXd& ring_diameters, double fx) {
+            const vvstrack::Model& model = solver.model();
+            if (q.size() != model.nq() || measured.rows() != model.n_markers() || measured.cols() != 2 ||
+                visible.size() != model.n_markers() || active.size() != model.nv() ||
+                ring_diameters.size() != model.n_markers())
+              throw std::invalid_argument("summarize: inconsistent sizes");
+            vvstrack::Summary summary;
+            vvstrack::summarize(solver.reproject(q), measured, visible, active, sigma, ring_diameters, fx, summary);
+            return nb::make_tuple(summary.covariance, summary.full_rank, summary.residuals, summary.max_ring_px);
+          },
+          "q"_a, "measured"_a, "visible"_a, "active"_a, "sigma"_a, "ring_diameters"_a, "fx"_a,
+          "(covariance (nv, nv), full rank, residuals (p, 2), largest ring [px]) of the visible markers at q.");
 
   m.def(
       "covariance",

@@ -136,6 +136,8 @@ const Solution& Solver::solve(const Eigen::VectorXd& q0, const RowMatrix& measur
     out.iterations = 0;
     out.status = SolverStatus::Converged;
     out.weights.setOnes(m);
+    out.norms.resize(m);
+    for (int i = 0; i < m; ++i) out.norms[i] = terms_.e.segment<2>(2 * i).norm();
     return out;
   }
   double scale = options.noise_px;
@@ -232,6 +234,8 @@ const Solution& Solver::solve(const Eigen::VectorXd& q0, const RowMatrix& measur
     out.weights = terms_.weights;
   else
     out.weights.setOnes(m);
+  out.norms.resize(m);
+  for (int i = 0; i < m; ++i) out.norms[i] = terms_.e.segment<2>(2 * i).norm();
   return out;
 }
 
@@ -271,6 +275,33 @@ bool covariance(const RowMatrix& A, const Mask& active, double sigma, Eigen::Mat
   for (int a = 0; a < k; ++a)
     for (int b = 0; b < k; ++b) out(columns[a], columns[b]) = sigma * sigma * inverse(a, b);
   return full_rank;
+}
+
+void summarize(const Reprojection& r, const RowMatrix& measured, const Mask& visible, const Mask& active,
+               double sigma, const Eigen::VectorXd& ring_diameters, double fx, Summary& out) {
+  const int p = static_cast<int>(r.pixels.rows());
+  int m = 0;
+  for (int i = 0; i < p; ++i) m += visible[i];
+  thread_local RowMatrix A;
+  A.resize(2 * m, active.count());
+  double max_ring = 0.0;
+  bool finite = true;
+  for (int i = 0, row = 0; i < p; ++i) {
+    if (!visible[i]) continue;
+    for (int j = 0, col = 0; j < active.size(); ++j)
+      if (active[j]) {
+        A(row, col) = r.A(2 * i, j);
+        A(row + 1, col) = r.A(2 * i + 1, j);
+        ++col;
+      }
+    row += 2;
+    const double diameter = fx * ring_diameters[i] / r.depths[i];
+    finite = finite && std::isfinite(diameter);
+    max_ring = std::max(max_ring, diameter);
+  }
+  out.max_ring_px = finite ? max_ring : std::numeric_limits<double>::quiet_NaN();
+  out.full_rank = covariance(A, active, sigma, out.covariance);
+  out.residuals = r.pixels - measured;
 }
 
 }  // namespace vvstrack

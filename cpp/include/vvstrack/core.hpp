@@ -128,6 +128,7 @@ struct Solution {
   int iterations = 0;
   SolverStatus status = SolverStatus::MaxIterations;
   Eigen::VectorXd weights;    ///< (m) final weight of each visible marker
+  Eigen::VectorXd norms;      ///< (m) final residual norm of each visible marker [px]
 };
 
 /// Levenberg-Marquardt on the reprojection error with joint limits, markers kept in front, and an
@@ -165,6 +166,18 @@ class Solver {
   Eigen::VectorXd g_, diagonal_, step_, dv_, q_next_;
   mutable Eigen::VectorXd median_buffer_;
 };
+
+/// What a frame's state reports about a solution, beyond the configuration.
+struct Summary {
+  Eigen::MatrixXd covariance;  ///< (nv, nv) sigma^2 (A^T A)^-1 of the visible rows on the active columns
+  bool full_rank = false;
+  RowMatrix residuals;         ///< (p, 2) projected - measured, NaN where not measured [px]
+  double max_ring_px = 0;      ///< largest visible ring's outer diameter in the image (NaN if not finite) [px]
+};
+
+/// The covariance, residuals and ring sizes of the visible markers at a reprojection.
+void summarize(const Reprojection& r, const RowMatrix& measured, const Mask& visible, const Mask& active,
+               double sigma, const Eigen::VectorXd& ring_diameters, double fx, Summary& out);
 
 /// ``sigma^2 (A^T A)^-1`` of a (2 m, k) articulation matrix on its k active columns, embedded in
 /// (nv, nv) with zeros elsewhere; the pseudo-inverse where A^T A is singular. Returns full rank

@@ -37,12 +37,12 @@ from ..camera import Camera
 from ..exceptions import InputError
 from ..model import ArticulatedModel
 from ..status import Status
-from .bounds import camera_frame_pose_covariance, covariance_from_jacobian
+from .bounds import camera_frame_pose_covariance
 from .checks import chi_square_quantile, mahalanobis_squared, residuals_consistent
 from .gain import AdaptiveGain
 from .noise import NoiseScale
 from .pnp import pnp_poses
-from .problem import Problem, Reprojection, compute_reprojection
+from .problem import Problem, Reprojection, compute_reprojection, core_solver
 from .robust import CauchyLoss, RobustLoss
 from .solve import CORE_LOSSES, Solution, SolverStatus, in_front, robust_scale, solve_least_squares
 from .vvs import integrate_trapezoid, vvs_velocity
@@ -137,6 +137,15 @@ class State:
 
 #: Iterations a least-squares solve gets when its result is only tested (a consistent one needs 2-4).
 _TEST_BUDGET = 8
+
+
+class _Summary(NamedTuple):
+    """What the state of a fit reports beyond its configuration (computed by the core)."""
+
+    covariance: np.ndarray  # (nv, nv) of the inlier set
+    full_rank: bool
+    residuals: np.ndarray  # (p, 2) projected - measured, NaN for markers not named
+    max_ring_px: float  # the largest inlier ring's diameter in the image [px]
 
 
 class _Fit(NamedTuple):
@@ -258,6 +267,7 @@ class Estimator:
             self._locked_values[name] = self._check_value(name, value)
         self._base_rows, self._base_points = self._base_points_in_base_frame()
         self._ring_diameters = np.array([m.outer_diameter for m in model.markers])
+        self._core = core_solver(model, camera)
         self._parameter_names = ("x", "y", "z", "rx", "ry", "rz", *model.joint_names)
         self._motion_variance = self._motion_allowance()
         self._precision: deque[np.ndarray] = deque(maxlen=60)  # recent ok frames' sigma / noise per parameter
@@ -351,18 +361,21 @@ class Estimator:
         else:
             fit = self._paper_step(problem, Ts)
             velocity = self._velocity.copy()
-        implausible = self._implausible(fit)
+        summary = self._summarize(fit)
+        implausible = self._implausible(summary.max_ring_px)
         if implausible:
             self._needs_start = True
             return self._lost(t, measured, implausible)
-        state = self._make_state(t, fit, velocity, previous_q if continuing else None, Ts, tuple(withheld))
+        state = self._make_state(t, fit, summary, velocity, previous_q if continuing else None, Ts, tuple(withheld))
         self._needs_start = False
         self._has_estimate = True
         self._last_measured = measured
         self._last_covariance = state.covariance
         if self.mode == "converge" and self.noise.known is None:  # every named marker: not the rejections
-            e = problem.error(self._current)
-            self.noise.observe(float(e @ e), problem.dof)
+            cost = fit.solution.cost
+            if fit.rejected.any():
+                cost = float(np.sum(np.square(summary.residuals[problem.visible])))
+            self.noise.observe(cost, problem.dof)
         self.state = state
         return state
 
@@ -382,8 +395,7 @@ class Estimator:
         )
 
     def _consistent(self, problem: Problem, solution: Solution) -> bool:
-        norms = problem.marker_errors(solution.reprojection)
-        return residuals_consistent(solution.cost, norms, problem.dof, self.noise.value, self.false_alarm)
+        return residuals_consistent(solution.cost, solution.norms, problem.dof, self.noise.value, self.false_alarm)
 
     def _fit(self, problem: Problem, start: Reprojection, robust_start: Solution | None = None) -> _Fit:
         """Least squares; if inconsistent with the noise, reject the markers a robust fit disowns and refit.
@@ -524,24 +536,38 @@ class Estimator:
         inliers = problem.visible & ~rejected
         subset = problem if not rejected.any() else problem.restricted(inliers, self._locked, self.model.marker_support)
         e_in = subset.error(self._current)
-        solution = Solution(self._current, float(e_in @ e_in), 1, SolverStatus.MAX_ITERATIONS, weights)  # one step
+        norms_in = subset.marker_errors(self._current)
+        solution = Solution(self._current, float(e_in @ e_in), 1, SolverStatus.MAX_ITERATIONS, weights, norms_in)
         return _Fit(solution, subset, problem.measured, rejected, True, (), 1)
 
     # -- states -------------------------------------------------------------------------------------
 
-    def _implausible(self, fit: _Fit) -> str:
+    def _implausible(self, max_ring_px: float) -> str:
         """Why a solution cannot be what the camera saw (empty if it can): rings too small to be detected."""
-        problem = fit.problem
-        depths = fit.solution.reprojection.depths[problem.visible]
-        diameters_px = self.camera.fx * self._ring_diameters[problem.visible] / depths
-        if not np.all(np.isfinite(diameters_px)) or float(diameters_px.max(initial=0.0)) < self.min_ring_px:
-            return f"implausible: the rings would be {float(diameters_px.max(initial=0.0)):.2g} px across"
+        if not max_ring_px >= self.min_ring_px:  # NaN too: a marker at infinity
+            return f"implausible: the rings would be {max_ring_px:.2g} px across"
         return ""
+
+    def _summarize(self, fit: _Fit) -> _Summary:
+        """Covariance, residuals and ring sizes of a fit's inliers, from the core."""
+        problem = fit.problem
+        return _Summary(
+            *self._core.summarize(
+                fit.solution.reprojection.q_pin,
+                fit.measured,
+                problem.visible,
+                problem.active,
+                self.noise.value,
+                self._ring_diameters,
+                self.camera.fx,
+            )
+        )
 
     def _make_state(
         self,
         t: float,
         fit: _Fit,
+        summary: _Summary,
         velocity: np.ndarray | None,
         previous: np.ndarray | None,
         Ts: float,
@@ -551,20 +577,22 @@ class Estimator:
         problem = fit.problem
         reprojection = fit.solution.reprojection
         noise = self.noise.value
-        e = problem.error(reprojection)
-        A = problem.jacobian(reprojection)
-        covariance, full_rank = covariance_from_jacobian(A, problem.active, noise)
+        covariance, full_rank = summary.covariance, summary.full_rank
         reasons: list[str] = []
-        unobserved_mask = ~problem.active & ~self._locked
         unobserved: tuple[str, ...] = ()
-        if unobserved_mask.any():
-            covariance[unobserved_mask, unobserved_mask] = np.inf
-            unobserved = tuple(n for n in model.joint_names if unobserved_mask[model.velocity_index[n]])
-            reasons.append(f"unobserved: {', '.join(unobserved)}")
-        named = np.flatnonzero(problem.visible | fit.rejected)
-        residual_rows = reprojection.pixels[named] - fit.measured[named]
-        residuals = {model.marker_names[i]: (float(du), float(dv)) for i, (du, dv) in zip(named, residual_rows)}
-        squared_norm = float(e @ e)
+        if problem.n_active < model.nv:
+            unobserved_mask = ~problem.active & ~self._locked
+            if unobserved_mask.any():
+                covariance[unobserved_mask, unobserved_mask] = np.inf
+                unobserved = tuple(n for n in model.joint_names if unobserved_mask[model.velocity_index[n]])
+                reasons.append(f"unobserved: {', '.join(unobserved)}")
+        names = model.marker_names
+        residuals = {
+            names[i]: (du, dv)
+            for i, (du, dv) in enumerate(summary.residuals.tolist())
+            if du == du  # measured (NaN rows are markers not named this frame)
+        }
+        squared_norm = fit.solution.cost
         error_px = math.sqrt(squared_norm / problem.n_visible)
         chi2 = squared_norm / noise**2
         rejected = tuple(model.marker_names[i] for i in np.flatnonzero(fit.rejected))

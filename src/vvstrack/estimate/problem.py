@@ -36,8 +36,8 @@ class Reprojection(NamedTuple):
 
     @classmethod
     def from_core(cls, values: tuple[np.ndarray, ...]) -> Reprojection:
-        """From the compiled core's ``(q, pixels, A (2p, nv), depths, positions)``."""
-        q, pixels, A, depths, _ = values
+        """From the compiled core's ``(q, pixels, A (2p, nv), depths)``."""
+        q, pixels, A, depths = values
         return cls(q, pixels, A.reshape(pixels.shape[0], 2, -1), depths)
 
 
@@ -78,14 +78,16 @@ class Problem:
     active: np.ndarray
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "_all_visible", bool(self.visible.all()))
-        object.__setattr__(self, "_all_active", bool(self.active.all()))
-        object.__setattr__(self, "_n_active", int(self.active.sum()))
+        n_visible, n_active = int(self.visible.sum()), int(self.active.sum())
+        object.__setattr__(self, "_n_visible", n_visible)
+        object.__setattr__(self, "_n_active", n_active)
+        object.__setattr__(self, "_all_visible", n_visible == len(self.visible))
+        object.__setattr__(self, "_all_active", n_active == len(self.active))
 
     @property
     def n_visible(self) -> int:
         """m, the number of markers measured in this frame."""
-        return int(self.visible.sum())
+        return self._n_visible
 
     @property
     def n_active(self) -> int:
@@ -95,7 +97,7 @@ class Problem:
     @property
     def dof(self) -> int:
         """Redundancy ``2 m - k``: the degrees of freedom of the residual (0 or less: nothing is checked)."""
-        return 2 * self.n_visible - self._n_active
+        return 2 * self._n_visible - self._n_active
 
     def restricted(self, visible: np.ndarray, locked: np.ndarray, support: np.ndarray) -> Problem:
         """The same measurements with only ``visible`` markers, and the columns they can move.

@@ -52,6 +52,7 @@ class Solution(NamedTuple):
         iterations: linear solves done.
         status: how it ended (:class:`SolverStatus`).
         weights: (m,) the final weight of each visible marker (all 1 without a robust loss).
+        norms: (m,) the final residual norm of each visible marker [px].
     """
 
     reprojection: Reprojection
@@ -59,6 +60,7 @@ class Solution(NamedTuple):
     iterations: int
     status: SolverStatus
     weights: np.ndarray
+    norms: np.ndarray
 
     @property
     def converged(self) -> bool:
@@ -112,7 +114,7 @@ def solve_least_squares(
         min_depth: markers must stay this far in front of the camera [m].
     """
     name, parameter = ("none", 1.0) if loss is None else (loss.name, loss.parameter)
-    reprojection, cost, iterations, status, weights = core_solver(model, camera).solve(
+    reprojection, cost, iterations, status, weights, norms = core_solver(model, camera).solve(
         np.asarray(start, dtype=float),
         problem.measured,
         problem.visible,
@@ -124,7 +126,7 @@ def solve_least_squares(
         tolerance_px,
         min_depth,
     )
-    return Solution(Reprojection.from_core(reprojection), cost, iterations, _STATUSES[status], weights)
+    return Solution(Reprojection.from_core(reprojection), cost, iterations, _STATUSES[status], weights, norms)
 
 
 _STATUSES = (SolverStatus.CONVERGED, SolverStatus.MAX_ITERATIONS, SolverStatus.STALLED)
