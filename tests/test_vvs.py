@@ -1,4 +1,4 @@
-"""The paper's law: the integration of eq. 6 against a closed-form motion, eq. 5, and the adaptive gain."""
+"""The paper's law: eq. 6 against a closed-form motion, eq. 5 (the numpy reference), the core's step, the gain."""
 
 from __future__ import annotations
 
@@ -11,8 +11,9 @@ from hypothesis import strategies as st
 
 import vvstrack as vt
 from vvstrack.estimate import AdaptiveGain
-from vvstrack.estimate.vvs import integrate_trapezoid, vvs_velocity
 from vvstrack.rotations import matrix_from_quaternion_xyzw, matrix_from_rotation_vector, quaternion_xyzw_from_matrix
+
+from .reference import integrate_trapezoid, vvs_velocity
 
 
 def skew(w: np.ndarray) -> np.ndarray:
@@ -101,3 +102,57 @@ def test_adaptive_gain_limits_and_bad_settings() -> None:
         AdaptiveGain(2.0, 5.0)
     with pytest.raises(vt.InputError, match="slope"):
         AdaptiveGain(slope=-1.0)
+
+
+@pytest.mark.parametrize("model_name", ["printer", "cabinet"])
+def test_core_step_equals_the_numpy_law(model_name: str, request: pytest.FixtureRequest) -> None:
+    """The core's eq. 5 + 6 (weights, feed-forward, locked columns, unseen markers) equals the numpy reference."""
+    from vvstrack.estimate import CauchyLoss
+    from vvstrack.estimate.problem import Problem, core_solver
+    from vvstrack.estimate.solve import robust_scale
+    from vvstrack.estimate.vvs import vvs_step
+
+    from . import reference
+    from .test_model import random_configuration
+    from .test_problem import CAMERAS
+
+    model = request.getfixturevalue(model_name)
+    rng = np.random.default_rng(5)
+    gain, loss, noise, threshold, Ts = AdaptiveGain(), CauchyLoss(), 0.5, 4.3, 1.0 / 30.0
+    for trial in range(30):
+        camera = CAMERAS[sorted(CAMERAS)[trial % len(CAMERAS)]]
+        q = random_configuration(model, rng)
+        q[:3] = (rng.uniform(-0.05, 0.05), rng.uniform(-0.05, 0.05), rng.uniform(0.8, 1.2))
+        q_pin = model.pinocchio_from_configuration(q)
+        current = reference.reprojection(model, camera, q_pin)
+        measured = current.pixels + rng.normal(0.0, 2.0 if trial % 2 else 20.0, current.pixels.shape)
+        if trial % 3 == 0:
+            measured[int(rng.integers(len(measured)))] += 40.0  # one marker stands out: weighted law
+        visible = rng.random(len(measured)) > 0.15
+        measured[~visible] = np.nan
+        active = model.marker_support[visible].any(axis=0)
+        if trial % 4 == 1:
+            active[6 + int(rng.integers(model.nv - 6))] = False
+        problem = Problem(measured, visible, active)
+        rates = rng.normal(0.0, 30.0, measured.shape) if trial % 2 else None
+        previous, previous_base = rng.normal(0.0, 0.1, model.nv), rng.normal(0.0, 0.05, 3)
+
+        ours = vvs_step(core_solver(model, camera), problem, q_pin, previous, previous_base, gain=gain, loss=loss,
+                        noise_px=noise, outlier_threshold=threshold, Ts=Ts, feedforward=rates)  # fmt: skip
+
+        e, A, norms = problem.error(current), problem.jacobian(current), problem.marker_errors(current)
+        scale = robust_scale(norms, noise)
+        weights = loss.weight(norms / scale) if norms.max() > threshold * scale else np.ones(len(norms))
+        feedforward = None if rates is None else np.nan_to_num(rates[visible]).reshape(-1)
+        velocity = np.zeros(model.nv)
+        weighted = weights if weights.min() < 1.0 else None
+        velocity[active] = vvs_velocity(A, e, gain(float(np.linalg.norm(e))), feedforward, weighted)
+        step = integrate_trapezoid(model, q_pin, velocity, previous, previous_base, Ts)
+        expected = model.clip_pinocchio(step.q_pin)
+
+        assert ours.moved
+        np.testing.assert_allclose(ours.weights, weights, atol=1e-12)
+        np.testing.assert_allclose(ours.velocity, velocity, atol=1e-9 * max(1.0, np.abs(velocity).max()))
+        np.testing.assert_allclose(ours.base_velocity, step.base_velocity, atol=1e-9)
+        assert np.abs(model.difference(model.configuration_from_pinocchio(ours.reprojection.q_pin),
+                                       model.configuration_from_pinocchio(expected))).max() < 1e-9  # fmt: skip

@@ -189,7 +189,38 @@ NB_MODULE(_core, m) {
             return nb::make_tuple(summary.covariance, summary.full_rank, summary.residuals, summary.max_ring_px);
           },
           "q"_a, "measured"_a, "visible"_a, "active"_a, "sigma"_a, "ring_diameters"_a, "fx"_a,
-          "(covariance (nv, nv), full rank, residuals (p, 2), largest ring [px]) of the visible markers at q.");
+          "(covariance (nv, nv), full rank, residuals (p, 2), largest ring [px]) of the visible markers at q.")
+      .def(
+          "vvs_step",
+          [](vvstrack::Solver& solver, const Eigen::VectorXd& q, const RowMatrix& measured,
+             const Eigen::Matrix<bool, Eigen::Dynamic, 1>& visible, const Eigen::Matrix<bool, Eigen::Dynamic, 1>& active,
+             const RowMatrix& feedforward, const Eigen::VectorXd& previous_velocity,
+             const Eigen::Vector3d& previous_base_velocity, std::tuple<double, double, double> gain,
+             const std::string& loss_name, double loss_parameter, double noise_px, double outlier_threshold,
+             double period, double min_depth) {
+            const vvstrack::Model& model = solver.model();
+            if (q.size() != model.nq() || measured.rows() != model.n_markers() || measured.cols() != 2 ||
+                visible.size() != model.n_markers() || active.size() != model.nv() ||
+                previous_velocity.size() != model.nv() || (feedforward.size() && feedforward.rows() != model.n_markers()))
+              throw std::invalid_argument("vvs_step: inconsistent sizes");
+            vvstrack::VvsOptions options;
+            options.gain = {std::get<0>(gain), std::get<1>(gain), std::get<2>(gain)};
+            options.loss = loss(loss_name);
+            options.loss_parameter = loss_parameter;
+            options.noise_px = noise_px;
+            options.outlier_threshold = outlier_threshold;
+            options.period = period;
+            options.min_depth = min_depth;
+            const vvstrack::VvsStep& s = solver.vvs_step(q, measured, visible, active, feedforward, previous_velocity,
+                                                         previous_base_velocity, options);
+            return nb::make_tuple(reprojection_tuple(s.reprojection), Eigen::VectorXd(s.velocity),
+                                  Eigen::Vector3d(s.base_velocity), s.moved, Eigen::VectorXd(s.weights),
+                                  Eigen::VectorXd(s.norms), s.scale);
+          },
+          "q"_a, "measured"_a, "visible"_a, "active"_a, "feedforward"_a, "previous_velocity"_a,
+          "previous_base_velocity"_a, "gain"_a, "loss"_a, "loss_parameter"_a, "noise_px"_a, "outlier_threshold"_a,
+          "period"_a, "min_depth"_a,
+          "One VVS update: ((q, pixels, A, depths), velocity, base velocity, moved, weights, norms, scale).");
 
   m.def(
       "covariance",

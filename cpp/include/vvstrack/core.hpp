@@ -131,6 +131,33 @@ struct Solution {
   Eigen::VectorXd norms;      ///< (m) final residual norm of each visible marker [px]
 };
 
+/// The paper's adaptive gain, lambda(x) = (max - min) exp(-slope / (max - min) x) + min [1/s].
+struct AdaptiveGain {
+  double lambda_max = 5.0, lambda_min = 2.0, slope = 0.1;
+  double operator()(double error_norm) const;
+};
+
+struct VvsOptions {
+  AdaptiveGain gain;
+  Loss loss = Loss::Cauchy;       ///< weights a marker that stands out from the others
+  double loss_parameter = 2.385;
+  double noise_px = 1.0;
+  double outlier_threshold = 4.3; ///< a marker is weighted when its norm exceeds this many robust scales
+  double period = 1.0 / 30.0;     ///< Ts [s]
+  double min_depth = 0.01;
+};
+
+/// One update of the paper's law (eq. 5) integrated with eq. 6, robustly weighted.
+struct VvsStep {
+  Reprojection reprojection;      ///< after the step (the start if no shortened step kept the markers in front)
+  Eigen::VectorXd velocity;       ///< (nv) v_k of the step taken (shortened if it was)
+  Vec3 base_velocity = Vec3::Zero();  ///< pdot_k in F_c [m/s]
+  bool moved = false;
+  Eigen::VectorXd weights;        ///< (m) the law's marker weights
+  Eigen::VectorXd norms;          ///< (m) residual norms before the step [px]
+  double scale = 1.0;             ///< the robust scale [px]
+};
+
 /// Levenberg-Marquardt on the reprojection error with joint limits, markers kept in front, and an
 /// optional M-estimator (IRLS). Holds its buffers: one solver per thread, reused frame after frame.
 class Solver {
@@ -144,6 +171,11 @@ class Solver {
                         const SolveOptions& options);
   /// The reprojection at q (kept until the next call).
   const Reprojection& reproject(const Eigen::VectorXd& q);
+  /// One VVS update from q (eq. 5, 6). ``feedforward`` is sdot* (p, 2) [px/s] or empty; the previous
+  /// velocity and base velocity enter the trapezoid.
+  const VvsStep& vvs_step(const Eigen::VectorXd& q, const RowMatrix& measured, const Mask& visible, const Mask& active,
+                          const RowMatrix& feedforward, const Eigen::VectorXd& previous_velocity,
+                          const Vec3& previous_base_velocity, const VvsOptions& options);
 
  private:
   struct Terms {
@@ -158,6 +190,7 @@ class Solver {
   Camera camera_;
   Reprojection current_, candidate_, scratch_;
   Solution solution_;
+  VvsStep step_result_;
   Terms terms_, new_terms_;
   const RowMatrix* measured_ = nullptr;
   std::vector<int> rows_, active_;

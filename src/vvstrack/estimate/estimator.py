@@ -44,8 +44,8 @@ from .noise import NoiseScale
 from .pnp import pnp_poses
 from .problem import Problem, Reprojection, compute_reprojection, core_solver
 from .robust import CauchyLoss, RobustLoss
-from .solve import CORE_LOSSES, Solution, SolverStatus, in_front, robust_scale, solve_least_squares
-from .vvs import integrate_trapezoid, vvs_velocity
+from .solve import CORE_LOSSES, Solution, SolverStatus, in_front, solve_least_squares
+from .vvs import vvs_step
 
 
 @dataclass(frozen=True)
@@ -498,36 +498,29 @@ class Estimator:
 
     def _paper_step(self, problem: Problem, Ts: float) -> _Fit:
         """One update of the VVS law (eq. 5), robustly weighted, integrated with eq. 6."""
-        e = problem.error(self._current)
-        A = problem.jacobian(self._current)
-        norms = problem.marker_errors(self._current)
-        # the law is weighted only when a marker stands out from the others (the scale follows their
-        # median, so a large error of every marker, the start-up transient, is not one): otherwise the
-        # paper's law runs as printed
         threshold = math.sqrt(2.0 * chi_square_quantile(2, self.false_alarm))
-        scale = robust_scale(norms, self.noise.value)
-        weights = np.ones(problem.n_visible)
-        if float(norms.max(initial=0.0)) > threshold * scale:
-            weights = self.loss.weight(norms / scale)
         feedforward = None
         if self.feedforward and self._last_measured is not None:
-            rate = (problem.measured - self._last_measured) / Ts
-            feedforward = np.nan_to_num(rate[problem.visible]).reshape(-1)
-        velocity = np.zeros(self.model.nv)
-        weighted = weights if weights.min(initial=1.0) < 1.0 else None
-        velocity[problem.active] = vvs_velocity(A, e, self.gain(float(np.linalg.norm(e))), feedforward, weighted)
-        scale_step = 1.0
-        for _ in range(12):  # shorten the step until every marker stays in front of the camera
-            step = integrate_trapezoid(
-                self.model, self._current.q_pin, scale_step * velocity, self._velocity, self._base_velocity, Ts
-            )
-            candidate = self._evaluate(self.model.clip_pinocchio(step.q_pin))
-            if in_front(candidate, self.min_depth):
-                self._current = candidate
-                self._velocity = step.velocity
-                self._base_velocity = step.base_velocity
-                break
-            scale_step *= 0.5
+            feedforward = (problem.measured - self._last_measured) / Ts
+        step = vvs_step(
+            self._core,
+            problem,
+            self._current.q_pin,
+            self._velocity,
+            self._base_velocity,
+            gain=self.gain,
+            loss=self.loss,
+            noise_px=self.noise.value,
+            outlier_threshold=threshold,
+            Ts=Ts,
+            feedforward=feedforward,
+            min_depth=self.min_depth,
+        )
+        if step.moved:
+            self._current = step.reprojection
+            self._velocity = step.velocity
+            self._base_velocity = step.base_velocity
+        norms, scale, weights = step.norms, step.scale, step.weights
         # markers the robust weights disown are reported as rejected and left out of the covariance; the
         # residual of a one-step estimate carries this frame's noise and the estimate's own (about as
         # much): the test allows for twice the variance

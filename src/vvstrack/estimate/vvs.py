@@ -9,7 +9,8 @@ same as ``exp(Omega Ts) sigma`` with Omega in F_c). The base velocity in F_c is 
 by the orientation it was computed at (the start of its step), so for a rotating base the position
 integrates to first order in Ts. Eq. 6 prints ``Omega_{k-1}``; we read it as ``Omega_k``, since with
 the previous velocity the first update would not rotate at all and the orientation would lag the
-position by one frame.
+position by one frame. The step runs in the compiled core (``cpp/src/vvs.cpp``); the tests check it
+against this formulation in numpy (``tests/reference.py``).
 """
 
 from __future__ import annotations
@@ -17,70 +18,86 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
-import pinocchio as pin
 
-from ..model import ArticulatedModel
-from ..rotations import matrix_from_quaternion_xyzw, matrix_from_rotation_vector, quaternion_xyzw_from_matrix
+from .. import _core
+from .gain import AdaptiveGain
+from .problem import Problem, Reprojection
+from .robust import RobustLoss
+
+_NO_FEEDFORWARD = np.zeros((0, 2))
 
 
 class VvsStep(NamedTuple):
-    """One integration step.
+    """One update of the law, integrated.
 
     Attributes:
-        q_pin: configuration after the step (Pinocchio layout, joints not yet clipped).
-        velocity: (nv,) the tangent velocity v_k of eq. 5.
+        reprojection: after the step (the start if no shortened step kept every marker in front).
+        velocity: (nv,) the tangent velocity v_k of the step taken (shortened if it was).
         base_velocity: (3,) pdot_k, the base velocity in F_c [m/s], kept for the next trapezoid.
+        moved: a step was taken.
+        weights: (m,) the law's marker weights (1 unless a marker stands out).
+        norms: (m,) the residual norms before the step [px].
+        scale: the robust scale of the weights [px].
     """
 
-    q_pin: np.ndarray
+    reprojection: Reprojection
     velocity: np.ndarray
     base_velocity: np.ndarray
+    moved: bool
+    weights: np.ndarray
+    norms: np.ndarray
+    scale: float
 
 
-def vvs_velocity(
-    A: np.ndarray,
-    e: np.ndarray,
-    gain: float,
-    feedforward: np.ndarray | None = None,
-    weights: np.ndarray | None = None,
-) -> np.ndarray:
-    """Eq. 5 on the active columns: ``-gain A^+ e (+ A^+ sdot*)``, robustly weighted when asked.
-
-    With per-marker weights W (IRLS weights of a robust loss) the pseudo-inverse is the weighted one,
-    ``(W^1/2 A)^+ W^1/2``, as in robust virtual visual servoing (Comport et al. 2006).
-
-    Args:
-        A: (2 m, k) articulation matrix.
-        e: (2 m,) error ``s(q) - s*`` [px].
-        gain: lambda [1/s].
-        feedforward: (2 m,) ``sdot*`` [px/s], or None.
-        weights: (m,) marker weights in [0, 1], or None for all 1.
-    """
-    target = -gain * e if feedforward is None else feedforward - gain * e
-    if weights is not None:
-        root = np.repeat(np.sqrt(weights), 2)
-        A = A * root[:, None]
-        target = target * root
-    return np.linalg.lstsq(A, target, rcond=1e-10)[0]
-
-
-def integrate_trapezoid(
-    model: ArticulatedModel,
+def vvs_step(
+    solver: _core.Solver,
+    problem: Problem,
     q_pin: np.ndarray,
-    velocity: np.ndarray,
     previous_velocity: np.ndarray,
     previous_base_velocity: np.ndarray,
+    *,
+    gain: AdaptiveGain,
+    loss: RobustLoss,
+    noise_px: float,
+    outlier_threshold: float,
     Ts: float,
+    feedforward: np.ndarray | None = None,
+    min_depth: float = 0.01,
 ) -> VvsStep:
-    """Eq. 6: trapezoid for position and joints, exponential map for the orientation."""
-    R = matrix_from_quaternion_xyzw(q_pin[3:7])
-    base_velocity = R @ velocity[:3]
-    new = np.array(q_pin)
-    new[:3] = q_pin[:3] + (base_velocity + previous_base_velocity) * (Ts / 2.0)
-    new[3:7] = quaternion_xyzw_from_matrix(R @ matrix_from_rotation_vector(velocity[3:6] * Ts))
-    joint_step = np.zeros(model.nv)
-    joint_step[6:] = (velocity[6:] + previous_velocity[6:]) * (Ts / 2.0)
-    if model.nv > 6:
-        joints = pin.integrate(model.model, q_pin, joint_step)
-        new[7:] = joints[7:]
-    return VvsStep(new, velocity, base_velocity)
+    """Eq. 5 then eq. 6 from ``q_pin`` (in the compiled core), the step halved until every marker is in front.
+
+    The law is weighted (the robust loss at the residuals' median scale) only when a marker's residual
+    exceeds ``outlier_threshold`` scales: a large error of every marker, the start-up transient, is not
+    an outlier, and the paper's law then runs as printed.
+
+    Args:
+        solver: the core solver of the model and camera.
+        problem: measurements, visible rows, active columns.
+        q_pin: the configuration before the step.
+        previous_velocity: (nv,) v_{k-1}.
+        previous_base_velocity: (3,) pdot_{k-1} in F_c [m/s].
+        gain: lambda(||e||).
+        loss: the robust loss of the weights.
+        noise_px: the smallest robust scale [px].
+        outlier_threshold: in robust scales.
+        Ts: the sampling time [s].
+        feedforward: (p, 2) ``sdot*`` [px/s] (NaN rows count as zero), or None.
+        min_depth: markers stay this far in front of the camera [m].
+    """
+    values, velocity, base_velocity, moved, weights, norms, scale = solver.vvs_step(
+        q_pin,
+        problem.measured,
+        problem.visible,
+        problem.active,
+        _NO_FEEDFORWARD if feedforward is None else feedforward,
+        previous_velocity,
+        previous_base_velocity,
+        (gain.lambda_max, gain.lambda_min, gain.slope),
+        loss.name,
+        loss.parameter,
+        noise_px,
+        outlier_threshold,
+        Ts,
+        min_depth,
+    )
+    return VvsStep(Reprojection.from_core(values), velocity, base_velocity, moved, weights, norms, scale)

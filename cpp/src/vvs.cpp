@@ -1,0 +1,115 @@
+// The paper's mode: the VVS law (eq. 5), v = -lambda(||e||) A^+ e + A^+ sdot*, with the robust weights of
+// Comport et al. (2006), integrated with eq. 6 (trapezoid for position and joints, the exponential map
+// for the orientation). Agrees with the Python formulation in the tests to 1e-9.
+#include <Eigen/Geometry>
+#include <Eigen/SVD>
+#include <algorithm>
+#include <cmath>
+
+#include "vvstrack/core.hpp"
+
+namespace vvstrack {
+
+double AdaptiveGain::operator()(double error_norm) const {
+  const double span = lambda_max - lambda_min;
+  if (span == 0.0) return lambda_max;
+  return span * std::exp(-(slope / span) * error_norm) + lambda_min;
+}
+
+namespace {
+
+Mat3 exp3(const Vec3& w) {
+  const double theta = w.norm();
+  if (theta < 1e-12) return Mat3::Identity();
+  return Eigen::AngleAxisd(theta, w / theta).toRotationMatrix();
+}
+
+}  // namespace
+
+const VvsStep& Solver::vvs_step(const Eigen::VectorXd& q, const RowMatrix& measured, const Mask& visible,
+                                const Mask& active, const RowMatrix& feedforward,
+                                const Eigen::VectorXd& previous_velocity, const Vec3& previous_base_velocity,
+                                const VvsOptions& options) {
+  measured_ = &measured;
+  rows_.clear();
+  active_.clear();
+  for (int i = 0; i < visible.size(); ++i)
+    if (visible[i]) rows_.push_back(i);
+  for (int j = 0; j < active.size(); ++j)
+    if (active[j]) active_.push_back(j);
+  const int m = static_cast<int>(rows_.size()), k = static_cast<int>(active_.size()), nv = model_.nv();
+  VvsStep& out = step_result_;
+  vvstrack::reproject(model_, camera_, q, current_);
+  terms(current_, terms_, Loss::None, 1.0, 1.0);
+  out.norms.resize(m);
+  for (int i = 0; i < m; ++i) out.norms[i] = terms_.e.segment<2>(2 * i).norm();
+  out.scale = robust_scale(out.norms, options.noise_px);
+  out.weights.setOnes(m);
+  if (m && out.norms.maxCoeff() > options.outlier_threshold * out.scale)
+    for (int i = 0; i < m; ++i) out.weights[i] = loss_weight(options.loss, options.loss_parameter, out.norms[i] / out.scale);
+  const bool weighted = m && out.weights.minCoeff() < 1.0;
+
+  // eq. 5 on the active columns, a minimum-norm least-squares solve (singular values below 1e-10 of the largest cut)
+  const double gain = options.gain(terms_.e.norm());
+  RowMatrix A(2 * m, k);
+  Eigen::VectorXd target(2 * m);
+  for (int i = 0; i < m; ++i) {
+    const double root = weighted ? std::sqrt(out.weights[i]) : 1.0;
+    for (int c = 0; c < 2; ++c) {
+      double value = -gain * terms_.e[2 * i + c];
+      if (feedforward.rows() == measured.rows()) {
+        const double rate = feedforward(rows_[i], c);
+        value += std::isfinite(rate) ? rate : 0.0;
+      }
+      target[2 * i + c] = root * value;
+      for (int a = 0; a < k; ++a) A(2 * i + c, a) = root * current_.A(2 * rows_[i] + c, active_[a]);
+    }
+  }
+  Eigen::VectorXd velocity = Eigen::VectorXd::Zero(nv);
+  if (k > 0 && m > 0) {
+    Eigen::JacobiSVD<Eigen::MatrixXd> svd(A, Eigen::ComputeThinU | Eigen::ComputeThinV);
+    svd.setThreshold(1e-10);
+    const Eigen::VectorXd solution = svd.solve(target);
+    for (int a = 0; a < k; ++a) velocity[active_[a]] = solution[a];
+  }
+
+  // eq. 6, shortened until every marker stays in front of the camera
+  const Eigen::Quaterniond quaternion(q[6], q[3], q[4], q[5]);
+  const Mat3 R = quaternion.toRotationMatrix();
+  out.moved = false;
+  out.reprojection = current_;
+  out.velocity = previous_velocity;
+  out.base_velocity = previous_base_velocity;
+  double shorten = 1.0;
+  for (int attempt = 0; attempt < 12; ++attempt, shorten *= 0.5) {
+    const Eigen::VectorXd v = shorten * velocity;
+    const Vec3 base_velocity = R * v.head<3>();
+    q_next_ = q;
+    q_next_.head<3>() = q.head<3>() + (base_velocity + previous_base_velocity) * (options.period / 2.0);
+    Eigen::Quaterniond rotated(Mat3(R * exp3(v.segment<3>(3) * options.period)));
+    rotated.normalize();
+    q_next_[3] = rotated.x();
+    q_next_[4] = rotated.y();
+    q_next_[5] = rotated.z();
+    q_next_[6] = rotated.w();
+    if (nv > 6) {
+      dv_.setZero(nv);
+      dv_.tail(nv - 6) = (v.tail(nv - 6) + previous_velocity.tail(nv - 6)) * (options.period / 2.0);
+      Eigen::VectorXd joints;
+      model_.integrate(q, dv_, joints);
+      q_next_.tail(model_.nq() - 7) = joints.tail(model_.nq() - 7);
+    }
+    model_.clip(q_next_);
+    vvstrack::reproject(model_, camera_, q_next_, candidate_);
+    if (candidate_.depths.minCoeff() > options.min_depth) {
+      out.reprojection = candidate_;
+      out.velocity = v;
+      out.base_velocity = base_velocity;
+      out.moved = true;
+      break;
+    }
+  }
+  return out;
+}
+
+}  // namespace vvstrack
