@@ -1,8 +1,10 @@
 """Speed of the estimator beside OpenCV's pose solvers, measured in the same run, single-threaded.
 
 Prints microseconds per update of each mode (converged mode: per frame and per iteration) on the
-paper's 8-DoF printer with six markers, and OpenCV's ``solvePnP`` (SQPNP) and ``solvePnPRefineVVS`` on
-the same six points treated as a rigid object, as ratios. Run: ``make bench``.
+paper's 8-DoF printer with six markers, the compiled core's solve alone (the Levenberg-Marquardt of
+one frame, called once from Python: what a C++ control loop pays, plus the call), and OpenCV's
+``solvePnP`` (SQPNP) and ``solvePnPRefineVVS`` on the same six points treated as a rigid object, as
+ratios. Run: ``make bench``.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ import numpy as np  # noqa: E402
 
 import vvstrack as vt  # noqa: E402
 from vvstrack.data import load_printer  # noqa: E402
+from vvstrack.estimate.problem import core_solver  # noqa: E402
 from vvstrack.sim.scenario import oblique_view  # noqa: E402
 
 cv2.setNumThreads(1)
@@ -74,6 +77,15 @@ def main() -> None:
         for frame in detections:
             cv2.solvePnPRefineVVS(object_points, frame, K, D, rvec0.copy(), tvec0.copy())
 
+    solver = core_solver(model, camera)
+    start = model.pinocchio_from_configuration(q)
+    visible, active = np.ones(len(model.markers), dtype=bool), np.ones(model.nv, dtype=bool)
+
+    def core_solve() -> None:
+        for frame in detections:
+            solver.solve(start, frame, visible, active, "none", 1.0, NOISE_PX, 8, 1e-2, 0.01)
+
+    results["core"] = best_of(core_solve)
     results["sqpnp"] = best_of(sqpnp)
     results["refine_vvs"] = best_of(refine_vvs)
 
@@ -84,12 +96,17 @@ def main() -> None:
         (f"converged mode, per frame ({iterations['converge']:.2f} iterations)", converge),
         ("converged mode, per iteration", converge / iterations["converge"]),
         ("paper mode, per frame (one VVS step)", results["paper"]),
+        ("core solve alone, from the truth (no State)", results["core"]),
         ("cv2.solvePnP SQPNP (6-DoF rigid)", results["sqpnp"]),
         ("cv2.solvePnPRefineVVS (6-DoF rigid)", results["refine_vvs"]),
     ]
     for label, value in rows:
         print(f"{label:<44}{value:>9.1f}{value / results['refine_vvs']:>13.2f}")
-    print(f"target: converged-mode frame <= RefineVVS; now {converge / results['refine_vvs']:.2f} x")
+    refine = results["refine_vvs"]
+    print(
+        f"targets: converged frame <= 0.5 x RefineVVS (now {converge / refine:.2f} x), "
+        f"paper frame <= 0.3 x (now {results['paper'] / refine:.2f} x)"
+    )
 
 
 if __name__ == "__main__":

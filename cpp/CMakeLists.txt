@@ -26,13 +26,21 @@ else()
 endif()
 
 # Eigen: the system's, or the cmeel-eigen wheel's (a build requirement of the Python package).
+# The cmeel wheels install CMake packages under <site-packages>/cmeel.prefix: look in every
+# site-packages the Python in use sees (pip's isolated build environment included) and in those
+# scikit-build-core puts on CMAKE_PREFIX_PATH.
+set(_cmeel_prefixes "")
 find_package(Python 3.10 COMPONENTS Interpreter)
 if(Python_FOUND)
   execute_process(
-    COMMAND "${Python_EXECUTABLE}" -c "import sysconfig, sys; sys.stdout.write(sysconfig.get_paths()['purelib'])"
-    OUTPUT_VARIABLE _purelib)
+    COMMAND "${Python_EXECUTABLE}" -c
+            "import os, sys; sys.stdout.write(';'.join(p + '/cmeel.prefix' for p in sys.path if os.path.isdir(p + '/cmeel.prefix')))"
+    OUTPUT_VARIABLE _cmeel_prefixes)
 endif()
-find_package(Eigen3 3.3 CONFIG REQUIRED HINTS "${_purelib}/cmeel.prefix")
+foreach(_prefix IN LISTS CMAKE_PREFIX_PATH)
+  list(APPEND _cmeel_prefixes "${_prefix}/cmeel.prefix")
+endforeach()
+find_package(Eigen3 3.3 CONFIG REQUIRED HINTS ${_cmeel_prefixes})
 
 add_library(vvstrack_core STATIC src/kinematics.cpp src/camera.cpp src/solve.cpp src/vvs.cpp)
 add_library(vvstrack::core ALIAS vvstrack_core)
@@ -55,7 +63,7 @@ endif()
 
 # For C++ users: the URDF reader (tinyxml2), the example and the test program.
 if(VVSTRACK_CPP_TESTS)
-  find_package(tinyxml2 CONFIG REQUIRED HINTS "${_purelib}/cmeel.prefix")
+  find_package(tinyxml2 CONFIG REQUIRED HINTS ${_cmeel_prefixes})
   add_library(vvstrack_urdf STATIC src/urdf.cpp)
   add_library(vvstrack::urdf ALIAS vvstrack_urdf)
   target_link_libraries(vvstrack_urdf PUBLIC vvstrack_core tinyxml2::tinyxml2)
