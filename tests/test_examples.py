@@ -29,6 +29,7 @@ NOT_RUN = {
     "make": "the Makefile targets are what CI itself runs",
     ".venv/bin/python -m pytest": "the test suite itself",
     "pip install": "installs are checked by test_installed_wheel",
+    "cmake": "the C++ build is run by test_cpp",
 }
 
 
