@@ -115,8 +115,7 @@ void Solver::normal_equations(const Reprojection& r, const Terms& t, bool weight
   diagonal_ = H_.diagonal().cwiseMax(floor);
 }
 
-const Solution& Solver::solve(const Eigen::VectorXd& q0, const RowMatrix& measured, const Mask& visible,
-                              const Mask& active, const SolveOptions& options) {
+void Solver::select(const RowMatrix& measured, const Mask& visible, const Mask& active) {
   measured_ = &measured;
   rows_.clear();
   active_.clear();
@@ -124,6 +123,11 @@ const Solution& Solver::solve(const Eigen::VectorXd& q0, const RowMatrix& measur
     if (visible[i]) rows_.push_back(i);
   for (int j = 0; j < active.size(); ++j)
     if (active[j]) active_.push_back(j);
+}
+
+const Solution& Solver::solve(const Eigen::VectorXd& q0, const RowMatrix& measured, const Mask& visible,
+                              const Mask& active, const SolveOptions& options) {
+  select(measured, visible, active);
   const int m = static_cast<int>(rows_.size()), k = static_cast<int>(active_.size());
   const bool robust = options.loss != Loss::None;
   const double c = options.loss_parameter;

@@ -30,13 +30,7 @@ const VvsStep& Solver::vvs_step(const Eigen::VectorXd& q, const RowMatrix& measu
                                 const Mask& active, const RowMatrix& feedforward,
                                 const Eigen::VectorXd& previous_velocity, const Vec3& previous_base_velocity,
                                 const VvsOptions& options) {
-  measured_ = &measured;
-  rows_.clear();
-  active_.clear();
-  for (int i = 0; i < visible.size(); ++i)
-    if (visible[i]) rows_.push_back(i);
-  for (int j = 0; j < active.size(); ++j)
-    if (active[j]) active_.push_back(j);
+  select(measured, visible, active);
   const int m = static_cast<int>(rows_.size()), k = static_cast<int>(active_.size()), nv = model_.nv();
   VvsStep& out = step_result_;
   vvstrack::reproject(model_, camera_, q, current_);

@@ -182,6 +182,8 @@ class Solver {
     Eigen::VectorXd e, norms, weights;
     double objective = 0;
   };
+  /// The frame's measurements, its visible rows and its active columns.
+  void select(const RowMatrix& measured, const Mask& visible, const Mask& active);
   void terms(const Reprojection& r, Terms& t, Loss loss, double c, double scale) const;
   void normal_equations(const Reprojection& r, const Terms& t, bool weighted);
   double robust_scale(const Eigen::VectorXd& norms, double noise) const;
