@@ -14,6 +14,8 @@ import cv2
 import numpy as np
 import pinocchio as pin
 from scipy.linalg.lapack import dposv, dpotrf, dpotri
+from scipy.ndimage import map_coordinates
+from scipy.optimize import root
 
 import vvstrack as vt
 from vvstrack.estimate import SolverStatus
@@ -216,3 +218,396 @@ def integrate_trapezoid(
         joints = pin.integrate(model.model, q_pin, joint_step)
         new[7:] = joints[7:]
     return VvsStep(new, velocity, base_velocity)
+
+
+# -- ring measurement -------------------------------------------------------------------------------
+# The detector's measurement as it was written in numpy, one ring at a time (the core decides the passes,
+# the refit and the blur correction per ring), with exact bilinear sampling (scipy) instead of OpenCV's
+# remap (1/32 px steps, 8-bit output), and the undistortion solved by scipy's root finder through
+# OpenCV's projection.
+
+_RAYS = 48
+_SAMPLES = 13
+_DIRECTIONS = np.stack(
+    (np.cos(np.arange(_RAYS) * 2 * np.pi / _RAYS), np.sin(np.arange(_RAYS) * 2 * np.pi / _RAYS)), axis=1
+)
+_BLUR_CORRECTION_PX2 = 1.5
+_BLUR_FIT_PX2 = 4.0
+
+
+def bilinear(grey: np.ndarray, X: np.ndarray, Y: np.ndarray) -> np.ndarray:
+    """Grey levels at (X, Y) by bilinear interpolation, the border replicated (scipy's map_coordinates)."""
+    return map_coordinates(grey.astype(float), [Y.ravel(), X.ravel()], order=1, mode="nearest").reshape(X.shape)
+
+
+def normalised(camera: vt.Camera, pixel: np.ndarray) -> np.ndarray:
+    """Undistorted normalised coordinates of a pixel: OpenCV's projection of (x, y, 1) solved by scipy."""
+    if not np.all(np.isfinite(pixel)):
+        return np.full(2, np.nan)
+    guess = ((pixel[0] - camera.cx) / camera.fx, (pixel[1] - camera.cy) / camera.fy)
+    result = root(lambda xy: opencv_projection(camera, np.array([[xy[0], xy[1], 1.0]]))[0][0] - pixel, guess,
+                  method="hybr", options={"xtol": 1e-15})  # fmt: skip
+    return result.x
+
+
+def measure(detector, grey, centres, conics, passes=1, radii=None):  # noqa: ANN001, ANN201
+    """The detector's measurement of k candidate rings, each on its own (see the section's comment)."""
+    k = len(centres)
+    parts = []
+    for i in range(k):
+        one = None if radii is None else radii[[i, k + i]]
+        parts.append(measure_batch(detector, grey, centres[[i]], conics[[i, k + i]], passes, one))
+    return tuple(None if parts[0][n] is None else np.concatenate([p[n] for p in parts]) for n in range(10))
+
+
+class EdgeSamples(NamedTuple):
+    """Sub-pixel edge crossings along the rays of k rings (2k rows: outer edges, then inner edges).
+
+    Attributes:
+        x, y: (2k, R) edge points [px].
+        valid: (2k, R) rays with a clear crossing.
+        level: (2k, R) the mid-grey of each ray [grey levels].
+        radius: (2k, R) distance of each crossing from its ring's centre [px].
+        slope: (2k, R) grey-level slope at the crossing [grey levels / px] (for the blur).
+        contrast: (2k, R) half the difference of the light and dark levels [grey levels].
+    """
+
+    x: np.ndarray
+    y: np.ndarray
+    valid: np.ndarray
+    level: np.ndarray
+    radius: np.ndarray
+    slope: np.ndarray
+    contrast: np.ndarray
+
+
+def fit_conics(
+    x: np.ndarray, y: np.ndarray, weights: np.ndarray, reject: float = 0.5, refit_above: float = 0.0
+) -> tuple[np.ndarray, np.ndarray]:
+    """Least-squares ellipses through edge points, with one pass of outlier rejection.
+
+    Points are centred and scaled per ring, then ``a x^2 + b xy + c y^2 + d x + e y = 1`` is solved in the
+    least-squares sense; with the origin inside the ellipse this algebraic fit is well conditioned and,
+    for points all around the ellipse, unbiased to first order. Points farther than
+    ``max(reject, 3 sigma)`` from the first fit are dropped and the fit repeated.
+
+    Args:
+        x: (k, N) first coordinates of the edge points.
+        y: (k, N) second coordinates.
+        weights: (k, N) 1 for a point to use, 0 for a missing one.
+        reject: smallest rejection distance, in the points' unit.
+        refit_above: skip the second fit when no point lies farther than this from the first (the common
+            case of a clean ring; 0 always refits).
+
+    Returns:
+        conics: (k, 3, 3) in the points' coordinates.
+        rms: (k,) RMS geometric distance of the kept points to their ellipse (NaN with under 6 points).
+    """
+    w = weights.astype(float)
+    count = np.maximum(w.sum(axis=1), 1.0)
+    mx = np.sum(w * x, axis=1) / count
+    my = np.sum(w * y, axis=1) / count
+    xc = x - mx[:, None]
+    yc = y - my[:, None]
+    scale = np.sqrt(np.sum(w * (xc * xc + yc * yc), axis=1) / count)
+    scale = np.where(scale > 0, scale, 1.0)
+    xc /= scale[:, None]
+    yc /= scale[:, None]
+    phi = np.stack((xc * xc, xc * yc, yc * yc, xc, yc), axis=1)  # (k, 5, N)
+    for attempt in range(2):
+        weighted = phi * w[:, None, :]
+        normal = weighted @ phi.transpose(0, 2, 1) + 1e-12 * np.eye(5)
+        p = np.linalg.solve(normal, weighted.sum(axis=2)[..., None])  # (k, 5, 1)
+        a, b, c, d, e = (p[:, i] for i in range(5))
+        algebraic = (p.transpose(0, 2, 1) @ phi)[:, 0] - 1.0
+        gradient = np.hypot(2 * a * xc + b * yc + d, b * xc + 2 * c * yc + e)
+        distance = np.abs(algebraic) / np.maximum(gradient, 1e-12) * scale[:, None]
+        sigma = np.sqrt(np.sum(w * distance * distance, axis=1) / np.maximum(w.sum(axis=1), 1.0))
+        if attempt == 1 or (refit_above > 0 and np.max(w * distance, initial=0.0) <= refit_above):
+            break
+        w = w * (distance <= np.maximum(reject, 3.0 * sigma)[:, None])
+    kept = w.sum(axis=1)
+    rms = np.sqrt(np.sum(w * distance * distance, axis=1) / np.maximum(kept, 1.0))
+    rms[kept < 6] = np.nan
+    p = p[..., 0]
+    # the conic in scaled coordinates x_n = T x, then C = T^T C_n T
+    Cn = np.empty((len(p), 3, 3))
+    Cn[:, 0, 0], Cn[:, 0, 1], Cn[:, 1, 1] = p[:, 0], p[:, 1] / 2, p[:, 2]
+    Cn[:, 0, 2], Cn[:, 1, 2], Cn[:, 2, 2] = p[:, 3] / 2, p[:, 4] / 2, -1.0
+    Cn[:, 1, 0], Cn[:, 2, 0], Cn[:, 2, 1] = Cn[:, 0, 1], Cn[:, 0, 2], Cn[:, 1, 2]
+    T = np.zeros((len(p), 3, 3))
+    T[:, 0, 0] = T[:, 1, 1] = 1.0 / scale
+    T[:, 0, 2] = -mx / scale
+    T[:, 1, 2] = -my / scale
+    T[:, 2, 2] = 1.0
+    return T.transpose(0, 2, 1) @ Cn @ T, rms
+
+
+def ellipses_from_conics(conics: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Centre, semi-axes and orientation of ellipse conics (closed form).
+
+    Returns:
+        centres: (k, 2); NaN where the conic is not a real ellipse.
+        axes: (k, 2) semi-major, semi-minor.
+        angles: (k,) angle of the major axis from the u axis [rad].
+    """
+    a, b, c = conics[:, 0, 0], conics[:, 0, 1], conics[:, 1, 1]
+    d, e, f = conics[:, 0, 2], conics[:, 1, 2], conics[:, 2, 2]
+    with np.errstate(all="ignore"):
+        det = a * c - b * b
+        x0 = (b * e - c * d) / det
+        y0 = (b * d - a * e) / det
+        scale = -1.0 / (f + d * x0 + e * y0)  # (x - x0)^T (scale A) (x - x0) = 1
+        mean = 0.5 * (a + c) * scale
+        spread = np.hypot(0.5 * (a - c), b) * np.abs(scale)
+        small, large = mean - spread, mean + spread  # eigenvalues of scale A
+        axes = np.stack((1.0 / np.sqrt(small), 1.0 / np.sqrt(large)), axis=1)
+        angles = 0.5 * np.arctan2(2 * b * scale, (a - c) * scale) + 0.5 * np.pi
+    centres = np.stack((x0, y0), axis=1)
+    bad = ~((det > 0) & (small > 0))
+    centres[bad] = np.nan
+    axes[bad] = np.nan
+    return centres, axes, np.where(angles > 0.5 * np.pi, angles - np.pi, angles)
+
+
+def ellipse_radii(conics: np.ndarray, centres: np.ndarray, dx: np.ndarray, dy: np.ndarray) -> np.ndarray:
+    """Distance from ``centres`` (k, 2) to the ellipse along unit directions ``(dx, dy)`` (R,): (k, R).
+
+    The centre must be inside the ellipse (true for a ring's centre and both of its ellipses).
+    """
+    a, b, c = conics[:, 0, 0, None], conics[:, 0, 1, None], conics[:, 1, 1, None]
+    d, e, f = conics[:, 0, 2, None], conics[:, 1, 2, None], conics[:, 2, 2, None]
+    x, y = centres[:, 0, None], centres[:, 1, None]
+    value = a * x * x + 2 * b * x * y + c * y * y + 2 * d * x + 2 * e * y + f
+    quadratic = a * (dx * dx) + 2 * b * (dx * dy) + c * (dy * dy)
+    linear = dx * (a * x + b * y + d) + dy * (b * x + c * y + e)
+    with np.errstate(invalid="ignore"):
+        # quadratic s^2 + 2 linear s + value = 0, the positive root
+        return (-linear + np.sqrt(linear * linear - quadratic * value)) / quadratic
+
+
+def projective_centres(outer: np.ndarray, inner: np.ndarray) -> np.ndarray:
+    """Image of the common centre of two concentric circles from their image conics: (k, 2).
+
+    With the circles' plane mapped to the image by a homography H, ``C_outer^-1 C_inner`` equals
+    ``H diag(1, 1, r_inner^2 / r_outer^2) H^-1`` up to scale, so the eigenvector of its simple
+    eigenvalue is ``H (0, 0, 1)``, the projected centre. (With noise the double eigenvalue splits by a
+    few percent; the simple one stays apart, which is why the eigenvector is taken rather than a
+    rank-one closed form.) The centre differs from the ellipses' centres by tenths of a pixel on
+    tilted rings.
+    """
+    try:
+        M = np.linalg.solve(outer, inner)
+        bad = None
+    except np.linalg.LinAlgError:  # a degenerate fit: answer NaN for it, not for the others
+        bad = ~(np.abs(np.linalg.det(outer)) > 1e-300)
+        M = np.linalg.solve(np.where(bad[:, None, None], np.eye(3), outer), inner)
+    if not np.all(np.isfinite(M)):
+        bad = ~np.all(np.isfinite(M), axis=(1, 2)) if bad is None else bad | ~np.all(np.isfinite(M), axis=(1, 2))
+        M = np.where(bad[:, None, None], np.eye(3), M)
+    eigenvalues, eigenvectors = np.linalg.eig(M)
+    eigenvalues = eigenvalues.real
+    simple = np.argmax(np.abs(3.0 * eigenvalues - eigenvalues.sum(axis=1, keepdims=True)), axis=1)  # the odd one
+    v = eigenvectors.real[np.arange(len(M)), :, simple]
+    with np.errstate(all="ignore"):
+        centres = v[:, :2] / v[:, 2:3]
+    if bad is not None:
+        centres[bad] = np.nan
+    return centres
+
+
+def ring_edges(
+    detector, grey: np.ndarray, centres: np.ndarray, conics: np.ndarray, radii: np.ndarray | None = None
+) -> EdgeSamples:
+    """Sub-pixel crossings of the edges with the local mid-grey along rays from the centres.
+
+    Args:
+        grey: the image.
+        centres: (k, 2) ring centres [px].
+        conics: (2k, 3, 3) outer conics, then inner conics (the current estimates of the edges).
+        radii: (2k, R) where along each ray the edges are expected [px] (default: from the conics).
+
+    Returns:
+        The crossings, outer edges first (:class:`EdgeSamples`).
+    """
+    k = len(centres)
+    R, S = _RAYS, _SAMPLES
+    dx, dy = _DIRECTIONS[:, 0], _DIRECTIONS[:, 1]
+    both = np.concatenate((centres, centres))
+    r = ellipse_radii(conics, both, dx, dy) if radii is None else radii  # (2k, R)
+    half_width = np.clip(0.45 * (r[:k] - r[k:]), 0.8, 4.5)
+    step = np.concatenate((half_width, -half_width)) * (2.0 / (S - 1))  # profiles run dark to light
+    samples = (r - step * (S // 2))[..., None] + step[..., None] * np.arange(S)  # (2k, R, S)
+    M = 2 * k * R
+    X = both[:, 0, None, None] + samples * dx[:, None]
+    Y = both[:, 1, None, None] + samples * dy[:, None]
+    profiles = bilinear(grey, X, Y).reshape(M, S)
+    height, width = grey.shape
+    dark = profiles[:, 0] + profiles[:, 1]
+    light = profiles[:, -1] + profiles[:, -2]
+    level = 0.25 * (dark + light)
+    above = profiles >= level[:, None]
+    crossing = ~above[:, :-1] & above[:, 1:]
+    j = np.argmax(crossing, axis=1)
+    rows = np.arange(M)
+    p0 = profiles[rows, j]
+    rise = profiles[rows, j + 1] - p0
+    steps = step.reshape(M)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        s = samples.reshape(M, S)[rows, j] + (level - p0) / rise * steps
+    contrast = 0.5 * (light - dark)
+    valid = crossing[rows, j] & (contrast >= detector.options.min_contrast)
+    X, Y = X.reshape(M, S), Y.reshape(M, S)  # rays leaving the image: not edges (every ray checked)
+    valid &= (X[:, 0] >= 0) & (X[:, -1] >= 0) & (X[:, 0] <= width - 1) & (X[:, -1] <= width - 1)
+    valid &= (Y[:, 0] >= 0) & (Y[:, -1] >= 0) & (Y[:, 0] <= height - 1) & (Y[:, -1] <= height - 1)
+    s = np.where(valid, s, 0.0).reshape(2 * k, R)
+    shape = (2 * k, R)
+    return EdgeSamples(
+        both[:, 0, None] + s * dx,
+        both[:, 1, None] + s * dy,
+        valid.reshape(shape),
+        level.reshape(shape),
+        s,
+        (rise / np.abs(steps)).reshape(shape),
+        contrast.reshape(shape),
+    )
+
+
+def deblurred(edges: EdgeSamples, centres: np.ndarray, conics: np.ndarray) -> tuple[EdgeSamples, np.ndarray]:
+    """Edge points moved back out by the shrinking a blur causes on curved edges.
+
+    A symmetric blur moves the mid-grey crossing of a curved edge inwards by ``v_t / (2 R)``, with R the
+    edge's radius and ``v_t`` the blur's variance along the edge's tangent; blur along the normal only
+    widens the edge. Each ring's blur is a 2 x 2 covariance (motion blur is strongly anisotropic),
+    fitted to the variances along the rays, ``n^T S n``, that the edge slopes measure (both edges of a
+    ring see the same blur). Inner and outer edges, of different radii, shrink differently, which would
+    bias the projective centre. Rings blurred by less than :data:`_BLUR_CORRECTION_PX2` keep their points.
+
+    Returns:
+        The corrected edges, and each ring's largest blur variance [px^2].
+    """
+    k = len(centres)
+    if not k:
+        return edges, np.zeros(0)
+    dx, dy = _DIRECTIONS[:, 0], _DIRECTIONS[:, 1]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        along = (edges.contrast / (edges.slope * np.sqrt(2 * np.pi))) ** 2  # (2k, R) variance along the ray
+        usable = edges.valid & (along < 100.0)
+        mean = np.sum(np.where(usable, along, 0.0), axis=1) / np.maximum(usable.sum(axis=1), 1)
+        mean = np.fmax(mean[:k], mean[k:])
+        if not np.any(mean > 0.8 * _BLUR_CORRECTION_PX2):  # sharp rings (the common case): nothing to do
+            return edges, mean
+        # a ray crossing the edge obliquely (a tilted ring) sees it wider by 1 / cos: back to the normal
+        gx = conics[:, 0, 0, None] * edges.x + conics[:, 0, 1, None] * edges.y + conics[:, 0, 2, None]
+        gy = conics[:, 1, 0, None] * edges.x + conics[:, 1, 1, None] * edges.y + conics[:, 1, 2, None]
+        cosine = np.abs(gx * dx + gy * dy) / np.hypot(gx, gy)
+        along = along * np.where(np.isfinite(cosine), cosine, 1.0) ** 2
+    use = edges.valid & np.isfinite(along) & (along < 100.0)
+    use = np.concatenate((use[:k], use[k:]), axis=1)  # (k, 2R): both edges of each ring
+    variance = np.concatenate((along[:k], along[k:]), axis=1)
+    basis = np.stack((np.tile(dx * dx, 2), np.tile(2 * dx * dy, 2), np.tile(dy * dy, 2)), axis=1)  # (2R, 3)
+    weighted = basis[None] * use[..., None]  # (k, 2R, 3)
+    normal = np.einsum("kri,krj->kij", weighted, weighted) + 1e-9 * np.eye(3)
+    sxx, sxy, syy = np.linalg.solve(normal, np.einsum("kri,kr->ki", weighted, np.where(use, variance, 0.0))[..., None])[
+        ..., 0
+    ].T
+    largest = 0.5 * (sxx + syy) + np.hypot(0.5 * (sxx - syy), sxy)
+    blurred = largest > _BLUR_CORRECTION_PX2
+    if not blurred.any():
+        return edges, largest
+    tangent = np.clip(sxx[:, None] * dy * dy - 2 * sxy[:, None] * dx * dy + syy[:, None] * dx * dx, 0.0, None)
+    tangent = np.concatenate((tangent, tangent))  # (2k, R)
+    shift = np.where(
+        np.concatenate((blurred, blurred))[:, None] & edges.valid,
+        tangent / (2.0 * np.maximum(edges.radius, 1.0)),
+        0.0,
+    )
+    radius = edges.radius + shift
+    both = np.concatenate((centres, centres))
+    return edges._replace(x=both[:, 0, None] + radius * dx, y=both[:, 1, None] + radius * dy, radius=radius), largest
+
+
+def measure_batch(
+    detector,
+    grey: np.ndarray,
+    centres: np.ndarray,
+    conics: np.ndarray,
+    passes: int = 1,
+    radii: np.ndarray | None = None,
+) -> tuple:
+    """Measure candidate rings and test them; returns all of them and the mask of accepted ones.
+
+    Args:
+        grey: the image.
+        centres: (k, 2) first guesses of the centres [px].
+        conics: (2k, 3, 3) first guesses of the outer, then inner, edges.
+        passes: at most this many measurements, until the centre moves by less than 0.3 px.
+        radii: (2k, R) first guesses of the edges along the rays (default: from the conics).
+    """
+    k = len(centres)
+    for _ in range(passes):
+        edges, blur_variance = deblurred(ring_edges(detector, grey, centres, conics, radii), centres, conics)
+        conics, rms = fit_conics(edges.x, edges.y, edges.valid, refit_above=0.5)
+        moved = projective_centres(conics[:k], conics[k:])
+        shift = np.linalg.norm(moved - centres, axis=1)
+        centres = np.where(np.isfinite(moved), moved, centres)
+        radii = None
+        if not np.any(shift > 0.3):
+            break
+    e, axes, _ = ellipses_from_conics(conics)
+    R = _RAYS
+    valid, level = edges.valid, edges.level
+    count = valid.sum(axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        outer_axes, inner_axes = axes[:k], axes[k:]
+        # per ring: fit residual / size, ratio error, off-centre, shape mismatch (all small for a ring);
+        # a blurred ring is not an ellipse any more (motion blur draws a stadium): the fit tolerance
+        # grows with the blur measured on the ring's own edges
+        fit = np.fmax(rms[:k] / outer_axes[:, 1], rms[k:] / (inner_axes[:, 1] + 1.0))
+        options = detector.options
+        fit_tolerance = options.max_fit_error * (1.0 + np.clip(blur_variance, 0.0, 16.0) / _BLUR_FIT_PX2)
+        ratio_error = np.abs(np.sqrt(np.prod(inner_axes, axis=1) / np.prod(outer_axes, axis=1)) / detector.ratio - 1.0)
+        offcentre = np.linalg.norm(e[:k] - e[k:], axis=1) / outer_axes[:, 1]
+        shape = np.abs(inner_axes[:, 1] / inner_axes[:, 0] - outer_axes[:, 1] / outer_axes[:, 0])
+        fraction = np.fmin(count[:k], count[k:]) / R
+        # a blurred ring must be measured nearly all round (where rays fail, the blur outgrew the profiles)
+        # and keep its two ellipses concentric to half the usual tolerance
+        blurred = blur_variance > _BLUR_CORRECTION_PX2
+        needed = np.where(blurred, np.maximum(options.min_edge_fraction, 0.9), options.min_edge_fraction)
+        ok = (
+            (fraction >= needed)
+            & (fit <= fit_tolerance)
+            & (ratio_error <= options.ratio_tolerance)
+            & (offcentre <= np.where(blurred, 0.5, 1.0) * options.max_offcentre)
+            & (shape <= options.max_shape_mismatch)
+            & (2 * outer_axes[:, 0] <= options.max_diameter_px)
+            & np.all((centres >= 0) & (centres <= (grey.shape[1] - 1, grey.shape[0] - 1)), axis=1)
+        )
+        agreement = np.clip(1.0 - fit / fit_tolerance, 0.0, 1.0)
+        agreement *= np.clip(1.0 - ratio_error / options.ratio_tolerance, 0.0, 1.0)
+        quality = (count[:k] * count[k:] / R**2) * np.sqrt(agreement)
+        weights = valid[:k] | valid[k:]  # mean mid-grey of the ring's good rays
+        thresholds = np.sum(weights * (level[:k] + level[k:]), axis=1) / (2.0 * np.sum(weights, axis=1))
+        # a Gaussian-blurred step of contrast C has the largest slope C / (sigma sqrt(2 pi))
+        blur_rays = np.where(valid[:k], edges.contrast[:k] / (edges.slope[:k] * np.sqrt(2 * np.pi)), 0.0)
+        blur = np.sum(blur_rays, axis=1) / np.maximum(count[:k], 1)
+    quality = np.where(quality > 0, quality, 0.0)
+    outer_n = inner_n = None
+    if detector._undistort:
+        centres, outer_n, inner_n = undistorted(detector, edges, centres)
+    edge_radii = np.stack((edges.radius[:k], edges.radius[k:]), axis=1)
+    return centres, conics[:k], conics[k:], quality, thresholds, blur, edge_radii, ok, outer_n, inner_n
+
+
+def undistorted(detector, edges: EdgeSamples, centres: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Ellipses refitted in undistorted normalised coordinates; the exact centre mapped back to pixels."""
+    assert detector.camera is not None
+    k = len(centres)
+    x, y = edges.x, edges.y
+    xy = np.array([normalised(detector.camera, p) for p in np.column_stack((x.reshape(-1), y.reshape(-1)))])
+    conics, _ = fit_conics(
+        xy[:, 0].reshape(x.shape), xy[:, 1].reshape(x.shape), edges.valid, reject=0.5 / detector.camera.fx
+    )
+    centre_n = projective_centres(conics[:k], conics[k:])
+    pixels = detector.camera.project(np.column_stack((centre_n, np.ones(k))))
+    return np.where(np.isfinite(pixels), pixels, centres), conics[:k], conics[k:]

@@ -164,3 +164,64 @@ def test_core_rejects_inconsistent_sizes(printer: vt.ArticulatedModel, camera: v
 
     with pytest.raises(ValueError, match="wrong size"):
         core_solver(printer, camera).reproject(np.zeros(3))
+
+
+def ring_scene(camera: vt.Camera, rng: np.random.Generator, kind: str) -> np.ndarray:
+    """Six rings 20-80 px across tilted up to 60 degrees; blurred by motion, or cut by the image border."""
+    from vvstrack.sim.synthetic import facing_ring, motion_blur, render_rings
+
+    rings = []
+    for i in range(6):
+        diameter_px = rng.uniform(20.0, 80.0)
+        u = 100 + (i % 3) * 220 + rng.uniform(-20, 20)
+        v = 120 + (i // 3) * 240 + rng.uniform(-20, 20)
+        if kind == "border" and i < 2:
+            u = rng.uniform(-5.0, 15.0) if i == 0 else 640 - rng.uniform(-5.0, 15.0)
+        depth = camera.fx * 0.04 / diameter_px
+        rings.append(facing_ring(camera, u, v, depth, rng.uniform(0.0, 60.0), rng.uniform(0, 360)))
+    image = render_rings(camera, rings, blur_px=0.7, noise=2.0, rng=rng)
+    if kind == "blurred":
+        image = motion_blur(image, rng.uniform(4.0, 12.0), rng.uniform(0, np.pi))
+    return image
+
+
+@pytest.mark.parametrize("kind", ["sharp", "blurred", "border", "distorted"])
+def test_ring_measurement_agrees_with_the_numpy_reference(kind: str) -> None:
+    """Candidates from the detector's segmentation, measured by the core and by the numpy reference."""
+    from vvstrack.detect import RingDetector
+
+    camera = CAMERAS["pinhole"]
+    if kind == "distorted":
+        camera = vt.Camera(570.3422, 570.3422, 319.5, 239.5, 640, 480, "plumb_bob", (-0.3, 0.1, 0.001, -0.001, 0.0))
+    detector = RingDetector(0.4, camera=camera, outer_diameter=0.04)
+    rng = np.random.default_rng(["sharp", "blurred", "border", "distorted"].index(kind))
+    compared = accepted = 0
+    for _ in range(4):
+        image = ring_scene(CAMERAS["pinhole"], rng, kind)
+        centres, outer, inner = detector._candidates(image, 128.0, 1.0, np.zeros(2))
+        if not len(centres):
+            continue
+        conics = np.concatenate((outer, inner))
+        for passes, radii in ((2, None), (1, None)):
+            found, ok = detector._measure(image, centres, conics, passes=passes, radii=radii)
+            expected = reference.measure(detector, image, centres, conics, passes, radii)
+            e_centres, e_outer, e_inner, e_quality, e_thresholds, e_blur, e_radii, e_ok = expected[:8]
+            assert np.array_equal(ok, e_ok)
+            np.testing.assert_allclose(found.centres, e_centres, atol=1e-6, rtol=0)
+            for ours, theirs in ((found.outer, e_outer), (found.inner, e_inner)):
+                scale = np.abs(theirs).max(axis=(1, 2), keepdims=True)
+                np.testing.assert_allclose(ours / scale, theirs / scale, atol=1e-9, rtol=0)
+            np.testing.assert_allclose(found.quality, e_quality, atol=1e-9, rtol=0)
+            np.testing.assert_allclose(found.thresholds, e_thresholds, atol=1e-9, rtol=0)
+            np.testing.assert_allclose(found.blur_px, e_blur, atol=1e-9, rtol=0)
+            np.testing.assert_allclose(found.edge_radii, e_radii, atol=1e-6, rtol=0)
+            compared += len(ok)
+            accepted += int(ok.sum())
+        # tracking: the measured edges handed back as the next frame's first guesses
+        radii = np.concatenate((found.edge_radii[:, 0], found.edge_radii[:, 1]))
+        guesses = np.concatenate((found.outer, found.inner))
+        again, ok = detector._measure(image, found.centres, guesses, 2, radii)
+        expected = reference.measure(detector, image, found.centres, guesses, 2, radii)
+        np.testing.assert_allclose(again.centres, expected[0], atol=1e-6, rtol=0)
+        assert np.array_equal(ok, expected[7])
+    assert compared >= 20 and accepted >= 10, (compared, accepted)

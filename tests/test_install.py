@@ -33,7 +33,20 @@ def run(command: list[str], **kw: object) -> subprocess.CompletedProcess[str]:
 def installed(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """The ``bin`` folder of a fresh venv with the wheel built from this checkout and its core dependencies."""
     folder = tmp_path_factory.mktemp("install")
-    build = run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--quiet", "-w", str(folder / "dist"), str(ROOT)])
+    build = run(
+        [
+            sys.executable,
+            "-m",
+            "pip",
+            "wheel",
+            "--no-deps",
+            "--quiet",
+            "-w",
+            str(folder / "dist"),
+            f"--config-settings=build-dir={folder / 'build'}",
+            str(ROOT),
+        ]
+    )  # fmt: skip  (a build folder of its own: the checkout's belongs to the editable install)
     assert build.returncode == 0, build.stderr
     (wheel,) = (folder / "dist").glob("vvstrack-*.whl")
     venv.EnvBuilder(with_pip=True).create(folder / "venv")

@@ -1,6 +1,7 @@
 // vvstrack._core: the compiled core seen from Python (numpy arrays in and out).
 #include <nanobind/eigen/dense.h>
 #include <nanobind/nanobind.h>
+#include <nanobind/ndarray.h>
 #include <nanobind/stl/string.h>
 #include <nanobind/stl/tuple.h>
 #include <nanobind/stl/vector.h>
@@ -8,6 +9,7 @@
 #include <stdexcept>
 
 #include "vvstrack/core.hpp"
+#include "vvstrack/rings.hpp"
 
 namespace nb = nanobind;
 using namespace nb::literals;
@@ -73,6 +75,20 @@ vvstrack::Loss loss(const std::string& name) {
 /// (q, pixels, A, depths) of a reprojection, as fresh arrays.
 nb::tuple reprojection_tuple(const vvstrack::Reprojection& r) {
   return nb::make_tuple(Eigen::VectorXd(r.q), RowMatrix(r.pixels), RowMatrix(r.A), Eigen::VectorXd(r.depths));
+}
+
+/// (k, 3, 3) conics from a (3k, 3) row-major stack, and back.
+std::vector<vvstrack::Conic> conics_from(const Array& stack) {
+  if (stack.cols() != 3 || stack.rows() % 3) throw std::invalid_argument("conics: expected a (k, 3, 3) stack");
+  std::vector<vvstrack::Conic> out(stack.rows() / 3);
+  for (std::size_t i = 0; i < out.size(); ++i) out[i] = stack.middleRows<3>(3 * i);
+  return out;
+}
+
+RowMatrix stack_of(const std::vector<vvstrack::Conic>& conics) {
+  RowMatrix out(3 * conics.size(), 3);
+  for (std::size_t i = 0; i < conics.size(); ++i) out.middleRows<3>(3 * i) = conics[i];
+  return out;
 }
 
 }  // namespace
@@ -231,4 +247,58 @@ NB_MODULE(_core, m) {
         return nb::make_tuple(out, full_rank);
       },
       "A"_a, "active"_a, "sigma"_a, "(sigma^2 (A^T A)^-1 embedded in (nv, nv), full rank).");
+  m.def(
+      "fit_conics",
+      [](const Array& x, const Array& y, const Eigen::Ref<const Eigen::Matrix<bool, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>>& use,
+         double reject, double refit_above) {
+        if (x.rows() != y.rows() || x.cols() != y.cols() || use.rows() != x.rows() || use.cols() != x.cols())
+          throw std::invalid_argument("fit_conics: x, y and weights differ in shape");
+        std::vector<vvstrack::Conic> conics(x.rows());
+        Eigen::VectorXd rms(x.rows());
+        for (Eigen::Index i = 0; i < x.rows(); ++i)
+          rms[i] = vvstrack::fit_conic(x.row(i).data(), y.row(i).data(), use.row(i).data(), static_cast<int>(x.cols()),
+                                       reject, refit_above, conics[i]);
+        return nb::make_tuple(stack_of(conics), rms);
+      },
+      "x"_a, "y"_a, "use"_a, "reject"_a, "refit_above"_a, "Ellipse conics (3k, 3) of each row's points and their RMS.");
+  m.def(
+      "projective_centres",
+      [](const Array& outer, const Array& inner) {
+        const auto o = conics_from(outer), i = conics_from(inner);
+        if (o.size() != i.size()) throw std::invalid_argument("projective_centres: as many outer as inner conics");
+        RowMatrix out(o.size(), 2);
+        for (std::size_t r = 0; r < o.size(); ++r) out.row(r) = vvstrack::projective_centre(o[r], i[r]).transpose();
+        return out;
+      },
+      "outer"_a, "inner"_a, "The projected common centre (k, 2) of each pair of concentric circles' conics.");
+  m.def(
+      "measure_rings",
+      [](nb::ndarray<const std::uint8_t, nb::ndim<2>, nb::c_contig, nb::device::cpu> image, const RowMatrix& centres,
+         const Array& outer, const Array& inner, const RowMatrix& radii, int passes,
+         std::tuple<double, double, double, double, double, double, double, double> thresholds,
+         const vvstrack::Camera* camera) {
+        vvstrack::GreyImage grey{image.data(), static_cast<int>(image.shape(0)), static_cast<int>(image.shape(1)),
+                                 static_cast<std::ptrdiff_t>(image.shape(1))};
+        if (grey.height < 2 || grey.width < 2) throw std::invalid_argument("measure_rings: image too small");
+        vvstrack::RingOptions options;
+        std::tie(options.ratio, options.max_diameter_px, options.ratio_tolerance, options.max_fit_error,
+                 options.min_contrast, options.min_edge_fraction, options.max_offcentre, options.max_shape_mismatch) =
+            thresholds;
+        const auto o = conics_from(outer), i = conics_from(inner);
+        if (centres.cols() != 2 || o.size() != static_cast<std::size_t>(centres.rows()) || i.size() != o.size() ||
+            (radii.size() && (radii.rows() != 2 * centres.rows() || radii.cols() != vvstrack::kRays)))
+          throw std::invalid_argument("measure_rings: inconsistent sizes");
+        vvstrack::RingMeasurement out;
+        {
+          nb::gil_scoped_release release;
+          vvstrack::measure_rings(grey, centres, o, i, radii, passes, options, camera, out);
+        }
+        Eigen::Matrix<bool, Eigen::Dynamic, 1> ok(out.ok.size());
+        for (std::size_t r = 0; r < out.ok.size(); ++r) ok[r] = out.ok[r];
+        return nb::make_tuple(out.centres, stack_of(out.outer), stack_of(out.inner), out.quality, out.thresholds,
+                              out.blur, out.edge_radii, ok, stack_of(out.outer_n), stack_of(out.inner_n));
+      },
+      "image"_a, "centres"_a, "outer"_a, "inner"_a, "radii"_a, "passes"_a, "thresholds"_a, "camera"_a.none(),
+      "Measure and test candidate rings: (centres, outer, inner, quality, thresholds, blur, edge radii (k, 2R), ok, "
+      "outer_n, inner_n).");
 }

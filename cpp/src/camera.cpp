@@ -66,6 +66,24 @@ void Camera::distort(double x, double y, double& xd, double& yd, Eigen::Matrix2d
   }
 }
 
+Vec2 Camera::normalised(const Vec2& pixel, int iterations) const {
+  const double yd = (pixel.y() - cy) / fy, xd = (pixel.x() - cx - skew * yd) / fx;
+  if (distortion_free_) return Vec2(xd, yd);
+  double x = xd, y = yd;
+  for (int i = 0; i < iterations; ++i) {
+    double fxd, fyd;
+    Eigen::Matrix2d D;
+    distort(x, y, fxd, fyd, D);
+    const double rx = fxd - xd, ry = fyd - yd;
+    const double det = D(0, 0) * D(1, 1) - D(0, 1) * D(1, 0);
+    const double dx = (D(1, 1) * rx - D(0, 1) * ry) / det, dy = (D(0, 0) * ry - D(1, 0) * rx) / det;
+    x -= dx;
+    y -= dy;
+    if (!(std::abs(dx) + std::abs(dy) >= 1e-13)) break;
+  }
+  return Vec2(x, y);
+}
+
 bool Camera::project(const Vec3& P, Vec2& uv, Eigen::Matrix<double, 2, 3>& J) const {
   const double Z = P.z();
   if (!(Z > 0.0)) {

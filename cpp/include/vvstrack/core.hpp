@@ -87,6 +87,8 @@ struct Camera {
   bool distortion_free() const { return distortion_free_; }
   /// Pixel of a point in F_c and d(u, v) / d(X, Y, Z); false (and NaN) when z <= 0.
   bool project(const Vec3& P, Vec2& uv, Eigen::Matrix<double, 2, 3>& J) const;
+  /// Undistorted normalised coordinates (X/Z, Y/Z) of a pixel: the distortion inverted by Newton's method.
+  Vec2 normalised(const Vec2& pixel, int iterations = 20) const;
   /// Distorted normalised coordinates of (x, y) = (X/Z, Y/Z) and d(xd, yd) / d(x, y).
   void distort(double x, double y, double& xd, double& yd, Eigen::Matrix2d& D) const;
 

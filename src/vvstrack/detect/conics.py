@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .. import _core
+
 
 def fit_conics(
     x: np.ndarray, y: np.ndarray, weights: np.ndarray, reject: float = 0.5, refit_above: float = 0.0
@@ -17,58 +19,27 @@ def fit_conics(
     Points are centred and scaled per ring, then ``a x^2 + b xy + c y^2 + d x + e y = 1`` is solved in the
     least-squares sense; with the origin inside the ellipse this algebraic fit is well conditioned and,
     for points all around the ellipse, unbiased to first order. Points farther than
-    ``max(reject, 3 sigma)`` from the first fit are dropped and the fit repeated.
+    ``max(reject, 3 sigma)`` from the first fit are dropped and the fit repeated. Each ring is fitted on
+    its own, in the compiled core.
 
     Args:
         x: (k, N) first coordinates of the edge points.
         y: (k, N) second coordinates.
         weights: (k, N) 1 for a point to use, 0 for a missing one.
         reject: smallest rejection distance, in the points' unit.
-        refit_above: skip the second fit when no point lies farther than this from the first (the common
-            case of a clean ring; 0 always refits).
+        refit_above: skip a ring's second fit when none of its points lies farther than this from the
+            first (the common case of a clean ring; 0 always refits).
 
     Returns:
         conics: (k, 3, 3) in the points' coordinates.
         rms: (k,) RMS geometric distance of the kept points to their ellipse (NaN with under 6 points).
     """
-    w = weights.astype(float)
-    count = np.maximum(w.sum(axis=1), 1.0)
-    mx = np.sum(w * x, axis=1) / count
-    my = np.sum(w * y, axis=1) / count
-    xc = x - mx[:, None]
-    yc = y - my[:, None]
-    scale = np.sqrt(np.sum(w * (xc * xc + yc * yc), axis=1) / count)
-    scale = np.where(scale > 0, scale, 1.0)
-    xc /= scale[:, None]
-    yc /= scale[:, None]
-    phi = np.stack((xc * xc, xc * yc, yc * yc, xc, yc), axis=1)  # (k, 5, N)
-    for attempt in range(2):
-        weighted = phi * w[:, None, :]
-        normal = weighted @ phi.transpose(0, 2, 1) + 1e-12 * np.eye(5)
-        p = np.linalg.solve(normal, weighted.sum(axis=2)[..., None])  # (k, 5, 1)
-        a, b, c, d, e = (p[:, i] for i in range(5))
-        algebraic = (p.transpose(0, 2, 1) @ phi)[:, 0] - 1.0
-        gradient = np.hypot(2 * a * xc + b * yc + d, b * xc + 2 * c * yc + e)
-        distance = np.abs(algebraic) / np.maximum(gradient, 1e-12) * scale[:, None]
-        sigma = np.sqrt(np.sum(w * distance * distance, axis=1) / np.maximum(w.sum(axis=1), 1.0))
-        if attempt == 1 or (refit_above > 0 and np.max(w * distance, initial=0.0) <= refit_above):
-            break
-        w = w * (distance <= np.maximum(reject, 3.0 * sigma)[:, None])
-    kept = w.sum(axis=1)
-    rms = np.sqrt(np.sum(w * distance * distance, axis=1) / np.maximum(kept, 1.0))
-    rms[kept < 6] = np.nan
-    p = p[..., 0]
-    # the conic in scaled coordinates x_n = T x, then C = T^T C_n T
-    Cn = np.empty((len(p), 3, 3))
-    Cn[:, 0, 0], Cn[:, 0, 1], Cn[:, 1, 1] = p[:, 0], p[:, 1] / 2, p[:, 2]
-    Cn[:, 0, 2], Cn[:, 1, 2], Cn[:, 2, 2] = p[:, 3] / 2, p[:, 4] / 2, -1.0
-    Cn[:, 1, 0], Cn[:, 2, 0], Cn[:, 2, 1] = Cn[:, 0, 1], Cn[:, 0, 2], Cn[:, 1, 2]
-    T = np.zeros((len(p), 3, 3))
-    T[:, 0, 0] = T[:, 1, 1] = 1.0 / scale
-    T[:, 0, 2] = -mx / scale
-    T[:, 1, 2] = -my / scale
-    T[:, 2, 2] = 1.0
-    return T.transpose(0, 2, 1) @ Cn @ T, rms
+    x = np.ascontiguousarray(x, dtype=float)
+    k = len(x)
+    stack, rms = _core.fit_conics(
+        x, np.ascontiguousarray(y, dtype=float), np.ascontiguousarray(weights, dtype=bool), reject, refit_above
+    )
+    return stack.reshape(k, 3, 3), rms
 
 
 def ellipses_from_conics(conics: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -98,22 +69,6 @@ def ellipses_from_conics(conics: np.ndarray) -> tuple[np.ndarray, np.ndarray, np
     return centres, axes, np.where(angles > 0.5 * np.pi, angles - np.pi, angles)
 
 
-def ellipse_radii(conics: np.ndarray, centres: np.ndarray, dx: np.ndarray, dy: np.ndarray) -> np.ndarray:
-    """Distance from ``centres`` (k, 2) to the ellipse along unit directions ``(dx, dy)`` (R,): (k, R).
-
-    The centre must be inside the ellipse (true for a ring's centre and both of its ellipses).
-    """
-    a, b, c = conics[:, 0, 0, None], conics[:, 0, 1, None], conics[:, 1, 1, None]
-    d, e, f = conics[:, 0, 2, None], conics[:, 1, 2, None], conics[:, 2, 2, None]
-    x, y = centres[:, 0, None], centres[:, 1, None]
-    value = a * x * x + 2 * b * x * y + c * y * y + 2 * d * x + 2 * e * y + f
-    quadratic = a * (dx * dx) + 2 * b * (dx * dy) + c * (dy * dy)
-    linear = dx * (a * x + b * y + d) + dy * (b * x + c * y + e)
-    with np.errstate(invalid="ignore"):
-        # quadratic s^2 + 2 linear s + value = 0, the positive root
-        return (-linear + np.sqrt(linear * linear - quadratic * value)) / quadratic
-
-
 def projective_centres(outer: np.ndarray, inner: np.ndarray) -> np.ndarray:
     """Image of the common centre of two concentric circles from their image conics: (k, 2).
 
@@ -124,24 +79,11 @@ def projective_centres(outer: np.ndarray, inner: np.ndarray) -> np.ndarray:
     rank-one closed form.) The centre differs from the ellipses' centres by tenths of a pixel on
     tilted rings.
     """
-    try:
-        M = np.linalg.solve(outer, inner)
-        bad = None
-    except np.linalg.LinAlgError:  # a degenerate fit: answer NaN for it, not for the others
-        bad = ~(np.abs(np.linalg.det(outer)) > 1e-300)
-        M = np.linalg.solve(np.where(bad[:, None, None], np.eye(3), outer), inner)
-    if not np.all(np.isfinite(M)):
-        bad = ~np.all(np.isfinite(M), axis=(1, 2)) if bad is None else bad | ~np.all(np.isfinite(M), axis=(1, 2))
-        M = np.where(bad[:, None, None], np.eye(3), M)
-    eigenvalues, eigenvectors = np.linalg.eig(M)
-    eigenvalues = eigenvalues.real
-    simple = np.argmax(np.abs(3.0 * eigenvalues - eigenvalues.sum(axis=1, keepdims=True)), axis=1)  # the odd one
-    v = eigenvectors.real[np.arange(len(M)), :, simple]
-    with np.errstate(all="ignore"):
-        centres = v[:, :2] / v[:, 2:3]
-    if bad is not None:
-        centres[bad] = np.nan
-    return centres
+    k = len(outer)
+    return _core.projective_centres(
+        np.ascontiguousarray(outer, dtype=float).reshape(3 * k, 3),
+        np.ascontiguousarray(inner, dtype=float).reshape(3 * k, 3),
+    )
 
 
 def circle_poses(conics: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray]:

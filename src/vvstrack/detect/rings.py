@@ -21,27 +21,20 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import NamedTuple
 
 import cv2
 import numpy as np
 import numpy.typing as npt
 
+from .. import _core
 from ..camera import Camera
 from ..exceptions import InputError
-from .conics import ellipse_radii, ellipses_from_conics, fit_conics, projective_centres
 from .detections import Detections
 
+#: Rays per ring of the measurement (the core's kRays).
 _RAYS = 48
-_SAMPLES = 13
-_DIRECTIONS = np.stack(
-    (np.cos(np.arange(_RAYS) * 2 * np.pi / _RAYS), np.sin(np.arange(_RAYS) * 2 * np.pi / _RAYS)), axis=1
-)
+_NO_RADII = np.zeros((0, _RAYS))
 _THRESHOLD_SEQUENCE = (128, 64, 192, 96, 160, 32, 224)
-#: Rings whose blur variance exceeds this along some direction [px^2] get their edge points corrected.
-_BLUR_CORRECTION_PX2 = 1.5
-#: The fit tolerance doubles for every this much blur variance [px^2] (up to 16 px^2, 5 times).
-_BLUR_FIT_PX2 = 4.0
 
 
 @dataclass(frozen=True)
@@ -82,27 +75,6 @@ class RingDetectorOptions:
                 raise InputError("argument", name, f"must be positive, got {getattr(self, name)}")
         if not 0 < self.min_edge_fraction <= 1:
             raise InputError("argument", "min_edge_fraction", f"must be in (0, 1], got {self.min_edge_fraction}")
-
-
-class EdgeSamples(NamedTuple):
-    """Sub-pixel edge crossings along the rays of k rings (2k rows: outer edges, then inner edges).
-
-    Attributes:
-        x, y: (2k, R) edge points [px].
-        valid: (2k, R) rays with a clear crossing.
-        level: (2k, R) the mid-grey of each ray [grey levels].
-        radius: (2k, R) distance of each crossing from its ring's centre [px].
-        slope: (2k, R) grey-level slope at the crossing [grey levels / px] (for the blur).
-        contrast: (2k, R) half the difference of the light and dark levels [grey levels].
-    """
-
-    x: np.ndarray
-    y: np.ndarray
-    valid: np.ndarray
-    level: np.ndarray
-    radius: np.ndarray
-    slope: np.ndarray
-    contrast: np.ndarray
 
 
 def _translated(conics: np.ndarray, shift: np.ndarray) -> np.ndarray:
@@ -361,124 +333,6 @@ class RingDetector:
 
     # -- measurement --------------------------------------------------------------------------------
 
-    def _edges(
-        self, grey: np.ndarray, centres: np.ndarray, conics: np.ndarray, radii: np.ndarray | None = None
-    ) -> EdgeSamples:
-        """Sub-pixel crossings of the edges with the local mid-grey along rays from the centres.
-
-        Args:
-            grey: the image.
-            centres: (k, 2) ring centres [px].
-            conics: (2k, 3, 3) outer conics, then inner conics (the current estimates of the edges).
-            radii: (2k, R) where along each ray the edges are expected [px] (default: from the conics).
-
-        Returns:
-            The crossings, outer edges first (:class:`EdgeSamples`).
-        """
-        k = len(centres)
-        R, S = _RAYS, _SAMPLES
-        dx, dy = _DIRECTIONS[:, 0], _DIRECTIONS[:, 1]
-        both = np.concatenate((centres, centres))
-        r = ellipse_radii(conics, both, dx, dy) if radii is None else radii  # (2k, R)
-        half_width = np.clip(0.45 * (r[:k] - r[k:]), 0.8, 4.5)
-        step = np.concatenate((half_width, -half_width)) * (2.0 / (S - 1))  # profiles run dark to light
-        samples = (r - step * (S // 2))[..., None] + step[..., None] * np.arange(S)  # (2k, R, S)
-        M = 2 * k * R
-        X = (both[:, 0, None, None] + samples * dx[:, None]).astype(np.float32)
-        Y = (both[:, 1, None, None] + samples * dy[:, None]).astype(np.float32)
-        # long rows of maps (remap costs per row; at most 32767 columns); 1/32 px interpolation steps
-        profiles = cv2.remap(grey, X.reshape(2 * k, R * S), Y.reshape(2 * k, R * S), cv2.INTER_LINEAR,
-                             borderMode=cv2.BORDER_REPLICATE).reshape(M, S).astype(np.float64)  # fmt: skip
-        reach = float(np.max(r[:k] + half_width)) if k else 0.0
-        height, width = grey.shape
-        near_border = np.any(
-            (centres < reach + 1.0) | (centres > np.array([width, height]) - 2.0 - reach)
-        )  # fmt: skip
-        dark = profiles[:, 0] + profiles[:, 1]
-        light = profiles[:, -1] + profiles[:, -2]
-        level = 0.25 * (dark + light)
-        above = profiles >= level[:, None]
-        crossing = ~above[:, :-1] & above[:, 1:]
-        j = np.argmax(crossing, axis=1)
-        rows = np.arange(M)
-        p0 = profiles[rows, j]
-        rise = profiles[rows, j + 1] - p0
-        steps = step.reshape(M)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            s = samples.reshape(M, S)[rows, j] + (level - p0) / rise * steps
-        contrast = 0.5 * (light - dark)
-        valid = crossing[rows, j] & (contrast >= self.options.min_contrast)
-        if near_border:  # rays leaving the image sample the replicated border: not edges
-            X, Y = X.reshape(M, S), Y.reshape(M, S)
-            valid &= (X[:, 0] >= 0) & (X[:, -1] >= 0) & (X[:, 0] <= width - 1) & (X[:, -1] <= width - 1)
-            valid &= (Y[:, 0] >= 0) & (Y[:, -1] >= 0) & (Y[:, 0] <= height - 1) & (Y[:, -1] <= height - 1)
-        s = np.where(valid, s, 0.0).reshape(2 * k, R)
-        shape = (2 * k, R)
-        return EdgeSamples(
-            both[:, 0, None] + s * dx,
-            both[:, 1, None] + s * dy,
-            valid.reshape(shape),
-            level.reshape(shape),
-            s,
-            (rise / np.abs(steps)).reshape(shape),
-            contrast.reshape(shape),
-        )
-
-    def _deblurred(self, edges: EdgeSamples, centres: np.ndarray, conics: np.ndarray) -> tuple[EdgeSamples, np.ndarray]:
-        """Edge points moved back out by the shrinking a blur causes on curved edges.
-
-        A symmetric blur moves the mid-grey crossing of a curved edge inwards by ``v_t / (2 R)``, with R the
-        edge's radius and ``v_t`` the blur's variance along the edge's tangent; blur along the normal only
-        widens the edge. Each ring's blur is a 2 x 2 covariance (motion blur is strongly anisotropic),
-        fitted to the variances along the rays, ``n^T S n``, that the edge slopes measure (both edges of a
-        ring see the same blur). Inner and outer edges, of different radii, shrink differently, which would
-        bias the projective centre. Rings blurred by less than :data:`_BLUR_CORRECTION_PX2` keep their points.
-
-        Returns:
-            The corrected edges, and each ring's largest blur variance [px^2].
-        """
-        k = len(centres)
-        if not k:
-            return edges, np.zeros(0)
-        dx, dy = _DIRECTIONS[:, 0], _DIRECTIONS[:, 1]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            along = (edges.contrast / (edges.slope * np.sqrt(2 * np.pi))) ** 2  # (2k, R) variance along the ray
-            usable = edges.valid & (along < 100.0)
-            mean = np.sum(np.where(usable, along, 0.0), axis=1) / np.maximum(usable.sum(axis=1), 1)
-            mean = np.fmax(mean[:k], mean[k:])
-            if not np.any(mean > 0.8 * _BLUR_CORRECTION_PX2):  # sharp rings (the common case): nothing to do
-                return edges, mean
-            # a ray crossing the edge obliquely (a tilted ring) sees it wider by 1 / cos: back to the normal
-            gx = conics[:, 0, 0, None] * edges.x + conics[:, 0, 1, None] * edges.y + conics[:, 0, 2, None]
-            gy = conics[:, 1, 0, None] * edges.x + conics[:, 1, 1, None] * edges.y + conics[:, 1, 2, None]
-            cosine = np.abs(gx * dx + gy * dy) / np.hypot(gx, gy)
-            along = along * np.where(np.isfinite(cosine), cosine, 1.0) ** 2
-        use = edges.valid & np.isfinite(along) & (along < 100.0)
-        use = np.concatenate((use[:k], use[k:]), axis=1)  # (k, 2R): both edges of each ring
-        variance = np.concatenate((along[:k], along[k:]), axis=1)
-        basis = np.stack((np.tile(dx * dx, 2), np.tile(2 * dx * dy, 2), np.tile(dy * dy, 2)), axis=1)  # (2R, 3)
-        weighted = basis[None] * use[..., None]  # (k, 2R, 3)
-        normal = np.einsum("kri,krj->kij", weighted, weighted) + 1e-9 * np.eye(3)
-        sxx, sxy, syy = np.linalg.solve(
-            normal, np.einsum("kri,kr->ki", weighted, np.where(use, variance, 0.0))[..., None]
-        )[..., 0].T
-        largest = 0.5 * (sxx + syy) + np.hypot(0.5 * (sxx - syy), sxy)
-        blurred = largest > _BLUR_CORRECTION_PX2
-        if not blurred.any():
-            return edges, largest
-        tangent = np.clip(sxx[:, None] * dy * dy - 2 * sxy[:, None] * dx * dy + syy[:, None] * dx * dx, 0.0, None)
-        tangent = np.concatenate((tangent, tangent))  # (2k, R)
-        shift = np.where(
-            np.concatenate((blurred, blurred))[:, None] & edges.valid,
-            tangent / (2.0 * np.maximum(edges.radius, 1.0)),
-            0.0,
-        )
-        radius = edges.radius + shift
-        both = np.concatenate((centres, centres))
-        return edges._replace(
-            x=both[:, 0, None] + radius * dx, y=both[:, 1, None] + radius * dy, radius=radius
-        ), largest
-
     def _measure(
         self,
         grey: np.ndarray,
@@ -487,7 +341,19 @@ class RingDetector:
         passes: int = 1,
         radii: np.ndarray | None = None,
     ) -> tuple[Detections, np.ndarray]:
-        """Measure candidate rings and test them; returns all of them and the mask of accepted ones.
+        """Measure candidate rings and test them (in the compiled core); all of them and the mask of accepted ones.
+
+        Per ring: along rays from the centre, the crossing of each edge with the local mid-grey between
+        the dark and light levels, to sub-pixel precision (exact bilinear interpolation); the crossings
+        moved back out by the shrinking a measured blur causes on curved edges (a symmetric blur moves a
+        curved edge's mid-grey crossing inwards by ``v_t / (2 R)``, ``v_t`` its variance along the
+        tangent, fitted per ring as a 2 x 2 covariance to the edge slopes of both edges); ellipses fitted
+        to both edges with outlier rejection; the projective centre; repeated up to ``passes`` times
+        until the centre moves by less than 0.3 px. Then the tests of :class:`RingDetectorOptions` (the
+        fit tolerance grows with the blur: motion blur draws a stadium, not an ellipse; a blurred ring
+        must be measured nearly all round and keep its ellipses concentric to half the usual tolerance).
+        With lens distortion the ellipses are refitted in undistorted normalised coordinates so the
+        centre stays exact.
 
         Args:
             grey: the image.
@@ -497,74 +363,34 @@ class RingDetector:
             radii: (2k, R) first guesses of the edges along the rays (default: from the conics).
         """
         k = len(centres)
-        for _ in range(passes):
-            edges, blur_variance = self._deblurred(self._edges(grey, centres, conics, radii), centres, conics)
-            conics, rms = fit_conics(edges.x, edges.y, edges.valid, refit_above=0.5)
-            moved = projective_centres(conics[:k], conics[k:])
-            shift = np.linalg.norm(moved - centres, axis=1)
-            centres = np.where(np.isfinite(moved), moved, centres)
-            radii = None
-            if not np.any(shift > 0.3):
-                break
-        e, axes, _ = ellipses_from_conics(conics)
-        R = _RAYS
-        valid, level = edges.valid, edges.level
-        count = valid.sum(axis=1)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            outer_axes, inner_axes = axes[:k], axes[k:]
-            # per ring: fit residual / size, ratio error, off-centre, shape mismatch (all small for a ring);
-            # a blurred ring is not an ellipse any more (motion blur draws a stadium): the fit tolerance
-            # grows with the blur measured on the ring's own edges
-            fit = np.fmax(rms[:k] / outer_axes[:, 1], rms[k:] / (inner_axes[:, 1] + 1.0))
-            options = self.options
-            fit_tolerance = options.max_fit_error * (1.0 + np.clip(blur_variance, 0.0, 16.0) / _BLUR_FIT_PX2)
-            ratio_error = np.abs(np.sqrt(np.prod(inner_axes, axis=1) / np.prod(outer_axes, axis=1)) / self.ratio - 1.0)
-            offcentre = np.linalg.norm(e[:k] - e[k:], axis=1) / outer_axes[:, 1]
-            shape = np.abs(inner_axes[:, 1] / inner_axes[:, 0] - outer_axes[:, 1] / outer_axes[:, 0])
-            fraction = np.fmin(count[:k], count[k:]) / R
-            # a blurred ring must be measured nearly all round (where rays fail, the blur outgrew the profiles)
-            # and keep its two ellipses concentric to half the usual tolerance
-            blurred = blur_variance > _BLUR_CORRECTION_PX2
-            needed = np.where(blurred, np.maximum(options.min_edge_fraction, 0.9), options.min_edge_fraction)
-            ok = (
-                (fraction >= needed)
-                & (fit <= fit_tolerance)
-                & (ratio_error <= options.ratio_tolerance)
-                & (offcentre <= np.where(blurred, 0.5, 1.0) * options.max_offcentre)
-                & (shape <= options.max_shape_mismatch)
-                & (2 * outer_axes[:, 0] <= options.max_diameter_px)
-                & np.all((centres >= 0) & (centres <= (grey.shape[1] - 1, grey.shape[0] - 1)), axis=1)
-            )
-            agreement = np.clip(1.0 - fit / fit_tolerance, 0.0, 1.0)
-            agreement *= np.clip(1.0 - ratio_error / options.ratio_tolerance, 0.0, 1.0)
-            quality = (count[:k] * count[k:] / R**2) * np.sqrt(agreement)
-            weights = valid[:k] | valid[k:]  # mean mid-grey of the ring's good rays
-            thresholds = np.sum(weights * (level[:k] + level[k:]), axis=1) / (2.0 * np.sum(weights, axis=1))
-            # a Gaussian-blurred step of contrast C has the largest slope C / (sigma sqrt(2 pi))
-            blur_rays = np.where(valid[:k], edges.contrast[:k] / (edges.slope[:k] * np.sqrt(2 * np.pi)), 0.0)
-            blur = np.sum(blur_rays, axis=1) / np.maximum(count[:k], 1)
-        quality = np.where(quality > 0, quality, 0.0)
-        outer_n = inner_n = camera_matrix = None
-        if self.camera is not None:
-            if self._undistort:
-                centres, outer_n, inner_n = self._undistorted(edges, centres)
-            else:
-                camera_matrix = self._camera_matrix
-        radius = None if self.outer_diameter is None else 0.5 * self.outer_diameter
-        edge_radii = np.stack((edges.radius[:k], edges.radius[k:]), axis=1)
-        detections = Detections(centres, conics[:k], conics[k:], quality, thresholds, outer_n, inner_n, radius, blur,
-                                camera_matrix, edge_radii)  # fmt: skip
-        return detections, ok
-
-    def _undistorted(self, edges: EdgeSamples, centres: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Ellipses refitted in undistorted normalised coordinates; the exact centre mapped back to pixels."""
-        assert self.camera is not None
-        k = len(centres)
-        x, y = edges.x, edges.y
-        xy = self.camera.normalised(np.column_stack((x.reshape(-1), y.reshape(-1))))
-        conics, _ = fit_conics(
-            xy[:, 0].reshape(x.shape), xy[:, 1].reshape(x.shape), edges.valid, reject=0.5 / self.camera.fx
+        options = self.options
+        thresholds = (
+            self.ratio,
+            options.max_diameter_px,
+            options.ratio_tolerance,
+            options.max_fit_error,
+            options.min_contrast,
+            options.min_edge_fraction,
+            options.max_offcentre,
+            options.max_shape_mismatch,
         )
-        centre_n = projective_centres(conics[:k], conics[k:])
-        pixels = self.camera.project(np.column_stack((centre_n, np.ones(k))))
-        return np.where(np.isfinite(pixels), pixels, centres), conics[:k], conics[k:]
+        values = _core.measure_rings(
+            grey,
+            np.ascontiguousarray(centres, dtype=float).reshape(k, 2),
+            np.ascontiguousarray(conics[:k], dtype=float).reshape(3 * k, 3),
+            np.ascontiguousarray(conics[k:], dtype=float).reshape(3 * k, 3),
+            _NO_RADII if radii is None else np.ascontiguousarray(radii, dtype=float),
+            passes,
+            thresholds,
+            self.camera.core if self._undistort else None,
+        )
+        centres, outer, inner, quality, levels, blur, edge_radii, ok = values[:8]
+        outer_n = inner_n = camera_matrix = None
+        if self._undistort:
+            outer_n, inner_n = values[8].reshape(k, 3, 3), values[9].reshape(k, 3, 3)
+        elif self.camera is not None:
+            camera_matrix = self._camera_matrix
+        radius = None if self.outer_diameter is None else 0.5 * self.outer_diameter
+        detections = Detections(centres, outer.reshape(k, 3, 3), inner.reshape(k, 3, 3), quality, levels, outer_n,
+                                inner_n, radius, blur, camera_matrix, edge_radii.reshape(k, 2, _RAYS))  # fmt: skip
+        return detections, ok

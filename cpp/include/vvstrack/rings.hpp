@@ -1,0 +1,67 @@
+// Ring markers measured after segmentation: sub-pixel edges along rays, ellipse fits with outlier
+// rejection, the blur correction, the projective centre and the acceptance tests (the Python
+// RingDetector segments with OpenCV and hands the candidates here).
+#pragma once
+
+#include <Eigen/Core>
+#include <cstdint>
+#include <vector>
+
+#include "vvstrack/core.hpp"
+
+namespace vvstrack {
+
+using Conic = Eigen::Matrix3d;  ///< x^T C x = 0 for the homogeneous points x = (u, v, 1) of the ellipse
+
+constexpr int kRays = 48;    ///< rays per ring
+constexpr int kSamples = 13; ///< grey samples per ray and edge
+
+/// A grey 8-bit image, not owned.
+struct GreyImage {
+  const std::uint8_t* data = nullptr;
+  int height = 0, width = 0;
+  std::ptrdiff_t stride = 0;  ///< bytes per row
+  double at(double x, double y) const;  ///< bilinear, coordinates clamped to the image (replicated border)
+};
+
+/// Every acceptance threshold of the detector (RingDetectorOptions on the Python side).
+struct RingOptions {
+  double ratio = 0.4;
+  double max_diameter_px = 1e300;
+  double ratio_tolerance = 0.2;
+  double max_fit_error = 0.025;
+  double min_contrast = 25.0;
+  double min_edge_fraction = 0.75;
+  double max_offcentre = 0.1;
+  double max_shape_mismatch = 0.2;
+};
+
+/// Least-squares ellipse of points (one pass of rejection beyond max(reject, 3 sigma), skipped when no
+/// point lies farther than ``refit_above`` > 0); returns the RMS distance of the kept points (NaN under 6).
+double fit_conic(const double* x, const double* y, const bool* use, int n, double reject, double refit_above,
+                 Conic& conic);
+
+/// Image of the common centre of two concentric circles from their conics (NaN if degenerate).
+Vec2 projective_centre(const Conic& outer, const Conic& inner);
+
+/// Centre, semi-axes (major, minor) and angle of an ellipse conic; false (NaN) if not a real ellipse.
+bool ellipse_parameters(const Conic& conic, Vec2& centre, Vec2& axes, double& angle);
+
+/// The measurement of k candidate rings.
+struct RingMeasurement {
+  RowMatrix centres;                 ///< (k, 2) [px] (through the undistortion when a camera has distortion)
+  std::vector<Conic> outer, inner;   ///< pixel conics
+  std::vector<Conic> outer_n, inner_n;  ///< conics in undistorted normalised coordinates (with distortion)
+  Eigen::VectorXd quality, thresholds, blur;
+  RowMatrix edge_radii;              ///< (k, 2 R): outer radii along the rays, then inner [px]
+  std::vector<bool> ok;              ///< passed every test
+};
+
+/// Measure rings from first guesses of their centres and edges (``radii`` (2k, R) along the rays, or
+/// empty to take them from the conics), at most ``passes`` times until the centre moves under 0.3 px.
+/// With a distorted ``camera`` the ellipses are refitted in undistorted normalised coordinates.
+void measure_rings(const GreyImage& image, const RowMatrix& centres, const std::vector<Conic>& outer,
+                   const std::vector<Conic>& inner, const RowMatrix& radii, int passes, const RingOptions& options,
+                   const Camera* camera, RingMeasurement& out);
+
+}  // namespace vvstrack

@@ -1,0 +1,384 @@
+// Ring measurement: the Python formulation is documented in vvstrack/detect/rings.py; the tests check
+// this against its numpy reference (tests/reference.py) to 1e-9 px.
+#include "vvstrack/rings.hpp"
+
+#include <Eigen/Dense>
+#include <Eigen/Eigenvalues>
+#include <algorithm>
+#include <cmath>
+#include <limits>
+
+namespace vvstrack {
+
+namespace {
+
+constexpr double kNaN = std::numeric_limits<double>::quiet_NaN();
+constexpr double kPi = 3.14159265358979323846;
+constexpr double kBlurCorrectionPx2 = 1.5;  // rings blurred more than this along some direction are corrected
+constexpr double kBlurFitPx2 = 4.0;         // the fit tolerance doubles for every this much blur variance
+
+struct Directions {
+  double dx[kRays], dy[kRays];
+  Directions() {
+    for (int r = 0; r < kRays; ++r) {
+      dx[r] = std::cos(r * 2 * kPi / kRays);
+      dy[r] = std::sin(r * 2 * kPi / kRays);
+    }
+  }
+};
+const Directions kDirections;
+
+/// Distance from a centre inside an ellipse to it along a unit direction.
+double ellipse_radius(const Conic& C, const Vec2& c, double dx, double dy) {
+  const double a = C(0, 0), b = C(0, 1), cc = C(1, 1), d = C(0, 2), e = C(1, 2), f = C(2, 2);
+  const double x = c.x(), y = c.y();
+  const double value = a * x * x + 2 * b * x * y + cc * y * y + 2 * d * x + 2 * e * y + f;
+  const double quadratic = a * dx * dx + 2 * b * dx * dy + cc * dy * dy;
+  const double linear = dx * (a * x + b * y + d) + dy * (b * x + cc * y + e);
+  return (-linear + std::sqrt(linear * linear - quadratic * value)) / quadratic;
+}
+
+/// Edge crossings of one ring's rays (rows 0: outer edge, 1: inner edge).
+struct Edges {
+  double x[2][kRays], y[2][kRays], radius[2][kRays], level[2][kRays], slope[2][kRays], contrast[2][kRays];
+  bool valid[2][kRays];
+};
+
+void sample_edges(const GreyImage& image, const Vec2& centre, const double* r_outer, const double* r_inner,
+                  double min_contrast, Edges& edges) {
+  for (int ray = 0; ray < kRays; ++ray) {
+    const double dx = kDirections.dx[ray], dy = kDirections.dy[ray];
+    const double half_width = std::clamp(0.45 * (r_outer[ray] - r_inner[ray]), 0.8, 4.5);
+    for (int edge = 0; edge < 2; ++edge) {
+      const double r = edge == 0 ? r_outer[ray] : r_inner[ray];
+      const double step = (edge == 0 ? half_width : -half_width) * (2.0 / (kSamples - 1));  // dark to light
+      double profile[kSamples], along[kSamples];
+      bool inside = true;
+      for (int s = 0; s < kSamples; ++s) {
+        along[s] = r - step * (kSamples / 2) + step * s;
+        const double X = centre.x() + along[s] * dx, Y = centre.y() + along[s] * dy;
+        if (s == 0 || s == kSamples - 1)  // rays leaving the image sample the replicated border: not edges
+          inside = inside && X >= 0 && Y >= 0 && X <= image.width - 1 && Y <= image.height - 1;
+        profile[s] = image.at(X, Y);
+      }
+      double& out_s = edges.radius[edge][ray];
+      edges.valid[edge][ray] = false;
+      out_s = 0.0;
+      {
+        const double dark = profile[0] + profile[1], light = profile[kSamples - 1] + profile[kSamples - 2];
+        const double level = 0.25 * (dark + light);
+        int j = 0;
+        bool crossing = false;
+        for (; j < kSamples - 1; ++j)
+          if (profile[j] < level && profile[j + 1] >= level) {
+            crossing = true;
+            break;
+          }
+        if (!crossing) j = 0;
+        const double p0 = profile[j], rise = profile[j + 1] - p0;
+        const double contrast = 0.5 * (light - dark);
+        edges.level[edge][ray] = level;
+        edges.slope[edge][ray] = rise / std::abs(step);
+        edges.contrast[edge][ray] = contrast;
+        if (inside && crossing && contrast >= min_contrast) {
+          edges.valid[edge][ray] = true;
+          out_s = along[j] + (level - p0) / rise * step;
+        }
+      }
+      edges.x[edge][ray] = centre.x() + out_s * dx;
+      edges.y[edge][ray] = centre.y() + out_s * dy;
+    }
+  }
+}
+
+/// Edge points moved back out by the shrinking a blur causes on curved edges; returns the ring's largest
+/// blur variance [px^2] (see RingDetector._deblurred).
+double deblur(Edges& edges, const Vec2& centre, const Conic* conics) {
+  const double root_2pi = std::sqrt(2 * kPi);
+  double along[2][kRays], mean[2];
+  for (int edge = 0; edge < 2; ++edge) {
+    double sum = 0.0;
+    int n = 0;
+    for (int ray = 0; ray < kRays; ++ray) {
+      const double v = edges.contrast[edge][ray] / (edges.slope[edge][ray] * root_2pi);
+      along[edge][ray] = v * v;
+      if (edges.valid[edge][ray] && along[edge][ray] < 100.0) {
+        sum += along[edge][ray];
+        ++n;
+      }
+    }
+    mean[edge] = sum / std::max(n, 1);
+  }
+  const double ring_mean = std::fmax(mean[0], mean[1]);
+  if (!(ring_mean > 0.8 * kBlurCorrectionPx2)) return ring_mean;  // sharp (the common case)
+  // a ray crossing the edge obliquely sees it wider by 1 / cos: back to the normal; then S fitted to
+  // the variances along the rays, n^T S n, over both edges
+  Eigen::Matrix3d normal = 1e-9 * Eigen::Matrix3d::Identity();
+  Eigen::Vector3d rhs = Eigen::Vector3d::Zero();
+  for (int edge = 0; edge < 2; ++edge) {
+    const Conic& C = conics[edge];
+    for (int ray = 0; ray < kRays; ++ray) {
+      const double dx = kDirections.dx[ray], dy = kDirections.dy[ray];
+      const double x = edges.x[edge][ray], y = edges.y[edge][ray];
+      const double gx = C(0, 0) * x + C(0, 1) * y + C(0, 2), gy = C(1, 0) * x + C(1, 1) * y + C(1, 2);
+      const double cosine = std::abs(gx * dx + gy * dy) / std::hypot(gx, gy);
+      double v = along[edge][ray] * (std::isfinite(cosine) ? cosine * cosine : 1.0);
+      if (!(edges.valid[edge][ray] && std::isfinite(v) && v < 100.0)) continue;
+      const Eigen::Vector3d basis(dx * dx, 2 * dx * dy, dy * dy);
+      normal += basis * basis.transpose();
+      rhs += basis * v;
+    }
+  }
+  const Eigen::Vector3d S = normal.partialPivLu().solve(rhs);
+  const double sxx = S[0], sxy = S[1], syy = S[2];
+  const double largest = 0.5 * (sxx + syy) + std::hypot(0.5 * (sxx - syy), sxy);
+  if (!(largest > kBlurCorrectionPx2)) return largest;
+  for (int ray = 0; ray < kRays; ++ray) {
+    const double dx = kDirections.dx[ray], dy = kDirections.dy[ray];
+    const double tangent = std::max(sxx * dy * dy - 2 * sxy * dx * dy + syy * dx * dx, 0.0);
+    for (int edge = 0; edge < 2; ++edge) {
+      if (!edges.valid[edge][ray]) continue;
+      double& radius = edges.radius[edge][ray];
+      radius += tangent / (2.0 * std::max(radius, 1.0));
+      edges.x[edge][ray] = centre.x() + radius * dx;
+      edges.y[edge][ray] = centre.y() + radius * dy;
+    }
+  }
+  return largest;
+}
+
+}  // namespace
+
+double GreyImage::at(double x, double y) const {
+  if (!(std::isfinite(x) && std::isfinite(y))) return kNaN;
+  x = std::clamp(x, 0.0, static_cast<double>(width - 1));
+  y = std::clamp(y, 0.0, static_cast<double>(height - 1));
+  const int x0 = std::min(static_cast<int>(x), width - 2 < 0 ? 0 : width - 2);
+  const int y0 = std::min(static_cast<int>(y), height - 2 < 0 ? 0 : height - 2);
+  const double fx = x - x0, fy = y - y0;
+  const std::uint8_t* row0 = data + y0 * stride;
+  const std::uint8_t* row1 = row0 + (height > 1 ? stride : 0);
+  const int x1 = width > 1 ? x0 + 1 : x0;
+  const double top = row0[x0] + fx * (row0[x1] - row0[x0]);
+  const double bottom = row1[x0] + fx * (row1[x1] - row1[x0]);
+  return top + fy * (bottom - top);
+}
+
+double fit_conic(const double* x, const double* y, const bool* use, int n, double reject, double refit_above,
+                 Conic& conic) {
+  thread_local std::vector<double> w, xc, yc, distance;
+  w.assign(n, 0.0);
+  xc.resize(n);
+  yc.resize(n);
+  distance.resize(n);
+  double count = 0.0, mx = 0.0, my = 0.0;
+  for (int i = 0; i < n; ++i) {
+    w[i] = use[i] ? 1.0 : 0.0;
+    count += w[i];
+    if (use[i]) {
+      mx += x[i];
+      my += y[i];
+    }
+  }
+  const double total = std::max(count, 1.0);
+  mx /= total;
+  my /= total;
+  double spread = 0.0;
+  for (int i = 0; i < n; ++i) {
+    xc[i] = x[i] - mx;
+    yc[i] = y[i] - my;
+    if (use[i]) spread += xc[i] * xc[i] + yc[i] * yc[i];
+  }
+  double scale = std::sqrt(spread / total);
+  if (!(scale > 0)) scale = 1.0;
+  for (int i = 0; i < n; ++i) {
+    xc[i] /= scale;
+    yc[i] /= scale;
+  }
+  Eigen::Matrix<double, 5, 1> p = Eigen::Matrix<double, 5, 1>::Zero();
+  for (int attempt = 0; attempt < 2; ++attempt) {
+    Eigen::Matrix<double, 5, 5> normal = 1e-12 * Eigen::Matrix<double, 5, 5>::Identity();
+    Eigen::Matrix<double, 5, 1> rhs = Eigen::Matrix<double, 5, 1>::Zero();
+    for (int i = 0; i < n; ++i) {
+      if (w[i] == 0.0) continue;
+      Eigen::Matrix<double, 5, 1> phi;
+      phi << xc[i] * xc[i], xc[i] * yc[i], yc[i] * yc[i], xc[i], yc[i];
+      normal.noalias() += phi * phi.transpose();
+      rhs += phi;
+    }
+    p = normal.partialPivLu().solve(rhs);
+    const double a = p[0], b = p[1], c = p[2], d = p[3], e = p[4];
+    double sum = 0.0, worst = 0.0, kept = 0.0;
+    for (int i = 0; i < n; ++i) {
+      const double X = xc[i], Y = yc[i];
+      const double algebraic = a * X * X + b * X * Y + c * Y * Y + d * X + e * Y - 1.0;
+      const double gradient = std::hypot(2 * a * X + b * Y + d, b * X + 2 * c * Y + e);
+      distance[i] = std::abs(algebraic) / std::max(gradient, 1e-12) * scale;
+      if (w[i] != 0.0) {
+        sum += distance[i] * distance[i];
+        worst = std::max(worst, distance[i]);
+        kept += 1.0;
+      }
+    }
+    const double sigma = std::sqrt(sum / std::max(kept, 1.0));
+    if (attempt == 1 || (refit_above > 0 && worst <= refit_above)) break;
+    const double limit = std::max(reject, 3.0 * sigma);
+    for (int i = 0; i < n; ++i)
+      if (!(distance[i] <= limit)) w[i] = 0.0;
+  }
+  double sum = 0.0, kept = 0.0;
+  for (int i = 0; i < n; ++i)
+    if (w[i] != 0.0) {
+      sum += distance[i] * distance[i];
+      kept += 1.0;
+    }
+  // the conic in scaled coordinates x_n = T x, then C = T^T C_n T
+  Conic Cn;
+  Cn << p[0], p[1] / 2, p[3] / 2, p[1] / 2, p[2], p[4] / 2, p[3] / 2, p[4] / 2, -1.0;
+  Eigen::Matrix3d T = Eigen::Matrix3d::Zero();
+  T(0, 0) = T(1, 1) = 1.0 / scale;
+  T(0, 2) = -mx / scale;
+  T(1, 2) = -my / scale;
+  T(2, 2) = 1.0;
+  conic = T.transpose() * Cn * T;
+  return kept < 6 ? kNaN : std::sqrt(sum / std::max(kept, 1.0));
+}
+
+Vec2 projective_centre(const Conic& outer, const Conic& inner) {
+  const Eigen::PartialPivLU<Eigen::Matrix3d> lu(outer);
+  if (!(std::abs(outer.determinant()) > 1e-300)) return Vec2::Constant(kNaN);
+  const Eigen::Matrix3d M = lu.solve(inner);
+  if (!M.allFinite()) return Vec2::Constant(kNaN);
+  const Eigen::EigenSolver<Eigen::Matrix3d> eigen(M);
+  if (eigen.info() != Eigen::Success) return Vec2::Constant(kNaN);
+  const Eigen::Vector3d values = eigen.eigenvalues().real();
+  const double total = values.sum();
+  int simple = 0;  // the odd one: farthest from the mean
+  for (int i = 1; i < 3; ++i)
+    if (std::abs(3.0 * values[i] - total) > std::abs(3.0 * values[simple] - total)) simple = i;
+  const Eigen::Vector3d v = eigen.eigenvectors().col(simple).real();
+  return Vec2(v[0] / v[2], v[1] / v[2]);
+}
+
+bool ellipse_parameters(const Conic& C, Vec2& centre, Vec2& axes, double& angle) {
+  const double a = C(0, 0), b = C(0, 1), c = C(1, 1), d = C(0, 2), e = C(1, 2), f = C(2, 2);
+  const double det = a * c - b * b;
+  const double x0 = (b * e - c * d) / det, y0 = (b * d - a * e) / det;
+  const double scale = -1.0 / (f + d * x0 + e * y0);
+  const double mean = 0.5 * (a + c) * scale, spread = std::hypot(0.5 * (a - c), b) * std::abs(scale);
+  const double small = mean - spread, large = mean + spread;
+  angle = 0.5 * std::atan2(2 * b * scale, (a - c) * scale) + 0.5 * kPi;
+  if (angle > 0.5 * kPi) angle -= kPi;
+  if (!(det > 0 && small > 0)) {
+    centre.setConstant(kNaN);
+    axes.setConstant(kNaN);
+    return false;
+  }
+  centre << x0, y0;
+  axes << 1.0 / std::sqrt(small), 1.0 / std::sqrt(large);
+  return true;
+}
+
+void measure_rings(const GreyImage& image, const RowMatrix& centres_in, const std::vector<Conic>& outer_in,
+                   const std::vector<Conic>& inner_in, const RowMatrix& radii, int passes, const RingOptions& options,
+                   const Camera* camera, RingMeasurement& out) {
+  const int k = static_cast<int>(centres_in.rows());
+  out.centres = centres_in;
+  out.outer = outer_in;
+  out.inner = inner_in;
+  out.outer_n.assign(camera && !camera->distortion_free() ? k : 0, Conic::Zero());
+  out.inner_n = out.outer_n;
+  out.quality.resize(k);
+  out.thresholds.resize(k);
+  out.blur.resize(k);
+  out.edge_radii.resize(k, 2 * kRays);
+  out.ok.assign(k, false);
+  const double root_2pi = std::sqrt(2 * kPi);
+  for (int ring = 0; ring < k; ++ring) {
+    Vec2 centre = centres_in.row(ring).transpose();
+    Conic conics[2] = {outer_in[ring], inner_in[ring]};
+    double r_outer[kRays], r_inner[kRays], rms[2] = {kNaN, kNaN}, blur_variance = 0.0;
+    Edges edges;
+    const bool given = radii.rows() == 2 * k;
+    for (int pass = 0; pass < passes; ++pass) {
+      for (int ray = 0; ray < kRays; ++ray) {
+        if (given && pass == 0) {
+          r_outer[ray] = radii(ring, ray);
+          r_inner[ray] = radii(k + ring, ray);
+        } else {
+          r_outer[ray] = ellipse_radius(conics[0], centre, kDirections.dx[ray], kDirections.dy[ray]);
+          r_inner[ray] = ellipse_radius(conics[1], centre, kDirections.dx[ray], kDirections.dy[ray]);
+        }
+      }
+      sample_edges(image, centre, r_outer, r_inner, options.min_contrast, edges);
+      blur_variance = deblur(edges, centre, conics);
+      for (int edge = 0; edge < 2; ++edge)
+        rms[edge] = fit_conic(edges.x[edge], edges.y[edge], edges.valid[edge], kRays, 0.5, 0.5, conics[edge]);
+      const Vec2 moved = projective_centre(conics[0], conics[1]);
+      const double shift = (moved - centre).norm();
+      if (moved.allFinite()) centre = moved;
+      if (!(shift > 0.3)) break;  // NaN too: as numpy's any(shift > 0.3)
+    }
+    Vec2 e[2], axes[2];
+    double angle;
+    ellipse_parameters(conics[0], e[0], axes[0], angle);
+    ellipse_parameters(conics[1], e[1], axes[1], angle);
+    int count[2] = {0, 0};
+    double level_sum = 0.0, weight_sum = 0.0, blur_sum = 0.0;
+    for (int ray = 0; ray < kRays; ++ray) {
+      count[0] += edges.valid[0][ray];
+      count[1] += edges.valid[1][ray];
+      if (edges.valid[0][ray] || edges.valid[1][ray]) {
+        level_sum += edges.level[0][ray] + edges.level[1][ray];
+        weight_sum += 1.0;
+      }
+      if (edges.valid[0][ray]) blur_sum += edges.contrast[0][ray] / (edges.slope[0][ray] * root_2pi);
+      out.edge_radii(ring, ray) = edges.radius[0][ray];
+      out.edge_radii(ring, kRays + ray) = edges.radius[1][ray];
+    }
+    // per ring: fit residual / size, ratio error, off-centre, shape mismatch (all small for a ring); a
+    // blurred ring is not an ellipse any more: the fit tolerance grows with its measured blur
+    const double fit = std::fmax(rms[0] / axes[0][1], rms[1] / (axes[1][1] + 1.0));
+    const double fit_tolerance = options.max_fit_error * (1.0 + std::clamp(blur_variance, 0.0, 16.0) / kBlurFitPx2);
+    const double ratio_error =
+        std::abs(std::sqrt(axes[1].prod() / axes[0].prod()) / options.ratio - 1.0);
+    const double offcentre = (e[0] - e[1]).norm() / axes[0][1];
+    const double shape = std::abs(axes[1][1] / axes[1][0] - axes[0][1] / axes[0][0]);
+    const double fraction = static_cast<double>(std::min(count[0], count[1])) / kRays;
+    const bool blurred = blur_variance > kBlurCorrectionPx2;
+    const double needed = blurred ? std::max(options.min_edge_fraction, 0.9) : options.min_edge_fraction;
+    out.ok[ring] = fraction >= needed && fit <= fit_tolerance && ratio_error <= options.ratio_tolerance &&
+                   offcentre <= (blurred ? 0.5 : 1.0) * options.max_offcentre && shape <= options.max_shape_mismatch &&
+                   2 * axes[0][0] <= options.max_diameter_px && centre.x() >= 0 && centre.y() >= 0 &&
+                   centre.x() <= image.width - 1 && centre.y() <= image.height - 1;
+    double agreement = std::clamp(1.0 - fit / fit_tolerance, 0.0, 1.0);
+    agreement *= std::clamp(1.0 - ratio_error / options.ratio_tolerance, 0.0, 1.0);
+    const double quality = (count[0] * count[1] / double(kRays * kRays)) * std::sqrt(agreement);
+    out.quality[ring] = quality > 0 ? quality : 0.0;  // NaN too
+    out.thresholds[ring] = level_sum / (2.0 * weight_sum);
+    out.blur[ring] = blur_sum / std::max(count[0], 1);
+    out.outer[ring] = conics[0];
+    out.inner[ring] = conics[1];
+    if (camera && !camera->distortion_free()) {
+      // the ellipses refitted in undistorted normalised coordinates; the exact centre mapped back
+      double xn[2][kRays], yn[2][kRays];
+      for (int edge = 0; edge < 2; ++edge)
+        for (int ray = 0; ray < kRays; ++ray) {
+          const Vec2 n = camera->normalised(Vec2(edges.x[edge][ray], edges.y[edge][ray]));
+          xn[edge][ray] = n.x();
+          yn[edge][ray] = n.y();
+        }
+      for (int edge = 0; edge < 2; ++edge)
+        fit_conic(xn[edge], yn[edge], edges.valid[edge], kRays, 0.5 / camera->fx, 0.0,
+                  edge == 0 ? out.outer_n[ring] : out.inner_n[ring]);
+      const Vec2 centre_n = projective_centre(out.outer_n[ring], out.inner_n[ring]);
+      Vec2 pixel;
+      Eigen::Matrix<double, 2, 3> J;
+      camera->project(Vec3(centre_n.x(), centre_n.y(), 1.0), pixel, J);
+      if (pixel.allFinite()) centre = pixel;
+    }
+    out.centres.row(ring) = centre.transpose();
+  }
+}
+
+}  // namespace vvstrack
