@@ -123,6 +123,15 @@ NB_MODULE(_core, m) {
              model.integrate(q, v, out);
              return out;
            })
+      .def(
+          "marker_positions",
+          [](const vvstrack::Model& model, const Eigen::VectorXd& q) {
+            if (q.size() != model.nq()) throw std::invalid_argument("marker_positions: q has the wrong size");
+            RowMatrix out;
+            vvstrack::marker_positions(model, q, out);
+            return out;
+          },
+          "q"_a, "Marker centres (p, 3) in F_c at q (Pinocchio's layout) [m].")
       .def("clip", [](const vvstrack::Model& model, Eigen::VectorXd q) {
         model.clip(q);
         return q;

@@ -130,44 +130,74 @@ void Model::blocked_by_limits(const Eigen::VectorXd& q, const Eigen::VectorXd& d
   }
 }
 
+namespace {
+
+/// Every joint's frame in F_c at q (rotation, origin, axis), and the base's.
+struct Frames {
+  std::vector<Mat3> rotations;
+  std::vector<Vec3> origins, axes;
+  Mat3 R0;
+  Vec3 p0;
+};
+
+const Frames& joint_frames(const Model& model, const Eigen::VectorXd& q) {
+  thread_local Frames f;
+  const int n = static_cast<int>(model.joints().size());
+  f.rotations.resize(n);
+  f.origins.resize(n);
+  f.axes.resize(n);
+  f.R0 = Eigen::Quaterniond(q[6], q[3], q[4], q[5]).toRotationMatrix();
+  f.p0 = q.head<3>();
+  for (int j = 0; j < n; ++j) {
+    const Joint& joint = model.joints()[j];
+    const Mat3& Rp = joint.parent < 0 ? f.R0 : f.rotations[joint.parent];
+    const Vec3& pp = joint.parent < 0 ? f.p0 : f.origins[joint.parent];
+    const int i = model.idx_q(j);
+    const Mat3 Rj = Rp * joint.rotation;
+    if (joint.type == JointType::Prismatic) {
+      f.rotations[j] = Rj;
+      f.origins[j] = pp + Rp * joint.translation + Rj * (joint.axis * q[i]);
+    } else {
+      const double c = joint.type == JointType::Continuous ? q[i] : std::cos(q[i]);
+      const double s = joint.type == JointType::Continuous ? q[i + 1] : std::sin(q[i]);
+      f.rotations[j] = Rj * axis_rotation(joint.axis, c, s);
+      f.origins[j] = pp + Rp * joint.translation;
+    }
+    f.axes[j] = Rj * joint.axis;
+  }
+  return f;
+}
+
+Vec3 marker_position(const Model& model, const Frames& f, int m) {
+  const Marker& marker = model.markers()[m];
+  return marker.joint < 0 ? Vec3(f.R0 * marker.position + f.p0)
+                          : Vec3(f.rotations[marker.joint] * marker.position + f.origins[marker.joint]);
+}
+
+}  // namespace
+
+void marker_positions(const Model& model, const Eigen::VectorXd& q, RowMatrix& out) {
+  const Frames& f = joint_frames(model, q);
+  out.resize(model.n_markers(), 3);
+  for (int m = 0; m < model.n_markers(); ++m) out.row(m) = marker_position(model, f, m).transpose();
+}
+
 void reproject(const Model& model, const Camera& camera, const Eigen::VectorXd& q, Reprojection& out) {
-  const int p = model.n_markers(), nv = model.nv(), n = static_cast<int>(model.joints().size());
+  const int p = model.n_markers(), nv = model.nv();
   out.q = q;
   out.pixels.resize(p, 2);
   out.A.setZero(2 * p, nv);
   out.depths.resize(p);
   out.positions.resize(p, 3);
-  // joint frames in F_c (stack buffers would do for small trees; the tree size is not bounded here)
-  thread_local std::vector<Mat3> rotations;
-  thread_local std::vector<Vec3> origins, axes;
-  rotations.resize(n);
-  origins.resize(n);
-  axes.resize(n);
-  const Mat3 R0 = Eigen::Quaterniond(q[6], q[3], q[4], q[5]).toRotationMatrix();
-  const Vec3 p0 = q.head<3>();
-  for (int j = 0; j < n; ++j) {
-    const Joint& joint = model.joints()[j];
-    const Mat3& Rp = joint.parent < 0 ? R0 : rotations[joint.parent];
-    const Vec3& pp = joint.parent < 0 ? p0 : origins[joint.parent];
-    const int i = model.idx_q(j);
-    const Mat3 Rj = Rp * joint.rotation;
-    if (joint.type == JointType::Prismatic) {
-      rotations[j] = Rj;
-      origins[j] = pp + Rp * joint.translation + Rj * (joint.axis * q[i]);
-    } else {
-      const double c = joint.type == JointType::Continuous ? q[i] : std::cos(q[i]);
-      const double s = joint.type == JointType::Continuous ? q[i + 1] : std::sin(q[i]);
-      rotations[j] = Rj * axis_rotation(joint.axis, c, s);
-      origins[j] = pp + Rp * joint.translation;
-    }
-    axes[j] = Rj * joint.axis;
-  }
+  const Frames& f = joint_frames(model, q);
+  const Mat3& R0 = f.R0;
+  const Vec3& p0 = f.p0;
+  const auto& axes = f.axes;
+  const auto& origins = f.origins;
   Eigen::Matrix<double, 2, 3> D;
   Eigen::Matrix<double, 3, 3> base_rotation;
   for (int m = 0; m < p; ++m) {
-    const Marker& marker = model.markers()[m];
-    const Vec3 P = marker.joint < 0 ? Vec3(R0 * marker.position + p0)
-                                    : Vec3(rotations[marker.joint] * marker.position + origins[marker.joint]);
+    const Vec3 P = marker_position(model, f, m);
     out.positions.row(m) = P.transpose();
     out.depths[m] = P.z();
     Vec2 uv;

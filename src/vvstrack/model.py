@@ -452,7 +452,7 @@ class ArticulatedModel:
     # -- kinematics ---------------------------------------------------------------------------------
 
     def marker_positions_pinocchio(self, q_pin: np.ndarray) -> np.ndarray:
-        """Marker centres (p, 3) in F_c [m] at a Pinocchio configuration (model.nq,)."""
+        """Marker centres (p, 3) in F_c [m] at a Pinocchio configuration (model.nq,), by Pinocchio."""
         pin.forwardKinematics(self.model, self.data, q_pin)
         return self._gather_positions()
 
@@ -483,8 +483,8 @@ class ArticulatedModel:
         return positions, point_jacobians.transpose(0, 2, 1)
 
     def marker_positions(self, q: npt.ArrayLike) -> np.ndarray:
-        """Marker centres in the camera frame F_c, shape (p, 3) [m], rows in :attr:`marker_names` order."""
-        return self.marker_positions_pinocchio(self.pinocchio_from_configuration(q))
+        """Marker centres in the camera frame F_c, shape (p, 3) [m], rows in :attr:`marker_names` order (the core)."""
+        return self.core.marker_positions(self.pinocchio_from_configuration(q))
 
     def marker_normals(self, q: npt.ArrayLike) -> np.ndarray:
         """Marker unit normals in the camera frame F_c, shape (p, 3)."""

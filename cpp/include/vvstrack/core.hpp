@@ -105,6 +105,9 @@ struct Reprojection {
   RowMatrix positions;      ///< (p, 3) marker centres in F_c [m]
 };
 
+/// Marker centres (p, 3) in F_c at q [m].
+void marker_positions(const Model& model, const Eigen::VectorXd& q, RowMatrix& out);
+
 /// Projection and the articulation matrix A = (d proj / d P) (d P / d v) of every marker.
 void reproject(const Model& model, const Camera& camera, const Eigen::VectorXd& q, Reprojection& out);
 

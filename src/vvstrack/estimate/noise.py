@@ -51,15 +51,12 @@ class NoiseScale:
         self.floor = float(floor)
         self.min_frames = int(min_frames)
         self._samples: deque[float] = deque(maxlen=int(window))
+        self._value = self.known if self.known is not None else self.prior
 
     @property
     def value(self) -> float:
-        """The noise to use now [px]."""
-        if self.known is not None:
-            return self.known
-        if len(self._samples) < self.min_frames:
-            return self.prior
-        return max(self.floor, math.sqrt(float(np.median(self._samples))))
+        """The noise to use now [px] (known, the prior, or the running estimate as of the last frame)."""
+        return self._value
 
     def observe(self, cost: float, dof: int) -> None:
         """Add one frame's fit: ``||e||^2`` [px^2] of its markers and its redundancy ``2 m - k``."""
@@ -68,3 +65,5 @@ class NoiseScale:
         variance = cost / dof / (chi_square_quantile(dof, 0.5) / dof)
         if math.isfinite(variance):
             self._samples.append(variance)
+            if len(self._samples) >= self.min_frames:
+                self._value = max(self.floor, math.sqrt(float(np.median(self._samples))))
