@@ -8,6 +8,7 @@ covariance as the package computed them before the core (LAPACK's Cholesky). Onl
 
 from __future__ import annotations
 
+import math
 from typing import Callable, NamedTuple
 
 import cv2
@@ -611,3 +612,72 @@ def undistorted(detector, edges: EdgeSamples, centres: np.ndarray) -> tuple[np.n
     centre_n = projective_centres(conics[:k], conics[k:])
     pixels = detector.camera.project(np.column_stack((centre_n, np.ones(k))))
     return np.where(np.isfinite(pixels), pixels, centres), conics[:k], conics[k:]
+
+
+def _conics_from_moments(centres: np.ndarray, covariances: np.ndarray, grow: np.ndarray) -> np.ndarray:
+    """Ellipse conics of filled regions from their centroid and second moments, axes grown by ``grow``."""
+    eigenvalues, eigenvectors = np.linalg.eigh(covariances)
+    axes = 2.0 * np.sqrt(np.maximum(eigenvalues, 1e-6)) + grow[:, None]
+    axes = np.maximum(axes, 0.5)
+    Q = np.einsum("kij,kj,klj->kil", eigenvectors, 1.0 / axes**2, eigenvectors)
+    C = np.empty((len(centres), 3, 3))
+    C[:, :2, :2] = Q
+    b = -np.einsum("kij,kj->ki", Q, centres)
+    C[:, :2, 2] = b
+    C[:, 2, :2] = b
+    C[:, 2, 2] = np.einsum("ki,kij,kj->k", centres, Q, centres) - 1.0
+    return C
+
+
+def candidates(
+    detector, image: np.ndarray, threshold: float, scale: float, offset: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Dark regions with one white hole that pass the moment tests; centres and conics in full pixels."""
+    _, binary = cv2.threshold(image, threshold, 255, cv2.THRESH_BINARY_INV)
+    contours, hierarchy = cv2.findContours(binary, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_NONE)
+    if hierarchy is None:
+        return np.empty((0, 2)), np.empty((0, 3, 3)), np.empty((0, 3, 3))
+    links = hierarchy[0]
+    lengths = np.fromiter(map(len, contours), dtype=np.intp, count=len(contours))
+    holes = np.flatnonzero(links[:, 3] >= 0)
+    parents = links[holes, 3]
+    d_min = detector.options.min_diameter_px / scale
+    d_max = detector.options.max_diameter_px / scale
+    r = detector.ratio
+    keep = (
+        (lengths[holes] >= max(0.5 * math.pi * r * d_min, 4))
+        & (lengths[parents] >= 0.5 * math.pi * d_min)
+        & (lengths[parents] <= 1.5 * math.pi * d_max)
+        & (lengths[holes] >= 0.4 * r * lengths[parents])
+        & (lengths[holes] <= min(2.0 * r, 0.95) * lengths[parents] + 4)
+    )
+    rows = []
+    low_ratio, high_ratio = 0.3 * r * r, min(2.5 * r * r, 0.9)
+    for hole, parent in zip(holes[keep].tolist(), parents[keep].tolist()):
+        mo = cv2.moments(contours[parent])
+        mi = cv2.moments(contours[hole])
+        area_o, area_i = mo["m00"], mi["m00"]
+        if area_o <= 0 or area_i <= 0 or not low_ratio <= area_i / area_o <= high_ratio:
+            continue
+        xo, yo = mo["m10"] / area_o, mo["m01"] / area_o
+        xi, yi = mi["m10"] / area_i, mi["m01"] / area_i
+        a20, a11, a02 = mo["mu20"] / area_o, mo["mu11"] / area_o, mo["mu02"] / area_o
+        smallest = 0.5 * (a20 + a02) - math.hypot(0.5 * (a20 - a02), a11)
+        minor = 2.0 * math.sqrt(max(smallest, 0.0))
+        if minor < 0.25 * d_min or math.hypot(xo - xi, yo - yi) > 0.25 * minor + 1.0:
+            continue
+        # a filled ellipse's area is 4 pi sqrt(det C): rings and their holes fill theirs
+        if not 0.8 < area_o / (4 * math.pi * math.sqrt(max(a20 * a02 - a11 * a11, 1e-12))) < 1.2:
+            continue
+        rows.append((xo, yo, a20, a11, a02, xi, yi, mi["mu20"] / area_i, mi["mu11"] / area_i, mi["mu02"] / area_i))
+    if not rows:
+        return np.empty((0, 2)), np.empty((0, 3, 3)), np.empty((0, 3, 3))
+    m = np.array(rows)
+    k = len(rows)
+    centres = np.concatenate((m[:, 0:2], m[:, 5:7])) * scale + offset
+    covariances = np.concatenate((m[:, 2:5], m[:, 7:10])) * scale**2
+    covariances = covariances[:, [0, 1, 1, 2]].reshape(-1, 2, 2)
+    # contours run through the dark pixels along each edge: the edges lie half a pixel beyond
+    grow = np.concatenate((np.full(k, 0.5 * scale), np.full(k, -0.5 * scale)))
+    conics = _conics_from_moments(centres, covariances, grow)
+    return centres[:k], conics[:k], conics[k:]

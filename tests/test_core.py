@@ -225,3 +225,36 @@ def test_ring_measurement_agrees_with_the_numpy_reference(kind: str) -> None:
         np.testing.assert_allclose(again.centres, expected[0], atol=1e-6, rtol=0)
         assert np.array_equal(ok, expected[7])
     assert compared >= 20 and accepted >= 10, (compared, accepted)
+
+
+@pytest.mark.parametrize("kind", ["sharp", "blurred", "border"])
+def test_contour_candidates_and_moments_agree_with_opencv_and_the_reference(kind: str) -> None:
+    """The core's polygon moments equal cv2.moments; its candidates (tests and conics) the numpy reference's."""
+    import cv2
+
+    from vvstrack import _core
+    from vvstrack.detect import RingDetector
+
+    detector = RingDetector(0.4)
+    rng = np.random.default_rng(10 + ["sharp", "blurred", "border"].index(kind))
+    compared = 0
+    for _ in range(3):
+        image = ring_scene(CAMERAS["pinhole"], rng, kind)
+        level = cv2.pyrDown(image)
+        for threshold, picture, scale in ((128.0, image, 1.0), (100.0, level, 2.0), (170.0, level, 2.0)):
+            _, binary = cv2.threshold(picture, threshold, 255, cv2.THRESH_BINARY_INV)
+            contours, _ = cv2.findContours(binary, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_NONE)
+            for contour in contours[:40]:
+                ours = _core.polygon_moments(contour)
+                theirs = cv2.moments(contour)
+                expected = [theirs[key] for key in ("m00", "m10", "m01", "mu20", "mu11", "mu02")]
+                np.testing.assert_allclose(ours, expected, rtol=1e-9, atol=1e-9)
+            offset = np.array([3.0, -2.0])
+            centres, outer, inner = detector._candidates(picture, threshold, scale, offset)
+            e_centres, e_outer, e_inner = reference.candidates(detector, picture, threshold, scale, offset)
+            assert centres.shape == e_centres.shape
+            np.testing.assert_allclose(centres, e_centres, atol=1e-9, rtol=0)
+            np.testing.assert_allclose(outer, e_outer, atol=1e-12, rtol=1e-9)
+            np.testing.assert_allclose(inner, e_inner, atol=1e-12, rtol=1e-9)
+            compared += len(centres)
+    assert compared >= 30

@@ -310,4 +310,47 @@ NB_MODULE(_core, m) {
       "image"_a, "centres"_a, "outer"_a, "inner"_a, "radii"_a, "passes"_a, "thresholds"_a, "camera"_a.none(),
       "Measure and test candidate rings: (centres, outer, inner, quality, thresholds, blur, edge radii (k, 2R), ok, "
       "outer_n, inner_n).");
+  m.def(
+      "ellipses_from_conics",
+      [](const Array& stack) {
+        const auto conics = conics_from(stack);
+        RowMatrix centres(conics.size(), 2), axes(conics.size(), 2);
+        Eigen::VectorXd angles(conics.size());
+        for (std::size_t i = 0; i < conics.size(); ++i) {
+          vvstrack::Vec2 c, a;
+          vvstrack::ellipse_parameters(conics[i], c, a, angles[i]);
+          centres.row(i) = c.transpose();
+          axes.row(i) = a.transpose();
+        }
+        return nb::make_tuple(centres, axes, angles);
+      },
+      "conics"_a, "Centres (k, 2), semi-axes (k, 2: major, minor) and angles (k,) of ellipse conics (3k, 3).");
+  m.def(
+      "polygon_moments",
+      [](nb::ndarray<const std::int32_t, nb::c_contig, nb::device::cpu> contour) {
+        if (contour.size() % 2) throw std::invalid_argument("polygon_moments: expected (N, 1, 2) points");
+        const vvstrack::Moments m = vvstrack::polygon_moments(contour.data(), static_cast<int>(contour.size() / 2));
+        return nb::make_tuple(m.m00, m.m10, m.m01, m.mu20, m.mu11, m.mu02);
+      },
+      "contour"_a, "(m00, m10, m01, mu20, mu11, mu02) of a contour, as cv2.moments.");
+  m.def(
+      "ring_candidates",
+      [](const std::vector<nb::ndarray<const std::int32_t, nb::c_contig, nb::device::cpu>>& contours,
+         const Eigen::Ref<const Eigen::Matrix<std::int32_t, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>>& hierarchy,
+         double scale, const Eigen::Vector2d& offset, double min_diameter_px, double max_diameter_px, double ratio) {
+        if (hierarchy.rows() != static_cast<Eigen::Index>(contours.size()) || hierarchy.cols() != 4)
+          throw std::invalid_argument("ring_candidates: a hierarchy row (next, previous, child, parent) per contour");
+        std::vector<const std::int32_t*> points(contours.size());
+        std::vector<int> lengths(contours.size()), parents(contours.size());
+        for (std::size_t i = 0; i < contours.size(); ++i) {
+          points[i] = contours[i].data();
+          lengths[i] = static_cast<int>(contours[i].size() / 2);
+          parents[i] = hierarchy(i, 3);
+        }
+        vvstrack::Candidates out;
+        vvstrack::ring_candidates(points, lengths, parents, scale, offset, min_diameter_px, max_diameter_px, ratio, out);
+        return nb::make_tuple(out.centres, stack_of(out.outer), stack_of(out.inner));
+      },
+      "contours"_a, "hierarchy"_a, "scale"_a, "offset"_a, "min_diameter_px"_a, "max_diameter_px"_a, "ratio"_a,
+      "Ring candidates among cv2.findContours' contours (RETR_CCOMP): centres (k, 2), outer and inner conics (3k, 3).");
 }

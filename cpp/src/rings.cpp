@@ -5,6 +5,7 @@
 #include <Eigen/Dense>
 #include <Eigen/Eigenvalues>
 #include <algorithm>
+#include <array>
 #include <cmath>
 #include <limits>
 
@@ -277,6 +278,97 @@ bool ellipse_parameters(const Conic& C, Vec2& centre, Vec2& axes, double& angle)
   centre << x0, y0;
   axes << 1.0 / std::sqrt(small), 1.0 / std::sqrt(large);
   return true;
+}
+
+Moments polygon_moments(const std::int32_t* xy, int n) {
+  Moments m;
+  if (n == 0) return m;
+  double a00 = 0, a10 = 0, a01 = 0, a20 = 0, a11 = 0, a02 = 0;
+  double xi_1 = xy[2 * (n - 1)], yi_1 = xy[2 * (n - 1) + 1];
+  for (int i = 0; i < n; ++i) {  // Green's theorem over the edges (x_{i-1}, y_{i-1}) -> (x_i, y_i)
+    const double xi = xy[2 * i], yi = xy[2 * i + 1];
+    const double dxy = xi_1 * yi - xi * yi_1, xii_1 = xi_1 + xi, yii_1 = yi_1 + yi;
+    a00 += dxy;
+    a10 += dxy * xii_1;
+    a01 += dxy * yii_1;
+    a20 += dxy * (xi_1 * xii_1 + xi * xi);
+    a11 += dxy * (xi_1 * (yii_1 + yi_1) + xi * (yii_1 + yi));
+    a02 += dxy * (yi_1 * yii_1 + yi * yi);
+    xi_1 = xi;
+    yi_1 = yi;
+  }
+  if (!(std::abs(a00) > 1.1920928955078125e-07)) return m;  // FLT_EPSILON, as OpenCV
+  const double sign = a00 > 0 ? 1.0 : -1.0;
+  m.m00 = sign * a00 / 2;
+  m.m10 = sign * a10 / 6;
+  m.m01 = sign * a01 / 6;
+  const double m20 = sign * a20 / 12, m11 = sign * a11 / 24, m02 = sign * a02 / 12;
+  const double cx = m.m10 / m.m00, cy = m.m01 / m.m00;
+  m.mu20 = m20 - m.m10 * cx;
+  m.mu11 = m11 - m.m10 * cy;
+  m.mu02 = m02 - m.m01 * cy;
+  return m;
+}
+
+namespace {
+
+/// The conic of a filled region's ellipse from its centroid and second moments, axes grown by ``grow``.
+Conic conic_from_moments(const Vec2& centre, double c20, double c11, double c02, double grow) {
+  const Eigen::SelfAdjointEigenSolver<Eigen::Matrix2d> eigen((Eigen::Matrix2d() << c20, c11, c11, c02).finished());
+  Eigen::Vector2d axes;
+  for (int i = 0; i < 2; ++i) axes[i] = std::max(2.0 * std::sqrt(std::max(eigen.eigenvalues()[i], 1e-6)) + grow, 0.5);
+  const Eigen::Matrix2d Q = eigen.eigenvectors() * axes.cwiseInverse().cwiseAbs2().asDiagonal() *
+                            eigen.eigenvectors().transpose();
+  Conic C;
+  C.topLeftCorner<2, 2>() = Q;
+  const Vec2 b = -Q * centre;
+  C.topRightCorner<2, 1>() = b;
+  C.bottomLeftCorner<1, 2>() = b.transpose();
+  C(2, 2) = centre.dot(Q * centre) - 1.0;
+  return C;
+}
+
+}  // namespace
+
+void ring_candidates(const std::vector<const std::int32_t*>& contours, const std::vector<int>& lengths,
+                     const std::vector<int>& parents, double scale, const Vec2& offset, double min_diameter_px,
+                     double max_diameter_px, double ratio, Candidates& out) {
+  const double d_min = min_diameter_px / scale, d_max = max_diameter_px / scale, r = ratio;
+  const double low_ratio = 0.3 * r * r, high_ratio = std::min(2.5 * r * r, 0.9);
+  std::vector<std::array<double, 10>> rows;
+  for (std::size_t hole = 0; hole < contours.size(); ++hole) {
+    const int parent = parents[hole];
+    if (parent < 0) continue;
+    const double lh = lengths[hole], lp = lengths[parent];
+    if (!(lh >= std::max(0.5 * kPi * r * d_min, 4.0) && lp >= 0.5 * kPi * d_min && lp <= 1.5 * kPi * d_max &&
+          lh >= 0.4 * r * lp && lh <= std::min(2.0 * r, 0.95) * lp + 4))
+      continue;
+    const Moments mo = polygon_moments(contours[parent], lengths[parent]);
+    const Moments mi = polygon_moments(contours[hole], lengths[hole]);
+    if (mo.m00 <= 0 || mi.m00 <= 0 || !(low_ratio <= mi.m00 / mo.m00 && mi.m00 / mo.m00 <= high_ratio)) continue;
+    const double xo = mo.m10 / mo.m00, yo = mo.m01 / mo.m00, xi = mi.m10 / mi.m00, yi = mi.m01 / mi.m00;
+    const double a20 = mo.mu20 / mo.m00, a11 = mo.mu11 / mo.m00, a02 = mo.mu02 / mo.m00;
+    const double smallest = 0.5 * (a20 + a02) - std::hypot(0.5 * (a20 - a02), a11);
+    const double minor = 2.0 * std::sqrt(std::max(smallest, 0.0));
+    if (minor < 0.25 * d_min || std::hypot(xo - xi, yo - yi) > 0.25 * minor + 1.0) continue;
+    // a filled ellipse's area is 4 pi sqrt(det C): rings and their holes fill theirs
+    const double fill = mo.m00 / (4 * kPi * std::sqrt(std::max(a20 * a02 - a11 * a11, 1e-12)));
+    if (!(0.8 < fill && fill < 1.2)) continue;
+    rows.push_back({xo, yo, a20, a11, a02, xi, yi, mi.mu20 / mi.m00, mi.mu11 / mi.m00, mi.mu02 / mi.m00});
+  }
+  const int k = static_cast<int>(rows.size());
+  out.centres.resize(k, 2);
+  out.outer.resize(k);
+  out.inner.resize(k);
+  const double s2 = scale * scale;
+  for (int i = 0; i < k; ++i) {
+    const auto& m = rows[i];
+    const Vec2 co = Vec2(m[0], m[1]) * scale + offset, ci = Vec2(m[5], m[6]) * scale + offset;
+    out.centres.row(i) = co.transpose();
+    // contours run through the dark pixels along each edge: the edges lie half a pixel beyond
+    out.outer[i] = conic_from_moments(co, m[2] * s2, m[3] * s2, m[4] * s2, 0.5 * scale);
+    out.inner[i] = conic_from_moments(ci, m[7] * s2, m[8] * s2, m[9] * s2, -0.5 * scale);
+  }
 }
 
 void measure_rings(const GreyImage& image, const RowMatrix& centres_in, const std::vector<Conic>& outer_in,

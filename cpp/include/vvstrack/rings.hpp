@@ -47,6 +47,24 @@ Vec2 projective_centre(const Conic& outer, const Conic& inner);
 /// Centre, semi-axes (major, minor) and angle of an ellipse conic; false (NaN) if not a real ellipse.
 bool ellipse_parameters(const Conic& conic, Vec2& centre, Vec2& axes, double& angle);
 
+/// Area moments of a closed polygon (a contour): m00, m10, m01 and the central mu20, mu11, mu02, as OpenCV.
+struct Moments {
+  double m00 = 0, m10 = 0, m01 = 0, mu20 = 0, mu11 = 0, mu02 = 0;
+};
+Moments polygon_moments(const std::int32_t* xy, int n);
+
+/// Ring candidates among the contours of a thresholded image: dark regions with a hole whose lengths,
+/// areas, concentricity and filling fit a ring of the design ratio; their centres and edge conics (from
+/// the moments, the edges half a pixel beyond the contours), in full-resolution pixels.
+struct Candidates {
+  RowMatrix centres;  ///< (k, 2)
+  std::vector<Conic> outer, inner;
+};
+/// ``contours[i]`` has ``lengths[i]`` points; ``parents[i]`` is the enclosing contour (-1: none).
+void ring_candidates(const std::vector<const std::int32_t*>& contours, const std::vector<int>& lengths,
+                     const std::vector<int>& parents, double scale, const Vec2& offset, double min_diameter_px,
+                     double max_diameter_px, double ratio, Candidates& out);
+
 /// The measurement of k candidate rings.
 struct RingMeasurement {
   RowMatrix centres;                 ///< (k, 2) [px] (through the undistortion when a camera has distortion)

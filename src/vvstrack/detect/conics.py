@@ -50,23 +50,8 @@ def ellipses_from_conics(conics: np.ndarray) -> tuple[np.ndarray, np.ndarray, np
         axes: (k, 2) semi-major, semi-minor.
         angles: (k,) angle of the major axis from the u axis [rad].
     """
-    a, b, c = conics[:, 0, 0], conics[:, 0, 1], conics[:, 1, 1]
-    d, e, f = conics[:, 0, 2], conics[:, 1, 2], conics[:, 2, 2]
-    with np.errstate(all="ignore"):
-        det = a * c - b * b
-        x0 = (b * e - c * d) / det
-        y0 = (b * d - a * e) / det
-        scale = -1.0 / (f + d * x0 + e * y0)  # (x - x0)^T (scale A) (x - x0) = 1
-        mean = 0.5 * (a + c) * scale
-        spread = np.hypot(0.5 * (a - c), b) * np.abs(scale)
-        small, large = mean - spread, mean + spread  # eigenvalues of scale A
-        axes = np.stack((1.0 / np.sqrt(small), 1.0 / np.sqrt(large)), axis=1)
-        angles = 0.5 * np.arctan2(2 * b * scale, (a - c) * scale) + 0.5 * np.pi
-    centres = np.stack((x0, y0), axis=1)
-    bad = ~((det > 0) & (small > 0))
-    centres[bad] = np.nan
-    axes[bad] = np.nan
-    return centres, axes, np.where(angles > 0.5 * np.pi, angles - np.pi, angles)
+    k = len(conics)
+    return _core.ellipses_from_conics(np.ascontiguousarray(conics, dtype=float).reshape(3 * k, 3))
 
 
 def projective_centres(outer: np.ndarray, inner: np.ndarray) -> np.ndarray:
