@@ -311,3 +311,20 @@ def test_two_rings_a_few_pixels_apart_are_both_found(gap_px: float) -> None:
         truth = camera.project(np.array([ring.centre for ring in rings]))
         assert len(found) == 2
         assert np.linalg.norm(found.centres[:, None] - truth[None], axis=2).min(axis=0).max() < 0.25
+
+
+@pytest.mark.parametrize("channels", [3, 4])
+def test_colour_frames_are_measured_as_opencvs_grey(channels: int) -> None:
+    """Tracking reads BGR(A) as grey itself: exactly the detections of the frame converted by OpenCV."""
+    camera = xtion()
+    rng = np.random.default_rng(4)
+    rings = six_ring_scene(camera, rng, 40.0)
+    grey = render_rings(camera, rings, blur_px=1.0, noise=2.0, rng=rng)
+    colour = np.dstack([grey, np.roll(grey, 1, axis=1), np.roll(grey, -1, axis=0)] + [grey] * (channels - 3))
+    detector = RingDetector(0.4)
+    code = cv2.COLOR_BGR2GRAY if channels == 3 else cv2.COLOR_BGRA2GRAY
+    previous = detector.detect(cv2.cvtColor(colour, code), expected=6)
+    assert len(previous) == 6
+    ours = detector.track(colour, previous)
+    theirs = detector.track(cv2.cvtColor(colour, code), previous)
+    assert np.array_equal(ours.centres, theirs.centres) and np.array_equal(ours.quality, theirs.quality)

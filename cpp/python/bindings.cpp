@@ -282,12 +282,16 @@ NB_MODULE(_core, m) {
       "outer"_a, "inner"_a, "The projected common centre (k, 2) of each pair of concentric circles' conics.");
   m.def(
       "measure_rings",
-      [](nb::ndarray<const std::uint8_t, nb::ndim<2>, nb::c_contig, nb::device::cpu> image, const RowMatrix& centres,
+      [](nb::ndarray<const std::uint8_t, nb::device::cpu> image, const RowMatrix& centres,
          const Array& outer, const Array& inner, const RowMatrix& radii, int passes,
          std::tuple<double, double, double, double, double, double, double, double> thresholds,
          const vvstrack::Camera* camera) {
+        const int channels = image.ndim() == 3 ? static_cast<int>(image.shape(2)) : 1;
+        if (!(image.ndim() == 2 || (image.ndim() == 3 && (channels == 3 || channels == 4))) || image.stride(image.ndim() - 1) != 1 ||
+            (image.ndim() == 3 && image.stride(1) != channels))
+          throw std::invalid_argument("measure_rings: expected an H x W grey or H x W x 3|4 BGR(A) image, rows contiguous");
         vvstrack::GreyImage grey{image.data(), static_cast<int>(image.shape(0)), static_cast<int>(image.shape(1)),
-                                 static_cast<std::ptrdiff_t>(image.shape(1))};
+                                 static_cast<std::ptrdiff_t>(image.stride(0)), channels};
         if (grey.height < 2 || grey.width < 2) throw std::invalid_argument("measure_rings: image too small");
         vvstrack::RingOptions options;
         std::tie(options.ratio, options.max_diameter_px, options.ratio_tolerance, options.max_fit_error,

@@ -54,13 +54,18 @@ void sample_edges(const GreyImage& image, const Vec2& centre, const double* r_ou
       const double r = edge == 0 ? r_outer[ray] : r_inner[ray];
       const double step = (edge == 0 ? half_width : -half_width) * (2.0 / (kSamples - 1));  // dark to light
       double profile[kSamples], along[kSamples];
-      bool inside = true;
+      for (int s = 0; s < kSamples; ++s) along[s] = r - step * (kSamples / 2) + step * s;
+      const double x_first = centre.x() + along[0] * dx, y_first = centre.y() + along[0] * dy;
+      const double x_last = centre.x() + along[kSamples - 1] * dx, y_last = centre.y() + along[kSamples - 1] * dy;
+      // rays leaving the image sample the replicated border: not edges
+      const bool inside = x_first >= 0 && y_first >= 0 && x_first <= image.width - 1 && y_first <= image.height - 1 &&
+                          x_last >= 0 && y_last >= 0 && x_last <= image.width - 1 && y_last <= image.height - 1;
+      // the samples lie on the segment between the first and the last: strictly inside, no clamping
+      const bool interior = inside && std::max(x_first, x_last) < image.width - 1 &&
+                            std::max(y_first, y_last) < image.height - 1;
       for (int s = 0; s < kSamples; ++s) {
-        along[s] = r - step * (kSamples / 2) + step * s;
         const double X = centre.x() + along[s] * dx, Y = centre.y() + along[s] * dy;
-        if (s == 0 || s == kSamples - 1)  // rays leaving the image sample the replicated border: not edges
-          inside = inside && X >= 0 && Y >= 0 && X <= image.width - 1 && Y <= image.height - 1;
-        profile[s] = image.at(X, Y);
+        profile[s] = interior ? image.inside(X, Y) : image.at(X, Y);
       }
       double& out_s = edges.radius[edge][ray];
       edges.valid[edge][ray] = false;
@@ -152,16 +157,13 @@ double deblur(Edges& edges, const Vec2& centre, const Conic* conics) {
 
 double GreyImage::at(double x, double y) const {
   if (!(std::isfinite(x) && std::isfinite(y))) return kNaN;
+  // clamped into [0, size - 1]; the last row and column interpolate towards themselves
   x = std::clamp(x, 0.0, static_cast<double>(width - 1));
   y = std::clamp(y, 0.0, static_cast<double>(height - 1));
-  const int x0 = std::min(static_cast<int>(x), width - 2 < 0 ? 0 : width - 2);
-  const int y0 = std::min(static_cast<int>(y), height - 2 < 0 ? 0 : height - 2);
+  const int x0 = std::min(static_cast<int>(x), width - 2), y0 = std::min(static_cast<int>(y), height - 2);
   const double fx = x - x0, fy = y - y0;
-  const std::uint8_t* row0 = data + y0 * stride;
-  const std::uint8_t* row1 = row0 + (height > 1 ? stride : 0);
-  const int x1 = width > 1 ? x0 + 1 : x0;
-  const double top = row0[x0] + fx * (row0[x1] - row0[x0]);
-  const double bottom = row1[x0] + fx * (row1[x1] - row1[x0]);
+  const int p00 = pixel(x0, y0), p01 = pixel(x0 + 1, y0), p10 = pixel(x0, y0 + 1), p11 = pixel(x0 + 1, y0 + 1);
+  const double top = p00 + fx * (p01 - p00), bottom = p10 + fx * (p11 - p10);
   return top + fy * (bottom - top);
 }
 

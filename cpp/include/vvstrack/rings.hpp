@@ -16,12 +16,36 @@ using Conic = Eigen::Matrix3d;  ///< x^T C x = 0 for the homogeneous points x = 
 constexpr int kRays = 48;    ///< rays per ring
 constexpr int kSamples = 13; ///< grey samples per ray and edge
 
-/// A grey 8-bit image, not owned.
+/// An 8-bit grey, BGR or BGRA image, not owned; read as grey (OpenCV's BGR2GRAY weights and rounding).
 struct GreyImage {
   const std::uint8_t* data = nullptr;
   int height = 0, width = 0;
   std::ptrdiff_t stride = 0;  ///< bytes per row
-  double at(double x, double y) const;  ///< bilinear, coordinates clamped to the image (replicated border)
+  int channels = 1;           ///< 1 (grey), 3 (BGR) or 4 (BGRA)
+
+  /// The grey level of pixel (x, y), inside the image.
+  int pixel(int x, int y) const {
+    const std::uint8_t* p = data + y * stride + x * channels;
+    if (channels == 1) return p[0];
+    return (p[0] * 3735 + p[1] * 19235 + p[2] * 9798 + (1 << 14)) >> 15;
+  }
+  /// Bilinear, coordinates clamped to the image (replicated border); NaN for non-finite coordinates.
+  double at(double x, double y) const;
+  /// Bilinear at a point with 0 <= x < width - 1 and 0 <= y < height - 1 (no checks).
+  double inside(double x, double y) const {
+    const int x0 = static_cast<int>(x), y0 = static_cast<int>(y);
+    const double fx = x - x0, fy = y - y0;
+    if (channels == 1) {
+      const std::uint8_t* row0 = data + y0 * stride + x0;
+      const std::uint8_t* row1 = row0 + stride;
+      const double top = row0[0] + fx * (row0[1] - row0[0]);
+      const double bottom = row1[0] + fx * (row1[1] - row1[0]);
+      return top + fy * (bottom - top);
+    }
+    const int p00 = pixel(x0, y0), p01 = pixel(x0 + 1, y0), p10 = pixel(x0, y0 + 1), p11 = pixel(x0 + 1, y0 + 1);
+    const double top = p00 + fx * (p01 - p00), bottom = p10 + fx * (p11 - p10);
+    return top + fy * (bottom - top);
+  }
 };
 
 /// Every acceptance threshold of the detector (RingDetectorOptions on the Python side).

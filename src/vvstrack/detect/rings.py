@@ -84,8 +84,11 @@ def _translated(conics: np.ndarray, shift: np.ndarray) -> np.ndarray:
     return T.transpose(0, 2, 1) @ conics @ T
 
 
-def grey_image(image: npt.ArrayLike, source: str = "image") -> np.ndarray:
-    """An 8-bit single-channel view of a grey, BGR or BGRA image (uint8 or uint16).
+def image_pixels(image: npt.ArrayLike, source: str = "image") -> np.ndarray:
+    """An 8-bit view of a grey, BGR or BGRA image (uint8 or uint16), colour kept: H x W or H x W x 3|4.
+
+    The measurement reads colour images as grey itself (OpenCV's weights), so a tracked frame is never
+    converted as a whole.
 
     Raises:
         InputError: an image of another shape or type.
@@ -97,14 +100,27 @@ def grey_image(image: npt.ArrayLike, source: str = "image") -> np.ndarray:
         raise InputError(source, "dtype", f"expected an 8- or 16-bit image, got {image.dtype}")
     if image.ndim == 3 and image.shape[2] == 1:
         image = image[:, :, 0]
-    if image.ndim == 3 and image.shape[2] in (3, 4):
-        code = cv2.COLOR_BGR2GRAY if image.shape[2] == 3 else cv2.COLOR_BGRA2GRAY
-        return cv2.cvtColor(image, code)
-    if image.ndim != 2:
+    if not (image.ndim == 2 or (image.ndim == 3 and image.shape[2] in (3, 4))):
         raise InputError(source, "shape", f"expected H x W, H x W x 3 or H x W x 4, got {image.shape}")
-    if min(image.shape) < 8:
+    if min(image.shape[:2]) < 8:
         raise InputError(source, "shape", f"image of {image.shape[1]} x {image.shape[0]} px is too small")
     return np.ascontiguousarray(image)
+
+
+def grey_image(image: npt.ArrayLike, source: str = "image") -> np.ndarray:
+    """An 8-bit single-channel view of a grey, BGR or BGRA image (uint8 or uint16).
+
+    Raises:
+        InputError: an image of another shape or type.
+    """
+    return _grey(image_pixels(image, source))
+
+
+def _grey(pixels: np.ndarray) -> np.ndarray:
+    """The grey image of an :func:`image_pixels` array (converted by OpenCV when in colour)."""
+    if pixels.ndim == 2:
+        return pixels
+    return cv2.cvtColor(pixels, cv2.COLOR_BGR2GRAY if pixels.shape[2] == 3 else cv2.COLOR_BGRA2GRAY)
 
 
 class RingDetector:
@@ -154,8 +170,7 @@ class RingDetector:
             expected: how many rings there should be: the search stops once they are found (fast); with
                 None every threshold of the sequence is tried (thorough, a few milliseconds).
         """
-        grey = grey_image(image)
-        return self._search(grey, self._empty(), expected)
+        return self._search(grey_image(image), self._empty(), expected)
 
     def track(
         self,
@@ -172,10 +187,10 @@ class RingDetector:
             expected: how many rings there should be (default: as many as before).
             predicted: (k, 2) where each previous ring should be now [px] (default: where it was).
         """
-        grey = grey_image(image)
+        pixels = image_pixels(image)
         expected = len(previous) if expected is None else expected
         if len(previous) == 0:
-            return self._search(grey, self._empty(), expected)
+            return self._search(_grey(pixels), self._empty(), expected)
         centres = previous.centres if predicted is None else np.asarray(predicted, dtype=float).reshape(-1, 2)
         shift = centres - previous.centres
         shift = np.where(np.isfinite(shift), shift, 0.0)
@@ -185,14 +200,14 @@ class RingDetector:
         radii = None
         if previous.edge_radii is not None and np.all(previous.edge_radii > 0):
             radii = np.concatenate((previous.edge_radii[:, 0], previous.edge_radii[:, 1]))
-        found, ok = self._measure(grey, previous.centres + shift, conics, passes=2, radii=radii)
+        found, ok = self._measure(pixels, previous.centres + shift, conics, passes=2, radii=radii)
         found = found.subset(ok)
         missing = np.flatnonzero(~ok)
         if len(missing):
-            windows = [self._window_search(grey, previous.subset([i]), shift[i]) for i in missing]
+            windows = [self._window_search(pixels, previous.subset([i]), shift[i]) for i in missing]
             found = self._merge(found, Detections.concatenate([found.subset([])] + windows))
         if len(found) < expected:
-            found = self._search(grey, found, expected, exhaustive=False)
+            found = self._search(_grey(pixels), found, expected, exhaustive=False)
         return found
 
     # -- search -------------------------------------------------------------------------------------
@@ -227,21 +242,21 @@ class RingDetector:
                     return found
         return found
 
-    def _window_search(self, grey: np.ndarray, ring: Detections, shift: np.ndarray) -> Detections:
+    def _window_search(self, pixels: np.ndarray, ring: Detections, shift: np.ndarray) -> Detections:
         """Segment a window around where one ring was, at full resolution, with its own threshold."""
         (centre,), (axes,), _ = ring.ellipses()
         centre = centre + shift
         half = 2.0 * axes[0] + 4.0
-        height, width = grey.shape
+        height, width = pixels.shape[:2]
         x0, y0 = int(max(centre[0] - half, 0)), int(max(centre[1] - half, 0))
         x1, y1 = int(min(centre[0] + half + 1, width)), int(min(centre[1] + half + 1, height))
         if x1 - x0 < 8 or y1 - y0 < 8:
             return self._empty()
-        window = grey[y0:y1, x0:x1]
+        window = _grey(pixels[y0:y1, x0:x1])
         centres, outer, inner = self._candidates(window, float(ring.thresholds[0]), 1.0, np.array([x0, y0], float))
         if not len(centres):
             return self._empty()
-        new, ok = self._measure(grey, centres, np.concatenate((outer, inner)), passes=2)
+        new, ok = self._measure(pixels, centres, np.concatenate((outer, inner)), passes=2)
         return new.subset(ok)
 
     def _candidates(
@@ -307,7 +322,7 @@ class RingDetector:
         centre stays exact.
 
         Args:
-            grey: the image.
+            grey: the image, grey or BGR(A) (:func:`image_pixels`; colour is read as OpenCV's grey).
             centres: (k, 2) first guesses of the centres [px].
             conics: (2k, 3, 3) first guesses of the outer, then inner, edges.
             passes: at most this many measurements, until the centre moves by less than 0.3 px.

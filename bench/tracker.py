@@ -1,0 +1,133 @@
+"""End to end through the public API: ``Tracker.process`` (detect + name + estimate) per frame, single thread.
+
+Two recordings, rendered before the clock starts:
+
+- the demo's: 300 frames of the paper's printer rendered by MuJoCo (640 x 480, the head swaying, the hand
+  pulling the drawer), or, without an OpenGL library, the same motion rendered exactly by
+  ``vvstrack.sim.render_rings`` (the script says which);
+- a cabinet of ten rings at 800 x 600 (``tests/data/cabinet.*``) swaying so that some rings leave the
+  image for stretches: frames with rings missing against frames with all of them.
+
+Each is tracked twice, by two new Trackers, to compare a first pass with a second. Prints thread CPU
+milliseconds per frame (median and mean) and frames per second. Run: ``make bench``.
+"""
+
+from __future__ import annotations
+
+import os
+
+for variable in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ[variable] = "1"
+
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import cv2  # noqa: E402
+import numpy as np  # noqa: E402
+
+import vvstrack as vt  # noqa: E402
+from vvstrack.data import load_printer  # noqa: E402
+from vvstrack.rotations import matrix_from_rotation_vector, quaternion_xyzw_from_matrix  # noqa: E402
+from vvstrack.sim.scenario import oblique_view  # noqa: E402
+from vvstrack.sim.synthetic import model_rings, render_rings  # noqa: E402
+
+cv2.setNumThreads(1)
+FRAMES = 300
+CABINET = Path(__file__).parent.parent / "tests" / "data" / "cabinet.markers.yaml"
+
+
+def demo_frames(model: vt.ArticulatedModel, camera: vt.Camera) -> tuple[list[np.ndarray], str]:
+    """The demo's scene rendered by MuJoCo (or exact ring renders of the same motion without OpenGL)."""
+    rng = np.random.default_rng(0)
+    try:
+        from vvstrack.demo import camera_image, head_sway, printer_hand
+        from vvstrack.sim.scene import DrawerScene, ensure_gl
+
+        ensure_gl()
+        scene = DrawerScene(model, camera, oblique_view(model), printer_hand(), render=True)
+    except Exception as reason:  # noqa: BLE001 (no OpenGL, no MuJoCo: say so and render the rings exactly)
+        print(f"(MuJoCo rendering unavailable: {reason}; exact ring renders instead)")
+        frames = []
+        for k in range(FRAMES):
+            q = oblique_view(model)
+            q[7] = 0.1 + 0.08 * np.sin(k / 30.0)
+            frames.append(render_rings(camera, model_rings(model, q), blur_px=1.0, noise=2.0, rng=rng))
+        return frames, "exact ring renders"
+    frames = []
+    for k in range(FRAMES):
+        t = k / 30.0
+        scene.set_head(scene.T_w_c_rest * head_sway(t))
+        scene.step(0.05 if (k // 90) % 2 == 0 else -0.05, 1.0 / 30.0)
+        scene.forward()
+        frames.append(camera_image(scene.render(), rng))
+    scene.close()
+    return frames, "MuJoCo renders"
+
+
+def cabinet_frames() -> tuple[vt.ArticulatedModel, vt.Camera, list[np.ndarray], np.ndarray]:
+    """The cabinet at 800 x 600, swaying so that rings leave the image; the frames and rings seen in each."""
+    model = vt.ArticulatedModel.from_markers_file(CABINET)
+    camera = vt.Camera(700.0, 700.0, 399.5, 299.5, 800, 600)
+    rng = np.random.default_rng(1)
+    body_in_base = np.linalg.inv(model.base_frame)[:3, :3]
+    front = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, -1.0], [-1.0, 0.0, 0.0]])
+    frames, seen = [], []
+    for k in range(FRAMES):
+        t = k / 30.0
+        q = model.initial_guess.copy()
+        q[:3] = (-0.05 + 0.22 * np.sin(0.6 * t), 0.02, 0.8)  # out of the image's side now and then
+        tilt = matrix_from_rotation_vector([-0.35, 0.25, 0.0])
+        q[3:7] = quaternion_xyzw_from_matrix(tilt @ front @ np.linalg.inv(body_in_base))
+        q[7:] = (0.3 + 0.3 * np.sin(0.25 * t), 2.0 + 0.8 * t, 0.15 + 0.1 * np.sin(0.35 * t), 0.4)
+        rings = model_rings(model, q)
+        frames.append(render_rings(camera, rings, blur_px=1.0, noise=2.0, rng=rng))
+        pixels = camera.project(model.marker_positions(q))
+        facing = np.einsum("ij,ij->i", model.marker_normals(q), model.marker_positions(q)) < 0
+        inside = np.all((pixels > 25) & (pixels < [camera.width - 25, camera.height - 25]), axis=1)
+        seen.append(int((facing & inside).sum()))
+    return model, camera, frames, np.array(seen)
+
+
+def track(model: vt.ArticulatedModel, camera: vt.Camera, frames: list[np.ndarray]) -> tuple[np.ndarray, list]:
+    """Thread CPU seconds of each ``Tracker.process`` call of a new Tracker, and the statuses."""
+    tracker = vt.Tracker(model, camera)
+    times, statuses = [], []
+    for k, frame in enumerate(frames):
+        start = time.thread_time()
+        result = tracker.process(frame, k / 30.0)
+        times.append(time.thread_time() - start)
+        statuses.append(result.state.status)
+    return np.array(times), statuses
+
+
+def report(label: str, times: np.ndarray) -> None:
+    median, mean = 1e3 * np.median(times), 1e3 * np.mean(times)
+    print(f"  {label:44s}{median:8.3f}{mean:8.3f}{1e3 / median:9.0f}")
+
+
+def main() -> None:
+    model, camera = load_printer()
+    frames, source = demo_frames(model, camera)
+    print("Tracker.process, single thread: ms per frame (median, mean) and frames/s (from the median)")
+    print(f"  {'':44s}{'median':>8s}{'mean':>8s}{'frames/s':>9s}")
+    first, statuses = track(model, camera, frames)
+    second, _ = track(model, camera, frames)
+    report(f"demo, 640 x 480, {source}, first pass", first)
+    report("demo, second pass (a new Tracker)", second)
+    ok = sum(s == "ok" for s in statuses)
+    print(f"  {ok} of {len(frames)} frames ok")
+
+    cabinet, cabinet_camera, cabinet_images, seen = cabinet_frames()
+    first, _ = track(cabinet, cabinet_camera, cabinet_images)
+    second, _ = track(cabinet, cabinet_camera, cabinet_images)
+    full = seen == len(cabinet.markers)
+    report(f"cabinet, 800 x 600, {len(cabinet.markers)} rings, first pass", first)
+    report("cabinet, second pass (a new Tracker)", second)
+    report(f"  frames with every ring in view ({int(full.sum())})", second[full])
+    report(f"  frames with rings out of view ({int((~full).sum())})", second[~full])
+    ratio = np.mean(second[~full]) / np.mean(second[full])
+    print(f"targets: >= 2000 frames/s on the demo; missing rings <= 1.5 x (mean): now {ratio:.2f} x")
+
+
+if __name__ == "__main__":
+    main()
