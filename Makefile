@@ -44,6 +44,7 @@ test: $(STAMP) gl-if-root
 bench: $(STAMP)
 	$(BIN)/python bench/estimator.py
 	$(BIN)/python bench/detector.py
+	$(BIN)/python bench/tracker.py
 
 lint: $(STAMP)
 	$(BIN)/ruff check src tests bench examples

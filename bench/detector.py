@@ -19,6 +19,7 @@ import time  # noqa: E402
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
+import vvstrack as vt  # noqa: E402
 from vvstrack.data import load_printer  # noqa: E402
 from vvstrack.detect import RingDetector  # noqa: E402
 from vvstrack.sim.scenario import oblique_view  # noqa: E402
@@ -100,6 +101,19 @@ def main() -> None:
     for name, value in rows:
         print(f"  {name:34s}{value:10.3f}{value / aruco_ms:10.2f}")
     print(f"  targets: full search <= 0.6 ms, tracking <= 0.2 ms: full {full:.2f} ms, tracking {tracking:.2f} ms")
+
+    hd = vt.Camera(3 * camera.fx, 3 * camera.fy, 959.5, 539.5, 1920, 1080)
+    hd_frames = [render_rings(hd, rings, blur_px=1.0, noise=2.0, rng=rng) for _ in range(FRAMES // 4)]
+    hd_detector = RingDetector(0.4, camera=hd, outer_diameter=0.04)
+    hd_first = hd_detector.detect(hd_frames[0], expected=6)
+    assert len(hd_first) == 6, "the 1080p bench scene must show six rings"
+    hd_full = best_of(lambda frame: hd_detector.detect(frame, expected=6), hd_frames)
+    hd_tracking = best_of(lambda frame: hd_detector.track(frame, hd_first, expected=6), hd_frames)
+    sizes = hd_first.diameters
+    print(f"1920 x 1080 grey frame, the same rings {sizes.min():.0f}-{sizes.max():.0f} px across")
+    print(f"  {'vvstrack full search':34s}{hd_full:10.3f}")
+    print(f"  {'vvstrack tracking':34s}{hd_tracking:10.3f}")
+    print(f"  targets: full search <= 3 ms, tracking <= 0.4 ms: full {hd_full:.2f} ms, tracking {hd_tracking:.2f} ms")
 
 
 if __name__ == "__main__":
