@@ -72,9 +72,16 @@ vvstrack::Loss loss(const std::string& name) {
   throw std::invalid_argument("unknown loss " + name);
 }
 
+/// A matrix handed to Python as a NumPy array that owns it (moved, not copied again by NumPy).
+template <typename T>
+nb::object owned(T value) {
+  return nb::cast(std::move(value), nb::rv_policy::move);
+}
+
 /// (q, pixels, A, depths) of a reprojection, as fresh arrays.
 nb::tuple reprojection_tuple(const vvstrack::Reprojection& r) {
-  return nb::make_tuple(Eigen::VectorXd(r.q), RowMatrix(r.pixels), RowMatrix(r.A), Eigen::VectorXd(r.depths));
+  return nb::make_tuple(owned(Eigen::VectorXd(r.q)), owned(RowMatrix(r.pixels)), owned(RowMatrix(r.A)),
+                        owned(Eigen::VectorXd(r.depths)));
 }
 
 /// (k, 3, 3) conics from a (3k, 3) row-major stack, and back.
@@ -153,7 +160,7 @@ NB_MODULE(_core, m) {
           pixels.row(i) = uv.transpose();
           J.middleRows<2>(2 * i) = D;
         }
-        return nb::make_tuple(pixels, J);
+        return nb::make_tuple(owned(std::move(pixels)), owned(std::move(J)));
       }, "points"_a, "Pixels (N, 2) and d(u, v)/d(X, Y, Z) as (2N, 3); NaN for points not in front.")
       .def("distort", [](const vvstrack::Camera& camera, const Array& xy) {
         if (xy.cols() != 2) throw std::invalid_argument("distort: expected (N, 2) points");
@@ -163,7 +170,7 @@ NB_MODULE(_core, m) {
           camera.distort(xy(i, 0), xy(i, 1), out(i, 0), out(i, 1), D);
           J.middleRows<2>(2 * i) = D;
         }
-        return nb::make_tuple(out, J);
+        return nb::make_tuple(owned(std::move(out)), owned(std::move(J)));
       }, "xy"_a, "Distorted normalised coordinates (N, 2) and their Jacobian (2N, 2).");
 
   nb::class_<vvstrack::Solver>(m, "Solver", "The estimator's solver with its buffers, for one model and camera.")
@@ -194,7 +201,7 @@ NB_MODULE(_core, m) {
             options.min_depth = min_depth;
             const vvstrack::Solution& s = solver.solve(q, measured, visible, active, options);
             return nb::make_tuple(reprojection_tuple(s.reprojection), s.cost, s.iterations, static_cast<int>(s.status),
-                                  Eigen::VectorXd(s.weights), Eigen::VectorXd(s.norms));
+                                  owned(Eigen::VectorXd(s.weights)), owned(Eigen::VectorXd(s.norms)));
           },
           "q"_a, "measured"_a, "visible"_a, "active"_a, "loss"_a, "loss_parameter"_a, "noise_px"_a,
           "max_iterations"_a, "tolerance_px"_a, "min_depth"_a,
@@ -211,7 +218,10 @@ NB_MODULE(_core, m) {
               throw std::invalid_argument("summarize: inconsistent sizes");
             vvstrack::Summary summary;
             vvstrack::summarize(solver.reproject(q), measured, visible, active, sigma, ring_diameters, fx, summary);
-            return nb::make_tuple(summary.covariance, summary.full_rank, summary.residuals, summary.max_ring_px);
+            const bool finite = summary.precision.allFinite();
+            return nb::make_tuple(owned(std::move(summary.covariance)), summary.full_rank,
+                                  owned(std::move(summary.residuals)), summary.max_ring_px,
+                                  owned(std::move(summary.precision)), finite);
           },
           "q"_a, "measured"_a, "visible"_a, "active"_a, "sigma"_a, "ring_diameters"_a, "fx"_a,
           "(covariance (nv, nv), full rank, residuals (p, 2), largest ring [px]) of the visible markers at q.")
@@ -238,9 +248,9 @@ NB_MODULE(_core, m) {
             options.min_depth = min_depth;
             const vvstrack::VvsStep& s = solver.vvs_step(q, measured, visible, active, feedforward, previous_velocity,
                                                          previous_base_velocity, options);
-            return nb::make_tuple(reprojection_tuple(s.reprojection), Eigen::VectorXd(s.velocity),
-                                  Eigen::Vector3d(s.base_velocity), s.moved, Eigen::VectorXd(s.weights),
-                                  Eigen::VectorXd(s.norms), s.scale);
+            return nb::make_tuple(reprojection_tuple(s.reprojection), owned(Eigen::VectorXd(s.velocity)),
+                                  owned(Eigen::Vector3d(s.base_velocity)), s.moved, owned(Eigen::VectorXd(s.weights)),
+                                  owned(Eigen::VectorXd(s.norms)), s.scale);
           },
           "q"_a, "measured"_a, "visible"_a, "active"_a, "feedforward"_a, "previous_velocity"_a,
           "previous_base_velocity"_a, "gain"_a, "loss"_a, "loss_parameter"_a, "noise_px"_a, "outlier_threshold"_a,
@@ -253,7 +263,7 @@ NB_MODULE(_core, m) {
         if (A.cols() != active.count()) throw std::invalid_argument("covariance: A's columns and active disagree");
         Eigen::MatrixXd out;
         const bool full_rank = vvstrack::covariance(A, active, sigma, out);
-        return nb::make_tuple(out, full_rank);
+        return nb::make_tuple(owned(std::move(out)), full_rank);
       },
       "A"_a, "active"_a, "sigma"_a, "(sigma^2 (A^T A)^-1 embedded in (nv, nv), full rank).");
   m.def(
@@ -267,7 +277,7 @@ NB_MODULE(_core, m) {
         for (Eigen::Index i = 0; i < x.rows(); ++i)
           rms[i] = vvstrack::fit_conic(x.row(i).data(), y.row(i).data(), use.row(i).data(), static_cast<int>(x.cols()),
                                        reject, refit_above, conics[i]);
-        return nb::make_tuple(stack_of(conics), rms);
+        return nb::make_tuple(owned(stack_of(conics)), owned(std::move(rms)));
       },
       "x"_a, "y"_a, "use"_a, "reject"_a, "refit_above"_a, "Ellipse conics (3k, 3) of each row's points and their RMS.");
   m.def(
@@ -308,8 +318,10 @@ NB_MODULE(_core, m) {
         }
         Eigen::Matrix<bool, Eigen::Dynamic, 1> ok(out.ok.size());
         for (std::size_t r = 0; r < out.ok.size(); ++r) ok[r] = out.ok[r];
-        return nb::make_tuple(out.centres, stack_of(out.outer), stack_of(out.inner), out.quality, out.thresholds,
-                              out.blur, out.edge_radii, ok, stack_of(out.outer_n), stack_of(out.inner_n));
+        return nb::make_tuple(owned(std::move(out.centres)), owned(stack_of(out.outer)), owned(stack_of(out.inner)),
+                              owned(std::move(out.quality)), owned(std::move(out.thresholds)), owned(std::move(out.blur)),
+                              owned(std::move(out.edge_radii)), owned(std::move(ok)), owned(stack_of(out.outer_n)),
+                              owned(stack_of(out.inner_n)));
       },
       "image"_a, "centres"_a, "outer"_a, "inner"_a, "radii"_a, "passes"_a, "thresholds"_a, "camera"_a.none(),
       "Measure and test candidate rings: (centres, outer, inner, quality, thresholds, blur, edge radii (k, 2R), ok, "
@@ -326,7 +338,7 @@ NB_MODULE(_core, m) {
           centres.row(i) = c.transpose();
           axes.row(i) = a.transpose();
         }
-        return nb::make_tuple(centres, axes, angles);
+        return nb::make_tuple(owned(std::move(centres)), owned(std::move(axes)), owned(std::move(angles)));
       },
       "conics"_a, "Centres (k, 2), semi-axes (k, 2: major, minor) and angles (k,) of ellipse conics (3k, 3).");
   m.def(
@@ -353,7 +365,7 @@ NB_MODULE(_core, m) {
         }
         vvstrack::Candidates out;
         vvstrack::ring_candidates(points, lengths, parents, scale, offset, min_diameter_px, max_diameter_px, ratio, out);
-        return nb::make_tuple(out.centres, stack_of(out.outer), stack_of(out.inner));
+        return nb::make_tuple(owned(std::move(out.centres)), owned(stack_of(out.outer)), owned(stack_of(out.inner)));
       },
       "contours"_a, "hierarchy"_a, "scale"_a, "offset"_a, "min_diameter_px"_a, "max_diameter_px"_a, "ratio"_a,
       "Ring candidates among cv2.findContours' contours (RETR_CCOMP): centres (k, 2), outer and inner conics (3k, 3).");

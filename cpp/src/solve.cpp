@@ -305,6 +305,7 @@ void summarize(const Reprojection& r, const RowMatrix& measured, const Mask& vis
   }
   out.max_ring_px = finite ? max_ring : std::numeric_limits<double>::quiet_NaN();
   out.full_rank = covariance(A, active, sigma, out.covariance);
+  out.precision = out.covariance.diagonal().cwiseAbs().cwiseSqrt() / sigma;
   out.residuals = r.pixels - measured;
 }
 

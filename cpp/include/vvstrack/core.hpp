@@ -213,6 +213,7 @@ struct Summary {
   bool full_rank = false;
   RowMatrix residuals;         ///< (p, 2) projected - measured, NaN where not measured [px]
   double max_ring_px = 0;      ///< largest visible ring's outer diameter in the image (NaN if not finite) [px]
+  Eigen::VectorXd precision;   ///< (nv) sqrt(|diag covariance|) / sigma: each parameter's sigma per pixel of noise
 };
 
 /// The covariance, residuals and ring sizes of the visible markers at a reprojection.

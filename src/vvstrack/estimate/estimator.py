@@ -146,6 +146,8 @@ class _Summary(NamedTuple):
     full_rank: bool
     residuals: np.ndarray  # (p, 2) projected - measured, NaN for markers not named
     max_ring_px: float  # the largest inlier ring's diameter in the image [px]
+    precision: np.ndarray  # (nv,) each parameter's sigma per pixel of noise (0 where not estimated)
+    precision_finite: bool
 
 
 class _Fit(NamedTuple):
@@ -324,7 +326,7 @@ class Estimator:
             raise InputError("argument", "t", f"timestamp must be finite, got {t}")
         if self._last_t is not None and t <= self._last_t:
             raise InputError("argument", "t", f"timestamps must increase: {t} after {self._last_t}")
-        measured = self._measurement_array(detections)
+        measured, visible = self._measurement_array(detections)
         for name, value in (joints or {}).items():
             self._check_joint(name)
             if not self._locked[self.model.velocity_index[name]]:
@@ -332,7 +334,6 @@ class Estimator:
             self._locked_values[name] = self._check_value(name, value)
         Ts = self.period if self._last_t is None else t - self._last_t
         self._last_t = t
-        visible = np.all(np.isfinite(measured), axis=1)
         if self._locked_values:
             self._current = self._evaluate(self._with_locked(self._current.q_pin.copy()))
 
@@ -588,7 +589,7 @@ class Estimator:
         squared_norm = fit.solution.cost
         error_px = math.sqrt(squared_norm / problem.n_visible)
         chi2 = squared_norm / noise**2
-        rejected = tuple(model.marker_names[i] for i in np.flatnonzero(fit.rejected))
+        rejected = tuple(model.marker_names[i] for i in np.flatnonzero(fit.rejected)) if fit.rejected.any() else ()
         if not full_rank:
             reasons.append("rank-deficient: the markers seen do not fix every estimated parameter")
         if problem.dof <= 0:
@@ -599,7 +600,7 @@ class Estimator:
             reasons.append(f"which marker to reject is ambiguous ({', '.join(fit.ambiguous)})")
         if error_px > self.max_error_px:
             reasons.append(f"error {error_px:.2f} px above {self.max_error_px:g} px")
-        precision = np.sqrt(np.abs(np.diag(covariance))) / noise  # per unit of pixel noise
+        precision = summary.precision  # per unit of pixel noise (0 for the columns not estimated)
         left_out = rejected + tuple(name for name in withheld if name not in rejected)
         if left_out and len(self._precision) >= 10:
             usual = np.median(np.array(self._precision), axis=0)
@@ -615,7 +616,7 @@ class Estimator:
             jump = self._innovation(previous, reprojection.q_pin, covariance, Ts)
             if jump is not None:
                 reasons.append(f"a jump of {jump:.0f} sigma from the last frame with a marginal fit")
-        if not reasons and np.all(np.isfinite(precision)):
+        if not reasons and summary.precision_finite:
             self._precision.append(precision)
         return State(
             t=t,
@@ -724,7 +725,10 @@ class Estimator:
             q[7 + self.model.joint_names.index(name)] = value
         return self._pin(self.model.clip_to_limits(q))
 
-    def _measurement_array(self, detections: Mapping[str, npt.ArrayLike] | npt.ArrayLike) -> np.ndarray:
+    def _measurement_array(
+        self, detections: Mapping[str, npt.ArrayLike] | npt.ArrayLike
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(p, 2) measured centres in model order (NaN rows for markers not seen) and the (p,) seen mask."""
         p = len(self.model.marker_names)
         if isinstance(detections, Mapping):
             measured = np.full((p, 2), np.nan)
@@ -744,8 +748,10 @@ class Estimator:
                 raise InputError("argument", "detections", "expected a (p, 2) array of pixels") from None
             if measured.shape != (p, 2):
                 raise InputError("argument", "detections", f"expected shape ({p}, 2), got {measured.shape}")
-        measured[~np.all(np.isfinite(measured), axis=1)] = np.nan
-        return measured
+        visible = np.isfinite(measured).all(axis=1)
+        if not visible.all():
+            measured[~visible] = np.nan
+        return measured, visible
 
     def _base_points_in_base_frame(self) -> tuple[np.ndarray, np.ndarray]:
         """Rows and F_o coordinates (at the initial guess's joints) of the base markers."""
