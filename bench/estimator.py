@@ -1,8 +1,9 @@
 """Speed of the estimator beside OpenCV's pose solvers, measured in the same run, single-threaded.
 
 Prints microseconds per update of each mode (converged mode: per frame and per iteration) on the
-paper's 8-DoF printer with six markers, the compiled core's solve alone (the Levenberg-Marquardt of
-one frame, called once from Python: what a C++ control loop pays, plus the call), and OpenCV's
+paper's 8-DoF printer with six markers, the compiled core's parts of a frame called from Python (the
+solve; the solve and the covariance summary; one VVS step: what a C++ control loop pays, plus the
+calls), and OpenCV's
 ``solvePnP`` (SQPNP) and ``solvePnPRefineVVS`` on the same six points treated as a rigid object, as
 ratios. Run: ``make bench``.
 """
@@ -81,11 +82,27 @@ def main() -> None:
     start = model.pinocchio_from_configuration(q)
     visible, active = np.ones(len(model.markers), dtype=bool), np.ones(model.nv, dtype=bool)
 
+    diameters = np.full(len(model.markers), 0.04)
+
     def core_solve() -> None:
         for frame in detections:
             solver.solve(start, frame, visible, active, "none", 1.0, NOISE_PX, 8, 1e-2, 0.01)
 
+    def core_frame() -> None:
+        for frame in detections:
+            q_pin = solver.solve(start, frame, visible, active, "none", 1.0, NOISE_PX, 8, 1e-2, 0.01)[0][0]
+            solver.summarize(q_pin, frame, visible, active, NOISE_PX, diameters, camera.fx)
+
+    previous, previous_base = np.zeros(model.nv), np.zeros(3)
+
+    def core_vvs() -> None:
+        for frame in detections:
+            solver.vvs_step(start, frame, visible, active, np.zeros((0, 2)), previous, previous_base, (5.0, 2.0, 0.1),
+                            "cauchy", 2.385, NOISE_PX, 4.3, 1.0 / 30.0, 0.01)  # fmt: skip
+
     results["core"] = best_of(core_solve)
+    results["core_frame"] = best_of(core_frame)
+    results["core_vvs"] = best_of(core_vvs)
     results["sqpnp"] = best_of(sqpnp)
     results["refine_vvs"] = best_of(refine_vvs)
 
@@ -96,7 +113,9 @@ def main() -> None:
         (f"converged mode, per frame ({iterations['converge']:.2f} iterations)", converge),
         ("converged mode, per iteration", converge / iterations["converge"]),
         ("paper mode, per frame (one VVS step)", results["paper"]),
-        ("core solve alone, from the truth (no State)", results["core"]),
+        ("core: the solve alone (no State)", results["core"]),
+        ("core: solve + covariance and residuals", results["core_frame"]),
+        ("core: one VVS step (paper mode, no State)", results["core_vvs"]),
         ("cv2.solvePnP SQPNP (6-DoF rigid)", results["sqpnp"]),
         ("cv2.solvePnPRefineVVS (6-DoF rigid)", results["refine_vvs"]),
     ]

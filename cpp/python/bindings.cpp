@@ -207,6 +207,36 @@ NB_MODULE(_core, m) {
           "max_iterations"_a, "tolerance_px"_a, "min_depth"_a,
           "Levenberg-Marquardt from q: ((q, pixels, A, depths), cost, iterations, status, weights, norms).")
       .def(
+          "solve_and_summarize",
+          [](vvstrack::Solver& solver, const Eigen::VectorXd& q, const RowMatrix& measured,
+             const Eigen::Matrix<bool, Eigen::Dynamic, 1>& visible, const Eigen::Matrix<bool, Eigen::Dynamic, 1>& active,
+             int max_iterations, double tolerance_px, double min_depth, double sigma,
+             const Eigen::VectorXd& ring_diameters, double fx) {
+            const vvstrack::Model& model = solver.model();
+            if (q.size() != model.nq() || measured.rows() != model.n_markers() || measured.cols() != 2 ||
+                visible.size() != model.n_markers() || active.size() != model.nv() ||
+                ring_diameters.size() != model.n_markers())
+              throw std::invalid_argument("solve_and_summarize: inconsistent sizes");
+            vvstrack::SolveOptions options;
+            options.noise_px = sigma;
+            options.max_iterations = max_iterations;
+            options.tolerance_px = tolerance_px;
+            options.min_depth = min_depth;
+            const vvstrack::Solution& s = solver.solve(q, measured, visible, active, options);
+            vvstrack::Summary summary;
+            vvstrack::summarize(s.reprojection, measured, visible, active, sigma, ring_diameters, fx, summary);
+            const bool finite = summary.precision.allFinite();
+            return nb::make_tuple(
+                nb::make_tuple(reprojection_tuple(s.reprojection), s.cost, s.iterations, static_cast<int>(s.status),
+                               owned(Eigen::VectorXd(s.weights)), owned(Eigen::VectorXd(s.norms))),
+                nb::make_tuple(owned(std::move(summary.covariance)), summary.full_rank,
+                               owned(std::move(summary.residuals)), summary.max_ring_px,
+                               owned(std::move(summary.precision)), finite));
+          },
+          "q"_a, "measured"_a, "visible"_a, "active"_a, "max_iterations"_a, "tolerance_px"_a, "min_depth"_a,
+          "sigma"_a, "ring_diameters"_a, "fx"_a,
+          "A least-squares solve and the summary at its end, in one call: (solve's tuple, summarize's tuple).")
+      .def(
           "summarize",
           [](vvstrack::Solver& solver, const Eigen::VectorXd& q, const RowMatrix& measured,
              const Eigen::Matrix<bool, Eigen::Dynamic, 1>& visible, const Eigen::Matrix<bool, Eigen::Dynamic, 1>& active,

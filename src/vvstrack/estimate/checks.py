@@ -38,8 +38,11 @@ def residuals_consistent(cost: float, marker_norms: np.ndarray, dof: int, noise_
     """
     if dof <= 0:
         return True
-    worst = float(np.max(marker_norms, initial=0.0)) ** 2 / noise_px**2
-    return cost / noise_px**2 <= chi_square_quantile(dof, false_alarm) and worst <= chi_square_quantile(2, false_alarm)
+    variance = noise_px * noise_px
+    if cost / variance > chi_square_quantile(dof, false_alarm):
+        return False
+    worst = max(marker_norms.tolist(), default=0.0)
+    return worst * worst / variance <= chi_square_quantile(2, false_alarm)
 
 
 def mahalanobis_squared(difference: np.ndarray, covariance: np.ndarray) -> float:

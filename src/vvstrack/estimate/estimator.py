@@ -44,7 +44,7 @@ from .noise import NoiseScale
 from .pnp import pnp_poses
 from .problem import Problem, Reprojection, compute_reprojection, core_solver
 from .robust import CauchyLoss, RobustLoss
-from .solve import CORE_LOSSES, Solution, SolverStatus, in_front, solve_least_squares
+from .solve import CORE_LOSSES, Solution, SolverStatus, in_front, solution_from_core, solve_least_squares
 from .vvs import vvs_step
 
 
@@ -160,6 +160,7 @@ class _Fit(NamedTuple):
     consistent: bool  # the inlier set passes the chi-square test
     ambiguous: tuple[str, ...]  # markers that could be rejected instead of the rejected ones
     iterations: int
+    summary: _Summary | None = None  # computed with the solve when the first fit is the one kept
 
 
 class Estimator:
@@ -337,7 +338,7 @@ class Estimator:
         if self._locked_values:
             self._current = self._evaluate(self._with_locked(self._current.q_pin.copy()))
 
-        if visible.sum() < 3:
+        if np.count_nonzero(visible) < 3:
             return self._lost(t, measured, "fewer than 3 markers")
         observed = self.model.marker_support[visible].any(axis=0)
         problem = Problem(measured, visible, observed & ~self._locked)
@@ -362,7 +363,7 @@ class Estimator:
         else:
             fit = self._paper_step(problem, Ts)
             velocity = self._velocity.copy()
-        summary = self._summarize(fit)
+        summary = fit.summary if fit.summary is not None else self._summarize(fit)
         implausible = self._implausible(summary.max_ring_px)
         if implausible:
             self._needs_start = True
@@ -409,10 +410,22 @@ class Estimator:
         none = np.zeros(len(self.model.markers), dtype=bool)
         # a consistent frame converges in a few Gauss-Newton steps; one with a gross error converges
         # slowly (a large-residual problem) and fails the test anyway: it gets a short budget
-        solution = self._solve(problem, start, robust=False, budget=_TEST_BUDGET)
+        values, summary = self._core.solve_and_summarize(
+            start.q_pin,
+            problem.measured,
+            problem.visible,
+            problem.active,
+            _TEST_BUDGET,
+            self.tolerance_px,
+            self.min_depth,
+            self.noise.value,
+            self._ring_diameters,
+            self.camera.fx,
+        )
+        solution = solution_from_core(values)
         iterations = solution.iterations
         if solution.status is not SolverStatus.MAX_ITERATIONS and self._consistent(problem, solution):
-            return _Fit(solution, problem, problem.measured, none, True, (), iterations)
+            return _Fit(solution, problem, problem.measured, none, True, (), iterations, _Summary(*summary))
         robust = robust_start or self._solve(problem, start, robust=True)
         iterations += 0 if robust_start is not None else robust.iterations
         threshold = math.sqrt(chi_square_quantile(2, self.false_alarm)) * self.noise.value

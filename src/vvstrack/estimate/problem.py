@@ -78,7 +78,7 @@ class Problem:
     active: np.ndarray
 
     def __post_init__(self) -> None:
-        n_visible, n_active = int(self.visible.sum()), int(self.active.sum())
+        n_visible, n_active = np.count_nonzero(self.visible), np.count_nonzero(self.active)
         object.__setattr__(self, "_n_visible", n_visible)
         object.__setattr__(self, "_n_active", n_active)
         object.__setattr__(self, "_all_visible", n_visible == len(self.visible))

@@ -114,7 +114,7 @@ def solve_least_squares(
         min_depth: markers must stay this far in front of the camera [m].
     """
     name, parameter = ("none", 1.0) if loss is None else (loss.name, loss.parameter)
-    reprojection, cost, iterations, status, weights, norms = core_solver(model, camera).solve(
+    values = core_solver(model, camera).solve(
         np.asarray(start, dtype=float),
         problem.measured,
         problem.visible,
@@ -126,6 +126,12 @@ def solve_least_squares(
         tolerance_px,
         min_depth,
     )
+    return solution_from_core(values)
+
+
+def solution_from_core(values: tuple) -> Solution:
+    """A :class:`Solution` from the core's ``(reprojection, cost, iterations, status, weights, norms)``."""
+    reprojection, cost, iterations, status, weights, norms = values
     return Solution(Reprojection.from_core(reprojection), cost, iterations, _STATUSES[status], weights, norms)
 
 
