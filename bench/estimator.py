@@ -15,6 +15,7 @@ import os
 for variable in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ[variable] = "1"
 
+import gc  # noqa: E402
 import time  # noqa: E402
 
 import cv2  # noqa: E402
@@ -30,13 +31,22 @@ NOISE_PX = 0.5
 FRAMES = 3000
 
 
-def best_of(function, repeats: int = 5) -> float:
-    """Best mean thread CPU time per call [us] over ``repeats`` runs of FRAMES calls (the least disturbed)."""
-    best = float("inf")
-    for _ in range(repeats):
-        start = time.thread_time()
-        function()
-        best = min(best, (time.thread_time() - start) / FRAMES * 1e6)
+def best_of_rounds(functions: dict, rounds: int = 7) -> dict[str, float]:
+    """Best mean thread CPU time per call [us] of each function over ``rounds`` runs of FRAMES calls.
+
+    The functions take turns within each round, so a disturbance of the shared machine hits them alike
+    and the ratios stay put; the garbage collector is off while timing (as ``timeit`` does).
+    """
+    best = dict.fromkeys(functions, float("inf"))
+    gc.disable()
+    try:
+        for _ in range(rounds):
+            for name, function in functions.items():
+                start = time.thread_time()
+                function()
+                best[name] = min(best[name], (time.thread_time() - start) / FRAMES * 1e6)
+    finally:
+        gc.enable()
     return best
 
 
@@ -47,7 +57,7 @@ def main() -> None:
     truth = camera.project(model.marker_positions(q))
     detections = [truth + rng.normal(0.0, NOISE_PX, truth.shape) for _ in range(FRAMES)]
 
-    results = {}
+    timed = {}
     iterations = {}
     for mode in ("converge", "paper"):
         estimator = vt.Estimator(model, camera, mode=mode, pixel_sigma=NOISE_PX)
@@ -61,7 +71,7 @@ def main() -> None:
                 count += estimator.update(frame, clock[0]).iterations
             iterations[mode] = count / FRAMES
 
-        results[mode] = best_of(run)
+        timed[mode] = run
 
     # OpenCV on the same six points as a rigid object (their model points at the true joint values).
     q_base = q.copy()
@@ -98,13 +108,10 @@ def main() -> None:
     def core_vvs() -> None:
         for frame in detections:
             solver.vvs_step(start, frame, visible, active, np.zeros((0, 2)), previous, previous_base, (5.0, 2.0, 0.1),
-                            "cauchy", 2.385, NOISE_PX, 4.3, 1.0 / 30.0, 0.01)  # fmt: skip
+                            "cauchy", 2.385, NOISE_PX, 4.3, 1.0 / 30.0, 0.01, diameters, camera.fx)  # fmt: skip
 
-    results["core"] = best_of(core_solve)
-    results["core_frame"] = best_of(core_frame)
-    results["core_vvs"] = best_of(core_vvs)
-    results["sqpnp"] = best_of(sqpnp)
-    results["refine_vvs"] = best_of(refine_vvs)
+    timed.update(core=core_solve, core_frame=core_frame, core_vvs=core_vvs, sqpnp=sqpnp, refine_vvs=refine_vvs)
+    results = best_of_rounds(timed)
 
     converge = results["converge"]
     print(f"vvstrack estimator, {model.nv}-DoF printer, 6 markers, {NOISE_PX} px noise, single thread")
@@ -115,7 +122,7 @@ def main() -> None:
         ("paper mode, per frame (one VVS step)", results["paper"]),
         ("core: the solve alone (no State)", results["core"]),
         ("core: solve + covariance and residuals", results["core_frame"]),
-        ("core: one VVS step (paper mode, no State)", results["core_vvs"]),
+        ("core: one VVS step and its summary (no State)", results["core_vvs"]),
         ("cv2.solvePnP SQPNP (6-DoF rigid)", results["sqpnp"]),
         ("cv2.solvePnPRefineVVS (6-DoF rigid)", results["refine_vvs"]),
     ]

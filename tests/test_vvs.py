@@ -138,7 +138,8 @@ def test_core_step_equals_the_numpy_law(model_name: str, request: pytest.Fixture
         previous, previous_base = rng.normal(0.0, 0.1, model.nv), rng.normal(0.0, 0.05, 3)
 
         ours = vvs_step(core_solver(model, camera), problem, q_pin, previous, previous_base, gain=gain, loss=loss,
-                        noise_px=noise, outlier_threshold=threshold, Ts=Ts, feedforward=rates)  # fmt: skip
+                        noise_px=noise, outlier_threshold=threshold, Ts=Ts, feedforward=rates,
+                        ring_diameters=np.full(len(model.markers), 0.04), fx=camera.fx)  # fmt: skip
 
         e, A, norms = problem.error(current), problem.jacobian(current), problem.marker_errors(current)
         scale = robust_scale(norms, noise)
@@ -156,3 +157,5 @@ def test_core_step_equals_the_numpy_law(model_name: str, request: pytest.Fixture
         np.testing.assert_allclose(ours.base_velocity, step.base_velocity, atol=1e-9)
         assert np.abs(model.difference(model.configuration_from_pinocchio(ours.reprojection.q_pin),
                                        model.configuration_from_pinocchio(expected))).max() < 1e-9  # fmt: skip
+        after = reference.reprojection(model, camera, expected)
+        np.testing.assert_allclose(ours.norms_after, problem.marker_errors(after), atol=1e-7)

@@ -262,7 +262,7 @@ NB_MODULE(_core, m) {
              const RowMatrix& feedforward, const Eigen::VectorXd& previous_velocity,
              const Eigen::Vector3d& previous_base_velocity, std::tuple<double, double, double> gain,
              const std::string& loss_name, double loss_parameter, double noise_px, double outlier_threshold,
-             double period, double min_depth) {
+             double period, double min_depth, const Eigen::VectorXd& ring_diameters, double fx) {
             const vvstrack::Model& model = solver.model();
             if (q.size() != model.nq() || measured.rows() != model.n_markers() || measured.cols() != 2 ||
                 visible.size() != model.n_markers() || active.size() != model.nv() ||
@@ -276,16 +276,25 @@ NB_MODULE(_core, m) {
             options.outlier_threshold = outlier_threshold;
             options.period = period;
             options.min_depth = min_depth;
+            if (ring_diameters.size() != model.n_markers()) throw std::invalid_argument("vvs_step: ring diameters");
             const vvstrack::VvsStep& s = solver.vvs_step(q, measured, visible, active, feedforward, previous_velocity,
                                                          previous_base_velocity, options);
+            vvstrack::Summary summary;  // of every visible marker (valid when the caller rejects none)
+            vvstrack::summarize(s.reprojection, measured, visible, active, noise_px, ring_diameters, fx, summary);
+            const bool finite = summary.precision.allFinite();
             return nb::make_tuple(reprojection_tuple(s.reprojection), owned(Eigen::VectorXd(s.velocity)),
                                   owned(Eigen::Vector3d(s.base_velocity)), s.moved, owned(Eigen::VectorXd(s.weights)),
-                                  owned(Eigen::VectorXd(s.norms)), s.scale);
+                                  owned(Eigen::VectorXd(s.norms)), s.scale, owned(Eigen::VectorXd(s.norms_after)),
+                                  s.cost_after,
+                                  nb::make_tuple(owned(std::move(summary.covariance)), summary.full_rank,
+                                                 owned(std::move(summary.residuals)), summary.max_ring_px,
+                                                 owned(std::move(summary.precision)), finite));
           },
           "q"_a, "measured"_a, "visible"_a, "active"_a, "feedforward"_a, "previous_velocity"_a,
           "previous_base_velocity"_a, "gain"_a, "loss"_a, "loss_parameter"_a, "noise_px"_a, "outlier_threshold"_a,
-          "period"_a, "min_depth"_a,
-          "One VVS update: ((q, pixels, A, depths), velocity, base velocity, moved, weights, norms, scale).");
+          "period"_a, "min_depth"_a, "ring_diameters"_a, "fx"_a,
+          "One VVS update: ((q, pixels, A, depths), velocity, base velocity, moved, weights, norms, scale, norms "
+          "after, cost after, summary of every visible marker after).");
 
   m.def(
       "covariance",

@@ -2,7 +2,7 @@
 // Comport et al. (2006), integrated with eq. 6 (trapezoid for position and joints, the exponential map
 // for the orientation). Agrees with the Python formulation in the tests to 1e-9.
 #include <Eigen/Geometry>
-#include <Eigen/SVD>
+#include <Eigen/QR>
 #include <algorithm>
 #include <cmath>
 
@@ -61,9 +61,10 @@ const VvsStep& Solver::vvs_step(const Eigen::VectorXd& q, const RowMatrix& measu
   }
   Eigen::VectorXd velocity = Eigen::VectorXd::Zero(nv);
   if (k > 0 && m > 0) {
-    Eigen::JacobiSVD<Eigen::MatrixXd> svd(A, Eigen::ComputeThinU | Eigen::ComputeThinV);
-    svd.setThreshold(1e-10);
-    const Eigen::VectorXd solution = svd.solve(target);
+    // a rank-revealing complete orthogonal decomposition: the minimum-norm solution, as an SVD gives it
+    Eigen::CompleteOrthogonalDecomposition<Eigen::MatrixXd> cod(A);
+    cod.setThreshold(1e-10);
+    const Eigen::VectorXd solution = cod.solve(target);
     for (int a = 0; a < k; ++a) velocity[active_[a]] = solution[a];
   }
 
@@ -103,6 +104,10 @@ const VvsStep& Solver::vvs_step(const Eigen::VectorXd& q, const RowMatrix& measu
       break;
     }
   }
+  terms(out.reprojection, terms_, Loss::None, 1.0, 1.0);
+  out.norms_after.resize(m);
+  for (int i = 0; i < m; ++i) out.norms_after[i] = terms_.e.segment<2>(2 * i).norm();
+  out.cost_after = terms_.e.squaredNorm();
   return out;
 }
 

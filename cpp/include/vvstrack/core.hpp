@@ -161,6 +161,8 @@ struct VvsStep {
   Eigen::VectorXd weights;        ///< (m) the law's marker weights
   Eigen::VectorXd norms;          ///< (m) residual norms before the step [px]
   double scale = 1.0;             ///< the robust scale [px]
+  Eigen::VectorXd norms_after;    ///< (m) residual norms after the step [px]
+  double cost_after = 0.0;        ///< ||e||^2 after the step [px^2]
 };
 
 /// Levenberg-Marquardt on the reprojection error with joint limits, markers kept in front, and an

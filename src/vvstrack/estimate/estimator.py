@@ -529,6 +529,8 @@ class Estimator:
             Ts=Ts,
             feedforward=feedforward,
             min_depth=self.min_depth,
+            ring_diameters=self._ring_diameters,
+            fx=self.camera.fx,
         )
         if step.moved:
             self._current = step.reprojection
@@ -539,9 +541,13 @@ class Estimator:
         # residual of a one-step estimate carries this frame's noise and the estimate's own (about as
         # much): the test allows for twice the variance
         rejected = np.zeros(len(self.model.markers), dtype=bool)
-        rejected[np.flatnonzero(problem.visible)[norms / scale > threshold]] = True
-        inliers = problem.visible & ~rejected
-        subset = problem if not rejected.any() else problem.restricted(inliers, self._locked, self.model.marker_support)
+        outliers = norms / scale > threshold
+        if not outliers.any():  # the common case: the core's summary of every visible marker is the state's
+            after = step.norms_after
+            solution = Solution(self._current, step.cost_after, 1, SolverStatus.MAX_ITERATIONS, weights, after)
+            return _Fit(solution, problem, problem.measured, rejected, True, (), 1, _Summary(*step.summary))
+        rejected[np.flatnonzero(problem.visible)[outliers]] = True
+        subset = problem.restricted(problem.visible & ~rejected, self._locked, self.model.marker_support)
         e_in = subset.error(self._current)
         norms_in = subset.marker_errors(self._current)
         solution = Solution(self._current, float(e_in @ e_in), 1, SolverStatus.MAX_ITERATIONS, weights, norms_in)

@@ -38,6 +38,9 @@ class VvsStep(NamedTuple):
         weights: (m,) the law's marker weights (1 unless a marker stands out).
         norms: (m,) the residual norms before the step [px].
         scale: the robust scale of the weights [px].
+        norms_after: (m,) the residual norms after the step [px].
+        cost_after: ``||e||^2`` after the step [px^2].
+        summary: the core's summary (covariance, residuals, ...) of every visible marker after the step.
     """
 
     reprojection: Reprojection
@@ -47,6 +50,9 @@ class VvsStep(NamedTuple):
     weights: np.ndarray
     norms: np.ndarray
     scale: float
+    norms_after: np.ndarray
+    cost_after: float
+    summary: tuple
 
 
 def vvs_step(
@@ -63,6 +69,8 @@ def vvs_step(
     Ts: float,
     feedforward: np.ndarray | None = None,
     min_depth: float = 0.01,
+    ring_diameters: np.ndarray,
+    fx: float,
 ) -> VvsStep:
     """Eq. 5 then eq. 6 from ``q_pin`` (in the compiled core), the step halved until every marker is in front.
 
@@ -83,8 +91,10 @@ def vvs_step(
         Ts: the sampling time [s].
         feedforward: (p, 2) ``sdot*`` [px/s] (NaN rows count as zero), or None.
         min_depth: markers stay this far in front of the camera [m].
+        ring_diameters: (p,) the rings' outer diameters [m] (for the summary's ring sizes).
+        fx: the camera's focal length [px].
     """
-    values, velocity, base_velocity, moved, weights, norms, scale = solver.vvs_step(
+    values, velocity, base_velocity, moved, weights, norms, scale, after, cost, summary = solver.vvs_step(
         q_pin,
         problem.measured,
         problem.visible,
@@ -99,5 +109,8 @@ def vvs_step(
         outlier_threshold,
         Ts,
         min_depth,
+        ring_diameters,
+        fx,
     )
-    return VvsStep(Reprojection.from_core(values), velocity, base_velocity, moved, weights, norms, scale)
+    reprojection = Reprojection.from_core(values)
+    return VvsStep(reprojection, velocity, base_velocity, moved, weights, norms, scale, after, cost, summary)
