@@ -147,17 +147,20 @@ const Solution& Solver::solve(const Eigen::VectorXd& q0, const RowMatrix& measur
   double scale = options.noise_px;
   if (robust) {
     terms(current_, terms_, Loss::None, c, 1.0);
-    Eigen::VectorXd norms(m);
-    for (int i = 0; i < m; ++i) norms[i] = terms_.e.segment<2>(2 * i).norm();
-    scale = robust_scale(norms, options.noise_px);
+    norms_.resize(m);
+    for (int i = 0; i < m; ++i) norms_[i] = terms_.e.segment<2>(2 * i).norm();
+    scale = robust_scale(norms_, options.noise_px);
   }
   terms(current_, terms_, options.loss, c, scale);
   double mu = 1e-6;
-  Mask blocked = Mask::Constant(k, false), limits(model_.nv());
+  Mask& blocked = blocked_;
+  Mask& limits = limits_;
+  blocked.setConstant(k, false);
+  limits.resize(model_.nv());
   int iterations = 0;
   SolverStatus status = SolverStatus::MaxIterations;
   normal_equations(current_, terms_, robust);
-  std::vector<int> free;
+  std::vector<int>& free = free_;
   while (iterations < options.max_iterations) {
     ++iterations;
     free.clear();
@@ -165,13 +168,15 @@ const Solution& Solver::solve(const Eigen::VectorXd& q0, const RowMatrix& measur
       if (!blocked[a]) free.push_back(a);
     const int f = static_cast<int>(free.size());
     damped_.resize(f, f);
-    Eigen::VectorXd rhs(f);
+    Eigen::VectorXd& rhs = rhs_;
+    rhs.resize(f);
     for (int a = 0; a < f; ++a) {
       for (int b = 0; b < f; ++b) damped_(a, b) = H_(free[a], free[b]);
       damped_(a, a) += mu * diagonal_[free[a]];
       rhs[a] = g_[free[a]];
     }
-    Eigen::LLT<Eigen::MatrixXd> llt(damped_);
+    Eigen::LLT<Eigen::MatrixXd>& llt = llt_;
+    llt.compute(damped_);
     if (llt.info() != Eigen::Success) {
       mu *= 10.0;
       if (mu > kMaxDamping) {

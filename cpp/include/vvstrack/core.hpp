@@ -9,6 +9,7 @@
 // URDF (tests check it against Pinocchio on every model); C++ users read a URDF with vvstrack/urdf.hpp.
 #pragma once
 
+#include <Eigen/Cholesky>
 #include <Eigen/Core>
 #include <array>
 #include <string>
@@ -205,7 +206,10 @@ class Solver {
   std::vector<int> rows_, active_;
   RowMatrix Aa_;
   Eigen::MatrixXd H_, damped_;
-  Eigen::VectorXd g_, diagonal_, step_, dv_, q_next_;
+  Eigen::VectorXd g_, diagonal_, step_, dv_, q_next_, rhs_, norms_;
+  Eigen::LLT<Eigen::MatrixXd> llt_;
+  Mask blocked_, limits_;
+  std::vector<int> free_;
   mutable Eigen::VectorXd median_buffer_;
 };
 
