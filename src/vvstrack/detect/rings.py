@@ -1,6 +1,8 @@
 """Ring markers (black ring, white centre, on white), found and measured to a few hundredths of a pixel.
 
-Written from the published ideas of WhyCon (Krajnik et al., 2014) on OpenCV and numpy, not from its code:
+Written from the published ideas of WhyCon (Krajnik et al., 2014), not from its code: the segmentation
+on OpenCV's Python calls, the candidate tests and the measurement in the compiled core
+(``cpp/src/rings.cpp``):
 
 1. **Segmentation** at a coarse pyramid level with an adaptive threshold (Otsu's on the frame, then the
    rings' own dark/light midpoints, then a sequence of levels when rings are missing); dark regions with
