@@ -71,6 +71,20 @@ def covariance(A: np.ndarray, active: np.ndarray, sigma: float) -> tuple[np.ndar
     return out, bool(full_rank)
 
 
+def blocked_by_limits(model: vt.ArticulatedModel, q_pin: np.ndarray, dv: np.ndarray) -> np.ndarray:
+    """(nv,) True for the bounded joints that sit at a limit (Pinocchio q) and that ``dv`` pushes beyond it."""
+    blocked = np.zeros(model.nv, dtype=bool)
+    for k, name in enumerate(model.joint_names):
+        if model.joint_types[name] == "continuous":
+            continue
+        lower, upper = model.joint_limits[name]
+        value, d = q_pin[model._idx_q[k]], dv[model.velocity_index[name]]
+        at_lower = value <= lower + 1e-12 * (1.0 + abs(lower))
+        at_upper = value >= upper - 1e-12 * (1.0 + abs(upper))
+        blocked[model.velocity_index[name]] = (at_lower and d < 0.0) or (at_upper and d > 0.0)
+    return blocked
+
+
 def solve(
     model: vt.ArticulatedModel,
     evaluate: Callable[[np.ndarray], Reprojection],
@@ -125,7 +139,7 @@ def solve(
             continue
         dv = np.zeros(model.nv)
         dv[active[free]] = -step
-        newly = model.blocked_by_limits(current.q_pin, dv)[active] & free
+        newly = blocked_by_limits(model, current.q_pin, dv)[active] & free
         if newly.any():
             blocked |= newly
             continue

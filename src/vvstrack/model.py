@@ -250,12 +250,6 @@ class ArticulatedModel:
         self.nv = model.nv
         self._idx_q = np.array(idx_q, dtype=int)
         self._continuous = np.array([k == "continuous" for k in kinds], dtype=bool)
-        self._bounded_q = self._idx_q[~self._continuous]
-        self._bounded_v = np.array(idx_v, dtype=int)[~self._continuous]
-        self._bounded_lower = self.lower[~self._continuous]
-        self._bounded_upper = self.upper[~self._continuous]
-        self._near_lower = self._bounded_lower + 1e-12 * (1.0 + np.abs(self._bounded_lower))
-        self._near_upper = self._bounded_upper - 1e-12 * (1.0 + np.abs(self._bounded_upper))
         #: Index in the tangent vector of each joint's velocity.
         self.velocity_index: dict[str, int] = dict(zip(names, idx_v))
 
@@ -421,19 +415,8 @@ class ArticulatedModel:
 
     def clip_pinocchio(self, q_pin: np.ndarray) -> np.ndarray:
         """Clip the bounded joints of a Pinocchio configuration to their limits, in place; returns it."""
-        q_pin[self._bounded_q] = np.clip(q_pin[self._bounded_q], self._bounded_lower, self._bounded_upper)
+        q_pin[:] = self.core.clip(q_pin)
         return q_pin
-
-    def blocked_by_limits(self, q_pin: np.ndarray, dv: np.ndarray) -> np.ndarray:
-        """(nv,) True for the bounded joints that sit at a limit (Pinocchio q) and that ``dv`` pushes beyond it."""
-        blocked = np.zeros(self.nv, dtype=bool)
-        q = q_pin[self._bounded_q]
-        at_lower = q <= self._near_lower
-        at_upper = q >= self._near_upper
-        if at_lower.any() or at_upper.any():
-            d = dv[self._bounded_v]
-            blocked[self._bounded_v] = (at_lower & (d < 0.0)) | (at_upper & (d > 0.0))
-        return blocked
 
     def configuration_from_pose(
         self, rotation: npt.ArrayLike, position: npt.ArrayLike, joints: npt.ArrayLike | None = None
