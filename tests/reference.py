@@ -22,8 +22,15 @@ import vvstrack as vt
 from vvstrack.estimate import SolverStatus
 from vvstrack.estimate.problem import Problem, Reprojection
 from vvstrack.estimate.robust import RobustLoss
-from vvstrack.estimate.solve import Solution, in_front, robust_scale
+from vvstrack.estimate.solve import Solution, in_front
 from vvstrack.rotations import matrix_from_quaternion_xyzw, matrix_from_rotation_vector, quaternion_xyzw_from_matrix
+
+
+def robust_scale(norms: np.ndarray, noise_px: float) -> float:
+    """The robust loss's scale: the residuals' median spread (median norm / sqrt(2 ln 2)), at least the noise."""
+    if not len(norms):
+        return noise_px
+    return max(noise_px, float(np.median(norms)) / 1.1774100225154747)
 
 
 def opencv_projection(camera: vt.Camera, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -109,7 +109,6 @@ def test_core_step_equals_the_numpy_law(model_name: str, request: pytest.Fixture
     """The core's eq. 5 + 6 (weights, feed-forward, locked columns, unseen markers) equals the numpy reference."""
     from vvstrack.estimate import CauchyLoss
     from vvstrack.estimate.problem import Problem, core_solver
-    from vvstrack.estimate.solve import robust_scale
     from vvstrack.estimate.vvs import vvs_step
 
     from . import reference
@@ -142,7 +141,7 @@ def test_core_step_equals_the_numpy_law(model_name: str, request: pytest.Fixture
                         ring_diameters=np.full(len(model.markers), 0.04), fx=camera.fx)  # fmt: skip
 
         e, A, norms = problem.error(current), problem.jacobian(current), problem.marker_errors(current)
-        scale = robust_scale(norms, noise)
+        scale = reference.robust_scale(norms, noise)
         weights = loss.weight(norms / scale) if norms.max() > threshold * scale else np.ones(len(norms))
         feedforward = None if rates is None else np.nan_to_num(rates[visible]).reshape(-1)
         velocity = np.zeros(model.nv)

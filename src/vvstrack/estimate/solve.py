@@ -28,9 +28,6 @@ from ..model import ArticulatedModel
 from .problem import Problem, Reprojection, core_solver
 from .robust import RobustLoss
 
-#: Median of the norm of a 2D standard Gaussian, sqrt(2 ln 2): median residual norm / this ~ sigma.
-_MEDIAN_NORM = 1.1774100225154747
-
 
 class SolverStatus(str, Enum):
     """How a solve ended."""
@@ -71,13 +68,6 @@ class Solution(NamedTuple):
 def in_front(reprojection: Reprojection, min_depth: float) -> bool:
     """Every marker of the model at least ``min_depth`` [m] in front of the camera."""
     return bool(reprojection.depths.min() > min_depth)
-
-
-def robust_scale(norms: np.ndarray, noise_px: float) -> float:
-    """The scale of the robust loss: the residuals' median spread, never below the pixel noise [px]."""
-    if not len(norms):
-        return noise_px
-    return max(noise_px, float(np.median(norms)) / _MEDIAN_NORM)
 
 
 #: The losses the compiled solver implements.
