@@ -9,7 +9,9 @@ Two recordings, rendered before the clock starts:
   image for stretches: frames with rings missing against frames with all of them.
 
 Each is tracked twice, by two new Trackers, to compare a first pass with a second. Prints thread CPU
-milliseconds per frame (median and mean) and frames per second. Run: ``make bench``.
+milliseconds per frame (median and mean) and frames per second, and, as a peer measured in the same
+run (absolute times on a shared machine move with its load), ``cv2.aruco.ArucoDetector.detectMarkers``
+on the demo's frames. Run: ``make bench``.
 """
 
 from __future__ import annotations
@@ -115,7 +117,16 @@ def main() -> None:
     report(f"demo, 640 x 480, {source}, first pass", first)
     report("demo, second pass (a new Tracker)", second)
     ok = sum(s == "ok" for s in statuses)
-    print(f"  {ok} of {len(frames)} frames ok")
+    aruco = cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50))
+    grey = [cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY) if frame.ndim == 3 else frame for frame in frames]
+    peer = []
+    for frame in grey:
+        start = time.thread_time()
+        aruco.detectMarkers(frame)
+        peer.append(time.thread_time() - start)
+    report("peer: cv2.aruco detectMarkers, same frames", np.array(peer))
+    print(f"  {ok} of {len(frames)} frames ok; Tracker.process / ArUco (medians): "
+          f"{np.median(second) / np.median(peer):.2f}")  # fmt: skip
 
     cabinet, cabinet_camera, cabinet_images, seen = cabinet_frames()
     first, _ = track(cabinet, cabinet_camera, cabinet_images)
