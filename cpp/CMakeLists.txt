@@ -14,14 +14,10 @@ endif()
 
 # pip (scikit-build-core defines SKBUILD) builds the Python module; a plain CMake build the C++ side.
 if(DEFINED SKBUILD)
-  set(_from_pip ON)
-else()
-  set(_from_pip OFF)
-endif()
-option(VVSTRACK_PYTHON "Build the Python module vvstrack._core" ${_from_pip})
-if(_from_pip)
+  option(VVSTRACK_PYTHON "Build the Python module vvstrack._core" ON)
   option(VVSTRACK_CPP_TESTS "Build the C++ example and test" OFF)
 else()
+  option(VVSTRACK_PYTHON "Build the Python module vvstrack._core" OFF)
   option(VVSTRACK_CPP_TESTS "Build the C++ example and test" ON)
 endif()
 

@@ -74,7 +74,9 @@ def test_test_program_passes_and_agrees_with_pinocchio(
     q = random_configuration(model, np.random.default_rng(3))
     q[:3] = (0.02, -0.03, 1.0)
     q_pin = model.pinocchio_from_configuration(q)
-    check_against_pinocchio(run_core_test(programs, model, q_pin, tmp_path), model, q_pin)
+    output = run_core_test(programs, model, q_pin, tmp_path)
+    check_against_pinocchio(output, model, q_pin)
+    assert "ok covariance equals sigma^2 (A^T A)^-1" in output  # both models fix every parameter
 
 
 def test_test_program_reads_random_trees_in_pinocchio_order(programs: Path, tmp_path: Path) -> None:

@@ -84,6 +84,33 @@ nb::tuple reprojection_tuple(const vvstrack::Reprojection& r) {
                         owned(Eigen::VectorXd(r.depths)));
 }
 
+using BoolVector = Eigen::Matrix<bool, Eigen::Dynamic, 1>;
+
+/// One frame's arrays against the model: q (nq), measured (p, 2), visible (p), active (nv).
+void check_frame(const vvstrack::Model& model, const Eigen::VectorXd& q, const RowMatrix& measured,
+                 const BoolVector& visible, const BoolVector& active, const char* what) {
+  if (q.size() != model.nq() || measured.rows() != model.n_markers() || measured.cols() != 2 ||
+      visible.size() != model.n_markers() || active.size() != model.nv())
+    throw std::invalid_argument(std::string(what) + ": inconsistent sizes");
+}
+
+/// (reprojection, cost, iterations, status, weights, norms) of a solve.
+nb::tuple solution_tuple(const vvstrack::Solution& s) {
+  return nb::make_tuple(reprojection_tuple(s.reprojection), s.cost, s.iterations, static_cast<int>(s.status),
+                        owned(Eigen::VectorXd(s.weights)), owned(Eigen::VectorXd(s.norms)));
+}
+
+/// (covariance, full rank, residuals, largest ring, precision, precision finite) of the visible markers at r.
+nb::tuple summary_tuple(const vvstrack::Reprojection& r, const RowMatrix& measured, const BoolVector& visible,
+                        const BoolVector& active, double sigma, const Eigen::VectorXd& ring_diameters, double fx) {
+  if (ring_diameters.size() != r.pixels.rows()) throw std::invalid_argument("summary: one ring diameter per marker");
+  vvstrack::Summary summary;
+  vvstrack::summarize(r, measured, visible, active, sigma, ring_diameters, fx, summary);
+  const bool finite = summary.precision.allFinite();
+  return nb::make_tuple(owned(std::move(summary.covariance)), summary.full_rank, owned(std::move(summary.residuals)),
+                        summary.max_ring_px, owned(std::move(summary.precision)), finite);
+}
+
 /// (k, 3, 3) conics from a (3k, 3) row-major stack, and back.
 std::vector<vvstrack::Conic> conics_from(const Array& stack) {
   if (stack.cols() != 3 || stack.rows() % 3) throw std::invalid_argument("conics: expected a (k, 3, 3) stack");
@@ -185,13 +212,10 @@ NB_MODULE(_core, m) {
       .def(
           "solve",
           [](vvstrack::Solver& solver, const Eigen::VectorXd& q, const RowMatrix& measured,
-             const Eigen::Matrix<bool, Eigen::Dynamic, 1>& visible, const Eigen::Matrix<bool, Eigen::Dynamic, 1>& active,
+             const BoolVector& visible, const BoolVector& active,
              const std::string& loss_name, double loss_parameter, double noise_px, int max_iterations,
              double tolerance_px, double min_depth) {
-            const vvstrack::Model& model = solver.model();
-            if (q.size() != model.nq() || measured.rows() != model.n_markers() || measured.cols() != 2 ||
-                visible.size() != model.n_markers() || active.size() != model.nv())
-              throw std::invalid_argument("solve: inconsistent sizes");
+            check_frame(solver.model(), q, measured, visible, active, "solve");
             vvstrack::SolveOptions options;
             options.loss = loss(loss_name);
             options.loss_parameter = loss_parameter;
@@ -199,9 +223,7 @@ NB_MODULE(_core, m) {
             options.max_iterations = max_iterations;
             options.tolerance_px = tolerance_px;
             options.min_depth = min_depth;
-            const vvstrack::Solution& s = solver.solve(q, measured, visible, active, options);
-            return nb::make_tuple(reprojection_tuple(s.reprojection), s.cost, s.iterations, static_cast<int>(s.status),
-                                  owned(Eigen::VectorXd(s.weights)), owned(Eigen::VectorXd(s.norms)));
+            return solution_tuple(solver.solve(q, measured, visible, active, options));
           },
           "q"_a, "measured"_a, "visible"_a, "active"_a, "loss"_a, "loss_parameter"_a, "noise_px"_a,
           "max_iterations"_a, "tolerance_px"_a, "min_depth"_a,
@@ -209,29 +231,18 @@ NB_MODULE(_core, m) {
       .def(
           "solve_and_summarize",
           [](vvstrack::Solver& solver, const Eigen::VectorXd& q, const RowMatrix& measured,
-             const Eigen::Matrix<bool, Eigen::Dynamic, 1>& visible, const Eigen::Matrix<bool, Eigen::Dynamic, 1>& active,
+             const BoolVector& visible, const BoolVector& active,
              int max_iterations, double tolerance_px, double min_depth, double sigma,
              const Eigen::VectorXd& ring_diameters, double fx) {
-            const vvstrack::Model& model = solver.model();
-            if (q.size() != model.nq() || measured.rows() != model.n_markers() || measured.cols() != 2 ||
-                visible.size() != model.n_markers() || active.size() != model.nv() ||
-                ring_diameters.size() != model.n_markers())
-              throw std::invalid_argument("solve_and_summarize: inconsistent sizes");
+            check_frame(solver.model(), q, measured, visible, active, "solve_and_summarize");
             vvstrack::SolveOptions options;
             options.noise_px = sigma;
             options.max_iterations = max_iterations;
             options.tolerance_px = tolerance_px;
             options.min_depth = min_depth;
             const vvstrack::Solution& s = solver.solve(q, measured, visible, active, options);
-            vvstrack::Summary summary;
-            vvstrack::summarize(s.reprojection, measured, visible, active, sigma, ring_diameters, fx, summary);
-            const bool finite = summary.precision.allFinite();
-            return nb::make_tuple(
-                nb::make_tuple(reprojection_tuple(s.reprojection), s.cost, s.iterations, static_cast<int>(s.status),
-                               owned(Eigen::VectorXd(s.weights)), owned(Eigen::VectorXd(s.norms))),
-                nb::make_tuple(owned(std::move(summary.covariance)), summary.full_rank,
-                               owned(std::move(summary.residuals)), summary.max_ring_px,
-                               owned(std::move(summary.precision)), finite));
+            return nb::make_tuple(solution_tuple(s), summary_tuple(s.reprojection, measured, visible, active, sigma,
+                                                                   ring_diameters, fx));
           },
           "q"_a, "measured"_a, "visible"_a, "active"_a, "max_iterations"_a, "tolerance_px"_a, "min_depth"_a,
           "sigma"_a, "ring_diameters"_a, "fx"_a,
@@ -239,34 +250,25 @@ NB_MODULE(_core, m) {
       .def(
           "summarize",
           [](vvstrack::Solver& solver, const Eigen::VectorXd& q, const RowMatrix& measured,
-             const Eigen::Matrix<bool, Eigen::Dynamic, 1>& visible, const Eigen::Matrix<bool, Eigen::Dynamic, 1>& active,
+             const BoolVector& visible, const BoolVector& active,
              double sigma, const Eigen::VectorXd& ring_diameters, double fx) {
-            const vvstrack::Model& model = solver.model();
-            if (q.size() != model.nq() || measured.rows() != model.n_markers() || measured.cols() != 2 ||
-                visible.size() != model.n_markers() || active.size() != model.nv() ||
-                ring_diameters.size() != model.n_markers())
-              throw std::invalid_argument("summarize: inconsistent sizes");
-            vvstrack::Summary summary;
-            vvstrack::summarize(solver.reproject(q), measured, visible, active, sigma, ring_diameters, fx, summary);
-            const bool finite = summary.precision.allFinite();
-            return nb::make_tuple(owned(std::move(summary.covariance)), summary.full_rank,
-                                  owned(std::move(summary.residuals)), summary.max_ring_px,
-                                  owned(std::move(summary.precision)), finite);
+            check_frame(solver.model(), q, measured, visible, active, "summarize");
+            return summary_tuple(solver.reproject(q), measured, visible, active, sigma, ring_diameters, fx);
           },
           "q"_a, "measured"_a, "visible"_a, "active"_a, "sigma"_a, "ring_diameters"_a, "fx"_a,
-          "(covariance (nv, nv), full rank, residuals (p, 2), largest ring [px]) of the visible markers at q.")
+          "(covariance (nv, nv), full rank, residuals (p, 2), largest ring [px], precision (nv,), precision finite) "
+          "of the visible markers at q.")
       .def(
           "vvs_step",
           [](vvstrack::Solver& solver, const Eigen::VectorXd& q, const RowMatrix& measured,
-             const Eigen::Matrix<bool, Eigen::Dynamic, 1>& visible, const Eigen::Matrix<bool, Eigen::Dynamic, 1>& active,
+             const BoolVector& visible, const BoolVector& active,
              const RowMatrix& feedforward, const Eigen::VectorXd& previous_velocity,
              const Eigen::Vector3d& previous_base_velocity, std::tuple<double, double, double> gain,
              const std::string& loss_name, double loss_parameter, double noise_px, double outlier_threshold,
              double period, double min_depth, const Eigen::VectorXd& ring_diameters, double fx) {
             const vvstrack::Model& model = solver.model();
-            if (q.size() != model.nq() || measured.rows() != model.n_markers() || measured.cols() != 2 ||
-                visible.size() != model.n_markers() || active.size() != model.nv() ||
-                previous_velocity.size() != model.nv() || (feedforward.size() && feedforward.rows() != model.n_markers()))
+            check_frame(model, q, measured, visible, active, "vvs_step");
+            if (previous_velocity.size() != model.nv() || (feedforward.size() && feedforward.rows() != model.n_markers()))
               throw std::invalid_argument("vvs_step: inconsistent sizes");
             vvstrack::VvsOptions options;
             options.gain = {std::get<0>(gain), std::get<1>(gain), std::get<2>(gain)};
@@ -276,19 +278,13 @@ NB_MODULE(_core, m) {
             options.outlier_threshold = outlier_threshold;
             options.period = period;
             options.min_depth = min_depth;
-            if (ring_diameters.size() != model.n_markers()) throw std::invalid_argument("vvs_step: ring diameters");
             const vvstrack::VvsStep& s = solver.vvs_step(q, measured, visible, active, feedforward, previous_velocity,
                                                          previous_base_velocity, options);
-            vvstrack::Summary summary;  // of every visible marker (valid when the caller rejects none)
-            vvstrack::summarize(s.reprojection, measured, visible, active, noise_px, ring_diameters, fx, summary);
-            const bool finite = summary.precision.allFinite();
             return nb::make_tuple(reprojection_tuple(s.reprojection), owned(Eigen::VectorXd(s.velocity)),
                                   owned(Eigen::Vector3d(s.base_velocity)), s.moved, owned(Eigen::VectorXd(s.weights)),
                                   owned(Eigen::VectorXd(s.norms)), s.scale, owned(Eigen::VectorXd(s.norms_after)),
-                                  s.cost_after,
-                                  nb::make_tuple(owned(std::move(summary.covariance)), summary.full_rank,
-                                                 owned(std::move(summary.residuals)), summary.max_ring_px,
-                                                 owned(std::move(summary.precision)), finite));
+                                  s.cost_after,  // the summary of every visible marker: the caller's when it rejects none
+                                  summary_tuple(s.reprojection, measured, visible, active, noise_px, ring_diameters, fx));
           },
           "q"_a, "measured"_a, "visible"_a, "active"_a, "feedforward"_a, "previous_velocity"_a,
           "previous_base_velocity"_a, "gain"_a, "loss"_a, "loss_parameter"_a, "noise_px"_a, "outlier_threshold"_a,

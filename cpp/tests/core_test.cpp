@@ -112,7 +112,7 @@ int main(int argc, char** argv) {
   for (std::size_t a = 0; a < columns.size(); ++a)
     for (std::size_t b = 0; b < columns.size(); ++b)
       difference = std::max(difference, std::abs(summary.covariance(columns[a], columns[b]) - expected(a, b)));
-  check(summary.full_rank == (columns.size() <= A.rows()) || !summary.full_rank, "rank reported");
+  std::printf("full rank: %s\n", summary.full_rank ? "yes" : "no");
   if (summary.full_rank) check(difference <= 1e-9 * expected.cwiseAbs().maxCoeff(), "covariance equals sigma^2 (A^T A)^-1");
   return failures ? 1 : 0;
 }
