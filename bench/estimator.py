@@ -94,21 +94,26 @@ def main() -> None:
 
     diameters = np.full(len(model.markers), 0.04)
 
+    estimated = np.ones(model.nv, dtype=bool)
+
     def core_solve() -> None:
         for frame in detections:
             solver.solve(start, frame, visible, active, "none", 1.0, NOISE_PX, 8, 1e-2, 0.01)
 
+    nq, nv, p = len(start), model.nv, len(model.markers)
+    summary_size = nv * (nv + 1) + 2 * p
+
     def core_frame() -> None:
         for frame in detections:
-            q_pin = solver.solve(start, frame, visible, active, "none", 1.0, NOISE_PX, 8, 1e-2, 0.01)[0][0]
-            solver.summarize(q_pin, frame, visible, active, NOISE_PX, diameters, camera.fx)
+            solver.fit(start, frame, estimated, 8, 1e-2, 0.01, NOISE_PX, diameters, np.empty(nq + nv + summary_size))
 
     previous, previous_base = np.zeros(model.nv), np.zeros(3)
 
     def core_vvs() -> None:
         for frame in detections:
-            solver.vvs_step(start, frame, visible, active, np.zeros((0, 2)), previous, previous_base, (5.0, 2.0, 0.1),
-                            "cauchy", 2.385, NOISE_PX, 4.3, 1.0 / 30.0, 0.01, diameters, camera.fx)  # fmt: skip
+            solver.vvs_step(start, frame, estimated, np.zeros((0, 2)), previous, previous_base, (5.0, 2.0, 0.1),
+                            "cauchy", 2.385, NOISE_PX, 4.3, 1.0 / 30.0, 0.01, diameters,
+                            np.empty(nq + nv + 3 + 3 * p + summary_size))  # fmt: skip
 
     timed.update(core=core_solve, core_frame=core_frame, core_vvs=core_vvs, sqpnp=sqpnp, refine_vvs=refine_vvs)
     results = best_of_rounds(timed)
@@ -121,7 +126,7 @@ def main() -> None:
         ("converged mode, per iteration", converge / iterations["converge"]),
         ("paper mode, per frame (one VVS step)", results["paper"]),
         ("core: the solve alone (no State)", results["core"]),
-        ("core: solve + covariance and residuals", results["core_frame"]),
+        ("core: a whole fit (solve + covariance, residuals)", results["core_frame"]),
         ("core: one VVS step and its summary (no State)", results["core_vvs"]),
         ("cv2.solvePnP SQPNP (6-DoF rigid)", results["sqpnp"]),
         ("cv2.solvePnPRefineVVS (6-DoF rigid)", results["refine_vvs"]),

@@ -135,6 +135,83 @@ def test_solver_agrees_with_the_python_reference(
         assert np.abs(ours.norms - theirs.norms).max(initial=0.0) < 1e-9
 
 
+@pytest.mark.parametrize("model_name", ["printer", "cabinet"])
+def test_a_whole_frame_fit_equals_the_reference(model_name: str, request: pytest.FixtureRequest) -> None:
+    """``Solver.fit`` (one call per frame): the reference solve, the LAPACK covariance, residuals, counts, step."""
+    from vvstrack.estimate.problem import Summary, core_solver
+
+    model = request.getfixturevalue(model_name)
+    rng = np.random.default_rng(11)
+    nq, nv, p = model.model.nq, model.nv, len(model.markers)
+    diameters = np.array([m.outer_diameter for m in model.markers])
+    for trial in range(30):
+        camera = CAMERAS[sorted(CAMERAS)[trial % len(CAMERAS)]]
+        q_true = random_configuration(model, rng)
+        q_true[:3] = (rng.uniform(-0.05, 0.05), rng.uniform(-0.05, 0.05), rng.uniform(0.8, 1.2))
+        measured = reference.reprojection(model, camera, model.pinocchio_from_configuration(q_true)).pixels
+        measured = measured + rng.normal(0.0, 0.5, measured.shape)
+        unseen = rng.choice(p, size=int(rng.integers(0, 3)), replace=False)
+        measured[unseen] = np.nan
+        if trial % 5 == 2 and p - len(unseen) > 3:  # a half-measured row counts as not seen
+            seen = np.setdiff1d(np.arange(p), unseen)
+            measured[seen[0], 1] = np.inf
+        visible = np.isfinite(measured).all(axis=1)
+        estimated = np.ones(nv, dtype=bool)
+        if trial % 4 == 1:
+            estimated[6 + int(rng.integers(nv - 6))] = False  # a locked joint
+        active = model.marker_support[visible].any(axis=0) & estimated
+        start = model.pinocchio_from_configuration(model.integrate(q_true, rng.normal(0.0, 0.03, nv)))
+        model.clip_pinocchio(start)
+        block = np.empty(nq + nv + Summary.size(nv, p))
+        cost, iterations, status, worst, n_visible, n_active, dof, flags = core_solver(model, camera).fit(
+            start, measured, estimated, 20, 1e-3, 0.01, 0.5, diameters, block
+        )
+        problem = Problem(np.where(visible[:, None], measured, np.nan), visible, active)
+        theirs = reference.solve(
+            model,
+            lambda q, camera=camera: reference.reprojection(model, camera, q),
+            problem,
+            reference.reprojection(model, camera, start),
+            noise_px=0.5,
+            max_iterations=20,
+            tolerance_px=1e-3,
+        )
+        q_pin, step = block[:nq], block[nq : nq + nv]
+        summary = Summary.from_core(block, nq + nv, nv, p, flags)
+        assert (n_visible, n_active, dof) == (visible.sum(), active.sum(), 2 * visible.sum() - active.sum())
+        assert (iterations, status) == (theirs.iterations, list(type(theirs.status)).index(theirs.status))
+        assert np.abs(pin.difference(model.model, q_pin, theirs.reprojection.q_pin)).max() < 1e-9
+        assert abs(cost - theirs.cost) <= 1e-9 * max(1.0, theirs.cost)
+        assert worst == pytest.approx(theirs.norms.max(), abs=1e-9)
+        np.testing.assert_allclose(step, pin.difference(model.model, start, q_pin), atol=1e-9)
+        at = reference.reprojection(model, camera, q_pin)
+        expected, full_rank = reference.covariance(problem.jacobian(at), active, 0.5)
+        unobserved = estimated & ~active
+        expected[unobserved, unobserved] = np.inf
+        assert summary.full_rank == full_rank
+        finite = np.isfinite(expected)
+        assert np.array_equal(np.isfinite(summary.covariance), finite)
+        assert np.abs(summary.covariance[finite] - expected[finite]).max() <= 1e-9 * np.abs(expected[finite]).max()
+        residuals = np.where(np.isfinite(measured).all(axis=1)[:, None], at.pixels - measured, np.nan)
+        np.testing.assert_allclose(summary.residuals, residuals, atol=1e-7)
+        assert summary.max_ring_px == pytest.approx((camera.fx * diameters / at.depths)[visible].max(), rel=1e-9)
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 10_000), scale=st.sampled_from([1e-6, 0.1, 1.0, 3.0]))
+def test_difference_equals_pinocchio(seed: int, scale: float, tmp_path_factory: pytest.TempPathFactory) -> None:
+    """The core's ``difference`` (the fit's step, the estimator's velocity) is Pinocchio's, and undoes ``integrate``."""
+    model = random_tree(tmp_path_factory.mktemp("difference"), seed % 7, 4)
+    rng = np.random.default_rng(seed)
+    q0 = model.pinocchio_from_configuration(random_configuration(model, rng))
+    v = rng.normal(0.0, scale, model.nv)
+    v[3:6] = np.clip(v[3:6], -1.0, 1.0)  # rotations below pi: the logarithm's principal branch
+    q1 = pin.integrate(model.model, q0, v)
+    ours = model.core.difference(q0, q1)
+    np.testing.assert_allclose(ours, pin.difference(model.model, q0, q1), atol=1e-9)
+    np.testing.assert_allclose(model.core.integrate(q0, ours), q1, atol=1e-9)
+
+
 @settings(max_examples=60, deadline=None)
 @given(seed=st.integers(0, 10_000), rank_loss=st.integers(0, 2), n_active=st.integers(1, 9))
 def test_covariance_equals_lapack(seed: int, rank_loss: int, n_active: int) -> None:

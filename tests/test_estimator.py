@@ -165,8 +165,16 @@ def test_unseen_markers_leave_rows_out_and_joints_unobserved(printer: vt.Articul
     assert state.unobserved == ("drawer_marker_distance",)
     assert state.status == "degraded"
     assert state.joints["drawer_marker_distance"] == pytest.approx(0.20, abs=1e-6)
-    assert set(state.residuals) == {"m0", "m1", "m2", "m3", "m4"}
+    assert set(state.residuals) == {"m0", "m1", "m2", "m3", "m4"} and len(state.residuals) == 5
+    assert "m5" not in state.residuals and "m4" in state.residuals
+    with pytest.raises(KeyError):
+        state.residuals["m5"]
+    projected = camera.project(printer.marker_positions(state.q))
+    assert dict(state.residuals) == {n: tuple(projected[i] - truth[i]) for i, n in enumerate(printer.marker_names[:5])}
     assert np.isinf(state.covariance[7, 7])
+    with pytest.raises(AttributeError):
+        state.status = vt.Status.OK  # type: ignore[misc]  # a State is immutable
+    assert not state.q.flags.writeable
     both_hidden = {name: tuple(truth[i]) for i, name in enumerate(printer.marker_names) if name not in ("m4", "m5")}
     state = estimator.update(both_hidden, 2 / 30)
     assert set(state.unobserved) == {"rack", "drawer_marker_distance"}

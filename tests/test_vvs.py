@@ -129,16 +129,17 @@ def test_core_step_equals_the_numpy_law(model_name: str, request: pytest.Fixture
             measured[int(rng.integers(len(measured)))] += 40.0  # one marker stands out: weighted law
         visible = rng.random(len(measured)) > 0.15
         measured[~visible] = np.nan
-        active = model.marker_support[visible].any(axis=0)
+        estimated = np.ones(model.nv, dtype=bool)
         if trial % 4 == 1:
-            active[6 + int(rng.integers(model.nv - 6))] = False
+            estimated[6 + int(rng.integers(model.nv - 6))] = False  # a locked joint
+        active = model.marker_support[visible].any(axis=0) & estimated
         problem = Problem(measured, visible, active)
         rates = rng.normal(0.0, 30.0, measured.shape) if trial % 2 else None
         previous, previous_base = rng.normal(0.0, 0.1, model.nv), rng.normal(0.0, 0.05, 3)
 
-        ours = vvs_step(core_solver(model, camera), problem, q_pin, previous, previous_base, gain=gain, loss=loss,
-                        noise_px=noise, outlier_threshold=threshold, Ts=Ts, feedforward=rates,
-                        ring_diameters=np.full(len(model.markers), 0.04), fx=camera.fx)  # fmt: skip
+        ours = vvs_step(core_solver(model, camera), measured, estimated, q_pin, previous, previous_base, gain=gain,
+                        loss=loss, noise_px=noise, outlier_threshold=threshold, Ts=Ts, feedforward=rates,
+                        ring_diameters=np.full(len(model.markers), 0.04))  # fmt: skip
 
         e, A, norms = problem.error(current), problem.jacobian(current), problem.marker_errors(current)
         scale = reference.robust_scale(norms, noise)
@@ -154,7 +155,7 @@ def test_core_step_equals_the_numpy_law(model_name: str, request: pytest.Fixture
         np.testing.assert_allclose(ours.weights, weights, atol=1e-12)
         np.testing.assert_allclose(ours.velocity, velocity, atol=1e-9 * max(1.0, np.abs(velocity).max()))
         np.testing.assert_allclose(ours.base_velocity, step.base_velocity, atol=1e-9)
-        assert np.abs(model.difference(model.configuration_from_pinocchio(ours.reprojection.q_pin),
+        assert np.abs(model.difference(model.configuration_from_pinocchio(ours.q_pin),
                                        model.configuration_from_pinocchio(expected))).max() < 1e-9  # fmt: skip
         after = reference.reprojection(model, camera, expected)
         np.testing.assert_allclose(ours.norms_after, problem.marker_errors(after), atol=1e-7)

@@ -5,7 +5,7 @@
 // With no camera at hand it simulates the detections: the model 1 m ahead of the camera at its
 // neutral configuration, seen by the paper's Asus Xtion, plus 0.5 px of noise; then it estimates the
 // configuration from an offset start, as a control loop would each frame, and prints it with its
-// standard deviations. In a controller, keep one Solver and call solve() on every frame.
+// standard deviations. In a controller, keep one Solver and call fit() on every frame.
 #include <cmath>
 #include <cstdio>
 #include <random>
@@ -45,21 +45,17 @@ int main(int argc, char** argv) {
     std::normal_distribution<double> noise(0.0, 0.5);
     for (Eigen::Index i = 0; i < measured.size(); ++i) measured.data()[i] += noise(random);
 
-    const vvstrack::Mask visible = vvstrack::Mask::Constant(model.n_markers(), true);
-    vvstrack::Mask active = vvstrack::Mask::Constant(model.nv(), false);
-    active.head<6>().setConstant(true);
-    for (int i = 0; i < model.n_markers(); ++i)
-      for (int j : model.chain(i)) active[6 + j] = true;
+    // every joint estimated; the frame's measured markers (finite rows) decide what is observed
+    const vvstrack::Mask estimated = vvstrack::Mask::Constant(model.nv(), true);
     Eigen::VectorXd start;
     model.integrate(truth, Eigen::VectorXd::Constant(model.nv(), 0.02), start);
     vvstrack::SolveOptions options;
     options.noise_px = 0.5;
     options.tolerance_px = 1e-2;
-    const vvstrack::Solution& solution = solver.solve(start, measured, visible, active, options);
-
-    vvstrack::Summary summary;
-    vvstrack::summarize(solution.reprojection, measured, visible, active, 0.5,
-                        Eigen::VectorXd::Constant(model.n_markers(), 0.04), camera.fx, summary);
+    const vvstrack::FrameFit& fit =
+        solver.fit(start, measured, estimated, options, Eigen::VectorXd::Constant(model.n_markers(), 0.04));
+    const vvstrack::Solution& solution = *fit.solution;
+    const vvstrack::Summary& summary = fit.summary;
     const Eigen::VectorXd& q = solution.reprojection.q;
     std::printf("%d iterations, RMS error %.3f px\n", solution.iterations,
                 std::sqrt(solution.cost / model.n_markers()));

@@ -6,6 +6,7 @@
 #include <nanobind/stl/tuple.h>
 #include <nanobind/stl/vector.h>
 
+#include <limits>
 #include <stdexcept>
 
 #include "vvstrack/core.hpp"
@@ -85,10 +86,13 @@ nb::tuple reprojection_tuple(const vvstrack::Reprojection& r) {
 }
 
 using BoolVector = Eigen::Matrix<bool, Eigen::Dynamic, 1>;
+// Frame arguments are references to the NumPy arrays (no copy on the way in; read-only arrays, such as
+// a State's configuration, are accepted as they are).
+using Flags = Eigen::Ref<const BoolVector>;
 
 /// One frame's arrays against the model: q (nq), measured (p, 2), visible (p), active (nv).
-void check_frame(const vvstrack::Model& model, const Eigen::VectorXd& q, const RowMatrix& measured,
-                 const BoolVector& visible, const BoolVector& active, const char* what) {
+void check_frame(const vvstrack::Model& model, const Vector& q, const Array& measured, const Flags& visible,
+                 const Flags& active, const char* what) {
   if (q.size() != model.nq() || measured.rows() != model.n_markers() || measured.cols() != 2 ||
       visible.size() != model.n_markers() || active.size() != model.nv())
     throw std::invalid_argument(std::string(what) + ": inconsistent sizes");
@@ -100,15 +104,49 @@ nb::tuple solution_tuple(const vvstrack::Solution& s) {
                         owned(Eigen::VectorXd(s.weights)), owned(Eigen::VectorXd(s.norms)));
 }
 
-/// (covariance, full rank, residuals, largest ring, precision, precision finite) of the visible markers at r.
-nb::tuple summary_tuple(const vvstrack::Reprojection& r, const RowMatrix& measured, const BoolVector& visible,
-                        const BoolVector& active, double sigma, const Eigen::VectorXd& ring_diameters, double fx) {
-  if (ring_diameters.size() != r.pixels.rows()) throw std::invalid_argument("summary: one ring diameter per marker");
-  vvstrack::Summary summary;
-  vvstrack::summarize(r, measured, visible, active, sigma, ring_diameters, fx, summary);
-  const bool finite = summary.precision.allFinite();
-  return nb::make_tuple(owned(std::move(summary.covariance)), summary.full_rank, owned(std::move(summary.residuals)),
-                        summary.max_ring_px, owned(std::move(summary.precision)), finite);
+/// A frame's results leave the core packed into one float64 vector the caller allocates: NumPy makes
+/// each array it receives from C++ through a Python call (about 0.7 us), so per-frame calls write into
+/// the caller's buffer and Python takes views of it. Matrices go in their storage order; the packed
+/// ones are row-major or symmetric, so Python reshapes them in C order.
+using Out = nb::ndarray<double, nb::ndim<1>, nb::c_contig, nb::device::cpu>;
+
+void check_out(const Out& out, Eigen::Index size, const char* what) {
+  if (out.shape(0) != static_cast<std::size_t>(size))
+    throw std::invalid_argument(std::string(what) + ": out must have " + std::to_string(size) + " elements");
+}
+
+/// Writes arrays one after the other into a checked buffer, each in a slot of at least its size (NaN-padded).
+class Packer {
+ public:
+  explicit Packer(Out& out) : at_(out.data()) {}
+  template <typename M>
+  Packer& put(const M& matrix, Eigen::Index slot = -1) {
+    const Eigen::Index size = matrix.size(), n = slot < 0 ? size : slot;
+    std::copy(matrix.data(), matrix.data() + size, at_);
+    std::fill(at_ + size, at_ + n, std::numeric_limits<double>::quiet_NaN());
+    at_ += n;
+    return *this;
+  }
+
+ private:
+  double* at_;
+};
+
+/// The size of a summary in a buffer: covariance (nv * nv) | residuals (2p) | precision (nv).
+Eigen::Index summary_size(const vvstrack::Model& model) { return model.nv() * (model.nv() + 1) + 2 * model.n_markers(); }
+
+void put_summary(Packer& packer, const vvstrack::Summary& summary) {
+  packer.put(summary.covariance).put(summary.residuals).put(summary.precision);
+}
+
+/// A summary as Python unpacks it: the block's tail is covariance (nv * nv) | residuals (2p) | precision
+/// (nv); the tuple's is (full rank, largest ring [px], precision finite).
+nb::tuple summary_flags(const vvstrack::Summary& summary) {
+  return nb::make_tuple(summary.full_rank, summary.max_ring_px, summary.precision.allFinite());
+}
+
+void check_diameters(const vvstrack::Model& model, const Vector& ring_diameters) {
+  if (ring_diameters.size() != model.n_markers()) throw std::invalid_argument("one ring diameter per marker");
 }
 
 /// (k, 3, 3) conics from a (3k, 3) row-major stack, and back.
@@ -155,6 +193,13 @@ NB_MODULE(_core, m) {
              if (q.size() != model.nq() || v.size() != model.nv()) throw std::invalid_argument("integrate: sizes");
              Eigen::VectorXd out;
              model.integrate(q, v, out);
+             return out;
+           })
+      .def("difference",
+           [](const vvstrack::Model& model, const Eigen::VectorXd& q0, const Eigen::VectorXd& q1) {
+             if (q0.size() != model.nq() || q1.size() != model.nq()) throw std::invalid_argument("difference: sizes");
+             Eigen::VectorXd out;
+             model.difference(q0, q1, out);
              return out;
            })
       .def(
@@ -204,15 +249,15 @@ NB_MODULE(_core, m) {
       .def(nb::init<vvstrack::Model, vvstrack::Camera>(), "model"_a, "camera"_a)
       .def(
           "reproject",
-          [](vvstrack::Solver& solver, const Eigen::VectorXd& q) {
+          [](vvstrack::Solver& solver, const Vector& q) {
             if (q.size() != solver.model().nq()) throw std::invalid_argument("reproject: q has the wrong size");
             return reprojection_tuple(solver.reproject(q));
           },
           "q"_a, "(q, pixels (p, 2), A (2p, nv), depths (p,)) at q.")
       .def(
           "solve",
-          [](vvstrack::Solver& solver, const Eigen::VectorXd& q, const RowMatrix& measured,
-             const BoolVector& visible, const BoolVector& active,
+          [](vvstrack::Solver& solver, const Vector& q, const Array& measured,
+             const Flags& visible, const Flags& active,
              const std::string& loss_name, double loss_parameter, double noise_px, int max_iterations,
              double tolerance_px, double min_depth) {
             check_frame(solver.model(), q, measured, visible, active, "solve");
@@ -229,45 +274,66 @@ NB_MODULE(_core, m) {
           "max_iterations"_a, "tolerance_px"_a, "min_depth"_a,
           "Levenberg-Marquardt from q: ((q, pixels, A, depths), cost, iterations, status, weights, norms).")
       .def(
-          "solve_and_summarize",
-          [](vvstrack::Solver& solver, const Eigen::VectorXd& q, const RowMatrix& measured,
-             const BoolVector& visible, const BoolVector& active,
+          "fit",
+          [](vvstrack::Solver& solver, const Vector& q, const Array& measured, const Flags& estimated,
              int max_iterations, double tolerance_px, double min_depth, double sigma,
-             const Eigen::VectorXd& ring_diameters, double fx) {
-            check_frame(solver.model(), q, measured, visible, active, "solve_and_summarize");
+             const Vector& ring_diameters, Out out) {
+            const vvstrack::Model& model = solver.model();
+            check_frame(model, q, measured, BoolVector::Constant(model.n_markers(), true), estimated, "fit");
+            check_diameters(model, ring_diameters);
+            check_out(out, model.nq() + model.nv() + summary_size(model), "fit");
             vvstrack::SolveOptions options;
             options.noise_px = sigma;
             options.max_iterations = max_iterations;
             options.tolerance_px = tolerance_px;
             options.min_depth = min_depth;
-            const vvstrack::Solution& s = solver.solve(q, measured, visible, active, options);
-            return nb::make_tuple(solution_tuple(s), summary_tuple(s.reprojection, measured, visible, active, sigma,
-                                                                   ring_diameters, fx));
+            const vvstrack::FrameFit& f = solver.fit(q, measured, estimated, options, ring_diameters);
+            const vvstrack::Solution& s = *f.solution;
+            const vvstrack::Summary& summary = f.summary;
+            Packer packer(out);
+            put_summary(packer.put(s.reprojection.q).put(f.step), summary);
+            return nb::make_tuple(
+                s.cost, s.iterations, static_cast<int>(s.status), f.worst_norm, f.n_visible, f.n_active, f.dof,
+                summary_flags(summary));
           },
-          "q"_a, "measured"_a, "visible"_a, "active"_a, "max_iterations"_a, "tolerance_px"_a, "min_depth"_a,
-          "sigma"_a, "ring_diameters"_a, "fx"_a,
-          "A least-squares solve and the summary at its end, in one call: (solve's tuple, summarize's tuple).")
+          "q"_a, "measured"_a, "estimated"_a, "max_iterations"_a, "tolerance_px"_a, "min_depth"_a, "sigma"_a,
+          "ring_diameters"_a, "out"_a,
+          "A frame's least-squares fit and its summary in one call (markers: the finite rows of measured): (cost, "
+          "iterations, status, worst marker norm, n visible, n active, dof, (full rank, largest ring, precision "
+          "finite)); out receives q (nq) | step from q0 (nv) | covariance (nv * nv) | residuals (2p) | precision (nv).")
       .def(
           "summarize",
-          [](vvstrack::Solver& solver, const Eigen::VectorXd& q, const RowMatrix& measured,
-             const BoolVector& visible, const BoolVector& active,
-             double sigma, const Eigen::VectorXd& ring_diameters, double fx) {
-            check_frame(solver.model(), q, measured, visible, active, "summarize");
-            return summary_tuple(solver.reproject(q), measured, visible, active, sigma, ring_diameters, fx);
+          [](vvstrack::Solver& solver, const Vector& q, const Array& measured,
+             const Flags& visible, const Flags& active, const Flags& estimated, double sigma,
+             const Vector& ring_diameters, Out out) {
+            const vvstrack::Model& model = solver.model();
+            check_frame(model, q, measured, visible, active, "summarize");
+            check_frame(model, q, measured, visible, estimated, "summarize");
+            check_diameters(model, ring_diameters);
+            check_out(out, summary_size(model), "summarize");
+            vvstrack::Summary summary;
+            vvstrack::summarize(solver.reproject(q), measured, visible, active, estimated, sigma, ring_diameters,
+                                solver.camera().fx, summary);
+            Packer packer(out);
+            put_summary(packer, summary);
+            return summary_flags(summary);
           },
-          "q"_a, "measured"_a, "visible"_a, "active"_a, "sigma"_a, "ring_diameters"_a, "fx"_a,
-          "(covariance (nv, nv), full rank, residuals (p, 2), largest ring [px], precision (nv,), precision finite) "
-          "of the visible markers at q.")
+          "q"_a, "measured"_a, "visible"_a, "active"_a, "estimated"_a, "sigma"_a, "ring_diameters"_a, "out"_a,
+          "(full rank, largest ring [px], precision finite) of the visible markers at q; out receives covariance "
+          "(nv * nv) | residuals (2p) | precision (nv).")
       .def(
           "vvs_step",
-          [](vvstrack::Solver& solver, const Eigen::VectorXd& q, const RowMatrix& measured,
-             const BoolVector& visible, const BoolVector& active,
-             const RowMatrix& feedforward, const Eigen::VectorXd& previous_velocity,
+          [](vvstrack::Solver& solver, const Vector& q, const Array& measured, const Flags& estimated,
+             const Array& feedforward, const Vector& previous_velocity,
              const Eigen::Vector3d& previous_base_velocity, std::tuple<double, double, double> gain,
              const std::string& loss_name, double loss_parameter, double noise_px, double outlier_threshold,
-             double period, double min_depth, const Eigen::VectorXd& ring_diameters, double fx) {
+             double period, double min_depth, const Vector& ring_diameters, Out out) {
             const vvstrack::Model& model = solver.model();
-            check_frame(model, q, measured, visible, active, "vvs_step");
+            check_frame(model, q, measured, BoolVector::Constant(model.n_markers(), true), estimated, "vvs_step");
+            check_diameters(model, ring_diameters);
+            check_out(out, model.nq() + model.nv() + 3 + 3 * model.n_markers() + summary_size(model), "vvs_step");
+            BoolVector visible, active;
+            model.observed(measured, estimated, visible, active);
             if (previous_velocity.size() != model.nv() || (feedforward.size() && feedforward.rows() != model.n_markers()))
               throw std::invalid_argument("vvs_step: inconsistent sizes");
             vvstrack::VvsOptions options;
@@ -280,17 +346,25 @@ NB_MODULE(_core, m) {
             options.min_depth = min_depth;
             const vvstrack::VvsStep& s = solver.vvs_step(q, measured, visible, active, feedforward, previous_velocity,
                                                          previous_base_velocity, options);
-            return nb::make_tuple(reprojection_tuple(s.reprojection), owned(Eigen::VectorXd(s.velocity)),
-                                  owned(Eigen::Vector3d(s.base_velocity)), s.moved, owned(Eigen::VectorXd(s.weights)),
-                                  owned(Eigen::VectorXd(s.norms)), s.scale, owned(Eigen::VectorXd(s.norms_after)),
-                                  s.cost_after,  // the summary of every visible marker: the caller's when it rejects none
-                                  summary_tuple(s.reprojection, measured, visible, active, noise_px, ring_diameters, fx));
+            // the summary of every visible marker after the step: the caller's when it rejects none
+            vvstrack::Summary summary;
+            vvstrack::summarize(s.reprojection, measured, visible, active, estimated, noise_px, ring_diameters,
+                                solver.camera().fx, summary);
+            const int p = model.n_markers();
+            Packer packer(out);
+            packer.put(s.reprojection.q).put(s.velocity).put(s.base_velocity).put(s.weights, p).put(s.norms, p);
+            put_summary(packer.put(s.norms_after, p), summary);
+            return nb::make_tuple(s.moved, s.weighted, s.scale, s.cost_after, static_cast<int>(visible.count()),
+                                  static_cast<int>(active.count()), summary_flags(summary));
           },
-          "q"_a, "measured"_a, "visible"_a, "active"_a, "feedforward"_a, "previous_velocity"_a,
+          "q"_a, "measured"_a, "estimated"_a, "feedforward"_a, "previous_velocity"_a,
           "previous_base_velocity"_a, "gain"_a, "loss"_a, "loss_parameter"_a, "noise_px"_a, "outlier_threshold"_a,
-          "period"_a, "min_depth"_a, "ring_diameters"_a, "fx"_a,
-          "One VVS update: ((q, pixels, A, depths), velocity, base velocity, moved, weights, norms, scale, norms "
-          "after, cost after, summary of every visible marker after).");
+          "period"_a, "min_depth"_a, "ring_diameters"_a, "out"_a,
+          "One VVS update on the finite rows of measured: (moved, weighted, scale, cost after, m visible, n active, (full rank, "
+          "largest ring, precision finite)); out receives q "
+          "(nq) | velocity (nv) | base velocity (3) | weights, norms, norms after (each p slots, the m visible first, "
+          "NaN-padded) | the summary of every visible marker after the step: covariance (nv * nv) | residuals (2p) | "
+          "precision (nv).");
 
   m.def(
       "covariance",

@@ -41,6 +41,20 @@ void exp6(const Vec3& v, const Vec3& w, Mat3& R, Vec3& t) {
   t = (Mat3::Identity() + b * W + c * W * W) * v;
 }
 
+/// The twist (v, w) whose exp6 is (R, t): w = log3(R) (Eigen's angle-axis, robust up to pi), v = V(w)^-1 t.
+void log6(const Mat3& R, const Vec3& t, Vec3& v, Vec3& w) {
+  const Eigen::AngleAxisd angle_axis(R);
+  const double theta = angle_axis.angle();
+  w = theta * angle_axis.axis();
+  const Mat3 W = skew(w);
+  double c;  // V^-1 = I - W / 2 + c W^2, c = (1 - theta sin(theta) / (2 (1 - cos theta))) / theta^2
+  if (theta < 1e-4)
+    c = 1.0 / 12.0 + theta * theta / 720.0;
+  else
+    c = (1.0 - theta * std::sin(theta) / (2.0 * (1.0 - std::cos(theta)))) / (theta * theta);
+  v = (Mat3::Identity() - 0.5 * W + c * W * W) * t;
+}
+
 }  // namespace
 
 Model::Model(std::vector<Joint> joints, std::vector<Marker> markers)
@@ -109,6 +123,23 @@ void Model::integrate(const Eigen::VectorXd& q, const Eigen::VectorXd& v, Eigen:
   }
 }
 
+void Model::difference(const Eigen::VectorXd& q0, const Eigen::VectorXd& q1, Eigen::VectorXd& out) const {
+  out.resize(nv());
+  const Mat3 R0 = Eigen::Quaterniond(q0[6], q0[3], q0[4], q0[5]).normalized().toRotationMatrix();
+  const Mat3 R1 = Eigen::Quaterniond(q1[6], q1[3], q1[4], q1[5]).normalized().toRotationMatrix();
+  Vec3 v, w;
+  log6(R0.transpose() * R1, R0.transpose() * (q1.head<3>() - q0.head<3>()), v, w);
+  out.head<3>() = v;
+  out.segment<3>(3) = w;
+  for (std::size_t j = 0; j < joints_.size(); ++j) {
+    const int i = idx_q_[j];
+    if (joints_[j].type == JointType::Continuous)  // the angle from (c0, s0) to (c1, s1)
+      out[6 + static_cast<int>(j)] = std::atan2(q0[i] * q1[i + 1] - q0[i + 1] * q1[i], q0[i] * q1[i] + q0[i + 1] * q1[i + 1]);
+    else
+      out[6 + static_cast<int>(j)] = q1[i] - q0[i];
+  }
+}
+
 void Model::clip(Eigen::VectorXd& q) const {
   for (std::size_t j = 0; j < joints_.size(); ++j) {
     const Joint& joint = joints_[j];
@@ -116,6 +147,22 @@ void Model::clip(Eigen::VectorXd& q) const {
     double& value = q[idx_q_[j]];
     value = std::min(std::max(value, joint.lower), joint.upper);
   }
+}
+
+void Model::support(const Mask& visible, Mask& out) const {
+  out.setConstant(nv(), false);
+  for (int i = 0; i < n_markers(); ++i) {
+    if (!visible[i]) continue;
+    out.head<6>().setConstant(true);
+    for (int j : chains_[i]) out[6 + j] = true;
+  }
+}
+
+void Model::observed(const RowMatrix& measured, const Mask& estimated, Mask& visible, Mask& active) const {
+  visible.resize(n_markers());
+  for (int i = 0; i < n_markers(); ++i) visible[i] = std::isfinite(measured(i, 0)) && std::isfinite(measured(i, 1));
+  support(visible, active);
+  active = active.array() && estimated.array();
 }
 
 void Model::blocked_by_limits(const Eigen::VectorXd& q, const Eigen::VectorXd& dv, Mask& blocked) const {

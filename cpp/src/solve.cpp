@@ -287,7 +287,7 @@ bool covariance(const RowMatrix& A, const Mask& active, double sigma, Eigen::Mat
 }
 
 void summarize(const Reprojection& r, const RowMatrix& measured, const Mask& visible, const Mask& active,
-               double sigma, const Eigen::VectorXd& ring_diameters, double fx, Summary& out) {
+               const Mask& estimated, double sigma, const Eigen::VectorXd& ring_diameters, double fx, Summary& out) {
   const int p = static_cast<int>(r.pixels.rows());
   int m = 0;
   for (int i = 0; i < p; ++i) m += visible[i];
@@ -295,7 +295,12 @@ void summarize(const Reprojection& r, const RowMatrix& measured, const Mask& vis
   A.resize(2 * m, active.count());
   double max_ring = 0.0;
   bool finite = true;
+  out.residuals.resize(p, 2);
   for (int i = 0, row = 0; i < p; ++i) {
+    if (std::isfinite(measured(i, 0)) && std::isfinite(measured(i, 1)))
+      out.residuals.row(i) = r.pixels.row(i) - measured.row(i);
+    else
+      out.residuals.row(i).setConstant(std::numeric_limits<double>::quiet_NaN());
     if (!visible[i]) continue;
     for (int j = 0, col = 0; j < active.size(); ++j)
       if (active[j]) {
@@ -311,7 +316,24 @@ void summarize(const Reprojection& r, const RowMatrix& measured, const Mask& vis
   out.max_ring_px = finite ? max_ring : std::numeric_limits<double>::quiet_NaN();
   out.full_rank = covariance(A, active, sigma, out.covariance);
   out.precision = out.covariance.diagonal().cwiseAbs().cwiseSqrt() / sigma;
-  out.residuals = r.pixels - measured;
+  for (int j = 0; j < active.size(); ++j)
+    if (estimated[j] && !active[j]) out.covariance(j, j) = std::numeric_limits<double>::infinity();
+}
+
+const FrameFit& Solver::fit(const Eigen::VectorXd& q0, const RowMatrix& measured, const Mask& estimated,
+                            const SolveOptions& options, const Eigen::VectorXd& ring_diameters) {
+  FrameFit& out = fit_;
+  model_.observed(measured, estimated, out.visible, out.active);
+  out.n_visible = static_cast<int>(out.visible.count());
+  out.n_active = static_cast<int>(out.active.count());
+  out.dof = 2 * out.n_visible - out.n_active;
+  const Solution& solution = solve(q0, measured, out.visible, out.active, options);
+  out.solution = &solution;
+  out.worst_norm = solution.norms.size() ? solution.norms.maxCoeff() : 0.0;
+  model_.difference(q0, solution.reprojection.q, out.step);
+  summarize(solution.reprojection, measured, out.visible, out.active, estimated, options.noise_px, ring_diameters,
+            camera_.fx, out.summary);
+  return out;
 }
 
 }  // namespace vvstrack

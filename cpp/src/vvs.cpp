@@ -39,7 +39,8 @@ const VvsStep& Solver::vvs_step(const Eigen::VectorXd& q, const RowMatrix& measu
   for (int i = 0; i < m; ++i) out.norms[i] = terms_.e.segment<2>(2 * i).norm();
   out.scale = robust_scale(out.norms, options.noise_px);
   out.weights.setOnes(m);
-  if (m && out.norms.maxCoeff() > options.outlier_threshold * out.scale)
+  out.weighted = m && out.norms.maxCoeff() > options.outlier_threshold * out.scale;
+  if (out.weighted)
     for (int i = 0; i < m; ++i) out.weights[i] = loss_weight(options.loss, options.loss_parameter, out.norms[i] / out.scale);
   const bool weighted = m && out.weights.minCoeff() < 1.0;
 

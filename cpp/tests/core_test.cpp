@@ -12,6 +12,7 @@
 #include <cstdio>
 #include <fstream>
 #include <iostream>
+#include <limits>
 #include <sstream>
 
 #include "vvstrack/core.hpp"
@@ -83,11 +84,8 @@ int main(int argc, char** argv) {
   vvstrack::Solver solver(model, camera);
   const vvstrack::RowMatrix measured = r.pixels;
   const vvstrack::Mask visible = vvstrack::Mask::Constant(model.n_markers(), true);
-  vvstrack::Mask active = vvstrack::Mask::Constant(model.nv(), false);
-  for (int i = 0; i < model.n_markers(); ++i) {
-    active.head<6>().setConstant(true);
-    for (int j : model.chain(i)) active[6 + j] = true;
-  }
+  vvstrack::Mask active;
+  model.support(visible, active);
   Eigen::VectorXd offset = Eigen::VectorXd::Constant(model.nv(), 0.01), start;
   model.integrate(q, offset, start);
   vvstrack::SolveOptions options;
@@ -101,7 +99,7 @@ int main(int argc, char** argv) {
   // the covariance is sigma^2 (A^T A)^-1 on the active columns
   vvstrack::Summary summary;
   const Eigen::VectorXd diameters = Eigen::VectorXd::Constant(model.n_markers(), 0.04);
-  vvstrack::summarize(solution.reprojection, measured, visible, active, 0.5, diameters, camera.fx, summary);
+  vvstrack::summarize(solution.reprojection, measured, visible, active, active, 0.5, diameters, camera.fx, summary);
   std::vector<int> columns;
   for (int j = 0; j < model.nv(); ++j)
     if (active[j]) columns.push_back(j);
@@ -114,5 +112,29 @@ int main(int argc, char** argv) {
       difference = std::max(difference, std::abs(summary.covariance(columns[a], columns[b]) - expected(a, b)));
   std::printf("full rank: %s\n", summary.full_rank ? "yes" : "no");
   if (summary.full_rank) check(difference <= 1e-9 * expected.cwiseAbs().maxCoeff(), "covariance equals sigma^2 (A^T A)^-1");
+
+  // a whole frame in one call equals the solve and the summary; a marker not seen leaves its columns
+  const Eigen::VectorXd solved = solution.reprojection.q;
+  const Eigen::MatrixXd solved_covariance = summary.covariance;
+  options.noise_px = 0.5;
+  vvstrack::Mask all = vvstrack::Mask::Constant(model.nv(), true);
+  const vvstrack::FrameFit& fit = solver.fit(start, measured, all, options, diameters);
+  double fit_difference = (fit.solution->reprojection.q - solved).cwiseAbs().maxCoeff();
+  for (int a : columns)
+    for (int b : columns)
+      fit_difference = std::max(fit_difference, std::abs(fit.summary.covariance(a, b) - solved_covariance(a, b)) /
+                                                    solved_covariance.cwiseAbs().maxCoeff());
+  bool unobserved_infinite = true;
+  for (int j = 0; j < model.nv(); ++j)
+    if (!active[j]) unobserved_infinite = unobserved_infinite && std::isinf(fit.summary.covariance(j, j));
+  check(fit.n_visible == model.n_markers() && fit.dof == 2 * model.n_markers() - static_cast<int>(active.count()) &&
+            fit_difference <= 1e-12 && unobserved_infinite,
+        "Solver::fit equals solve() then summarize(), with infinite variance where no marker observes");
+  vvstrack::RowMatrix partial = measured;
+  partial.row(model.n_markers() - 1).setConstant(std::numeric_limits<double>::quiet_NaN());
+  const vvstrack::FrameFit& unseen = solver.fit(start, partial, all, options, diameters);
+  check(!unseen.visible[model.n_markers() - 1] && unseen.n_visible == model.n_markers() - 1 &&
+            std::isnan(unseen.summary.residuals(model.n_markers() - 1, 0)),
+        "Solver::fit leaves out a marker whose row is NaN");
   return failures ? 1 : 0;
 }

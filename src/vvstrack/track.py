@@ -9,7 +9,6 @@ restarts the estimator from that solution. An ``ambiguous`` naming is reported a
 
 from __future__ import annotations
 
-import dataclasses
 import time
 from collections import Counter
 from dataclasses import dataclass
@@ -217,13 +216,11 @@ class Tracker:
                 reason = (
                     f"the rings can be named in two ways that fit as well (chi2 gap {association.runner_up_chi2:.1f})"
                 )
-                state = dataclasses.replace(state, status=Status.AMBIGUOUS, reasons=(reason,))
+                state = state._replace(status=Status.AMBIGUOUS, reasons=(reason,))
             elif not association.complete:
-                state = dataclasses.replace(
-                    state, reasons=("the naming search ran out of its budget; it goes on next frame",)
-                )
+                state = state._replace(reasons=("the naming search ran out of its budget; it goes on next frame",))
             elif len(detections) >= 3:
-                state = dataclasses.replace(state, reasons=("no naming of the rings fits the model",))
+                state = state._replace(reasons=("no naming of the rings fits the model",))
             self.last = TrackResult(state, detections, (None,) * len(detections), association)
             return self.last
         finally:

@@ -57,11 +57,19 @@ class Model {
   int idx_q(int joint) const { return idx_q_[joint]; }
   /// Joints that move marker i, root first.
   const std::vector<int>& chain(int marker) const { return chains_[marker]; }
+  /// The tangent columns (nv) that the ``visible`` markers (p) move: the base's, and their chains' joints.
+  void support(const Mask& visible, Mask& out) const;
+  /// The markers a frame measured (the finite rows of ``measured``, p x 2; NaN: not seen) and the
+  /// ``estimated`` columns they move.
+  void observed(const RowMatrix& measured, const Mask& estimated, Mask& visible, Mask& active) const;
 
   /// Base 1 m ahead on the optical axis, identity orientation, joints at 0 clipped to their limits.
   Eigen::VectorXd neutral() const;
   /// ``q (+) v`` on the configuration manifold, as Pinocchio's ``integrate`` computes it.
   void integrate(const Eigen::VectorXd& q, const Eigen::VectorXd& v, Eigen::VectorXd& out) const;
+  /// The tangent v with ``integrate(q0, v) == q1``, as Pinocchio's ``difference`` computes it (the
+  /// base's twist is log6(M0^-1 M1) in F_o at q0).
+  void difference(const Eigen::VectorXd& q0, const Eigen::VectorXd& q1, Eigen::VectorXd& out) const;
   /// Clip every bounded joint to its limits, in place.
   void clip(Eigen::VectorXd& q) const;
   /// True for the bounded joints sitting at a limit that ``dv`` pushes beyond (indexed by tangent).
@@ -159,11 +167,40 @@ struct VvsStep {
   Eigen::VectorXd velocity;       ///< (nv) v_k of the step taken (shortened if it was)
   Vec3 base_velocity = Vec3::Zero();  ///< pdot_k in F_c [m/s]
   bool moved = false;
+  bool weighted = false;          ///< a marker's norm exceeded the outlier threshold: the law was weighted
   Eigen::VectorXd weights;        ///< (m) the law's marker weights
   Eigen::VectorXd norms;          ///< (m) residual norms before the step [px]
   double scale = 1.0;             ///< the robust scale [px]
   Eigen::VectorXd norms_after;    ///< (m) residual norms after the step [px]
   double cost_after = 0.0;        ///< ||e||^2 after the step [px^2]
+};
+
+/// What a frame's state reports about a solution, beyond the configuration.
+struct Summary {
+  Eigen::MatrixXd covariance;  ///< (nv, nv) sigma^2 (A^T A)^-1 of the visible rows on the active columns,
+                               ///< infinite variance on the estimated columns that are not active
+  bool full_rank = false;
+  RowMatrix residuals;         ///< (p, 2) projected - measured of every measured marker (finite row), else NaN [px]
+  double max_ring_px = 0;      ///< largest visible ring's outer diameter in the image (NaN if not finite) [px]
+  Eigen::VectorXd precision;   ///< (nv) each active parameter's sigma per pixel of noise (0 elsewhere)
+};
+
+/// The covariance, residuals and ring sizes of the visible markers at a reprojection. ``estimated``
+/// (nv) are the columns the caller estimates: those no visible marker moves (not ``active``) are
+/// unobserved and get an infinite variance; the others outside ``active`` (locked) keep zero rows.
+void summarize(const Reprojection& r, const RowMatrix& measured, const Mask& visible, const Mask& active,
+               const Mask& estimated, double sigma, const Eigen::VectorXd& ring_diameters, double fx, Summary& out);
+
+/// One frame's least-squares fit (Solver::fit): the markers and columns it used, and its summary.
+struct FrameFit {
+  const Solution* solution = nullptr;  ///< the solver's own (valid until its next call)
+  Mask visible;                        ///< (p) the markers the frame measured (finite rows)
+  Mask active;                         ///< (nv) the estimated columns the visible markers move
+  int n_visible = 0, n_active = 0;
+  int dof = 0;                         ///< redundancy 2 n_visible - n_active (0 or less: nothing checks the fit)
+  double worst_norm = 0;               ///< the largest residual norm of a visible marker [px]
+  Eigen::VectorXd step;                ///< (nv) the tangent from q0 to the solution (difference)
+  Summary summary;                     ///< at the solution, with sigma = the options' noise_px
 };
 
 /// Levenberg-Marquardt on the reprojection error with joint limits, markers kept in front, and an
@@ -177,6 +214,10 @@ class Solver {
   /// Minimise from q0 the error of the ``visible`` rows of ``measured`` (p, 2) on the ``active`` columns.
   const Solution& solve(const Eigen::VectorXd& q0, const RowMatrix& measured, const Mask& visible, const Mask& active,
                         const SolveOptions& options);
+  /// A whole frame: the markers of ``measured`` (p, 2) with finite rows (NaN: not seen), the
+  /// ``estimated`` columns (nv) they move, solved from q0 and summarized at the solution, in one call.
+  const FrameFit& fit(const Eigen::VectorXd& q0, const RowMatrix& measured, const Mask& estimated,
+                      const SolveOptions& options, const Eigen::VectorXd& ring_diameters);
   /// The reprojection at q (kept until the next call).
   const Reprojection& reproject(const Eigen::VectorXd& q);
   /// One VVS update from q (eq. 5, 6). ``feedforward`` is sdot* (p, 2) [px/s] or empty; the previous
@@ -200,6 +241,7 @@ class Solver {
   Camera camera_;
   Reprojection current_, candidate_, scratch_;
   Solution solution_;
+  FrameFit fit_;
   VvsStep step_result_;
   Terms terms_, new_terms_;
   const RowMatrix* measured_ = nullptr;
@@ -212,19 +254,6 @@ class Solver {
   std::vector<int> free_;
   mutable Eigen::VectorXd median_buffer_;
 };
-
-/// What a frame's state reports about a solution, beyond the configuration.
-struct Summary {
-  Eigen::MatrixXd covariance;  ///< (nv, nv) sigma^2 (A^T A)^-1 of the visible rows on the active columns
-  bool full_rank = false;
-  RowMatrix residuals;         ///< (p, 2) projected - measured, NaN where not measured [px]
-  double max_ring_px = 0;      ///< largest visible ring's outer diameter in the image (NaN if not finite) [px]
-  Eigen::VectorXd precision;   ///< (nv) sqrt(|diag covariance|) / sigma: each parameter's sigma per pixel of noise
-};
-
-/// The covariance, residuals and ring sizes of the visible markers at a reprojection.
-void summarize(const Reprojection& r, const RowMatrix& measured, const Mask& visible, const Mask& active,
-               double sigma, const Eigen::VectorXd& ring_diameters, double fx, Summary& out);
 
 /// ``sigma^2 (A^T A)^-1`` of a (2 m, k) articulation matrix on its k active columns, embedded in
 /// (nv, nv) with zeros elsewhere; the pseudo-inverse where A^T A is singular. Returns full rank

@@ -23,12 +23,12 @@ def chi_square_quantile(dof: int, false_alarm: float) -> float:
     return float(chdtri(dof, false_alarm))
 
 
-def residuals_consistent(cost: float, marker_norms: np.ndarray, dof: int, noise_px: float, false_alarm: float) -> bool:
+def residuals_consistent(cost: float, worst_norm: float, dof: int, noise_px: float, false_alarm: float) -> bool:
     """Chi-square test of a fit: the whole residual and every single marker's.
 
     Args:
         cost: ``||e||^2`` of the fit [px^2].
-        marker_norms: (m,) each marker's residual norm [px].
+        worst_norm: the largest residual norm of a marker [px] (the per-marker test need not see the others).
         dof: ``2 m - k``.
         noise_px: sigma per coordinate [px].
         false_alarm: probability of failing a correct fit (each test).
@@ -41,8 +41,7 @@ def residuals_consistent(cost: float, marker_norms: np.ndarray, dof: int, noise_
     variance = noise_px * noise_px
     if cost / variance > chi_square_quantile(dof, false_alarm):
         return False
-    worst = max(marker_norms.tolist(), default=0.0)
-    return worst * worst / variance <= chi_square_quantile(2, false_alarm)
+    return worst_norm * worst_norm / variance <= chi_square_quantile(2, false_alarm)
 
 
 def mahalanobis_squared(difference: np.ndarray, covariance: np.ndarray) -> float:

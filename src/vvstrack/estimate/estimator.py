@@ -26,8 +26,8 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import dataclass, field
-from typing import Mapping, NamedTuple, Sequence
+from types import MappingProxyType
+from typing import Iterator, Mapping, NamedTuple, Sequence
 
 import numpy as np
 import numpy.typing as npt
@@ -42,15 +42,45 @@ from .checks import chi_square_quantile, mahalanobis_squared, residuals_consiste
 from .gain import AdaptiveGain
 from .noise import NoiseScale
 from .pnp import pnp_poses
-from .problem import Problem, Reprojection, compute_reprojection, core_solver
+from .problem import Problem, Reprojection, Summary, compute_reprojection, core_solver
 from .robust import CauchyLoss, RobustLoss
-from .solve import CORE_LOSSES, Solution, SolverStatus, in_front, solution_from_core, solve_least_squares
+from .solve import CORE_LOSSES, Solution, SolverStatus, in_front, solve_least_squares
 from .vvs import vvs_step
 
 
-@dataclass(frozen=True)
-class State:
-    """The estimate after one frame.
+class MarkerResiduals(Mapping[str, tuple[float, float]]):
+    """Marker name -> (du, dv) = projected - detected [px] of the markers a frame measured (read-only).
+
+    A view of the core's (p, 2) residuals: a frame builds it without making p tuples (a State is built
+    for every frame of a control loop); an entry is made when it is read.
+    """
+
+    __slots__ = ("_index", "_names", "_values", "_count")
+
+    def __init__(self, names: tuple[str, ...], index: Mapping[str, int], values: np.ndarray, count: int) -> None:
+        self._names, self._index, self._values, self._count = names, index, values, count
+
+    def __getitem__(self, name: str) -> tuple[float, float]:
+        du, dv = self._values[self._index[name]].tolist()
+        if du != du:  # NaN: not measured this frame
+            raise KeyError(name)
+        return du, dv
+
+    def __iter__(self) -> Iterator[str]:
+        return (name for name, (du, _) in zip(self._names, self._values.tolist()) if du == du)
+
+    def __len__(self) -> int:
+        return self._count
+
+    def __repr__(self) -> str:
+        return repr(dict(self))
+
+
+class State(NamedTuple):
+    """The estimate after one frame (immutable; ``state._replace(...)`` makes a changed copy).
+
+    A named tuple rather than a frozen dataclass: it is built for every frame of a control loop, and a
+    frozen dataclass costs about 2 us more to construct (each field set through ``object.__setattr__``).
 
     Attributes:
         t: timestamp of the frame [s].
@@ -83,7 +113,7 @@ class State:
     error_px: float
     error_norm: float
     covariance: np.ndarray
-    residuals: dict[str, tuple[float, float]] = field(default_factory=dict)
+    residuals: Mapping[str, tuple[float, float]] = MappingProxyType({})
     rejected: tuple[str, ...] = ()
     unobserved: tuple[str, ...] = ()
     reasons: tuple[str, ...] = ()
@@ -139,28 +169,25 @@ class State:
 _TEST_BUDGET = 8
 
 
-class _Summary(NamedTuple):
-    """What the state of a fit reports beyond its configuration (computed by the core)."""
-
-    covariance: np.ndarray  # (nv, nv) of the inlier set
-    full_rank: bool
-    residuals: np.ndarray  # (p, 2) projected - measured, NaN for markers not named
-    max_ring_px: float  # the largest inlier ring's diameter in the image [px]
-    precision: np.ndarray  # (nv,) each parameter's sigma per pixel of noise (0 where not estimated)
-    precision_finite: bool
-
-
 class _Fit(NamedTuple):
-    """A frame's fit: the solution on the inlier set."""
+    """A frame's fit: the solution on the inlier set and what its state reports."""
 
-    solution: Solution
-    problem: Problem  # the inlier problem
-    measured: np.ndarray  # (p, 2) every named marker's centre, rejected ones included
-    rejected: np.ndarray  # (p,) markers rejected
+    q_pin: np.ndarray
+    step: np.ndarray | None  # (nv,) the tangent from the fit's start to q_pin (None for a VVS step)
+    cost: float  # ||e||^2 of the inliers [px^2]
+    visible: np.ndarray  # (p,) the inliers
+    n_visible: int
+    n_active: int  # columns estimated
+    dof: int  # 2 n_visible - n_active
+    rejected: np.ndarray | None  # (p,) markers rejected (None: none)
     consistent: bool  # the inlier set passes the chi-square test
     ambiguous: tuple[str, ...]  # markers that could be rejected instead of the rejected ones
     iterations: int
-    summary: _Summary | None = None  # computed with the solve when the first fit is the one kept
+    summary: Summary
+    noise_sample: tuple[float, int]  # ||e||^2 of every marker seen (rejected ones included) and its dof
+
+
+_CONVERGED, _MAX_ITERATIONS = 0, 1  # the core's solver statuses (SolverStatus order)
 
 
 class Estimator:
@@ -268,6 +295,14 @@ class Estimator:
             self._check_joint(name)
             self._locked[model.velocity_index[name]] = True
             self._locked_values[name] = self._check_value(name, value)
+        self._estimated = ~self._locked
+        # paper mode: a marker this many robust scales off is an outlier (a one-step residual carries the
+        # frame's noise and the estimate's own: twice the variance)
+        self._outlier_threshold = math.sqrt(2.0 * chi_square_quantile(2, self.false_alarm))
+        self._same_layout = model.model.nq == model.nq  # no continuous joint: Pinocchio's q is the user's
+        self._n_estimated = int(self._estimated.sum())
+        self._all_markers = np.ones(len(model.markers), dtype=bool)  # the visible mask of a frame that sees all
+        self._all_markers.flags.writeable = False
         self._base_rows, self._base_points = self._base_points_in_base_frame()
         self._ring_diameters = np.array([m.outer_diameter for m in model.markers])
         self._core = core_solver(model, camera)
@@ -287,7 +322,7 @@ class Estimator:
         """Forget the history; the next update starts again (from ``q`` if given). The noise estimate stays."""
         if q is not None:
             self.initial_guess = self.model.clip_to_limits(self.model.check_configuration(q))
-        self._current: Reprojection = self._evaluate(self._with_locked(self._pin(self.initial_guess)))
+        self._q = self._with_locked(self._pin(self.initial_guess))  # the estimate (Pinocchio layout)
         self._needs_start = True
         self._has_estimate = False
         self._last_t: float | None = None
@@ -327,68 +362,57 @@ class Estimator:
             raise InputError("argument", "t", f"timestamp must be finite, got {t}")
         if self._last_t is not None and t <= self._last_t:
             raise InputError("argument", "t", f"timestamps must increase: {t} after {self._last_t}")
-        measured, visible = self._measurement_array(detections)
-        for name, value in (joints or {}).items():
-            self._check_joint(name)
-            if not self._locked[self.model.velocity_index[name]]:
-                raise InputError("argument", f"joints.{name}", "only locked joints take values from outside")
-            self._locked_values[name] = self._check_value(name, value)
+        measured, visible, n_visible = self._measurement_array(detections)
+        if joints:
+            self._set_locked_values(joints)
         Ts = self.period if self._last_t is None else t - self._last_t
         self._last_t = t
         if self._locked_values:
-            self._current = self._evaluate(self._with_locked(self._current.q_pin.copy()))
+            self._q = self._with_locked(self._q.copy())
 
-        if np.count_nonzero(visible) < 3:
-            return self._lost(t, measured, "fewer than 3 markers")
-        observed = self.model.marker_support[visible].any(axis=0)
-        problem = Problem(measured, visible, observed & ~self._locked)
+        if n_visible < 3:
+            return self._lost(t, "fewer than 3 markers")
         velocity = None
-        previous_q = self._current.q_pin
+        previous_q = self._q
         continuing = self._has_estimate and not self._needs_start
         if self._needs_start and (self.startup or self.mode == "converge"):
-            fit = self._start(problem)
+            fit = self._start(measured, visible)
             if fit is None:
-                return self._lost(t, measured, "no configuration fits the detections")
-            self._current = fit.solution.reprojection
-            self._velocity[:] = 0.0
-            self._base_velocity[:] = 0.0
+                return self._lost(t, "no configuration fits the detections")
+            self._velocity, self._base_velocity = np.zeros(self.model.nv), np.zeros(3)
         elif self.mode == "converge":
-            fit = self._fit(problem, self._current)
+            fit = self._fit(measured, visible, self._q)
             if self._rms(fit) > self.lost_error_px:
                 self._needs_start = True
-                return self._lost(t, measured, f"the fit ends {self._rms(fit):.1f} px from the detections")
-            self._current = fit.solution.reprojection
-            if self._has_estimate:
-                velocity = pin.difference(self.model.model, previous_q, self._current.q_pin) / Ts
+                return self._lost(t, f"the fit ends {self._rms(fit):.1f} px from the detections")
+            if self._has_estimate and fit.step is not None:
+                velocity = fit.step / Ts  # the fit started from the previous estimate
         else:
-            fit = self._paper_step(problem, Ts)
-            velocity = self._velocity.copy()
-        summary = fit.summary if fit.summary is not None else self._summarize(fit)
-        implausible = self._implausible(summary.max_ring_px)
+            fit = self._paper_step(measured, visible, Ts)
+            velocity = self._velocity  # a fresh array each step, never written to
+        self._q = fit.q_pin
+        implausible = self._implausible(fit.summary.max_ring_px)
         if implausible:
             self._needs_start = True
-            return self._lost(t, measured, implausible)
-        state = self._make_state(t, fit, summary, velocity, previous_q if continuing else None, Ts, tuple(withheld))
+            return self._lost(t, implausible)
+        state = self._make_state(t, fit, velocity, previous_q if continuing else None, Ts, tuple(withheld))
         self._needs_start = False
         self._has_estimate = True
         self._last_measured = measured
         self._last_covariance = state.covariance
         if self.mode == "converge" and self.noise.known is None:  # every named marker: not the rejections
-            cost = fit.solution.cost
-            if fit.rejected.any():
-                cost = float(np.sum(np.square(summary.residuals[problem.visible])))
-            self.noise.observe(cost, problem.dof)
+            self.noise.observe(*fit.noise_sample)
         self.state = state
         return state
 
     # -- fits ---------------------------------------------------------------------------------------
 
-    def _solve(self, problem: Problem, start: Reprojection, robust: bool, budget: int | None = None) -> Solution:
+    def _solve(self, problem: Problem, start: np.ndarray, robust: bool, budget: int | None = None) -> Solution:
         return solve_least_squares(
             self.model,
             self.camera,
             problem,
-            start.q_pin,
+            start,
             loss=self.loss if robust else None,
             noise_px=self.noise.value,
             max_iterations=budget or self.max_iterations,
@@ -397,44 +421,49 @@ class Estimator:
         )
 
     def _consistent(self, problem: Problem, solution: Solution) -> bool:
-        return residuals_consistent(solution.cost, solution.norms, problem.dof, self.noise.value, self.false_alarm)
+        worst = float(solution.norms.max()) if len(solution.norms) else 0.0
+        return residuals_consistent(solution.cost, worst, problem.dof, self.noise.value, self.false_alarm)
 
-    def _fit(self, problem: Problem, start: Reprojection, robust_start: Solution | None = None) -> _Fit:
+    def _problem(self, measured: np.ndarray, visible: np.ndarray) -> Problem:
+        """The frame's problem: its markers, and the estimated columns they move."""
+        return Problem(measured, visible, self.model.marker_support[visible].any(axis=0) & self._estimated)
+
+    def _fit(
+        self, measured: np.ndarray, visible: np.ndarray, start: np.ndarray, robust_start: Solution | None = None
+    ) -> _Fit:
         """Least squares; if inconsistent with the noise, reject the markers a robust fit disowns and refit.
 
         Args:
-            problem: every visible marker.
-            start: the warm start.
+            measured: (p, 2) the frame's centres, NaN rows for the markers not seen.
+            visible: (p,) the markers seen.
+            start: the warm start (Pinocchio layout).
             robust_start: a robust solution already computed from ``start`` (start-up), or None.
         """
-        none = np.zeros(len(self.model.markers), dtype=bool)
-        # a consistent frame converges in a few Gauss-Newton steps; one with a gross error converges
-        # slowly (a large-residual problem) and fails the test anyway: it gets a short budget
-        values, summary = self._core.solve_and_summarize(
-            start.q_pin,
-            problem.measured,
-            problem.visible,
-            problem.active,
-            _TEST_BUDGET,
-            self.tolerance_px,
-            self.min_depth,
-            self.noise.value,
-            self._ring_diameters,
-            self.camera.fx,
+        # the whole least-squares frame is one call of the core; a consistent frame converges in a few
+        # Gauss-Newton steps, one with a gross error converges slowly (a large-residual problem) and
+        # fails the test anyway: it gets a short budget
+        noise, nq, nv, p = self.noise.value, len(start), self.model.nv, len(measured)
+        block = np.empty(nq + nv + Summary.size(nv, p))  # the core writes q | step | summary into it
+        estimated, diameters = self._estimated, self._ring_diameters
+        cost, iterations, status, worst, n_visible, n_active, dof, flags = self._core.fit(
+            start, measured, estimated, _TEST_BUDGET, self.tolerance_px, self.min_depth, noise, diameters, block
         )
-        solution = solution_from_core(values)
-        iterations = solution.iterations
-        if solution.status is not SolverStatus.MAX_ITERATIONS and self._consistent(problem, solution):
-            return _Fit(solution, problem, problem.measured, none, True, (), iterations, _Summary(*summary))
+        if status != _MAX_ITERATIONS and residuals_consistent(cost, worst, dof, noise, self.false_alarm):
+            summary = Summary.from_core(block, nq + nv, nv, p, flags)
+            q_pin, step = block[:nq], block[nq : nq + nv]
+            return _Fit(
+                q_pin, step, cost, visible, n_visible, n_active, dof, None, True, (), iterations, summary, (cost, dof)
+            )
+        problem = self._problem(measured, visible)
         robust = robust_start or self._solve(problem, start, robust=True)
         iterations += 0 if robust_start is not None else robust.iterations
-        threshold = math.sqrt(chi_square_quantile(2, self.false_alarm)) * self.noise.value
+        threshold = math.sqrt(chi_square_quantile(2, self.false_alarm)) * noise
         norms = np.full(len(self.model.markers), -np.inf)
-        norms[problem.visible] = problem.marker_errors(robust.reprojection)
-        inliers = problem.visible & (norms <= threshold)
+        norms[visible] = problem.marker_errors(robust.reprojection)
+        inliers = visible & (norms <= threshold)
         if inliers.sum() < 3:  # the robust fit disowns nearly everything: keep its three best markers
-            inliers = problem.visible & (norms <= np.sort(norms[problem.visible])[min(2, problem.n_visible - 1)])
-        current = robust.reprojection
+            inliers = visible & (norms <= np.sort(norms[visible])[min(2, problem.n_visible - 1)])
+        current = robust.reprojection.q_pin
         while True:
             subset = problem.restricted(inliers, self._locked, self.model.marker_support)
             solution = self._solve(subset, current, robust=False)
@@ -442,17 +471,34 @@ class Estimator:
             consistent = self._consistent(subset, solution)
             if consistent or subset.dof <= 0 or inliers.sum() <= 3:
                 break
-            worst = np.full(len(self.model.markers), -np.inf)
-            worst[inliers] = subset.marker_errors(solution.reprojection)
+            worst_norms = np.full(len(self.model.markers), -np.inf)
+            worst_norms[inliers] = subset.marker_errors(solution.reprojection)
             inliers = inliers.copy()
-            inliers[int(np.argmax(worst))] = False
-            current = solution.reprojection
-        rejected = problem.visible & ~inliers
+            inliers[int(np.argmax(worst_norms))] = False
+            current = solution.reprojection.q_pin
+        rejected = visible & ~inliers
         ambiguous: tuple[str, ...] = ()
         if rejected.any() and consistent:
             ambiguous, extra = self._alternatives(problem, inliers, rejected, solution)
             iterations += extra
-        return _Fit(solution, subset, problem.measured, rejected, consistent, ambiguous, iterations)
+        q_pin = solution.reprojection.q_pin
+        summary = self._summarize(q_pin, measured, subset)
+        everything = float(np.sum(np.square(summary.residuals[visible])))
+        return _Fit(
+            q_pin,
+            self.model.core.difference(start, q_pin),
+            solution.cost,
+            subset.visible,
+            subset.n_visible,
+            subset.n_active,
+            subset.dof,
+            rejected if rejected.any() else None,
+            consistent,
+            ambiguous,
+            iterations,
+            summary,
+            (everything, problem.dof),
+        )
 
     def _alternatives(
         self, problem: Problem, inliers: np.ndarray, rejected: np.ndarray, solution: Solution
@@ -468,7 +514,7 @@ class Estimator:
                 subset = problem.restricted(swapped, self._locked, self.model.marker_support)
                 if subset.dof <= 0 or not self._may_pass(subset, solution.reprojection):
                     continue
-                other = self._solve(subset, solution.reprojection, robust=False, budget=_TEST_BUDGET)
+                other = self._solve(subset, solution.reprojection.q_pin, robust=False, budget=_TEST_BUDGET)
                 iterations += other.iterations
                 if other.status is not SolverStatus.MAX_ITERATIONS and self._consistent(subset, other):
                     ambiguous += [names[x], names[y]]
@@ -483,20 +529,20 @@ class Estimator:
         limit = 4.0 * chi_square_quantile(problem.dof, self.false_alarm) * self.noise.value**2
         return float(predicted @ predicted) <= limit
 
-    def _start(self, problem: Problem) -> _Fit | None:
+    def _start(self, measured: np.ndarray, visible: np.ndarray) -> _Fit | None:
         """Robust solves from the initial guess, the last estimate and PnP poses; the best one is fitted."""
+        problem = self._problem(measured, visible)
         candidates = [self._with_locked(self._pin(self.initial_guess))]
         if self._has_estimate:
-            candidates.append(self._current.q_pin.copy())
+            candidates.append(self._q.copy())
         candidates += self._pnp_candidates(problem)
         best: Solution | None = None
         best_objective = math.inf
         iterations = 0
         for q_pin in candidates:
-            start = self._evaluate(q_pin)
-            if not in_front(start, self.min_depth):
+            if not in_front(compute_reprojection(self.model, self.camera, q_pin), self.min_depth):
                 continue
-            solution = self._solve(problem, start, robust=True, budget=max(self.max_iterations, 50))
+            solution = self._solve(problem, q_pin, robust=True, budget=max(self.max_iterations, 50))
             iterations += solution.iterations
             norms = problem.marker_errors(solution.reprojection)
             objective = float(np.sum(self.loss.rho(norms / self.noise.value)))
@@ -504,22 +550,23 @@ class Estimator:
                 best, best_objective = solution, objective
         if best is None:
             return None
-        fit = self._fit(problem, best.reprojection, robust_start=best)
+        fit = self._fit(measured, visible, best.reprojection.q_pin, robust_start=best)
         fit = fit._replace(iterations=fit.iterations + iterations)
         if self._rms(fit) > self.lost_error_px:
             return None
         return fit
 
-    def _paper_step(self, problem: Problem, Ts: float) -> _Fit:
+    def _paper_step(self, measured: np.ndarray, visible: np.ndarray, Ts: float) -> _Fit:
         """One update of the VVS law (eq. 5), robustly weighted, integrated with eq. 6."""
-        threshold = math.sqrt(2.0 * chi_square_quantile(2, self.false_alarm))
+        threshold = self._outlier_threshold
         feedforward = None
         if self.feedforward and self._last_measured is not None:
-            feedforward = (problem.measured - self._last_measured) / Ts
+            feedforward = (measured - self._last_measured) / Ts
         step = vvs_step(
             self._core,
-            problem,
-            self._current.q_pin,
+            measured,
+            self._estimated,
+            self._q,
             self._velocity,
             self._base_velocity,
             gain=self.gain,
@@ -530,28 +577,57 @@ class Estimator:
             feedforward=feedforward,
             min_depth=self.min_depth,
             ring_diameters=self._ring_diameters,
-            fx=self.camera.fx,
         )
         if step.moved:
-            self._current = step.reprojection
             self._velocity = step.velocity
             self._base_velocity = step.base_velocity
-        norms, scale, weights = step.norms, step.scale, step.weights
         # markers the robust weights disown are reported as rejected and left out of the covariance; the
         # residual of a one-step estimate carries this frame's noise and the estimate's own (about as
         # much): the test allows for twice the variance
+        n_visible = len(step.norms)
+        if not step.weighted:  # the common case: the core's summary of every visible marker is the state's
+            dof = 2 * n_visible - step.n_active
+            sample = (step.cost_after, dof)
+            return _Fit(
+                step.q_pin,
+                None,
+                step.cost_after,
+                visible,
+                n_visible,
+                step.n_active,
+                dof,
+                None,
+                True,
+                (),
+                1,
+                step.summary,
+                sample,
+            )
         rejected = np.zeros(len(self.model.markers), dtype=bool)
-        outliers = norms / scale > threshold
-        if not outliers.any():  # the common case: the core's summary of every visible marker is the state's
-            after = step.norms_after
-            solution = Solution(self._current, step.cost_after, 1, SolverStatus.MAX_ITERATIONS, weights, after)
-            return _Fit(solution, problem, problem.measured, rejected, True, (), 1, _Summary(*step.summary))
-        rejected[np.flatnonzero(problem.visible)[outliers]] = True
-        subset = problem.restricted(problem.visible & ~rejected, self._locked, self.model.marker_support)
-        e_in = subset.error(self._current)
-        norms_in = subset.marker_errors(self._current)
-        solution = Solution(self._current, float(e_in @ e_in), 1, SolverStatus.MAX_ITERATIONS, weights, norms_in)
-        return _Fit(solution, subset, problem.measured, rejected, True, (), 1)
+        rejected[np.flatnonzero(visible)[step.norms > threshold * step.scale]] = True
+        subset = self._problem(measured, visible).restricted(
+            visible & ~rejected, self._locked, self.model.marker_support
+        )
+        e_in = subset.error(compute_reprojection(self.model, self.camera, step.q_pin))
+        summary = self._summarize(step.q_pin, measured, subset)
+        sample = (step.cost_after, 2 * n_visible - step.n_active)
+        cost = float(e_in @ e_in)
+        n_inliers, n_active = subset.n_visible, subset.n_active
+        return _Fit(
+            step.q_pin,
+            None,
+            cost,
+            subset.visible,
+            n_inliers,
+            n_active,
+            subset.dof,
+            rejected,
+            True,
+            (),
+            1,
+            summary,
+            sample,
+        )
 
     # -- states -------------------------------------------------------------------------------------
 
@@ -561,78 +637,66 @@ class Estimator:
             return f"implausible: the rings would be {max_ring_px:.2g} px across"
         return ""
 
-    def _summarize(self, fit: _Fit) -> _Summary:
-        """Covariance, residuals and ring sizes of a fit's inliers, from the core."""
-        problem = fit.problem
-        return _Summary(
-            *self._core.summarize(
-                fit.solution.reprojection.q_pin,
-                fit.measured,
-                problem.visible,
-                problem.active,
-                self.noise.value,
-                self._ring_diameters,
-                self.camera.fx,
-            )
+    def _summarize(self, q_pin: np.ndarray, measured: np.ndarray, problem: Problem) -> Summary:
+        """Covariance, residuals (of every measured marker) and ring sizes of a problem's markers at q_pin."""
+        nv, p = self.model.nv, len(measured)
+        block = np.empty(Summary.size(nv, p))
+        visible, active = problem.visible, problem.active
+        flags = self._core.summarize(
+            q_pin, measured, visible, active, self._estimated, self.noise.value, self._ring_diameters, block
         )
+        return Summary.from_core(block, 0, nv, p, flags)
 
     def _make_state(
         self,
         t: float,
         fit: _Fit,
-        summary: _Summary,
         velocity: np.ndarray | None,
         previous: np.ndarray | None,
         Ts: float,
         withheld: tuple[str, ...] = (),
     ) -> State:
         model = self.model
-        problem = fit.problem
-        reprojection = fit.solution.reprojection
+        summary = fit.summary
         noise = self.noise.value
-        covariance, full_rank = summary.covariance, summary.full_rank
+        covariance = summary.covariance
         reasons: list[str] = []
         unobserved: tuple[str, ...] = ()
-        if problem.n_active < model.nv:
-            unobserved_mask = ~problem.active & ~self._locked
-            if unobserved_mask.any():
-                covariance[unobserved_mask, unobserved_mask] = np.inf
-                unobserved = tuple(n for n in model.joint_names if unobserved_mask[model.velocity_index[n]])
+        if fit.n_active < self._n_estimated:
+            unobserved_mask = self._estimated & ~model.marker_support[fit.visible].any(axis=0)
+            unobserved = tuple(n for n in model.joint_names if unobserved_mask[model.velocity_index[n]])
+            if unobserved:
                 reasons.append(f"unobserved: {', '.join(unobserved)}")
         names = model.marker_names
-        residuals = {
-            names[i]: (du, dv)
-            for i, (du, dv) in enumerate(summary.residuals.tolist())
-            if du == du  # measured (NaN rows are markers not named this frame)
-        }
-        squared_norm = fit.solution.cost
-        error_px = math.sqrt(squared_norm / problem.n_visible)
-        chi2 = squared_norm / noise**2
-        rejected = tuple(model.marker_names[i] for i in np.flatnonzero(fit.rejected)) if fit.rejected.any() else ()
-        if not full_rank:
+        squared_norm, dof = fit.cost, fit.dof
+        error_px = math.sqrt(squared_norm / fit.n_visible)
+        chi2 = squared_norm / (noise * noise)
+        rejected = () if fit.rejected is None else tuple(names[i] for i in np.flatnonzero(fit.rejected))
+        residuals = MarkerResiduals(names, model.marker_index, summary.residuals, fit.n_visible + len(rejected))
+        if not summary.full_rank:
             reasons.append("rank-deficient: the markers seen do not fix every estimated parameter")
-        if problem.dof <= 0:
+        if dof <= 0:
             reasons.append("no redundant measurement: nothing checks the fit")
         elif not fit.consistent:
-            reasons.append(f"residuals inconsistent with {noise:.2g} px noise (chi2 {chi2:.1f}, dof {problem.dof})")
+            reasons.append(f"residuals inconsistent with {noise:.2g} px noise (chi2 {chi2:.1f}, dof {dof})")
         if fit.ambiguous:
             reasons.append(f"which marker to reject is ambiguous ({', '.join(fit.ambiguous)})")
         if error_px > self.max_error_px:
             reasons.append(f"error {error_px:.2f} px above {self.max_error_px:g} px")
         precision = summary.precision  # per unit of pixel noise (0 for the columns not estimated)
-        left_out = rejected + tuple(name for name in withheld if name not in rejected)
+        left_out = rejected + tuple(name for name in withheld if name not in rejected) if withheld else rejected
         if left_out and len(self._precision) >= 10:
             usual = np.median(np.array(self._precision), axis=0)
-            ratio = np.where(problem.active & (usual > 0), precision / np.where(usual > 0, usual, 1.0), 0.0)
+            ratio = np.where(usual > 0, precision / np.where(usual > 0, usual, 1.0), 0.0)
             worst = int(np.argmax(ratio))
             if ratio[worst] > self.precision_loss:
                 reasons.append(
                     f"leaving out {', '.join(left_out)} leaves {self._parameter_names[worst]} {ratio[worst]:.1f} x "
                     "less precise than usual"
                 )
-        marginal = bool(rejected) or problem.dof <= 0 or chi2 > chi_square_quantile(problem.dof, 0.05)
+        marginal = bool(rejected) or dof <= 0 or chi2 > chi_square_quantile(dof, 0.05)
         if marginal and previous is not None and self.mode == "converge" and self._last_covariance is not None:
-            jump = self._innovation(previous, reprojection.q_pin, covariance, Ts)
+            jump = self._innovation(previous, fit.q_pin, covariance, Ts)
             if jump is not None:
                 reasons.append(f"a jump of {jump:.0f} sigma from the last frame with a marginal fit")
         if not reasons and summary.precision_finite:
@@ -640,7 +704,7 @@ class Estimator:
         return State(
             t=t,
             status=Status.DEGRADED if reasons else Status.OK,
-            q=self._user(reprojection.q_pin),
+            q=self._user(fit.q_pin),
             error_px=error_px,
             error_norm=math.sqrt(squared_norm),
             covariance=covariance,
@@ -652,7 +716,7 @@ class Estimator:
             velocity=velocity,
             joint_names=model.joint_names,
             chi2=chi2,
-            dof=problem.dof,
+            dof=dof,
             noise_px=noise,
         )
 
@@ -668,17 +732,16 @@ class Estimator:
             return math.sqrt(m2)
         return None
 
-    def _lost(self, t: float, measured: np.ndarray, reason: str) -> State:
+    def _lost(self, t: float, reason: str) -> State:
         self._needs_start = True
-        self._velocity[:] = 0.0
-        self._base_velocity[:] = 0.0
+        self._velocity, self._base_velocity = np.zeros(self.model.nv), np.zeros(3)
         self._last_measured = None
         self._last_covariance = None
         covariance = np.diag(np.full(self.model.nv, np.inf))
         self.state = State(
             t=t,
             status=Status.LOST,
-            q=self._user(self._current.q_pin),
+            q=self._user(self._q),
             error_px=math.nan,
             error_norm=math.nan,
             covariance=covariance,
@@ -708,20 +771,25 @@ class Estimator:
             return np.zeros(self.model.nv)
         return np.asarray(state.velocity)
 
-    def _evaluate(self, q_pin: np.ndarray) -> Reprojection:
-        return compute_reprojection(self.model, self.camera, q_pin)
-
     def _pin(self, q: np.ndarray) -> np.ndarray:
         return self.model.pinocchio_from_configuration(q)
 
     def _user(self, q_pin: np.ndarray) -> np.ndarray:
-        q = self.model.configuration_from_pinocchio(q_pin)
+        """The user layout of q_pin, read-only (q_pin itself when the layouts agree: estimates are never written to)."""
+        q = q_pin if self._same_layout else self.model.configuration_from_pinocchio(q_pin)
         q.flags.writeable = False
         return q
 
     @staticmethod
     def _rms(fit: _Fit) -> float:
-        return math.sqrt(fit.solution.cost / max(fit.problem.n_visible, 1))
+        return math.sqrt(fit.cost / max(fit.n_visible, 1))
+
+    def _set_locked_values(self, joints: Mapping[str, float]) -> None:
+        for name, value in joints.items():
+            self._check_joint(name)
+            if not self._locked[self.model.velocity_index[name]]:
+                raise InputError("argument", f"joints.{name}", "only locked joints take values from outside")
+            self._locked_values[name] = self._check_value(name, value)
 
     def _check_joint(self, name: str) -> None:
         if name not in self.model.joint_names:
@@ -746,10 +814,12 @@ class Estimator:
 
     def _measurement_array(
         self, detections: Mapping[str, npt.ArrayLike] | npt.ArrayLike
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """(p, 2) measured centres in model order (NaN rows for markers not seen) and the (p,) seen mask."""
+    ) -> tuple[np.ndarray, np.ndarray, int]:
+        """(p, 2) measured centres in model order (NaN rows for markers not seen), the (p,) seen mask and its count."""
         p = len(self.model.marker_names)
-        if isinstance(detections, Mapping):
+        if type(detections) is np.ndarray and detections.shape == (p, 2):  # the tracker's: kept cheap
+            measured = detections.astype(float)  # a copy: the caller may reuse its array
+        elif isinstance(detections, Mapping):
             measured = np.full((p, 2), np.nan)
             for name, uv in detections.items():
                 if name not in self.model.marker_index:
@@ -767,10 +837,11 @@ class Estimator:
                 raise InputError("argument", "detections", "expected a (p, 2) array of pixels") from None
             if measured.shape != (p, 2):
                 raise InputError("argument", "detections", f"expected shape ({p}, 2), got {measured.shape}")
+        if math.isfinite(measured.sum()):  # every marker seen (a NaN or inf makes the sum so): kept cheap
+            return measured, self._all_markers, p
         visible = np.isfinite(measured).all(axis=1)
-        if not visible.all():
-            measured[~visible] = np.nan
-        return measured, visible
+        measured[~visible] = np.nan
+        return measured, visible, int(visible.sum())
 
     def _base_points_in_base_frame(self) -> tuple[np.ndarray, np.ndarray]:
         """Rows and F_o coordinates (at the initial guess's joints) of the base markers."""

@@ -41,6 +41,43 @@ class Reprojection(NamedTuple):
         return cls(q, pixels, A.reshape(pixels.shape[0], 2, -1), depths)
 
 
+class Summary(NamedTuple):
+    """What a fit reports beyond its configuration, at its solution (computed by the core).
+
+    Attributes:
+        covariance: (nv, nv) ``sigma^2 (A^T A)^-1`` of the markers fitted, on the columns estimated;
+            zero rows for locked columns, infinite variance for unobserved ones.
+        full_rank: ``A^T A`` was invertible (else the covariance is its pseudo-inverse).
+        residuals: (p, 2) projected - measured of every measured marker (NaN rows for the others) [px].
+        max_ring_px: the largest fitted ring's outer diameter in the image (NaN if not finite) [px].
+        precision: (nv,) each estimated parameter's sigma per pixel of noise (0 for the others).
+        precision_finite: every entry of ``precision`` is finite.
+    """
+
+    covariance: np.ndarray
+    full_rank: bool
+    residuals: np.ndarray
+    max_ring_px: float
+    precision: np.ndarray
+    precision_finite: bool
+
+    @staticmethod
+    def size(nv: int, p: int) -> int:
+        """Elements of a summary in the core's output buffer: ``covariance | residuals | precision``."""
+        return nv * (nv + 1) + 2 * p
+
+    @classmethod
+    def from_core(cls, block: np.ndarray, start: int, nv: int, p: int, flags: tuple[bool, float, bool]) -> Summary:
+        """Views of the summary the core wrote at ``block[start:]``, with the flags it returned."""
+        middle = start + nv * nv
+        end = middle + 2 * p
+        full_rank, max_ring_px, precision_finite = flags
+        covariance = block[start:middle].reshape(nv, nv)
+        return cls(
+            covariance, full_rank, block[middle:end].reshape(p, 2), max_ring_px, block[end : end + nv], precision_finite
+        )
+
+
 _solvers: WeakKeyDictionary[ArticulatedModel, dict[Camera, _core.Solver]] = WeakKeyDictionary()
 
 

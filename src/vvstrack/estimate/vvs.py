@@ -21,43 +21,48 @@ import numpy as np
 
 from .. import _core
 from .gain import AdaptiveGain
-from .problem import Problem, Reprojection
+from .problem import Summary
 from .robust import RobustLoss
 
 _NO_FEEDFORWARD = np.zeros((0, 2))
 
 
 class VvsStep(NamedTuple):
-    """One update of the law, integrated.
+    """One update of the law, integrated (views of one array the core returns).
 
     Attributes:
-        reprojection: after the step (the start if no shortened step kept every marker in front).
+        q_pin: the configuration after the step (the start if no shortened step kept every marker in front).
         velocity: (nv,) the tangent velocity v_k of the step taken (shortened if it was).
         base_velocity: (3,) pdot_k, the base velocity in F_c [m/s], kept for the next trapezoid.
         moved: a step was taken.
-        weights: (m,) the law's marker weights (1 unless a marker stands out).
+        weighted: a marker's residual exceeded the outlier threshold: the law was weighted.
+        weights: (m,) the law's weights of the visible markers (1 unless a marker stands out).
         norms: (m,) the residual norms before the step [px].
         scale: the robust scale of the weights [px].
         norms_after: (m,) the residual norms after the step [px].
         cost_after: ``||e||^2`` after the step [px^2].
+        n_active: the number of tangent components the step estimated.
         summary: the core's summary (covariance, residuals, ...) of every visible marker after the step.
     """
 
-    reprojection: Reprojection
+    q_pin: np.ndarray
     velocity: np.ndarray
     base_velocity: np.ndarray
     moved: bool
+    weighted: bool
     weights: np.ndarray
     norms: np.ndarray
     scale: float
     norms_after: np.ndarray
     cost_after: float
-    summary: tuple
+    n_active: int
+    summary: Summary
 
 
 def vvs_step(
     solver: _core.Solver,
-    problem: Problem,
+    measured: np.ndarray,
+    estimated: np.ndarray,
     q_pin: np.ndarray,
     previous_velocity: np.ndarray,
     previous_base_velocity: np.ndarray,
@@ -70,7 +75,6 @@ def vvs_step(
     feedforward: np.ndarray | None = None,
     min_depth: float = 0.01,
     ring_diameters: np.ndarray,
-    fx: float,
 ) -> VvsStep:
     """Eq. 5 then eq. 6 from ``q_pin`` (in the compiled core), the step halved until every marker is in front.
 
@@ -80,7 +84,8 @@ def vvs_step(
 
     Args:
         solver: the core solver of the model and camera.
-        problem: measurements, visible rows, active columns.
+        measured: (p, 2) detected centres [px], NaN rows for markers not seen.
+        estimated: (nv,) the tangent columns to estimate (those the seen markers move are).
         q_pin: the configuration before the step.
         previous_velocity: (nv,) v_{k-1}.
         previous_base_velocity: (3,) pdot_{k-1} in F_c [m/s].
@@ -92,13 +97,14 @@ def vvs_step(
         feedforward: (p, 2) ``sdot*`` [px/s] (NaN rows count as zero), or None.
         min_depth: markers stay this far in front of the camera [m].
         ring_diameters: (p,) the rings' outer diameters [m] (for the summary's ring sizes).
-        fx: the camera's focal length [px].
     """
-    values, velocity, base_velocity, moved, weights, norms, scale, after, cost, summary = solver.vvs_step(
+    nq, nv, p = len(q_pin), len(previous_velocity), len(measured)
+    # the core writes q | velocity | base velocity | weights, norms, norms after (p slots each) | summary
+    block = np.empty(nq + nv + 3 + 3 * p + Summary.size(nv, p))
+    moved, weighted, scale, cost, m, n_active, flags = solver.vvs_step(
         q_pin,
-        problem.measured,
-        problem.visible,
-        problem.active,
+        measured,
+        estimated,
         _NO_FEEDFORWARD if feedforward is None else feedforward,
         previous_velocity,
         previous_base_velocity,
@@ -110,7 +116,13 @@ def vvs_step(
         Ts,
         min_depth,
         ring_diameters,
-        fx,
+        block,
     )
-    reprojection = Reprojection.from_core(values)
-    return VvsStep(reprojection, velocity, base_velocity, moved, weights, norms, scale, after, cost, summary)
+    b = nq + nv
+    c = b + 3
+    summary = Summary.from_core(block, c + 3 * p, nv, p, flags)
+    weights, norms, after = block[c : c + m], block[c + p : c + p + m], block[c + 2 * p : c + 2 * p + m]
+    velocity, base_velocity = block[nq:b], block[b:c]
+    return VvsStep(
+        block[:nq], velocity, base_velocity, moved, weighted, weights, norms, scale, after, cost, n_active, summary
+    )
