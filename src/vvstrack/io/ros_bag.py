@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 import shutil
+from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
 
@@ -38,7 +39,7 @@ def root_pose_in_camera(model: ArticulatedModel, state: State) -> tuple[pin.SE3,
     return T_c_o * T_o_root, covariance
 
 
-def _nanoseconds(t: float) -> int:
+def nanoseconds(t: float) -> int:
     """A timestamp [s] as ROS time [ns] (0 to 2^63 ns, about 292 years).
 
     Raises:
@@ -47,6 +48,68 @@ def _nanoseconds(t: float) -> int:
     if not (math.isfinite(t) and 0.0 <= t < 9.2e9):
         raise InputError("argument", "t", f"{t} s cannot be a ROS timestamp (0 to 9.2e9 s)")
     return int(round(t * 1e9))
+
+
+@dataclass(frozen=True)
+class EstimateMessage:
+    """What one estimate publishes, whatever the ROS version or the transport (bag, ROS 1, DDS).
+
+    Attributes:
+        stamp_ns: the image's stamp [ns].
+        frame_id: the camera's optical frame.
+        child_frame: ``<object>/<root link>``, the TF child frame.
+        position: (x, y, z) of the root link in the camera frame [m].
+        orientation: (x, y, z, w) of the root link in the camera frame.
+        covariance: 36 values, row-major, ROS order (x, y, z, rotation about x, y, z); -1 marks an
+            unknown variance.
+        joints: (names, positions, velocities) of the URDF joints (velocities empty when unknown).
+        virtual_joints: the same for the markers file's virtual joints.
+    """
+
+    stamp_ns: int
+    frame_id: str
+    child_frame: str
+    position: tuple[float, float, float]
+    orientation: tuple[float, float, float, float]
+    covariance: tuple[float, ...]
+    joints: tuple[list[str], list[float], list[float]]
+    virtual_joints: tuple[list[str], list[float], list[float]]
+
+    @property
+    def sec_nanosec(self) -> tuple[int, int]:
+        """The stamp as (sec, nanosec)."""
+        return self.stamp_ns // 1_000_000_000, self.stamp_ns % 1_000_000_000
+
+
+def estimate_message(
+    model: ArticulatedModel, state: State, frame_id: str, object_name: str, stamp_ns: int | None = None
+) -> EstimateMessage | None:
+    """The message of an estimate, stamped ``stamp_ns`` or ``state.t`` (None when lost or ambiguous)."""
+    if not state.status.has_estimate:
+        return None
+    ns = nanoseconds(state.t) if stamp_ns is None else int(stamp_ns)
+    placement, covariance = root_pose_in_camera(model, state)
+    x, y, z, qx, qy, qz, qw = (float(value) for value in pin.SE3ToXYZQUAT(placement))
+    finite = np.where(np.isfinite(covariance), covariance, -1.0)  # ROS: -1 marks an unknown variance
+    virtual = {joint.name for joint in model.virtual_joints}
+    joints = state.joints
+
+    def joint_state(names: list[str]) -> tuple[list[str], list[float], list[float]]:
+        velocity = []
+        if state.velocity is not None:
+            velocity = [float(state.velocity[model.velocity_index[name]]) for name in names]
+        return names, [joints[name] for name in names], velocity
+
+    return EstimateMessage(
+        ns,
+        frame_id,
+        f"{object_name}/{model.root_link}",
+        (x, y, z),
+        (qx, qy, qz, qw),
+        tuple(float(value) for value in finite.reshape(-1)),
+        joint_state([name for name in model.joint_names if name not in virtual]),
+        joint_state([name for name in model.joint_names if name in virtual]),
+    )
 
 
 class PoseBagWriter:
@@ -76,13 +139,10 @@ class PoseBagWriter:
         self.model = model
         self.camera_frame = camera_frame
         self.object_name = object_name or model.robot_name
-        self.child_frame = f"{self.object_name}/{model.root_link}"
         self._types = get_typestore(Stores.ROS2_HUMBLE)
         self._writer = Writer(self.path, version=8, storage_plugin=StoragePlugin.MCAP)
         self._writer.open()
-        virtual = {joint.name for joint in model.virtual_joints}
-        self._real = [name for name in model.joint_names if name not in virtual]
-        self._virtual = [name for name in model.joint_names if name in virtual]
+        self._virtual = bool(model.virtual_joints)
         base = f"/vvstrack/{self.object_name}"
         add = self._writer.add_connection
         self._connections = {
@@ -98,34 +158,32 @@ class PoseBagWriter:
 
     def write(self, state: State, stamp_ns: int | None = None) -> None:
         """Write one estimate (nothing for a lost or ambiguous one), stamped ``stamp_ns`` or ``state.t``."""
-        if not state.status.has_estimate:
+        message = estimate_message(self.model, state, self.camera_frame, self.object_name, stamp_ns)
+        if message is None:
             return
         T = self._types.types
-        ns = _nanoseconds(state.t) if stamp_ns is None else int(stamp_ns)
+        sec, nanosec = message.sec_nanosec
         header = T["std_msgs/msg/Header"](
-            stamp=T["builtin_interfaces/msg/Time"](sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000),
-            frame_id=self.camera_frame,
+            stamp=T["builtin_interfaces/msg/Time"](sec=sec, nanosec=nanosec), frame_id=message.frame_id
         )
-        placement, covariance = root_pose_in_camera(self.model, state)
-        x, y, z, qx, qy, qz, qw = pin.SE3ToXYZQUAT(placement)
+        (x, y, z), (qx, qy, qz, qw) = message.position, message.orientation
         pose = T["geometry_msgs/msg/Pose"](
             position=T["geometry_msgs/msg/Point"](x=x, y=y, z=z),
             orientation=T["geometry_msgs/msg/Quaternion"](x=qx, y=qy, z=qz, w=qw),
         )
-        finite = np.where(np.isfinite(covariance), covariance, -1.0)  # ROS: -1 marks an unknown variance
         messages = {
             "pose": T["geometry_msgs/msg/PoseStamped"](header=header, pose=pose),
             "pose_cov": T["geometry_msgs/msg/PoseWithCovarianceStamped"](
                 header=header,
-                pose=T["geometry_msgs/msg/PoseWithCovariance"](pose=pose, covariance=finite.reshape(-1)),
+                pose=T["geometry_msgs/msg/PoseWithCovariance"](pose=pose, covariance=np.array(message.covariance)),
             ),
-            "joints": self._joint_state(header, state, self._real),
-            "virtual": self._joint_state(header, state, self._virtual),
+            "joints": self._joint_state(header, message.joints),
+            "virtual": self._joint_state(header, message.virtual_joints),
             "tf": T["tf2_msgs/msg/TFMessage"](
                 transforms=[
                     T["geometry_msgs/msg/TransformStamped"](
                         header=header,
-                        child_frame_id=self.child_frame,
+                        child_frame_id=message.child_frame,
                         transform=T["geometry_msgs/msg/Transform"](
                             translation=T["geometry_msgs/msg/Vector3"](x=x, y=y, z=z),
                             rotation=T["geometry_msgs/msg/Quaternion"](x=qx, y=qy, z=qz, w=qw),
@@ -134,24 +192,21 @@ class PoseBagWriter:
                 ]
             ),
         }
-        for key, message in messages.items():
+        for key, ros_message in messages.items():
             if key == "virtual" and not self._virtual:
                 continue
-            data = self._types.serialize_cdr(message, message.__msgtype__)
-            self._writer.write(self._connections[key], ns, data)
+            data = self._types.serialize_cdr(ros_message, ros_message.__msgtype__)
+            self._writer.write(self._connections[key], message.stamp_ns, data)
         self.count += 1
 
-    def _joint_state(self, header: object, state: State, names: list[str]) -> object:
+    def _joint_state(self, header: object, joints: tuple[list[str], list[float], list[float]]) -> object:
         T = self._types.types
-        joints = state.joints
-        velocity = np.zeros(0)
-        if state.velocity is not None:
-            velocity = np.array([state.velocity[self.model.velocity_index[name]] for name in names])
+        names, positions, velocities = joints
         return T["sensor_msgs/msg/JointState"](
             header=header,
             name=list(names),
-            position=np.array([joints[name] for name in names], dtype=float),
-            velocity=velocity.astype(float),
+            position=np.array(positions, dtype=float),
+            velocity=np.array(velocities, dtype=float),
             effort=np.zeros(0),
         )
 
