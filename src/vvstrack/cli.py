@@ -88,6 +88,19 @@ def _build_parser() -> argparse.ArgumentParser:
     detect.add_argument("--image-topic", help="image topic of the bag (when it has several)")
     detect.add_argument("--out", type=Path, default=Path("."), help="output folder")
 
+    ros = commands.add_parser("ros", help="a live node: images from a ROS topic in, estimates out")
+    ros.add_argument("--markers", type=Path, required=True, help="markers file (YAML)")
+    ros.add_argument("--camera", type=Path, help="camera file (ROS or OpenCV YAML); default: the CameraInfo topic")
+    ros.add_argument("--image-topic", required=True, help="sensor_msgs Image or CompressedImage topic")
+    ros.add_argument("--camera-info-topic", help="CameraInfo topic (default: camera_info beside the image topic)")
+    ros.add_argument("--ros", type=int, choices=(1, 2), default=1, help="ROS 1 (a ROS master) or ROS 2 (DDS)")
+    ros.add_argument("--mode", choices=("converge", "paper"), default="converge")
+    ros.add_argument("--pixel-sigma", type=_number(1e-4, 100, "px"), default=None,
+                     help="detector noise per coordinate [px] if known; default: estimated")  # fmt: skip
+    ros.add_argument("--record", type=Path, help="also write the CSV files and the bag of 'vvstrack track' here")
+    ros.add_argument("--seconds", type=_number(1e-3, 1e9, "s"), default=None, help="stop after this long [s]")
+    ros.add_argument("--node-name", default="vvstrack", help="the node's name (ROS 1)")
+
     report = commands.add_parser("report", help="the paper's figures from estimates files")
     report.add_argument("estimates", type=Path, nargs="+", help="estimates CSV (several: one series each)")
     report.add_argument("--truth", type=Path, help="truth CSV (t, pose, joints[, command]) to draw beside")
@@ -271,9 +284,7 @@ def _track_images(args: argparse.Namespace) -> int:
             counts[state.status] += 1
             estimates.write(state)
             if len(rings):
-                rows = [(name or "", u, v) for name, (u, v) in zip(result.names, rings.centres)]
-                extras = np.column_stack((rings.quality, rings.positions[:, 0]))
-                detections.write(frame.t, rows, extras.tolist())
+                detections.write(frame.t, *result.detection_rows())
             if bag is not None:
                 bag.write(state, frame.stamp_ns)
             if video is not None:
@@ -294,6 +305,28 @@ def _track_images(args: argparse.Namespace) -> int:
     return 0
 
 
+def _ros(args: argparse.Namespace) -> int:
+    from .camera import Camera
+    from .model import ArticulatedModel
+    from .ros_node import RosNode
+
+    model = ArticulatedModel.from_markers_file(args.markers)
+    camera = Camera.from_file(args.camera) if args.camera is not None else None
+    info_topic = args.camera_info_topic or f"{args.image_topic.rsplit('/', 1)[0]}/camera_info"
+    has_virtual = bool(model.virtual_joints)
+    if args.ros == 1:
+        from .io.ros1 import Ros1Transport
+
+        transport = Ros1Transport(args.node_name, args.image_topic, info_topic, model.robot_name, has_virtual)
+    else:
+        from .io.ros2_dds import Ros2Transport
+
+        transport = Ros2Transport(args.image_topic, info_topic, model.robot_name, has_virtual)
+    node = RosNode(model, transport, camera, mode=args.mode, pixel_sigma=args.pixel_sigma, record=args.record,
+                   log=sys.stderr)  # fmt: skip
+    return node.run(args.seconds)
+
+
 def _run(args: argparse.Namespace) -> int:
     _require_extra(args.command)
     if args.command == "demo":
@@ -308,6 +341,8 @@ def _run(args: argparse.Namespace) -> int:
         return _track_images(args)
     if args.command == "detect":
         return _detect(args)
+    if args.command == "ros":
+        return _ros(args)
     from .report import report
 
     written = report(args.estimates, _output_folder(args.out), args.truth)

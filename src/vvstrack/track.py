@@ -47,6 +47,13 @@ class TrackResult:
         """The estimate's status."""
         return self.state.status
 
+    def detection_rows(self) -> tuple[list[tuple[str, float, float]], list[list[float]]]:
+        """Rows ``(name or "", u, v)`` of the detections and their ``quality, x, y, z`` (for the detections CSV)."""
+        rings = self.detections
+        rows = [(name or "", float(u), float(v)) for name, (u, v) in zip(self.names, rings.centres)]
+        extras = np.column_stack((rings.quality, rings.positions[:, 0])) if len(rings) else np.zeros((0, 4))
+        return rows, extras.tolist()
+
     def named(self) -> dict[str, tuple[float, float]]:
         """Marker name -> (u, v) [px] of the named detections."""
         return {n: (float(u), float(v)) for n, (u, v) in zip(self.names, self.detections.centres) if n is not None}

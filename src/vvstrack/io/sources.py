@@ -215,9 +215,13 @@ def _decode_image(message: Any, msgtype: str, where: str) -> np.ndarray:
     channels = {"mono8": 1, "8uc1": 1, "bgr8": 3, "rgb8": 3, "8uc3": 3, "bgra8": 4, "rgba8": 4, "mono16": 2, "16uc1": 2}
     if encoding.startswith("bayer_"):
         channels[encoding] = 1
-    if encoding not in channels or data.size < height * step:
+    if encoding not in channels:
+        raise InputError(where, "Image.encoding", f"{encoding!r} ({width} x {height}) is not supported")
+    if step < width * channels[encoding] or data.size < height * step:
         raise InputError(
-            where, "Image.encoding", f"{encoding!r} ({width} x {height}, {data.size} bytes) is not supported"
+            where,
+            "Image.step",
+            f"{step} bytes per row and {data.size} bytes do not hold {width} x {height} {encoding} pixels",
         )
     rows = data[: height * step].reshape(height, step)
     if channels[encoding] == 2:

@@ -1,0 +1,291 @@
+"""``vvstrack ros``: the tracker as a live node beside a camera driver.
+
+Images arrive on the transport's threads and wait in a one-image slot; the node's loop takes the
+newest, tracks it and publishes its estimate stamped with the image's stamp, in its ``frame_id``. An
+image that arrives while another is still waiting replaces it and is counted as dropped: when the
+node falls behind it drops frames instead of queueing them, and it says how many. A bad image, a
+topic of the wrong type or a camera that changes resolution is one logged line, and the node goes on.
+SIGINT and SIGTERM stop it cleanly: the recording (``--record``) is closed complete.
+"""
+
+from __future__ import annotations
+
+import signal
+import threading
+import time
+from collections import Counter
+from contextlib import ExitStack
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable, Protocol, TextIO
+
+import numpy as np
+
+from .camera import Camera
+from .estimate import Estimator
+from .exceptions import InputError
+from .io.ros_bag import EstimateMessage, estimate_message
+from .io.sources import _decode_image
+from .model import ArticulatedModel
+from .track import Tracker
+
+
+class Transport(Protocol):
+    """What the node needs of ROS 1 or ROS 2."""
+
+    version: int
+
+    def subscribe(self, on_image: Callable[[str, Any, str], None], on_info: Callable[[Any], None]) -> None:
+        """Call ``on_image(msgtype, message, problem)`` per image message, ``on_info(message)`` per CameraInfo."""
+
+    def publish(self, message: EstimateMessage | None, status: dict[str, object], stamp_ns: int, frame_id: str) -> None:
+        """Publish one frame's estimate (None: nothing to publish but its status)."""
+
+    def is_shutdown(self) -> bool:
+        """The middleware stopped the node."""
+        return False
+
+    def close(self) -> None:
+        """Leave the graph."""
+
+
+@dataclass(frozen=True)
+class Incoming:
+    """An image message as it arrived."""
+
+    msgtype: str
+    message: Any
+    received: float  # time.monotonic() at arrival [s]
+
+
+class LatestImage:
+    """A one-image slot: a new image replaces the one not yet taken (counted as dropped)."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._ready = threading.Event()
+        self._item: Incoming | None = None
+        self.received = 0
+        self.dropped = 0
+
+    def put(self, item: Incoming) -> None:
+        """Offer an image (the transport's thread)."""
+        with self._lock:
+            self.received += 1
+            if self._item is not None:
+                self.dropped += 1
+            self._item = item
+            self._ready.set()
+
+    def take(self, timeout: float) -> Incoming | None:
+        """The newest image, waiting at most ``timeout`` [s] for one (None if none came)."""
+        if not self._ready.wait(timeout):
+            return None
+        with self._lock:
+            item, self._item = self._item, None
+            self._ready.clear()
+        return item
+
+
+def _stamp_ns(header: Any) -> int:
+    stamp = header.stamp
+    if hasattr(stamp, "nanosec"):  # ROS 2
+        return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+    return int(stamp.secs) * 1_000_000_000 + int(stamp.nsecs)  # ROS 1
+
+
+def camera_from_info(message: Any, where: str) -> Camera:
+    """The camera of a ROS 1 or ROS 2 CameraInfo message."""
+    k = message.K if hasattr(message, "K") else message.k
+    d = message.D if hasattr(message, "D") else message.d
+    return Camera.from_camera_info(k, d, message.distortion_model, message.width, message.height, where)
+
+
+class RosNode:
+    """The tracker on a live topic.
+
+    Args:
+        model: the articulated model.
+        transport: ROS 1 or ROS 2 (subscribed by :meth:`run`).
+        camera: the camera (None: from the first CameraInfo).
+        mode: the estimator's mode.
+        pixel_sigma: the detector's noise if known [px].
+        record: a folder for the estimates, detections and bag ``vvstrack track`` writes, or None.
+        log: where the node's lines go.
+    """
+
+    def __init__(
+        self,
+        model: ArticulatedModel,
+        transport: Transport,
+        camera: Camera | None = None,
+        *,
+        mode: str = "converge",
+        pixel_sigma: float | None = None,
+        record: Path | None = None,
+        log: TextIO,
+    ) -> None:
+        self.model = model
+        self.transport = transport
+        self.fixed_camera = camera
+        self.camera = camera
+        self.mode = mode
+        self.pixel_sigma = pixel_sigma
+        self.record = record
+        self.log = log
+        self.latest = LatestImage()
+        self.stop = threading.Event()
+        self.counts: Counter[str] = Counter()
+        self.tracker: Tracker | None = None if camera is None else self._tracker(camera)
+        self._warned: set[str] = set()
+        self._latency: list[float] = []
+        self._lock = threading.Lock()
+
+    def _tracker(self, camera: Camera) -> Tracker:
+        estimator = Estimator(self.model, camera, mode=self.mode, pixel_sigma=self.pixel_sigma)
+        return Tracker(self.model, camera, estimator=estimator)
+
+    def say(self, line: str, key: str | None = None) -> None:
+        """One line on the log (once per ``key`` if given: a repeated problem is not repeated)."""
+        if key is not None:
+            if key in self._warned:
+                return
+            self._warned.add(key)
+        print(f"vvstrack ros: {line}", file=self.log, flush=True)
+
+    # -- transport callbacks (their threads) -----------------------------------------------------------
+
+    def on_image(self, msgtype: str, message: Any, problem: str) -> None:
+        """An image message arrived (or a message that is not one: ``problem``)."""
+        if problem:
+            self.say(f"{getattr(self.transport, 'image_topic', 'image topic')} {problem}; ignored", key=problem)
+            return
+        self.latest.put(Incoming(msgtype, message, time.monotonic()))
+
+    def on_info(self, message: Any) -> None:
+        """A CameraInfo arrived: the camera of the tracker, unless ``--camera`` gave one."""
+        if self.fixed_camera is not None:
+            return
+        try:
+            camera = camera_from_info(message, getattr(self.transport, "info_topic", "camera_info"))
+        except InputError as error:
+            self.say(f"{error}; camera info ignored", key=str(error))
+            return
+        with self._lock:
+            if self.camera is not None and (camera.width, camera.height) == (self.camera.width, self.camera.height):
+                if np.array_equal(camera.matrix, self.camera.matrix):
+                    return
+            if self.camera is not None:
+                self.say(
+                    f"the camera changed from {self.camera.width} x {self.camera.height} to "
+                    f"{camera.width} x {camera.height}: tracking starts again with it"
+                )
+            self.camera = camera
+            self.tracker = self._tracker(camera)
+
+    # -- the loop ------------------------------------------------------------------------------------
+
+    def run(self, seconds: float | None = None) -> int:
+        """Track until stopped (SIGINT, SIGTERM, the transport's shutdown, or ``seconds``); returns the exit status."""
+        previous = {}
+        if threading.current_thread() is threading.main_thread():  # signals reach the main thread only
+            previous = {sig: signal.signal(sig, lambda *_: self.stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
+        deadline = None if seconds is None else time.monotonic() + seconds
+        self.transport.subscribe(self.on_image, self.on_info)
+        self.say(f"ROS {self.transport.version}: tracking {getattr(self.transport, 'image_topic', '')}")
+        started = time.monotonic()
+        try:
+            with ExitStack() as files:
+                sinks = self._open_record(files)
+                while not self.stop.is_set() and not self.transport.is_shutdown():
+                    if deadline is not None and time.monotonic() > deadline:
+                        break
+                    item = self.latest.take(0.1)
+                    if item is not None:
+                        self._process(item, sinks)
+        finally:
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
+            self.transport.close()
+        elapsed = max(time.monotonic() - started, 1e-9)
+        frames = sum(self.counts.values())
+        latency = f"{1e3 * float(np.median(self._latency)):.1f} ms" if self._latency else "-"
+        summary = ", ".join(f"{count} {status}" for status, count in sorted(self.counts.items())) or "no frame"
+        self.say(
+            f"stopped: {frames} frames ({summary}), {self.latest.dropped} of {self.latest.received} images dropped, "
+            f"{frames / elapsed:.1f} frames/s, median latency {latency}"
+        )
+        return 0
+
+    def _open_record(self, files: ExitStack) -> dict[str, Any]:
+        if self.record is None:
+            return {}
+        from .io.csv_files import DetectionsWriter, EstimatesWriter
+
+        self.record.mkdir(parents=True, exist_ok=True)
+        return {
+            "bag": None,  # opened with the first frame: its frame_id names the camera frame
+            "files": files,
+            "estimates": files.enter_context(EstimatesWriter(self.record / "estimates.csv", self.model.joint_names)),
+            "detections": files.enter_context(
+                DetectionsWriter(self.record / "detections.csv", ["quality", "x", "y", "z"])
+            ),
+        }
+
+    def _process(self, item: Incoming, sinks: dict[str, Any]) -> None:
+        message = item.message
+        topic = getattr(self.transport, "image_topic", "image")
+        with self._lock:
+            tracker, camera = self.tracker, self.camera
+        if tracker is None or camera is None:
+            self.say(f"waiting for a CameraInfo on {getattr(self.transport, 'info_topic', None)}", key="no camera")
+            return
+        stamp_ns = _stamp_ns(message.header)
+        frame_id = message.header.frame_id or "camera_optical_frame"
+        try:
+            image = _decode_image(message, item.msgtype, f"{topic}@{stamp_ns}")
+        except InputError as error:
+            self.say(f"{error}; image skipped", key=f"decode {error.problem}")
+            return
+        if image.shape[:2] != (camera.height, camera.width):
+            self.say(
+                f"{topic}: images are {image.shape[1]} x {image.shape[0]}, the camera {camera.width} x "
+                f"{camera.height}; skipped until they agree",
+                key=f"size {image.shape[:2]}",
+            )
+            return
+        t = stamp_ns * 1e-9
+        if tracker.estimator.state is not None and t <= tracker.estimator.state.t:
+            self.say(f"{topic}: a stamp went back in time ({t:.9f} s); tracking starts again")
+            with self._lock:
+                tracker = self.tracker = self._tracker(camera)
+        start = time.perf_counter()
+        result = tracker.process(image, t)
+        state = result.state
+        self.counts[str(state.status)] += 1
+        estimate = estimate_message(self.model, state, frame_id, self.model.robot_name, stamp_ns)
+        status = {
+            "name": f"vvstrack/{self.model.robot_name}",
+            "status": str(state.status),
+            "error_px": f"{state.error_px:.4f}",
+            "n_markers": state.n_markers if state.status.has_estimate else 0,
+            "process_ms": f"{1e3 * (time.perf_counter() - start):.3f}",
+            "latency_ms": f"{1e3 * (time.monotonic() - item.received):.3f}",
+            "dropped": self.latest.dropped,
+            "reasons": "; ".join(state.reasons),
+        }
+        self.transport.publish(estimate, status, stamp_ns, frame_id)
+        self._latency.append(time.monotonic() - item.received)
+        if sinks:
+            self._record(sinks, result, frame_id, stamp_ns)
+
+    def _record(self, sinks: dict[str, Any], result: Any, frame_id: str, stamp_ns: int) -> None:
+        from .io.ros_bag import PoseBagWriter
+
+        state, rings = result.state, result.detections
+        if sinks["bag"] is None:
+            sinks["bag"] = sinks["files"].enter_context(PoseBagWriter(self.record / "rosbag", self.model, frame_id))
+        sinks["estimates"].write(state)
+        if len(rings):
+            sinks["detections"].write(state.t, *result.detection_rows())
+        sinks["bag"].write(state, stamp_ns)
