@@ -120,7 +120,7 @@ def test_bad_images_and_topics_are_one_line_each_and_the_node_goes_on(
         transport.on_image("sensor_msgs/msg/Image", good[0][0], "")  # before any CameraInfo: waits, says so
         time.sleep(0.3)
         transport.on_info(good[0][1])
-        for k in range(3):  # one line however often it comes
+        for _ in range(3):  # one line however often it comes
             transport.on_image("std_msgs/String", None, "is a std_msgs/String topic, not sensor_msgs/Image")
             time.sleep(0.05)
         image, _ = good[1]
@@ -242,7 +242,8 @@ def test_ros1_node_publishes_what_track_writes(tmp_path: Path, printer: vt.Artic
         np.testing.assert_allclose(lookup[1:], pose[2:], atol=1e-12)
     assert [tf[1:] for tf in record["tf"]] == [[FRAME_ID, "printer/printer"]] * len(stamps)
     assert [joints[1] for joints in record["joints"]] == [["rack"]] * len(stamps)
-    np.testing.assert_allclose([joints[2][0] for joints in record["joints"]], [float(r["rack"]) for r in rows], atol=1e-12)
+    rack = [joints[2][0] for joints in record["joints"]]
+    np.testing.assert_allclose(rack, [float(row["rack"]) for row in rows], atol=1e-12)
     assert [status[2]["status"] for status in record["status"]] == [row["status"] for row in rows]
     assert [status[1] for status in record["status"]] == [{"ok": 0, "degraded": 1}[row["status"]] for row in rows]
     assert [int(status[2]["n_markers"]) for status in record["status"]] == [int(row["n_markers"]) for row in rows]
