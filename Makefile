@@ -14,7 +14,7 @@ CORE_SOURCES := $(wildcard cpp/CMakeLists.txt cpp/*/*.cpp cpp/*/*.hpp cpp/includ
 $(STAMP): pyproject.toml $(CORE_SOURCES)
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e '.[demo,test,dev]'
+	$(BIN)/python -m pip install --quiet -e '.[demo,test,dev,ros]'
 	touch $(STAMP)
 
 # Software OpenGL for MuJoCo's renderer: installed when run as root, else one clear message.
@@ -45,6 +45,7 @@ bench: $(STAMP)
 	$(BIN)/python bench/estimator.py
 	$(BIN)/python bench/detector.py
 	$(BIN)/python bench/tracker.py
+	$(BIN)/python bench/ros_node.py
 
 lint: $(STAMP)
 	$(BIN)/ruff check src tests bench examples

@@ -105,3 +105,10 @@ def test_a_missing_extra_is_named_in_one_line(installed: Path, tmp_path: Path, c
     assert result.stderr.strip().splitlines() == [result.stderr.strip()]
     assert "pip install 'vvstrack[demo]'" in result.stderr and "Traceback" not in result.stderr
     assert shutil.which("vvstrack", path=str(installed))
+
+
+def test_ros2_without_the_ros_extra_is_named_in_one_line(installed: Path, tmp_path: Path) -> None:
+    command = ["ros", "--markers", str(printer_markers_path()), "--image-topic", "/camera/image_raw", "--ros", "2"]
+    result = run([str(installed / "vvstrack"), *command], cwd=tmp_path)
+    assert result.returncode == 2 and result.stderr.strip().splitlines() == [result.stderr.strip()]
+    assert "pip install 'vvstrack[ros]'" in result.stderr and "Traceback" not in result.stderr

@@ -153,6 +153,17 @@ def test_bad_images_and_topics_are_one_line_each_and_the_node_goes_on(
 # -- a real ROS 1 master ------------------------------------------------------------------------------
 
 
+def tracked_reference(
+    folder: Path, bag: Path, model: vt.ArticulatedModel
+) -> tuple[Path, list[dict[str, str]], list[np.ndarray]]:
+    """What `vvstrack track` makes of a bag (the camera file, its estimates rows, the root poses they give)."""
+    camera = camera_file(folder, CAMERA)
+    assert main(["track", "--markers", str(PRINTER_MARKERS), "--input", str(bag), "--camera", str(camera),
+                 "--out", str(folder / "track"), "--no-bag"]) == 0  # fmt: skip
+    rows = read_csv(folder / "track" / "estimates.csv")
+    return camera, rows, expected_root_poses(model, rows)
+
+
 def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("localhost", 0))
@@ -174,11 +185,7 @@ def test_ros1_node_publishes_what_track_writes(tmp_path: Path, printer: vt.Artic
     """roscore, rosbag play, vvstrack ros, a rospy listener: the poses of `vvstrack track`, the images' stamps."""
     bag = tmp_path / "input.bag"
     write_ros1_bag(bag, CAMERA, recording)
-    camera = camera_file(tmp_path, CAMERA)
-    assert main(["track", "--markers", str(PRINTER_MARKERS), "--input", str(bag), "--camera", str(camera),
-                 "--out", str(tmp_path / "track"), "--no-bag"]) == 0  # fmt: skip
-    rows = read_csv(tmp_path / "track" / "estimates.csv")
-    expected = expected_root_poses(printer, rows)
+    camera, rows, expected = tracked_reference(tmp_path, bag, printer)
 
     port = _free_port()
     env = {**os.environ, "ROS_MASTER_URI": f"http://localhost:{port}", "ROS_HOME": str(tmp_path / "ros")}
