@@ -69,7 +69,7 @@ def generated_types() -> dict[str, type]:
     for msgtype in ("sensor_msgs/msg/Image", "sensor_msgs/msg/CameraInfo", "sensor_msgs/msg/JointState",
                     "geometry_msgs/msg/PoseStamped", "geometry_msgs/msg/PoseWithCovarianceStamped",
                     "tf2_msgs/msg/TFMessage", "diagnostic_msgs/msg/DiagnosticArray",
-                    "sensor_msgs/msg/CompressedImage"):  # fmt: skip
+                    "sensor_msgs/msg/CompressedImage", "std_msgs/msg/String"):  # fmt: skip
         build(msgtype)
     return built
 
@@ -167,6 +167,10 @@ def test_ros2_node_publishes_what_track_writes(
             assert time.monotonic() < deadline, "the node's reader and writers never matched"
             time.sleep(0.1)
         time.sleep(0.5)
+        # a writer of another type on the image topic (another participant): the node says so, once
+        other = DomainParticipant(17)
+        wrong = Topic(other, "rt/camera/image_raw", types["std_msgs/msg/String"])
+        wrong_writer = DataWriter(other, wrong, qos=driver)
         for stamp, image, _ in recording:
             message, _info = image_messages(STORE, CAMERA, stamp, image)
             ddspy_write(images._ref, bytes(STORE.serialize_cdr(message, "sensor_msgs/msg/Image")))
@@ -187,6 +191,8 @@ def test_ros2_node_publishes_what_track_writes(
             node.wait()
     text = (tmp_path / "node.log").read_text()
     assert f"0 of {len(recording)} images dropped" in text, text
+    assert text.count("is published as std_msgs::msg::dds_::String_, not sensor_msgs::msg::dds_::Image_") == 1, text
+    del wrong_writer, wrong, other
     stamps = [stamp for stamp, _, _ in recording]
     poses = received["pose"]
     assert [p.header.stamp.sec * 10**9 + p.header.stamp.nanosec for p in poses] == stamps

@@ -254,6 +254,9 @@ def test_ros1_node_publishes_what_track_writes(tmp_path: Path, printer: vt.Artic
     assert [status[2]["status"] for status in record["status"]] == [row["status"] for row in rows]
     assert [status[1] for status in record["status"]] == [{"ok": 0, "degraded": 1}[row["status"]] for row in rows]
     assert [int(status[2]["n_markers"]) for status in record["status"]] == [int(row["n_markers"]) for row in rows]
+    for _, _, values in record["status"]:  # the stages add up to the frame's processing
+        stages = sum(float(values[f"{stage}_ms"]) for stage in ("detect", "name", "estimate"))
+        assert 0 < stages <= float(values["process_ms"]) + 1e-3 and float(values["latency_ms"]) >= stages
     assert len(record["pose_cov"]) == len(stamps)
     # the recording equals what track wrote
     recorded = read_csv(tmp_path / "record" / "estimates.csv")

@@ -13,7 +13,7 @@ from __future__ import annotations
 import signal
 import threading
 import time
-from collections import Counter
+from collections import Counter, deque
 from contextlib import ExitStack
 from dataclasses import dataclass
 from pathlib import Path
@@ -139,6 +139,7 @@ class RosNode:
         self.tracker: Tracker | None = None if camera is None else self._tracker(camera)
         self._warned: set[str] = set()
         self._latency: list[float] = []
+        self._done: deque[float] = deque(maxlen=30)  # when the last frames were tracked (the rate)
         self._lock = threading.Lock()
 
     def _tracker(self, camera: Camera) -> Tracker:
@@ -260,8 +261,11 @@ class RosNode:
             with self._lock:
                 tracker = self.tracker = self._tracker(camera)
         start = time.perf_counter()
+        before = dict(tracker.timing)
         result = tracker.process(image, t)
         state = result.state
+        self._done.append(time.monotonic())
+        rate = (len(self._done) - 1) / (self._done[-1] - self._done[0]) if len(self._done) > 1 else 0.0
         self.counts[str(state.status)] += 1
         estimate = estimate_message(self.model, state, frame_id, self.model.robot_name, stamp_ns)
         status = {
@@ -269,8 +273,11 @@ class RosNode:
             "status": str(state.status),
             "error_px": f"{state.error_px:.4f}",
             "n_markers": state.n_markers if state.status.has_estimate else 0,
+            **{f"{stage}_ms": f"{1e3 * (tracker.timing[stage] - before[stage]):.3f}" for stage in before},
             "process_ms": f"{1e3 * (time.perf_counter() - start):.3f}",
             "latency_ms": f"{1e3 * (time.monotonic() - item.received):.3f}",
+            "age_ms": f"{1e-6 * (time.time_ns() - stamp_ns):.3f}",
+            "rate_hz": f"{rate:.2f}",
             "dropped": self.latest.dropped,
             "reasons": "; ".join(state.reasons),
         }

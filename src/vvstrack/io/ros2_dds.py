@@ -326,9 +326,21 @@ class Ros2Transport:
                 if getattr(sample, "sample_info", None) is not None and sample.sample_info.valid_data:
                     on_info(sample)
 
-        topic = self._Topic(self._participant, dds_topic(self.image_topic), TYPES[msgtype])
+        image_topic, expected = dds_topic(self.image_topic), TYPES[msgtype].__idl_typename__
+
+        def publications(reader: Any) -> None:  # a writer of another type on the image topic never matches: say so
+            for endpoint in reader.take(16):
+                type_name = getattr(endpoint, "type_name", None)
+                if getattr(endpoint, "topic_name", None) == image_topic and type_name and type_name != expected:
+                    on_image(type_name, None, f"is published as {type_name}, not {expected}")
+
+        topic = self._Topic(self._participant, image_topic, TYPES[msgtype])
         listener = self._Listener(on_data_available=images)
         self._readers.append(self._DataReader(self._participant, topic, qos=self._sensor_qos, listener=listener))
+        from cyclonedds.builtin import BuiltinDataReader, BuiltinTopicDcpsPublication
+
+        listener = self._Listener(on_data_available=publications)
+        self._readers.append(BuiltinDataReader(self._participant, BuiltinTopicDcpsPublication, listener=listener))
         if self.info_topic:
             topic = self._Topic(self._participant, dds_topic(self.info_topic), CameraInfo)
             listener = self._Listener(on_data_available=infos)
