@@ -34,6 +34,8 @@ class Transport(Protocol):
     """What the node needs of ROS 1 or ROS 2."""
 
     version: int
+    image_topic: str
+    info_topic: str | None
 
     def subscribe(self, on_image: Callable[[str, Any, str], None], on_info: Callable[[Any], None]) -> None:
         """Call ``on_image(msgtype, message, problem)`` per image message, ``on_info(message)`` per CameraInfo."""
@@ -159,7 +161,7 @@ class RosNode:
     def on_image(self, msgtype: str, message: Any, problem: str) -> None:
         """An image message arrived (or a message that is not one: ``problem``)."""
         if problem:
-            self.say(f"{getattr(self.transport, 'image_topic', 'image topic')} {problem}; ignored", key=problem)
+            self.say(f"{self.transport.image_topic} {problem}; ignored", key=problem)
             return
         self.latest.put(Incoming(msgtype, message, time.monotonic()))
 
@@ -168,7 +170,7 @@ class RosNode:
         if self.fixed_camera is not None:
             return
         try:
-            camera = camera_from_info(message, getattr(self.transport, "info_topic", "camera_info"))
+            camera = camera_from_info(message, self.transport.info_topic or "camera_info")
         except InputError as error:
             self.say(f"{error}; camera info ignored", key=str(error))
             return
@@ -193,7 +195,7 @@ class RosNode:
             previous = {sig: signal.signal(sig, lambda *_: self.stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
         deadline = None if seconds is None else time.monotonic() + seconds
         self.transport.subscribe(self.on_image, self.on_info)
-        self.say(f"ROS {self.transport.version}: tracking {getattr(self.transport, 'image_topic', '')}")
+        self.say(f"ROS {self.transport.version}: tracking {self.transport.image_topic}")
         started = time.monotonic()
         try:
             with ExitStack() as files:
@@ -235,11 +237,11 @@ class RosNode:
 
     def _process(self, item: Incoming, sinks: dict[str, Any]) -> None:
         message = item.message
-        topic = getattr(self.transport, "image_topic", "image")
+        topic = self.transport.image_topic
         with self._lock:
             tracker, camera = self.tracker, self.camera
         if tracker is None or camera is None:
-            self.say(f"waiting for a CameraInfo on {getattr(self.transport, 'info_topic', None)}", key="no camera")
+            self.say(f"waiting for a CameraInfo on {self.transport.info_topic}", key="no camera")
             return
         stamp_ns = _stamp_ns(message.header)
         frame_id = message.header.frame_id or "camera_optical_frame"
