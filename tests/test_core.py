@@ -19,7 +19,7 @@ from hypothesis import strategies as st
 import vvstrack as vt
 from vvstrack.estimate import CauchyLoss, HuberLoss, SquaredLoss, TukeyLoss, covariance_from_jacobian
 from vvstrack.estimate.problem import Problem, compute_reprojection
-from vvstrack.estimate.solve import solve_least_squares
+from vvstrack.estimate.solve import CORE_STATUSES, solve_least_squares
 
 from . import reference
 from .test_model import random_configuration
@@ -93,6 +93,23 @@ LOSSES = {
 }
 
 
+def random_view(
+    model: vt.ArticulatedModel, camera: vt.Camera, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray]:
+    """A random configuration about 1 m ahead, and its markers' pixels (the reference's) with 0.5 px noise."""
+    q_true = random_configuration(model, rng)
+    q_true[:3] = (rng.uniform(-0.05, 0.05), rng.uniform(-0.05, 0.05), rng.uniform(0.8, 1.2))
+    measured = reference.reprojection(model, camera, model.pinocchio_from_configuration(q_true)).pixels
+    return q_true, measured + rng.normal(0.0, 0.5, measured.shape)
+
+
+def offset_start(model: vt.ArticulatedModel, q_true: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """A start about 0.03 (tangent units) from ``q_true``, clipped to the limits, in Pinocchio's layout."""
+    start = model.pinocchio_from_configuration(model.integrate(q_true, rng.normal(0.0, 0.03, model.nv)))
+    model.clip_pinocchio(start)
+    return start
+
+
 @pytest.mark.parametrize("loss_name", sorted(LOSSES))
 @pytest.mark.parametrize("model_name", ["printer", "cabinet"])
 def test_solver_agrees_with_the_python_reference(
@@ -104,10 +121,7 @@ def test_solver_agrees_with_the_python_reference(
     rng = np.random.default_rng(sorted(LOSSES).index(loss_name))
     for trial in range(25):
         camera = CAMERAS[sorted(CAMERAS)[trial % len(CAMERAS)]]
-        q_true = random_configuration(model, rng)
-        q_true[:3] = (rng.uniform(-0.05, 0.05), rng.uniform(-0.05, 0.05), rng.uniform(0.8, 1.2))
-        measured = reference.reprojection(model, camera, model.pinocchio_from_configuration(q_true)).pixels
-        measured = measured + rng.normal(0.0, 0.5, measured.shape)
+        q_true, measured = random_view(model, camera, rng)
         if trial % 3 == 0:
             measured[int(rng.integers(len(measured)))] += rng.normal(0.0, 30.0, 2)  # a gross error
         visible = np.ones(len(model.markers), dtype=bool)
@@ -117,8 +131,7 @@ def test_solver_agrees_with_the_python_reference(
         if trial % 4 == 1:
             active[6 + int(rng.integers(model.nv - 6))] = False  # a locked joint
         problem = Problem(measured, visible, active)
-        start = model.pinocchio_from_configuration(model.integrate(q_true, rng.normal(0.0, 0.03, model.nv)))
-        model.clip_pinocchio(start)
+        start = offset_start(model, q_true, rng)
         options = dict(loss=loss, noise_px=0.5, max_iterations=int(rng.integers(3, 40)), tolerance_px=1e-3)
         ours = solve_least_squares(model, camera, problem, start, **options)  # type: ignore[arg-type]
         theirs = reference.solve(
@@ -146,10 +159,7 @@ def test_a_whole_frame_fit_equals_the_reference(model_name: str, request: pytest
     diameters = np.array([m.outer_diameter for m in model.markers])
     for trial in range(30):
         camera = CAMERAS[sorted(CAMERAS)[trial % len(CAMERAS)]]
-        q_true = random_configuration(model, rng)
-        q_true[:3] = (rng.uniform(-0.05, 0.05), rng.uniform(-0.05, 0.05), rng.uniform(0.8, 1.2))
-        measured = reference.reprojection(model, camera, model.pinocchio_from_configuration(q_true)).pixels
-        measured = measured + rng.normal(0.0, 0.5, measured.shape)
+        q_true, measured = random_view(model, camera, rng)
         unseen = rng.choice(p, size=int(rng.integers(0, 3)), replace=False)
         measured[unseen] = np.nan
         if trial % 5 == 2 and p - len(unseen) > 3:  # a half-measured row counts as not seen
@@ -160,8 +170,7 @@ def test_a_whole_frame_fit_equals_the_reference(model_name: str, request: pytest
         if trial % 4 == 1:
             estimated[6 + int(rng.integers(nv - 6))] = False  # a locked joint
         active = model.marker_support[visible].any(axis=0) & estimated
-        start = model.pinocchio_from_configuration(model.integrate(q_true, rng.normal(0.0, 0.03, nv)))
-        model.clip_pinocchio(start)
+        start = offset_start(model, q_true, rng)
         block = np.empty(nq + nv + Summary.size(nv, p))
         cost, iterations, status, worst, n_visible, n_active, dof, flags = core_solver(model, camera).fit(
             start, measured, estimated, 20, 1e-3, 0.01, 0.5, diameters, block
@@ -179,7 +188,7 @@ def test_a_whole_frame_fit_equals_the_reference(model_name: str, request: pytest
         q_pin, step = block[:nq], block[nq : nq + nv]
         summary = Summary.from_core(block, nq + nv, nv, p, flags)
         assert (n_visible, n_active, dof) == (visible.sum(), active.sum(), 2 * visible.sum() - active.sum())
-        assert (iterations, status) == (theirs.iterations, list(type(theirs.status)).index(theirs.status))
+        assert (iterations, CORE_STATUSES[status]) == (theirs.iterations, theirs.status)
         assert np.abs(pin.difference(model.model, q_pin, theirs.reprojection.q_pin)).max() < 1e-9
         assert abs(cost - theirs.cost) <= 1e-9 * max(1.0, theirs.cost)
         assert worst == pytest.approx(theirs.norms.max(), abs=1e-9)

@@ -15,7 +15,7 @@ from rosbags.typesys import Stores, get_typestore
 import vvstrack as vt
 from vvstrack.cli import main
 from vvstrack.io.ros_bag import root_pose_in_camera
-from vvstrack.io.sources import _decode_image
+from vvstrack.io.sources import decode_image
 from vvstrack.sim.scenario import oblique_view
 from vvstrack.sim.synthetic import model_rings, render_rings
 
@@ -330,10 +330,10 @@ def test_image_encodings(encoding: str) -> None:
     message = T["sensor_msgs/msg/Image"](
         header=header, height=6, width=8, encoding=encoding, is_bigendian=0, step=step, data=data
     )
-    np.testing.assert_array_equal(_decode_image(message, "sensor_msgs/msg/Image", "test"), expected)
+    np.testing.assert_array_equal(decode_image(message, "sensor_msgs/msg/Image", "test"), expected)
     ok, png = cv2.imencode(".png", bgr)
     compressed = T["sensor_msgs/msg/CompressedImage"](header=header, format="png", data=png.reshape(-1))
-    np.testing.assert_array_equal(_decode_image(compressed, "sensor_msgs/msg/CompressedImage", "test"), bgr)
+    np.testing.assert_array_equal(decode_image(compressed, "sensor_msgs/msg/CompressedImage", "test"), bgr)
 
 
 def test_interrupted_run_keeps_valid_files(

@@ -90,12 +90,19 @@ using BoolVector = Eigen::Matrix<bool, Eigen::Dynamic, 1>;
 // a State's configuration, are accepted as they are).
 using Flags = Eigen::Ref<const BoolVector>;
 
-/// One frame's arrays against the model: q (nq), measured (p, 2), visible (p), active (nv).
-void check_frame(const vvstrack::Model& model, const Vector& q, const Array& measured, const Flags& visible,
-                 const Flags& active, const char* what) {
+/// One frame's arrays against the model: q (nq), measured (p, 2), a mask per tangent column (nv).
+void check_frame(const vvstrack::Model& model, const Vector& q, const Array& measured, const Flags& columns,
+                 const char* what) {
   if (q.size() != model.nq() || measured.rows() != model.n_markers() || measured.cols() != 2 ||
-      visible.size() != model.n_markers() || active.size() != model.nv())
+      columns.size() != model.nv())
     throw std::invalid_argument(std::string(what) + ": inconsistent sizes");
+}
+
+/// The same with a mask per marker (p): the visible rows.
+void check_frame(const vvstrack::Model& model, const Vector& q, const Array& measured, const Flags& visible,
+                 const Flags& columns, const char* what) {
+  check_frame(model, q, measured, columns, what);
+  if (visible.size() != model.n_markers()) throw std::invalid_argument(std::string(what) + ": inconsistent sizes");
 }
 
 /// (reprojection, cost, iterations, status, weights, norms) of a solve.
@@ -279,7 +286,7 @@ NB_MODULE(_core, m) {
              int max_iterations, double tolerance_px, double min_depth, double sigma,
              const Vector& ring_diameters, Out out) {
             const vvstrack::Model& model = solver.model();
-            check_frame(model, q, measured, BoolVector::Constant(model.n_markers(), true), estimated, "fit");
+            check_frame(model, q, measured, estimated, "fit");
             check_diameters(model, ring_diameters);
             check_out(out, model.nq() + model.nv() + summary_size(model), "fit");
             vvstrack::SolveOptions options;
@@ -308,7 +315,7 @@ NB_MODULE(_core, m) {
              const Vector& ring_diameters, Out out) {
             const vvstrack::Model& model = solver.model();
             check_frame(model, q, measured, visible, active, "summarize");
-            check_frame(model, q, measured, visible, estimated, "summarize");
+            check_frame(model, q, measured, estimated, "summarize");
             check_diameters(model, ring_diameters);
             check_out(out, summary_size(model), "summarize");
             vvstrack::Summary summary;
@@ -329,7 +336,7 @@ NB_MODULE(_core, m) {
              const std::string& loss_name, double loss_parameter, double noise_px, double outlier_threshold,
              double period, double min_depth, const Vector& ring_diameters, Out out) {
             const vvstrack::Model& model = solver.model();
-            check_frame(model, q, measured, BoolVector::Constant(model.n_markers(), true), estimated, "vvs_step");
+            check_frame(model, q, measured, estimated, "vvs_step");
             check_diameters(model, ring_diameters);
             check_out(out, model.nq() + model.nv() + 3 + 3 * model.n_markers() + summary_size(model), "vvs_step");
             BoolVector visible, active;

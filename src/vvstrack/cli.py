@@ -253,7 +253,7 @@ def _track_images(args: argparse.Namespace) -> int:
     from .io.progress import Progress
     from .io.sources import open_source
     from .model import ArticulatedModel
-    from .track import Tracker
+    from .track import Tracker, TrackResult
 
     model = ArticulatedModel.from_markers_file(args.markers)
     source = open_source(args.input, args.fps, args.image_topic)
@@ -271,7 +271,7 @@ def _track_images(args: argparse.Namespace) -> int:
 
             bag = files.enter_context(PoseBagWriter(out / "rosbag", model, camera_frame))
         estimates = files.enter_context(EstimatesWriter(out / "estimates.csv", model.joint_names))
-        detections = files.enter_context(DetectionsWriter(out / "detections.csv", ["quality", "x", "y", "z"]))
+        detections = files.enter_context(DetectionsWriter(out / "detections.csv", TrackResult.DETECTION_COLUMNS))
         video = None
         if args.overlay:
             from .io.overlay import Overlay, OverlayVideo

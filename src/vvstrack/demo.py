@@ -37,7 +37,7 @@ from .sim.scenario import DEFAULT_SCHEDULE, command_at, head_sway, oblique_view
 from .sim.scene import DrawerScene, Hand, ensure_gl
 from .sim.synthetic import measure_rings
 from .status import Status
-from .track import Tracker
+from .track import Tracker, TrackResult
 
 if TYPE_CHECKING:
     from .detect.detections import Detections
@@ -180,7 +180,7 @@ def run_demo(
         EstimatesWriter(out / "estimates.csv", model.joint_names) as converge_file,
         EstimatesWriter(out / "estimates-paper.csv", model.joint_names) as paper_file,
         EstimatesWriter(out / "estimates-svd.csv", model.joint_names) as svd_file,
-        DetectionsWriter(out / "detections.csv", ("quality", "x", "y", "z")) as detections_file,
+        DetectionsWriter(out / "detections.csv", TrackResult.DETECTION_COLUMNS) as detections_file,
         (out / "truth.csv").open("w", newline="") as truth_handle,
     ):
         truth_csv = csv.writer(truth_handle)
@@ -223,11 +223,7 @@ def run_demo(
                 sink.write(s)
                 states[key].append(s)
             if len(rings):
-                detections_file.write(
-                    t,
-                    [(n or "", u, v) for n, (u, v) in zip(names, rings.centres)],
-                    np.column_stack((rings.quality, rings.positions[:, 0])).tolist(),
-                )
+                detections_file.write(t, *result.detection_rows())
             truth_csv.writerow([repr(t), *(repr(float(x)) for x in q_true), repr(target), repr(scene.hand_offset)])
             truths.append(q_true)
             commands.append(target)

@@ -25,9 +25,9 @@ from .camera import Camera
 from .estimate import Estimator
 from .exceptions import InputError
 from .io.ros_bag import EstimateMessage, estimate_message
-from .io.sources import _decode_image
+from .io.sources import camera_from_info, decode_image, stamp_ns
 from .model import ArticulatedModel
-from .track import Tracker
+from .track import Tracker, TrackResult
 
 
 class Transport(Protocol):
@@ -89,18 +89,33 @@ class LatestImage:
         return item
 
 
-def _stamp_ns(header: Any) -> int:
-    stamp = header.stamp
-    if hasattr(stamp, "nanosec"):  # ROS 2
-        return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
-    return int(stamp.secs) * 1_000_000_000 + int(stamp.nsecs)  # ROS 1
+class Recording:
+    """What ``vvstrack track`` writes, for the node's frames: estimates and detections CSV, and the bag.
 
+    The bag opens with the first frame, whose ``frame_id`` names the camera frame.
+    """
 
-def camera_from_info(message: Any, where: str) -> Camera:
-    """The camera of a ROS 1 or ROS 2 CameraInfo message."""
-    k = message.K if hasattr(message, "K") else message.k
-    d = message.D if hasattr(message, "D") else message.d
-    return Camera.from_camera_info(k, d, message.distortion_model, message.width, message.height, where)
+    def __init__(self, folder: Path, model: ArticulatedModel, files: ExitStack) -> None:
+        from .io.csv_files import DetectionsWriter, EstimatesWriter
+
+        folder.mkdir(parents=True, exist_ok=True)
+        self.folder, self.model, self._files = folder, model, files
+        self._estimates = files.enter_context(EstimatesWriter(folder / "estimates.csv", model.joint_names))
+        self._detections = files.enter_context(
+            DetectionsWriter(folder / "detections.csv", TrackResult.DETECTION_COLUMNS)
+        )
+        self._bag: Any = None
+
+    def write(self, result: TrackResult, frame_id: str, stamp: int) -> None:
+        """One frame's estimate, its detections and its bag messages (stamped ``stamp`` [ns])."""
+        from .io.ros_bag import PoseBagWriter
+
+        if self._bag is None:
+            self._bag = self._files.enter_context(PoseBagWriter(self.folder / "rosbag", self.model, frame_id))
+        self._estimates.write(result.state)
+        if len(result.detections):
+            self._detections.write(result.state.t, *result.detection_rows())
+        self._bag.write(result.state, stamp)
 
 
 class RosNode:
@@ -140,7 +155,7 @@ class RosNode:
         self.counts: Counter[str] = Counter()
         self.tracker: Tracker | None = None if camera is None else self._tracker(camera)
         self._warned: set[str] = set()
-        self._latency: list[float] = []
+        self._latency: deque[float] = deque(maxlen=10_000)  # arrival to publication of the last frames [s]
         self._done: deque[float] = deque(maxlen=30)  # when the last frames were tracked (the rate)
         self._lock = threading.Lock()
 
@@ -199,13 +214,13 @@ class RosNode:
         started = time.monotonic()
         try:
             with ExitStack() as files:
-                sinks = self._open_record(files)
+                recording = None if self.record is None else Recording(self.record, self.model, files)
                 while not self.stop.is_set() and not self.transport.is_shutdown():
                     if deadline is not None and time.monotonic() > deadline:
                         break
                     item = self.latest.take(0.1)
                     if item is not None:
-                        self._process(item, sinks)
+                        self._process(item, recording)
         finally:
             for sig, handler in previous.items():
                 signal.signal(sig, handler)
@@ -220,22 +235,7 @@ class RosNode:
         )
         return 0
 
-    def _open_record(self, files: ExitStack) -> dict[str, Any]:
-        if self.record is None:
-            return {}
-        from .io.csv_files import DetectionsWriter, EstimatesWriter
-
-        self.record.mkdir(parents=True, exist_ok=True)
-        return {
-            "bag": None,  # opened with the first frame: its frame_id names the camera frame
-            "files": files,
-            "estimates": files.enter_context(EstimatesWriter(self.record / "estimates.csv", self.model.joint_names)),
-            "detections": files.enter_context(
-                DetectionsWriter(self.record / "detections.csv", ["quality", "x", "y", "z"])
-            ),
-        }
-
-    def _process(self, item: Incoming, sinks: dict[str, Any]) -> None:
+    def _process(self, item: Incoming, recording: Recording | None) -> None:
         message = item.message
         topic = self.transport.image_topic
         with self._lock:
@@ -243,10 +243,10 @@ class RosNode:
         if tracker is None or camera is None:
             self.say(f"waiting for a CameraInfo on {self.transport.info_topic}", key="no camera")
             return
-        stamp_ns = _stamp_ns(message.header)
+        stamp = stamp_ns(message.header)
         frame_id = message.header.frame_id or "camera_optical_frame"
         try:
-            image = _decode_image(message, item.msgtype, f"{topic}@{stamp_ns}")
+            image = decode_image(message, item.msgtype, f"{topic}@{stamp}")
         except InputError as error:
             self.say(f"{error}; image skipped", key=f"decode {error.problem}")
             return
@@ -257,7 +257,7 @@ class RosNode:
                 key=f"size {image.shape[:2]}",
             )
             return
-        t = stamp_ns * 1e-9
+        t = stamp * 1e-9
         if tracker.estimator.state is not None and t <= tracker.estimator.state.t:
             self.say(f"{topic}: a stamp went back in time ({t:.9f} s); tracking starts again")
             with self._lock:
@@ -269,7 +269,7 @@ class RosNode:
         self._done.append(time.monotonic())
         rate = (len(self._done) - 1) / (self._done[-1] - self._done[0]) if len(self._done) > 1 else 0.0
         self.counts[str(state.status)] += 1
-        estimate = estimate_message(self.model, state, frame_id, self.model.robot_name, stamp_ns)
+        estimate = estimate_message(self.model, state, frame_id, self.model.robot_name, stamp)
         status = {
             "name": f"vvstrack/{self.model.robot_name}",
             "status": str(state.status),
@@ -278,23 +278,12 @@ class RosNode:
             **{f"{stage}_ms": f"{1e3 * (tracker.timing[stage] - before[stage]):.3f}" for stage in before},
             "process_ms": f"{1e3 * (time.perf_counter() - start):.3f}",
             "latency_ms": f"{1e3 * (time.monotonic() - item.received):.3f}",
-            "age_ms": f"{1e-6 * (time.time_ns() - stamp_ns):.3f}",
+            "age_ms": f"{1e-6 * (time.time_ns() - stamp):.3f}",
             "rate_hz": f"{rate:.2f}",
             "dropped": self.latest.dropped,
             "reasons": "; ".join(state.reasons),
         }
-        self.transport.publish(estimate, status, stamp_ns, frame_id)
+        self.transport.publish(estimate, status, stamp, frame_id)
         self._latency.append(time.monotonic() - item.received)
-        if sinks:
-            self._record(sinks, result, frame_id, stamp_ns)
-
-    def _record(self, sinks: dict[str, Any], result: Any, frame_id: str, stamp_ns: int) -> None:
-        from .io.ros_bag import PoseBagWriter
-
-        state, rings = result.state, result.detections
-        if sinks["bag"] is None:
-            sinks["bag"] = sinks["files"].enter_context(PoseBagWriter(self.record / "rosbag", self.model, frame_id))
-        sinks["estimates"].write(state)
-        if len(rings):
-            sinks["detections"].write(state.t, *result.detection_rows())
-        sinks["bag"].write(state, stamp_ns)
+        if recording is not None:
+            recording.write(result, frame_id, stamp)

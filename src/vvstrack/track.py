@@ -47,8 +47,11 @@ class TrackResult:
         """The estimate's status."""
         return self.state.status
 
+    #: The extra columns of :meth:`detection_rows`, as the detections CSV names them.
+    DETECTION_COLUMNS = ("quality", "x", "y", "z")
+
     def detection_rows(self) -> tuple[list[tuple[str, float, float]], list[list[float]]]:
-        """Rows ``(name or "", u, v)`` of the detections and their ``quality, x, y, z`` (for the detections CSV)."""
+        """Rows ``(name or "", u, v)`` of the detections and their :attr:`DETECTION_COLUMNS` (detections CSV)."""
         rings = self.detections
         rows = [(name or "", float(u), float(v)) for name, (u, v) in zip(self.names, rings.centres)]
         extras = np.column_stack((rings.quality, rings.positions[:, 0])) if len(rings) else np.zeros((0, 4))

@@ -44,7 +44,7 @@ from .noise import NoiseScale
 from .pnp import pnp_poses
 from .problem import Problem, Reprojection, Summary, compute_reprojection, core_solver
 from .robust import CauchyLoss, RobustLoss
-from .solve import CORE_LOSSES, Solution, SolverStatus, in_front, solve_least_squares
+from .solve import CORE_LOSSES, CORE_STATUSES, Solution, SolverStatus, in_front, solve_least_squares
 from .vvs import vvs_step
 
 
@@ -185,9 +185,6 @@ class _Fit(NamedTuple):
     iterations: int
     summary: Summary
     noise_sample: tuple[float, int]  # ||e||^2 of every marker seen (rejected ones included) and its dof
-
-
-_CONVERGED, _MAX_ITERATIONS = 0, 1  # the core's solver statuses (SolverStatus order)
 
 
 class Estimator:
@@ -448,7 +445,8 @@ class Estimator:
         cost, iterations, status, worst, n_visible, n_active, dof, flags = self._core.fit(
             start, measured, estimated, _TEST_BUDGET, self.tolerance_px, self.min_depth, noise, diameters, block
         )
-        if status != _MAX_ITERATIONS and residuals_consistent(cost, worst, dof, noise, self.false_alarm):
+        ran_out = CORE_STATUSES[status] is SolverStatus.MAX_ITERATIONS
+        if not ran_out and residuals_consistent(cost, worst, dof, noise, self.false_alarm):
             summary = Summary.from_core(block, nq + nv, nv, p, flags)
             q_pin, step = block[:nq], block[nq : nq + nv]
             return _Fit(

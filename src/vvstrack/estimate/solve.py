@@ -122,7 +122,8 @@ def solve_least_squares(
 def solution_from_core(values: tuple) -> Solution:
     """A :class:`Solution` from the core's ``(reprojection, cost, iterations, status, weights, norms)``."""
     reprojection, cost, iterations, status, weights, norms = values
-    return Solution(Reprojection.from_core(reprojection), cost, iterations, _STATUSES[status], weights, norms)
+    return Solution(Reprojection.from_core(reprojection), cost, iterations, CORE_STATUSES[status], weights, norms)
 
 
-_STATUSES = (SolverStatus.CONVERGED, SolverStatus.MAX_ITERATIONS, SolverStatus.STALLED)
+#: :class:`SolverStatus` by the core's status number (``vvstrack::SolverStatus``).
+CORE_STATUSES = (SolverStatus.CONVERGED, SolverStatus.MAX_ITERATIONS, SolverStatus.STALLED)

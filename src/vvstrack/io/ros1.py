@@ -15,14 +15,14 @@ import sys
 from typing import Any, Callable
 
 from ..exceptions import InputError
-from .ros_bag import EstimateMessage
+from .ros_bag import EstimateMessage, diagnostic_level
 
 #: Where Debian installs its ROS 1 Python packages.
 DEBIAN_DIST_PACKAGES = "/usr/lib/python3/dist-packages"
 DEBIAN_PACKAGES = (
     "ros-core python3-rospy python3-sensor-msgs python3-geometry-msgs python3-tf2-msgs python3-diagnostic-msgs"
 )
-_MODULES = ("rospy", "sensor_msgs.msg", "geometry_msgs.msg", "tf2_msgs.msg", "diagnostic_msgs.msg")
+_MODULES = ("rospy", "std_msgs.msg", "sensor_msgs.msg", "geometry_msgs.msg", "tf2_msgs.msg", "diagnostic_msgs.msg")
 
 
 def import_ros1() -> dict[str, Any]:
@@ -66,6 +66,7 @@ class Ros1Transport:
     ) -> None:
         modules = import_ros1()
         self._rospy = rospy = modules["rospy"]
+        self._std = modules["std_msgs.msg"]
         self._sensor = modules["sensor_msgs.msg"]
         self._geometry = modules["geometry_msgs.msg"]
         self._tf = modules["tf2_msgs.msg"]
@@ -118,7 +119,7 @@ class Ros1Transport:
         """Publish an estimate (None: only the status) and the status of its frame."""
         rospy, geometry, sensor = self._rospy, self._geometry, self._sensor
         sec, nanosec = divmod(int(stamp_ns), 1_000_000_000)
-        header = self._sensor_header(rospy.Time(sec, nanosec), frame_id)
+        header = self._std.Header(0, rospy.Time(sec, nanosec), frame_id)
         if message is not None:
             (x, y, z), (qx, qy, qz, qw) = message.position, message.orientation
             pose = geometry.Pose(geometry.Point(x, y, z), geometry.Quaternion(qx, qy, qz, qw))
@@ -132,15 +133,10 @@ class Ros1Transport:
             stamped = geometry.TransformStamped(header, message.child_frame, transform)
             self._publishers["tf"].publish(self._tf.TFMessage([stamped]))
         diagnostic = self._diagnostic
-        level = {"ok": 0, "degraded": 1}.get(str(status["status"]), 2)
+        level = diagnostic_level(str(status["status"]))
         values = [diagnostic.KeyValue(str(key), str(value)) for key, value in status.items()]
         report = diagnostic.DiagnosticStatus(level, str(status["name"]), str(status["status"]), "vvstrack", values)
         self._publishers["status"].publish(diagnostic.DiagnosticArray(header, [report]))
-
-    def _sensor_header(self, stamp: Any, frame_id: str) -> Any:
-        from std_msgs.msg import Header
-
-        return Header(0, stamp, frame_id)
 
     def is_shutdown(self) -> bool:
         """The ROS master shut the node down."""

@@ -21,12 +21,20 @@ from dataclasses import dataclass, field
 from typing import Any, Callable
 
 from ..exceptions import InputError
-from .ros_bag import EstimateMessage
+from .ros_bag import EstimateMessage, diagnostic_level
 
-try:  # the types are defined where cyclonedds is installed (the `ros` extra)
+try:  # the types and the transport exist where cyclonedds is installed (the `ros` extra)
     import cyclonedds.idl.types as t
+    from cyclonedds._clayer import ddspy_take
+    from cyclonedds.builtin import BuiltinDataReader, BuiltinTopicDcpsPublication
+    from cyclonedds.core import InstanceState, Listener, Policy, Qos, SampleState, ViewState
+    from cyclonedds.domain import DomainParticipant
     from cyclonedds.idl import IdlStruct
     from cyclonedds.idl.annotations import final
+    from cyclonedds.pub import DataWriter
+    from cyclonedds.sub import DataReader
+    from cyclonedds.topic import Topic
+    from cyclonedds.util import duration
 except ImportError:  # pragma: no cover - the transport refuses to start, naming the extra
     IdlStruct = None
 
@@ -257,12 +265,6 @@ class Ros2Transport:
     def __init__(self, image_topic: str, info_topic: str | None, object_name: str, has_virtual: bool) -> None:
         if IdlStruct is None:
             raise InputError("install", "vvstrack ros --ros 2", "needs cyclonedds: pip install 'vvstrack[ros]'")
-        from cyclonedds.core import Listener, Policy, Qos
-        from cyclonedds.domain import DomainParticipant
-        from cyclonedds.pub import DataWriter
-        from cyclonedds.sub import DataReader
-        from cyclonedds.topic import Topic
-        from cyclonedds.util import duration
         from rosbags.typesys import Stores, get_typestore
 
         self.image_topic, self.info_topic = image_topic, info_topic
@@ -277,9 +279,8 @@ class Ros2Transport:
         self._image_type = (
             "sensor_msgs/msg/CompressedImage" if image_topic.endswith("/compressed") else "sensor_msgs/msg/Image"
         )
-        self._Listener, self._Topic, self._DataReader = Listener, Topic, DataReader
-        self._sensor_qos = Qos(Policy.Reliability.BestEffort, Policy.Durability.Volatile, Policy.History.KeepLast(1))
-        self._info_qos = Qos(Policy.Reliability.BestEffort, Policy.Durability.Volatile, Policy.History.KeepLast(1))
+        # images and camera info: best effort matches a driver's writer, reliable or not; the newest only
+        self._reader_qos = Qos(Policy.Reliability.BestEffort, Policy.Durability.Volatile, Policy.History.KeepLast(1))
         writer_qos = Qos(
             Policy.Reliability.Reliable(duration(milliseconds=100)),
             Policy.Durability.Volatile,
@@ -303,9 +304,6 @@ class Ros2Transport:
 
     def subscribe(self, on_image: Callable[[str, Any, str], None], on_info: Callable[[Any], None]) -> None:
         """Call ``on_image(msgtype, message, problem)`` per image, ``on_info(message)`` per CameraInfo."""
-        from cyclonedds._clayer import ddspy_take
-        from cyclonedds.core import InstanceState, SampleState, ViewState
-
         mask = SampleState.Any | ViewState.Any | InstanceState.Any
         msgtype, types = self._image_type, self._types
 
@@ -334,17 +332,14 @@ class Ros2Transport:
                 if getattr(endpoint, "topic_name", None) == image_topic and type_name and type_name != expected:
                     on_image(type_name, None, f"is published as {type_name}, not {expected}")
 
-        topic = self._Topic(self._participant, image_topic, TYPES[msgtype])
-        listener = self._Listener(on_data_available=images)
-        self._readers.append(self._DataReader(self._participant, topic, qos=self._sensor_qos, listener=listener))
-        from cyclonedds.builtin import BuiltinDataReader, BuiltinTopicDcpsPublication
-
-        listener = self._Listener(on_data_available=publications)
-        self._readers.append(BuiltinDataReader(self._participant, BuiltinTopicDcpsPublication, listener=listener))
+        participant, qos = self._participant, self._reader_qos
+        topic = Topic(participant, image_topic, TYPES[msgtype])
+        self._readers.append(DataReader(participant, topic, qos=qos, listener=Listener(on_data_available=images)))
+        listener = Listener(on_data_available=publications)
+        self._readers.append(BuiltinDataReader(participant, BuiltinTopicDcpsPublication, listener=listener))
         if self.info_topic:
-            topic = self._Topic(self._participant, dds_topic(self.info_topic), CameraInfo)
-            listener = self._Listener(on_data_available=infos)
-            self._readers.append(self._DataReader(self._participant, topic, qos=self._info_qos, listener=listener))
+            topic = Topic(participant, dds_topic(self.info_topic), CameraInfo)
+            self._readers.append(DataReader(participant, topic, qos=qos, listener=Listener(on_data_available=infos)))
 
     def publish(self, message: EstimateMessage | None, status: dict[str, object], stamp_ns: int, frame_id: str) -> None:
         """Publish an estimate (None: only the status) and the status of its frame."""
@@ -361,7 +356,7 @@ class Ros2Transport:
                 self._writers["virtual"].write(JointState(header, *map(list, message.virtual_joints), []))
             transform = Transform(Vector3(x, y, z), Quaternion(qx, qy, qz, qw))
             self._writers["tf"].write(TFMessage([TransformStamped(header, message.child_frame, transform)]))
-        level = {"ok": 0, "degraded": 1}.get(str(status["status"]), 2)
+        level = diagnostic_level(str(status["status"]))
         values = [KeyValue(str(key), str(value)) for key, value in status.items()]
         report = DiagnosticStatus(level, str(status["name"]), str(status["status"]), "vvstrack", values)
         self._writers["status"].write(DiagnosticArray(header, [report]))

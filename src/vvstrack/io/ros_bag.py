@@ -81,6 +81,11 @@ class EstimateMessage:
         return self.stamp_ns // 1_000_000_000, self.stamp_ns % 1_000_000_000
 
 
+def diagnostic_level(status: str) -> int:
+    """The ``diagnostic_msgs/DiagnosticStatus`` level of an estimate's status: OK 0, WARN 1 (degraded), ERROR 2."""
+    return {"ok": 0, "degraded": 1}.get(status, 2)
+
+
 def estimate_message(
     model: ArticulatedModel, state: State, frame_id: str, object_name: str, stamp_ns: int | None = None
 ) -> EstimateMessage | None:

@@ -16,13 +16,16 @@ import re
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterator
+from typing import TYPE_CHECKING, Any, Iterator
 
 import cv2
 import numpy as np
 
 from .._fields import read_text_file
 from ..exceptions import InputError
+
+if TYPE_CHECKING:
+    from ..camera import Camera
 
 os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")  # FFmpeg's own messages would add lines to ours
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", ".ppm", ".webp")
@@ -201,8 +204,33 @@ BAG_SUFFIXES = (".bag", ".mcap", ".db3")
 IMAGE_TYPES = ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage")
 
 
-def _decode_image(message: Any, msgtype: str, where: str) -> np.ndarray:
-    """BGR or grey uint8 pixels of a sensor_msgs Image or CompressedImage."""
+def stamp_ns(header: Any) -> int:
+    """A ROS header's stamp [ns]: ROS 2's (sec, nanosec), ROS 1's (secs, nsecs) from rospy."""
+    stamp = header.stamp
+    if hasattr(stamp, "nanosec"):
+        return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+    return int(stamp.secs) * 1_000_000_000 + int(stamp.nsecs)
+
+
+def camera_from_info(message: Any, where: str) -> Camera:
+    """The camera of a CameraInfo message: ROS 2's ``k``, ``d`` or ROS 1's ``K``, ``D``.
+
+    Raises:
+        InputError: a bad matrix or an unknown distortion model, naming ``where``.
+    """
+    from ..camera import Camera
+
+    k = message.k if hasattr(message, "k") else message.K
+    d = message.d if hasattr(message, "d") else message.D
+    return Camera.from_camera_info(k, d, message.distortion_model, message.width, message.height, where)
+
+
+def decode_image(message: Any, msgtype: str, where: str) -> np.ndarray:
+    """BGR or grey uint8 pixels of a sensor_msgs Image or CompressedImage.
+
+    Raises:
+        InputError: an encoding that is not supported, or a step and size that cannot hold the pixels.
+    """
     if msgtype.endswith("CompressedImage"):
         with quiet_opencv():
             image = cv2.imdecode(np.frombuffer(bytes(message.data), np.uint8), cv2.IMREAD_UNCHANGED)
@@ -297,8 +325,6 @@ class BagSource:
         self._count = sum(c.msgcount for c in self._images)
 
     def _camera_info(self) -> tuple[object, str]:
-        from ..camera import Camera
-
         namespace = self.topic.rsplit("/", 1)[0]
         infos = [c for c in self._reader.connections if c.msgtype == "sensor_msgs/msg/CameraInfo"]
         infos.sort(key=lambda c: (not c.topic.startswith(namespace + "/"), c.topic))
@@ -308,10 +334,7 @@ class BagSource:
             break
         for connection, _, raw in self._reader.messages(connections=infos[:1]):
             info = self._reader.deserialize(raw, connection.msgtype)
-            where = f"{self.path}:{connection.topic}"
-            k = getattr(info, "k", None) if hasattr(info, "k") else info.K  # ROS 2 lower case, ROS 1 upper
-            d = getattr(info, "d", None) if hasattr(info, "d") else info.D
-            camera = Camera.from_camera_info(k, d, info.distortion_model, info.width, info.height, where)
+            camera = camera_from_info(info, f"{self.path}:{connection.topic}")
             return camera, frame_id or info.header.frame_id
         return None, frame_id
 
@@ -323,10 +346,9 @@ class BagSource:
         try:
             for connection, _, raw in self._reader.messages(connections=self._images):
                 message = self._reader.deserialize(raw, connection.msgtype)
-                stamp = message.header.stamp
-                stamp_ns = int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
-                image = _decode_image(message, connection.msgtype, f"{self.path}:{self.topic}#{index}")
-                yield Frame(stamp_ns * 1e-9, image, f"{self.topic}#{index}", stamp_ns)
+                ns = stamp_ns(message.header)
+                image = decode_image(message, connection.msgtype, f"{self.path}:{self.topic}#{index}")
+                yield Frame(ns * 1e-9, image, f"{self.topic}#{index}", ns)
                 index += 1
         except InputError:
             raise
@@ -404,8 +426,6 @@ class McapStreamSource:
         from mcap.records import Channel, Message, Schema
         from mcap.stream_reader import StreamReader
 
-        from ..camera import Camera
-
         schemas: dict[int, str] = {}
         channels: dict[int, tuple[str, str]] = {}
         index = 0
@@ -420,9 +440,7 @@ class McapStreamSource:
                         topic, msgtype = channels[record.channel_id]
                         if msgtype == "sensor_msgs/msg/CameraInfo" and self.camera is None:
                             info = self._types.deserialize_cdr(record.data, msgtype)
-                            self.camera = Camera.from_camera_info(
-                                info.k, info.d, info.distortion_model, info.width, info.height, f"{self.path}:{topic}"
-                            )
+                            self.camera = camera_from_info(info, f"{self.path}:{topic}")
                         if msgtype not in IMAGE_TYPES or (self._image_topic and topic != self._image_topic):
                             continue
                         if self.topic and topic != self.topic:
@@ -434,9 +452,9 @@ class McapStreamSource:
                         self.frame_id = self.frame_id or message.header.frame_id
                         if probe:
                             return
-                        stamp_ns = int(message.header.stamp.sec) * 1_000_000_000 + int(message.header.stamp.nanosec)
-                        image = _decode_image(message, msgtype, f"{self.path}:{topic}#{index}")
-                        yield Frame(stamp_ns * 1e-9, image, f"{topic}#{index}", stamp_ns)
+                        ns = stamp_ns(message.header)
+                        image = decode_image(message, msgtype, f"{self.path}:{topic}#{index}")
+                        yield Frame(ns * 1e-9, image, f"{topic}#{index}", ns)
                         index += 1
             except InputError:
                 raise
