@@ -24,7 +24,12 @@ if TYPE_CHECKING:
     from .io.sources import Frame
 
 #: What each optional command needs beyond the core install, and the extra that brings it.
-EXTRAS = {"demo": ("demo", ("mujoco", "matplotlib")), "report": ("demo", ("matplotlib",))}
+EXTRAS = {
+    "demo": ("demo", ("mujoco", "matplotlib")),
+    "report": ("demo", ("matplotlib",)),
+    "design": ("demo", ("matplotlib",)),
+    "calibrate": ("demo", ("matplotlib",)),
+}
 
 
 class _Parser(argparse.ArgumentParser):
@@ -100,6 +105,35 @@ def _build_parser() -> argparse.ArgumentParser:
     ros.add_argument("--record", type=Path, help="also write the CSV files and the bag of 'vvstrack track' here")
     ros.add_argument("--seconds", type=_number(1e-3, 1e9, "s"), default=None, help="stop after this long [s]")
     ros.add_argument("--node-name", default="vvstrack", help="the node's name (ROS 1)")
+
+    design = commands.add_parser("design", help="how well a marker layout can be estimated; a better layout")
+    design.add_argument("--markers", type=Path, required=True, help="markers file (YAML)")
+    design.add_argument("--camera", type=Path, required=True, help="camera file (ROS or OpenCV YAML)")
+    design.add_argument("--views", type=Path, help="views file (views: [...] or grid: {...}); default: a grid "
+                        "around the markers file's initial guess")  # fmt: skip
+    design.add_argument("--noise", type=_number(1e-4, 100, "px"), default=0.5, help="pixel noise per coordinate [px]")
+    design.add_argument("--max-view-angle", type=_number(1, 89.9, "deg"), default=60.0,
+                        help="largest angle from face-on at which a ring is detected [deg]")  # fmt: skip
+    design.add_argument("--candidates", help="N candidate ring sites to sample on the meshes, or a YAML file of them")
+    design.add_argument("--select", type=int, help="how many rings to choose among the candidates")
+    design.add_argument("--targets", type=float, nargs=4, metavar=("POS_MM", "ROT_DEG", "PRISMATIC_MM", "REVOLUTE_DEG"),
+                        default=(1.0, 0.1, 1.0, 0.2), help="target one-sigma of each kind of parameter")  # fmt: skip
+    design.add_argument("--keep", action="store_true", help="keep the markers file's own markers in the design")
+    design.add_argument("--seed", type=int, default=0, help="seed of the candidate sampling")
+    design.add_argument("--out", type=Path, default=Path("."), help="output folder")
+
+    calibrate = commands.add_parser("calibrate", help="where the markers really are, from a recording")
+    calibrate.add_argument("--markers", type=Path, required=True, help="markers file with calibrate: true on some")
+    calibrate.add_argument(
+        "--camera", type=Path, help="camera file (ROS or OpenCV YAML); default: the bag's CameraInfo"
+    )
+    recording = calibrate.add_mutually_exclusive_group(required=True)
+    recording.add_argument("--input", help="video, image folder or ROS 1/2 bag of the recording")
+    recording.add_argument("--detections", type=Path, help="detections CSV (t,marker,u,v)")
+    calibrate.add_argument("--fps", type=_number(1e-3, 1e5, "frames/s"), default=30.0,
+                           help="frame rate when frames carry no timestamps")  # fmt: skip
+    calibrate.add_argument("--image-topic", help="image topic of the bag (when it has several)")
+    calibrate.add_argument("--out", type=Path, default=Path("."), help="output folder")
 
     report = commands.add_parser("report", help="the paper's figures from estimates files")
     report.add_argument("estimates", type=Path, nargs="+", help="estimates CSV (several: one series each)")
@@ -327,6 +361,72 @@ def _ros(args: argparse.Namespace) -> int:
     return node.run(args.seconds)
 
 
+def _design(args: argparse.Namespace) -> int:
+    import math
+
+    from .camera import Camera
+    from .design import run_design
+
+    camera = Camera.from_file(args.camera)
+    candidates: int | Path | None = None
+    if args.candidates is not None:
+        text = str(args.candidates)
+        if text.isdigit():
+            candidates = int(text)
+            if candidates < 1:
+                raise InputError("argument", "--candidates", "must be at least 1")
+        else:
+            candidates = Path(text)
+    position, rotation, prismatic, revolute = args.targets
+    if not all(math.isfinite(x) and x > 0 for x in args.targets):
+        raise InputError("argument", "--targets", f"must be four positive numbers, got {list(args.targets)}")
+    targets = (position * 1e-3, math.radians(rotation), prismatic * 1e-3, math.radians(revolute))
+    run_design(args.markers, camera, _output_folder(args.out), views=args.views, noise_px=args.noise,
+               max_view_angle_deg=args.max_view_angle, candidates=candidates, select=args.select, targets=targets,
+               keep=args.keep, seed=args.seed, stream=sys.stdout)  # fmt: skip
+    return 0
+
+
+def _calibrate(args: argparse.Namespace) -> int:
+    from .calibrate import run_calibrate
+    from .camera import Camera
+    from .detect.detections import Detections
+    from .model import ArticulatedModel
+    from .track import Tracker
+
+    model = ArticulatedModel.from_markers_file(args.markers)
+    frames: list[tuple[float, dict[str, tuple[float, float]]]] = []
+    if args.detections is not None:
+        from .io.csv_files import read_detections
+
+        if args.camera is None:
+            raise InputError(args.detections, "--camera", "needed with --detections (a CSV carries no camera)")
+        camera = Camera.from_file(args.camera)
+        tracker = Tracker(model, camera)
+        for frame in read_detections(args.detections, model.marker_names):
+            if frame.named or not len(frame.unnamed):
+                frames.append((frame.t, dict(frame.named)))
+            else:  # unnamed rings: named as track names them
+                frames.append(
+                    (frame.t, tracker.process_detections(Detections.from_centres(frame.unnamed), frame.t).named())
+                )
+    else:
+        from .io.sources import open_source
+
+        source = open_source(args.input, args.fps, args.image_topic)
+        camera = _camera_for(args, source)
+        tracker = Tracker(model, camera)
+        for frame in _in_order(source):
+            _check_size(camera, frame.image, frame.name)
+            frames.append((frame.t, tracker.process(frame.image, frame.t).named()))
+    if len(frames) < 10:
+        raise InputError(
+            args.detections or args.input, "frames", f"{len(frames)} frames: calibration needs at least 10"
+        )
+    run_calibrate(args.markers, camera, frames, _output_folder(args.out), stream=sys.stdout)
+    return 0
+
+
 def _run(args: argparse.Namespace) -> int:
     _require_extra(args.command)
     if args.command == "demo":
@@ -343,6 +443,10 @@ def _run(args: argparse.Namespace) -> int:
         return _detect(args)
     if args.command == "ros":
         return _ros(args)
+    if args.command == "design":
+        return _design(args)
+    if args.command == "calibrate":
+        return _calibrate(args)
     from .report import report
 
     written = report(args.estimates, _output_folder(args.out), args.truth)

@@ -33,6 +33,8 @@ class Marker:
         type: marker type (``whycon`` rings by default).
         outer_diameter: outer diameter of the ring [m].
         inner_diameter: inner (white) diameter of the ring [m].
+        calibrate: its position is only a guess, for ``vvstrack calibrate`` to refine.
+        prior_std: one-sigma of that guess [m], or None (no prior: the recording alone decides).
     """
 
     name: str
@@ -42,6 +44,8 @@ class Marker:
     type: str = "whycon"
     outer_diameter: float = 0.04
     inner_diameter: float = 0.016
+    calibrate: bool = False
+    prior_std: float | None = None
 
 
 @dataclass(frozen=True)
@@ -56,6 +60,8 @@ class VirtualJoint:
         origin: (4, 4) placement of the joint in the parent link frame.
         axis: (3,) unit axis in the joint frame.
         limits: (lower, upper) [m] or [rad].
+        value: its known value: the joint is then locked to it when tracking (None: estimated).
+        calibrate: constant over a recording, for ``vvstrack calibrate`` to estimate once.
     """
 
     name: str
@@ -65,6 +71,8 @@ class VirtualJoint:
     origin: np.ndarray
     axis: np.ndarray
     limits: tuple[float, float]
+    value: float | None = None
+    calibrate: bool = False
 
 
 @dataclass(frozen=True)
@@ -220,6 +228,7 @@ def _marker(item: Any, index: int, defaults: Mapping[str, Any], path: Path) -> M
     kind = settings.get("type", "whycon")
     if not isinstance(kind, str):
         raise InputError(path, field + "type", f"expected a name, got {kind!r}")
+    prior = item.get("prior_std")
     return Marker(
         name=name,
         link=link,
@@ -228,7 +237,15 @@ def _marker(item: Any, index: int, defaults: Mapping[str, Any], path: Path) -> M
         type=kind,
         outer_diameter=outer,
         inner_diameter=inner,
+        calibrate=_flag(item.get("calibrate", False), path, field + "calibrate"),
+        prior_std=None if prior is None else _length(prior, path, field + "prior_std"),
     )
+
+
+def _flag(value: Any, path: Path, field: str) -> bool:
+    if not isinstance(value, bool):
+        raise InputError(path, field, f"expected true or false, got {value!r}")
+    return value
 
 
 def _virtual_joint(item: Any, index: int, path: Path) -> VirtualJoint:
@@ -244,6 +261,11 @@ def _virtual_joint(item: Any, index: int, path: Path) -> VirtualJoint:
         raise InputError(path, field + "limits", f"lower must be below upper, got {list(limits)}")
     if np.abs(limits).max() > MAX_LENGTH_M:
         raise InputError(path, field + "limits", f"{list(limits)} are not plausible limits")
+    value = None
+    if item.get("value") is not None:
+        value = check_number(item["value"], path, field + "value")
+        if not limits[0] <= value <= limits[1]:
+            raise InputError(path, field + "value", f"{value} is outside the limits {list(limits)}")
     return VirtualJoint(
         name=name,
         type=str(kind),
@@ -252,6 +274,8 @@ def _virtual_joint(item: Any, index: int, path: Path) -> VirtualJoint:
         origin=_placement(item, path, field),
         axis=_unit(require(item, "axis", path, field), path, field + "axis"),
         limits=(float(limits[0]), float(limits[1])),
+        value=value,
+        calibrate=_flag(item.get("calibrate", False), path, field + "calibrate"),
     )
 
 
@@ -272,3 +296,42 @@ def _initial_guess(value: Any, path: Path) -> InitialGuess:
         raise InputError(path, "initial_guess.joints", "expected a mapping joint name -> value")
     values = {str(k): check_number(v, path, f"initial_guess.joints.{k}") for k, v in joints.items()}
     return InitialGuess(position, quaternion, values)
+
+
+def marker_entry(marker: Marker, defaults: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """A marker as a markers file's ``markers:`` entry (sizes only where they differ from ``defaults``)."""
+    entry: dict[str, Any] = {
+        "name": marker.name,
+        "link": marker.link,
+        "xyz": [round(float(x), 6) for x in marker.position],
+        "normal": [round(float(x), 6) for x in marker.normal],
+    }
+    defaults = defaults or {}
+    for key in ("type", "outer_diameter", "inner_diameter"):
+        value = getattr(marker, key)
+        if defaults.get(key) != value:
+            entry[key] = value
+    return entry
+
+
+def write_markers_file(data: Mapping[str, Any], source: Path, path: Path) -> None:
+    """Write a markers file's fields ``data`` (as read from ``source``) to ``path``.
+
+    The URDF and package folders, relative to ``source``'s folder in ``data``, are rewritten relative to
+    ``path``'s folder so that the new file finds them too.
+    """
+    import os
+
+    import yaml
+
+    document = dict(data)
+
+    def moved(value: str) -> str:
+        if value.startswith(("package://", "file://")) or Path(value).is_absolute():
+            return value
+        return os.path.relpath((source.parent / value).resolve(), path.parent.resolve())
+
+    document["urdf"] = moved(str(document["urdf"]))
+    if document.get("package_paths"):
+        document["package_paths"] = {k: moved(str(v)) for k, v in document["package_paths"].items()}
+    path.write_text(yaml.safe_dump(document, sort_keys=False, default_flow_style=None, width=110))

@@ -26,6 +26,7 @@ import pinocchio as pin
 from . import _core
 from ._fields import check_name
 from .exceptions import InputError
+from .geometry import Surfaces
 from .markers_file import MAX_LENGTH_M, InitialGuess, Marker, VirtualJoint, read_markers_file
 from .rotations import quaternion_xyzw_from_matrix
 from .urdf import Urdf, build_pinocchio_model, resolve_uri
@@ -105,7 +106,8 @@ class ArticulatedModel:
         self.robot_name = document.name
         #: The URDF's own root link (F_o is placed relative to it by :attr:`base_frame`).
         self.root_link = document.root_link
-        self._mesh_files = document.mesh_files(self.package_paths)
+        self._document = document
+        self._surfaces: Surfaces | None = None
         self._add_virtual_joints(document)
         for marker in self.markers:
             if marker.link not in document.links:
@@ -133,6 +135,8 @@ class ArticulatedModel:
             self.initial_guess = self.default_guess()
         else:
             self.initial_guess = self.check_configuration(initial_guess)
+        for name, value in self.locked_joints.items():
+            self.initial_guess[7 + self.joint_names.index(name)] = value
 
     # -- construction -------------------------------------------------------------------------------
 
@@ -199,7 +203,31 @@ class ArticulatedModel:
 
     def mesh_files(self) -> dict[str, Path]:
         """Visual mesh of each link that has one, ``package://`` URIs and relative paths resolved."""
-        return dict(self._mesh_files)
+        return self._document.mesh_files(self.package_paths)
+
+    @property
+    def locked_joints(self) -> dict[str, float]:
+        """Virtual joints whose value the markers file gives (``value:``, e.g. from ``vvstrack calibrate``).
+
+        Every :class:`~vvstrack.Estimator` of the model keeps them there.
+        """
+        return {joint.name: joint.value for joint in self.virtual_joints if joint.value is not None}
+
+    @property
+    def link_names(self) -> frozenset[str]:
+        """Every link of the model (the URDF's, the virtual joints' children and F_o's own if added)."""
+        return frozenset(self._document.links)
+
+    @property
+    def surfaces(self) -> Surfaces:
+        """The links' surfaces from the URDF's geometry (read on first use, then kept), for visibility.
+
+        Raises:
+            InputError: a link's geometry is malformed (an unreadable mesh is skipped and listed instead).
+        """
+        if self._surfaces is None:
+            self._surfaces = Surfaces.from_shapes(self._document.shapes(self.package_paths))
+        return self._surfaces
 
     @property
     def base_in_root(self) -> pin.SE3:

@@ -59,12 +59,16 @@ def _numbers(element: ET.Element, attribute: str, default: str, path: Path, wher
     return values
 
 
-def origin_placement(joint: ET.Element, path: Path) -> np.ndarray:
-    """(4, 4) placement of a joint's frame in its parent link frame, from its ``<origin xyz rpy>``."""
+def origin_placement(element: ET.Element, path: Path, where: str | None = None) -> np.ndarray:
+    """(4, 4) placement given by an element's ``<origin xyz rpy>``.
+
+    A joint's frame in its parent link, or a visual or collision geometry in its link; ``where`` names the
+    element in errors.
+    """
     placement = np.eye(4)
-    origin = joint.find("origin")
+    origin = element.find("origin")
     if origin is not None:
-        where = f"joint {joint.get('name')}: origin"
+        where = (where or f"joint {element.get('name')}") + ": origin"
         placement[:3, 3] = _numbers(origin, "xyz", "0 0 0", path, where)
         placement[:3, :3] = matrix_from_rpy(_numbers(origin, "rpy", "0 0 0", path, where))
     return placement
@@ -77,6 +81,27 @@ def _add_origin(element: ET.Element, placement: np.ndarray) -> None:
         xyz=" ".join(repr(float(x)) for x in placement[:3, 3]),
         rpy=" ".join(repr(float(x)) for x in rpy_from_matrix(placement[:3, :3])),
     )
+
+
+@dataclass(frozen=True)
+class Shape:
+    """A link's geometry as the URDF gives it.
+
+    Attributes:
+        link: the link.
+        placement: (4, 4) of the geometry in the link frame (its ``<origin>``).
+        kind: ``mesh``, ``box``, ``cylinder`` or ``sphere``.
+        size: mesh scale (3,), box size (3,), cylinder (radius, length) or sphere (radius,) [m].
+        path: the mesh file (resolved), None for a primitive.
+        visual: from ``<visual>`` (True) or ``<collision>``.
+    """
+
+    link: str
+    placement: np.ndarray
+    kind: str
+    size: np.ndarray
+    path: Path | None
+    visual: bool
 
 
 @dataclass
@@ -234,13 +259,59 @@ class Urdf:
 
     def mesh_files(self, package_paths: Mapping[str, Path]) -> dict[str, Path]:
         """Visual mesh of each link that has one, ``package://`` resolved, relative paths from the URDF."""
-        meshes = {}
-        for link in self.tree.iter("link"):
-            mesh = link.find("visual/geometry/mesh")
-            if mesh is not None and mesh.get("filename"):
-                path = resolve_uri(str(mesh.get("filename")), package_paths, self.path)
-                meshes[str(link.get("name"))] = path if path.is_absolute() else self.path.parent / path
+        meshes: dict[str, Path] = {}
+        for shape in self.shapes(package_paths):
+            if shape.kind == "mesh" and shape.visual and shape.path is not None:
+                meshes.setdefault(shape.link, shape.path)
         return meshes
+
+    def shapes(self, package_paths: Mapping[str, Path]) -> tuple[Shape, ...]:
+        """The surface of every link: its ``<visual>`` geometries, or its ``<collision>`` ones if it has none.
+
+        Visual geometry is what the camera sees, so it is what hides a marker; collision geometry (often
+        coarser) stands in for a link drawn by none.
+
+        Raises:
+            InputError: a geometry without a usable shape or with sizes that are not positive numbers.
+        """
+        shapes: list[Shape] = []
+        for link in self.tree.iter("link"):
+            name = str(link.get("name"))
+            elements = link.findall("visual") or link.findall("collision")
+            for k, element in enumerate(elements):
+                where = f"link {name}: {element.tag}[{k}]"
+                placement = origin_placement(element, self.path, where)
+                geometry = element.find("geometry")
+                shape = None if geometry is None else next(iter(geometry), None)
+                if shape is None:
+                    raise InputError(self.path, where, "has no <geometry> shape")
+                visual = element.tag == "visual"
+                if shape.tag == "mesh":
+                    filename = shape.get("filename")
+                    if not filename:
+                        raise InputError(self.path, where + ": mesh", "has no filename")
+                    path = resolve_uri(filename, package_paths, self.path)
+                    if not filename.startswith(("package://", "file://")) and not path.is_absolute():
+                        path = self.path.parent / path  # a plain relative path is relative to the URDF
+                    scale = _numbers(shape, "scale", "1 1 1", self.path, where + ": mesh")
+                    shapes.append(Shape(name, placement, "mesh", scale, path, visual))
+                    continue
+                sizes = {"box": ("size",), "cylinder": ("radius", "length"), "sphere": ("radius",)}.get(shape.tag)
+                if sizes is None:
+                    raise InputError(
+                        self.path, where, f"<{shape.tag}> is not a URDF shape (box, cylinder, sphere, mesh)"
+                    )
+                if shape.tag == "box":
+                    size = _numbers(shape, "size", "", self.path, where + ": box")
+                else:
+                    try:
+                        size = np.array([float(shape.get(key, "")) for key in sizes])
+                    except ValueError:
+                        raise InputError(self.path, where, f"<{shape.tag}> needs numbers {', '.join(sizes)}") from None
+                if not np.all(np.isfinite(size)) or not np.all(size > 0):
+                    raise InputError(self.path, where, f"<{shape.tag}> sizes must be positive, got {size.tolist()}")
+                shapes.append(Shape(name, placement, shape.tag, size, None, visual))
+        return tuple(shapes)
 
     # -- edits --------------------------------------------------------------------------------------
 

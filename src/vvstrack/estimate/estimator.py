@@ -199,7 +199,8 @@ class Estimator:
             each marker's last two detections.
         initial_guess: user configuration (7 + n,) to start from (default: the model's).
         locked_joints: joint name -> known value (e.g. from an encoder); not estimated, update them with
-            ``update(..., joints=...)``.
+            ``update(..., joints=...)``. The model's own :attr:`~vvstrack.ArticulatedModel.locked_joints` (virtual
+            joints with a known ``value``) are locked too.
         startup: start (and restart after loss) with a converged solve.
         pixel_sigma: the detector's noise per coordinate [px] if known; None (the default) estimates
             it from the residuals (:class:`~vvstrack.estimate.noise.NoiseScale`). It scales the
@@ -288,7 +289,7 @@ class Estimator:
         self.initial_guess = model.clip_to_limits(guess)
         self._locked = np.zeros(model.nv, dtype=bool)
         self._locked_values: dict[str, float] = {}
-        for name, value in (locked_joints or {}).items():
+        for name, value in {**model.locked_joints, **(locked_joints or {})}.items():
             self._check_joint(name)
             self._locked[model.velocity_index[name]] = True
             self._locked_values[name] = self._check_value(name, value)

@@ -1,12 +1,11 @@
 """The model reprojected on an image: mesh wireframe, predicted markers, detections and their names.
 
-Meshes are read from the URDF's STL files (binary or ASCII, the format robot descriptions ship), placed
+The links' surfaces (:attr:`vvstrack.ArticulatedModel.surfaces`: the URDF's meshes and shapes) are placed
 at the estimated configuration with Pinocchio, projected with the camera (lens distortion included).
 """
 
 from __future__ import annotations
 
-import struct
 from pathlib import Path
 
 import cv2
@@ -21,22 +20,6 @@ from ..model import ArticulatedModel
 GREEN = (60, 200, 60)
 RED = (40, 40, 230)
 YELLOW = (0, 210, 240)
-
-
-def read_stl(path: Path) -> np.ndarray:
-    """Triangles (T, 3, 3) of a binary or ASCII STL file [file units]."""
-    data = Path(path).read_bytes()
-    if len(data) >= 84:
-        count = struct.unpack_from("<I", data, 80)[0]
-        if len(data) == 84 + 50 * count:
-            records = np.frombuffer(
-                data, dtype=np.dtype([("n", "<f4", 3), ("v", "<f4", (3, 3)), ("a", "<u2")]), count=count, offset=84
-            )
-            return records["v"].astype(float)
-    numbers = [
-        line.split()[1:4] for line in data.decode("ascii", "replace").splitlines() if line.strip().startswith("vertex")
-    ]
-    return np.array(numbers, dtype=float).reshape(-1, 3, 3)
 
 
 def _feature_edges(triangles: np.ndarray, angle_deg: float = 20.0) -> np.ndarray:
@@ -67,10 +50,8 @@ class Overlay:
     def __init__(self, model: ArticulatedModel, camera: Camera) -> None:
         self.model = model
         self.camera = camera
-        self._edges: dict[str, np.ndarray] = {}
-        for link, path in model.mesh_files().items():
-            if path.suffix.lower() == ".stl" and path.exists():
-                self._edges[link] = _feature_edges(read_stl(path))
+        surfaces = model.surfaces
+        self._edges = {link: _feature_edges(surfaces.of_link(link)) for link in surfaces.links}
         self._frames = {link: model.model.getFrameId(link, pin.FrameType.BODY) for link in self._edges}
 
     def draw(
