@@ -436,7 +436,7 @@ def _levenberg_marquardt(
             )
             w = _cauchy_weights(np.linalg.norm(e, axis=1), scale)
             Jf = A[:, :, layout.frame_columns].reshape(-1, len(layout.frame_columns))
-            Kf = K.reshape(-1, layout.size)
+            Kf = K.reshape(2 * len(rows), layout.size)
             W = np.repeat(w, 2)
             ef = e.reshape(-1)
             U = Jf.T @ (W[:, None] * Jf)
@@ -508,7 +508,7 @@ def _structure_information(
         )
         W = np.repeat(_cauchy_weights(np.linalg.norm(e, axis=1), scale), 2)
         Jf = A[:, :, layout.frame_columns].reshape(-1, len(layout.frame_columns))
-        Kf = K.reshape(-1, layout.size)
+        Kf = K.reshape(2 * len(rows), layout.size)
         U = Jf.T @ (W[:, None] * Jf)
         Wc = Jf.T @ (W[:, None] * Kf)
         S += Kf.T @ (W[:, None] * Kf) - Wc.T @ _safe_inverse(U) @ Wc

@@ -227,12 +227,13 @@ def default_configurations(model: ArticulatedModel) -> tuple[dict[str, float], .
     return tuple(configurations)
 
 
-def default_views(model: ArticulatedModel) -> ViewSet:
+def default_views(model: ArticulatedModel, around: np.ndarray | None = None) -> ViewSet:
     """A grid around the markers file's initial guess: 0.8-1.25 x its distance, +-30 deg azimuth, +-20 deg elevation.
 
-    The grid turns about the camera's "up" at the guess, around the markers' centroid.
+    The grid turns about the camera's "up" at the guess (or at configuration ``around``), around the markers'
+    centroid.
     """
-    q = model.initial_guess
+    q = model.initial_guess if around is None else np.asarray(around, dtype=float)
     R_co = matrix_from_quaternion_xyzw(q[3:7])
     eye = -R_co.T @ q[:3]
     target = (model.marker_positions(q) - q[:3]) @ R_co  # the markers in F_o

@@ -1,0 +1,143 @@
+"""``vvstrack calibrate`` on simulated recordings of the printer: truth is where the rings really are.
+
+The recording: the camera walks +-25 degrees around the demo's head camera for 300 frames at 0.5 px of
+noise while the drawer travels over its range; the file's m3 (printer) and m4 (drawer) are moved by 1-3 cm
+and marked ``calibrate: true``, and so is the virtual drawer-ring distance (0.20 m in truth, guessed 0.1).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+import vvstrack as vt
+from vvstrack.calibrate import run_calibrate
+from vvstrack.cli import main
+from vvstrack.estimate.bounds import cramer_rao_bound
+from vvstrack.io.csv_files import DetectionsWriter
+from vvstrack.markers_file import write_markers_file
+
+from .conftest import CAMERA_YAML, PRINTER_MARKERS
+from .recordings import printer_walkaround
+
+DISPLACED = {"m3": [0.2435, 0.18, -0.015], "m4": [0.1405, -0.09, 0.012]}  # 2.5 and 2.9 cm off
+
+
+def _guessed_file(folder: Path, displaced: dict = DISPLACED, distance: bool = True) -> Path:
+    data = yaml.safe_load(PRINTER_MARKERS.read_text())
+    for item in data["markers"]:
+        if item["name"] in displaced:
+            item["xyz"] = displaced[item["name"]]
+            item["calibrate"] = True
+    data["virtual_joints"][0]["calibrate"] = distance
+    path = folder / "guess.markers.yaml"
+    write_markers_file(data, PRINTER_MARKERS, path)
+    return path
+
+
+@pytest.fixture(scope="module")
+def walkaround(printer: vt.ArticulatedModel) -> list:
+    return printer_walkaround(printer, vt.Camera.from_file(CAMERA_YAML), frames=300, seed=11)
+
+
+def _frames(recording: list) -> list:
+    return [(frame.t, dict(frame.detections)) for frame in recording]
+
+
+@pytest.mark.slow
+def test_calibrate_recovers_the_rings_and_the_distance(
+    walkaround: list, printer: vt.ArticulatedModel, camera: vt.Camera, tmp_path: Path
+) -> None:
+    result = run_calibrate(_guessed_file(tmp_path), camera, _frames(walkaround), tmp_path)
+    truth = {m.name: m.position for m in printer.markers}
+    for name in DISPLACED:
+        assert np.linalg.norm(result.positions[name] - truth[name]) < 1e-3, name
+        assert np.all(result.position_std[name] < 5e-4)
+    assert abs(result.values["drawer_marker_distance"] - 0.20) < 5e-4
+    assert not result.undetermined
+    table = (tmp_path / "calibration.csv").read_text().splitlines()
+    assert table[0].startswith("name,old_x") and len(table) == 4
+    # tracking the same recording with the calibrated file: back at the Cramer-Rao bound
+    model = vt.ArticulatedModel.from_markers_file(tmp_path / "calibrated.markers.yaml")
+    assert model.locked_joints == {"drawer_marker_distance": pytest.approx(result.values["drawer_marker_distance"])}
+    estimator = vt.Estimator(model, camera, pixel_sigma=0.5)
+    errors, variances, drawer_seen = [], [], []
+    for frame in walkaround:
+        state = estimator.update(frame.detections, frame.t)
+        assert state.status.has_estimate
+        errors.append(model.difference(frame.q, state.q)[:7])
+        bound = cramer_rao_bound(
+            model, camera, frame.q, 0.5, visible=frame.detections, locked=["drawer_marker_distance"]
+        )
+        variances.append(np.diag(bound)[:7])
+        drawer_seen.append("m4" in frame.detections or "m5" in frame.detections)
+    errors, variances, seen = np.array(errors), np.array(variances), np.array(drawer_seen)
+    ratio = np.sqrt(np.mean(np.square(errors[:, :6]), axis=0) / np.mean(variances[:, :6], axis=0))
+    rack = np.sqrt(np.mean(np.square(errors[seen, 6])) / np.mean(variances[seen, 6]))  # where a drawer ring is seen
+    assert seen.mean() > 0.5
+    assert np.all((ratio > 0.9) & (ratio < 1.15)) and 0.9 < rack < 1.15, (np.round(ratio, 3), rack)
+
+
+@pytest.mark.slow
+def test_calibrate_shrugs_off_two_percent_gross_outliers(walkaround: list, camera: vt.Camera, tmp_path: Path) -> None:
+    clean = run_calibrate(_guessed_file(tmp_path), camera, _frames(walkaround), tmp_path)
+    rng = np.random.default_rng(5)
+    frames = _frames(walkaround)
+    for _, detections in frames:
+        for name in list(detections):
+            if rng.random() < 0.02:
+                u, v = detections[name]
+                detections[name] = (u + rng.choice([-1, 1]) * rng.uniform(10, 60), v + rng.uniform(-60, 60))
+    (tmp_path / "outliers").mkdir()
+    dirty = run_calibrate(_guessed_file(tmp_path), camera, frames, tmp_path / "outliers")
+    for name in DISPLACED:
+        assert np.linalg.norm(dirty.positions[name] - clean.positions[name]) < 2e-4, name
+
+
+@pytest.mark.slow
+def test_a_ring_whose_joint_never_moves_is_undetermined(
+    printer: vt.ArticulatedModel, camera: vt.Camera, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    still = printer_walkaround(printer, camera, frames=60, moving_camera=False, drawer=(0.05, 0.05), seed=2)
+    guessed = _guessed_file(tmp_path, {"m4": DISPLACED["m4"]}, distance=False)
+    detections = tmp_path / "detections.csv"
+    with DetectionsWriter(detections) as writer:
+        for frame in still:
+            writer.write(frame.t, [(name, *uv) for name, uv in frame.detections.items()])
+    code = main(["calibrate", "--markers", str(guessed), "--camera", str(CAMERA_YAML), "--detections", str(detections),
+                 "--out", str(tmp_path)])  # fmt: skip
+    out = capsys.readouterr().out
+    assert code == 0
+    line = next(line for line in out.splitlines() if line.strip().startswith("m4:"))
+    assert "undetermined" in line and "line of sight" in line and "left at its guess" in line
+    moved = float(line.split("joint rack moved ")[1].split(" mm")[0])  # the per-frame estimates' jitter only
+    assert moved < 15.0
+    calibrated = yaml.safe_load((tmp_path / "calibrated.markers.yaml").read_text())
+    m4 = next(item for item in calibrated["markers"] if item["name"] == "m4")
+    assert m4["xyz"] == DISPLACED["m4"] and "std" not in m4
+
+
+def _cli(argv: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, str]:
+    code = main(argv)
+    return code, capsys.readouterr().err
+
+
+def test_calibrate_bad_input_is_one_line(walkaround: list, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    detections = tmp_path / "detections.csv"
+    with DetectionsWriter(detections) as writer:
+        for frame in walkaround[:8]:
+            writer.write(frame.t, [(name, *uv) for name, uv in frame.detections.items()])
+    base = ["calibrate", "--camera", str(CAMERA_YAML), "--detections", str(detections), "--out", str(tmp_path)]
+    code, err = _cli([*base, "--markers", str(_guessed_file(tmp_path))], capsys)
+    assert code == 2 and "frames" in err and "at least 10" in err and err.count("\n") == 1
+    with DetectionsWriter(detections) as writer:
+        for frame in walkaround[:20]:
+            writer.write(frame.t, [(name, *uv) for name, uv in frame.detections.items()])
+    code, err = _cli([*base, "--markers", str(PRINTER_MARKERS)], capsys)
+    assert code == 2 and "no marker or virtual joint has calibrate: true" in err and err.count("\n") == 1
+    gauge = _guessed_file(tmp_path, {"m4": DISPLACED["m4"], "m5": [0.0, 0.0, 0.0]}, distance=False)
+    code, err = _cli([*base, "--markers", str(gauge)], capsys)
+    assert code == 2 and "cannot fix rack" in err and "m0, m1, m2, m3" in err and err.count("\n") == 1

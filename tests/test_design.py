@@ -1,0 +1,215 @@
+"""The model's geometry (meshes, primitives, ray cast), visibility, and ``vvstrack design``.
+
+Truth: analytic volumes and ray-box intersections for the geometry; a ring placed where the open drawer
+covers it; the Monte-Carlo RMS of the converged estimator for the predicted sigmas.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import vvstrack as vt
+from vvstrack.cli import main
+from vvstrack.design import (
+    View,
+    ViewSet,
+    default_views,
+    grid_views,
+    layout_information,
+    parameter_targets,
+    read_views,
+    run_design,
+    sigmas,
+    worst_normalised,
+)
+from vvstrack.geometry import _box, _cylinder, _sphere, marker_visibility, nearest_hit
+from vvstrack.markers_file import Marker, write_markers_file
+from vvstrack.rotations import matrix_from_quaternion_xyzw, rotation_vector_from_matrix
+from vvstrack.sim.scenario import oblique_view
+
+from .conftest import CABINET_MARKERS, CAMERA_YAML, PRINTER_MARKERS
+from .recordings import cabinet_trajectory
+
+HERE = Path(__file__).parent
+PRINTER_VIEWS = HERE.parent / "examples" / "printer.views.yaml"
+
+
+def _volume(triangles: np.ndarray) -> float:
+    """Signed volume by the divergence theorem: positive for a closed mesh with outward winding."""
+    return float(np.einsum("ti,ti->t", triangles[:, 0], np.cross(triangles[:, 1], triangles[:, 2])).sum() / 6)
+
+
+def test_primitives_are_closed_and_wound_outwards() -> None:
+    assert _volume(_box(np.array([0.1, 0.2, 0.3]))) == pytest.approx(0.006, rel=1e-12)
+    assert _volume(_cylinder(0.05, 0.2)) == pytest.approx(math.pi * 0.05**2 * 0.2, rel=0.02)
+    assert _volume(_sphere(0.1)) == pytest.approx(4 / 3 * math.pi * 0.1**3, rel=0.05)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    st.lists(st.floats(-0.5, 0.5), min_size=3, max_size=3),
+    st.lists(st.floats(-1, 1), min_size=3, max_size=3).filter(lambda d: np.linalg.norm(d) > 0.1),
+)
+def test_ray_cast_matches_the_slab_method_on_a_box(origin: list[float], direction: list[float]) -> None:
+    size = np.array([0.2, 0.3, 0.4])
+    o, d = np.array(origin) + [0.0, 0.0, 1.0], np.array(direction) / np.linalg.norm(direction)
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        t1, t2 = (-size / 2 - o) / d, (size / 2 - o) / d
+    near, far = np.nanmax(np.minimum(t1, t2)), np.nanmin(np.maximum(t1, t2))
+    expected = math.inf if near > far or far < 0 else (near if near > 0 else far)
+    got = nearest_hit(o[None], d[None], _box(size))[0]
+    if math.isfinite(expected) and abs(near - far) > 1e-9:
+        assert got == pytest.approx(expected, abs=1e-9)
+    elif not math.isfinite(expected):
+        assert got == math.inf
+
+
+def test_printer_surfaces_are_its_meshes(printer: vt.ArticulatedModel) -> None:
+    surfaces = printer.surfaces
+    assert surfaces.links == ("printer", "rack") and not surfaces.skipped
+    printer_box = surfaces.of_link("printer").reshape(-1, 3)
+    assert printer_box.max(axis=0)[0] == pytest.approx(0.243)  # the front face, as the markers file says
+
+
+def _ring_above_drawer(printer: vt.ArticulatedModel) -> vt.ArticulatedModel:
+    """A ring of our own on the printer's front face just above the drawer."""
+    ring = Marker("h", "printer", np.array([0.2435, 0.0, -0.05]), np.array([1.0, 0.0, 0.0]))
+    return vt.ArticulatedModel(
+        printer.urdf_path, [ring], base_frame=printer.base_frame, package_paths=printer.package_paths
+    )
+
+
+def test_a_ring_behind_the_open_drawer_is_hidden(printer: vt.ArticulatedModel, camera: vt.Camera) -> None:
+    model = _ring_above_drawer(printer)
+    root_to_base = np.linalg.inv(model.base_frame)
+    # a camera below and in front of the printer, looking up at the ring (in the printer's link frame)
+    eye, target = np.array([0.9, 0.0, -0.6]), np.array([0.24, 0.0, -0.05])
+    view = View(root_to_base[:3, :3] @ eye + root_to_base[:3, 3], root_to_base[:3, :3] @ target + root_to_base[:3, 3],
+                root_to_base[:3, :3] @ np.array([0.0, 0.0, 1.0]))  # fmt: skip
+    q = np.concatenate([view.base_pose(), [0.0]])
+    closed = marker_visibility(model, camera, q)
+    assert closed.visible.all()
+    q[7] = 0.2
+    opened = marker_visibility(model, camera, q)
+    assert opened.in_image.all() and opened.facing.all() and not opened.unhidden.any() and not opened.visible.any()
+
+
+def test_the_views_file_grid_centre_is_the_demo_head_camera(printer: vt.ArticulatedModel) -> None:
+    viewset = read_views(PRINTER_VIEWS, printer)
+    centre = viewset.views[len(viewset.views) // 2]
+    assert centre.grid == (0.75, 0.0, 0.0)
+    head = oblique_view(printer)
+    pose = centre.base_pose()
+    assert np.linalg.norm(pose[:3] - head[:3]) < 1e-3  # the file's rounding
+    relative = matrix_from_quaternion_xyzw(pose[3:7]) @ matrix_from_quaternion_xyzw(head[3:7]).T
+    assert np.degrees(np.linalg.norm(rotation_vector_from_matrix(relative))) < 0.05
+
+
+def _parameter_errors(model: vt.ArticulatedModel, estimate: np.ndarray, truth: np.ndarray) -> np.ndarray:
+    """Errors in the estimates file's parameters: position and rotation vector in F_c, then joints."""
+    relative = matrix_from_quaternion_xyzw(estimate[3:7]) @ matrix_from_quaternion_xyzw(truth[3:7]).T
+    return np.concatenate([estimate[:3] - truth[:3], rotation_vector_from_matrix(relative), estimate[7:] - truth[7:]])
+
+
+@pytest.mark.parametrize("markers", [PRINTER_MARKERS, CABINET_MARKERS], ids=["printer", "cabinet"])
+def test_predicted_sigmas_are_the_monte_carlo_rms(markers: Path, camera: vt.Camera, tmp_path: Path) -> None:
+    model = vt.ArticulatedModel.from_markers_file(markers)
+    reference = oblique_view(model) if markers == PRINTER_MARKERS else cabinet_trajectory(model, 1)[0]
+    grid = default_views(model, reference).views
+    views = (grid[0], grid[len(grid) // 2], grid[-1])  # three corners of the default grid: near, middle, far
+    configuration = {n: 0.5 * sum(model.joint_limits[n]) if model.joint_types[n] != "continuous" else 0.3
+                     for n in model.joint_names}  # fmt: skip
+    if "drawer_marker_distance" in configuration:
+        configuration["drawer_marker_distance"] = 0.2
+    viewset = ViewSet(views, (configuration,))
+    information = layout_information(model, camera, viewset, 0.5, 75.0)
+    predicted = sigmas(information.per_marker.sum(axis=1))
+    rng = np.random.default_rng(7)
+    for r, q_true in enumerate(information.q):
+        visible = information.visible[r]
+        assert visible.sum() >= 5
+        estimator = vt.Estimator(model, camera, pixel_sigma=0.5)
+        pixels = camera.project(model.marker_positions(q_true))
+        errors = []
+        for _ in range(1000):
+            noisy = np.where(visible[:, None], pixels + rng.normal(0.0, 0.5, pixels.shape), np.nan)
+            estimator.reset(q_true)
+            state = estimator.update(noisy, 0.0)
+            errors.append(_parameter_errors(model, state.q, q_true))
+        rms = np.sqrt(np.mean(np.square(errors), axis=0))
+        ratio = rms / predicted[r]
+        assert np.all((ratio > 0.9) & (ratio < 1.1)), (markers.name, r, np.round(ratio, 3))
+
+
+def test_design_chooses_a_better_layout_than_the_papers(camera: vt.Camera, tmp_path: Path) -> None:
+    result = run_design(PRINTER_MARKERS, camera, tmp_path, views=PRINTER_VIEWS, candidates=200, select=6)
+    # the paper's layout loses the drawer rings (turned away, out of the image) in part of this range
+    assert math.isinf(result.criterion)
+    assert math.isfinite(result.designed_criterion)
+    for name in ("design.csv", "candidates.yaml", "designed.markers.yaml", "criterion.csv", "designed.png",
+                 "worst_view.png", "sigma_rx.png"):  # fmt: skip
+        assert (tmp_path / name).stat().st_size > 0
+    # against 1000 random 6-subsets of the same candidates
+    candidates = yaml.safe_load((tmp_path / "candidates.yaml").read_text())["markers"]
+    spec = yaml.safe_load(PRINTER_MARKERS.read_text())
+    spec["markers"] = candidates
+    spec.pop("virtual_joints")
+    spec["initial_guess"]["joints"] = {"rack": 0.0}
+    write_markers_file(spec, PRINTER_MARKERS, tmp_path / "all.markers.yaml")
+    model = vt.ArticulatedModel.from_markers_file(tmp_path / "all.markers.yaml")
+    viewset = read_views(PRINTER_VIEWS, vt.ArticulatedModel.from_markers_file(PRINTER_MARKERS))
+    information = layout_information(model, camera, viewset, 0.5, 60.0)
+    goal = parameter_targets(model)
+    feasible = np.isfinite(sigmas(information.per_marker.sum(axis=1)))
+    rng = np.random.default_rng(3)
+    random = [
+        worst_normalised(
+            sigmas(information.per_marker[:, rng.choice(len(candidates), 6, replace=False)].sum(axis=1)), goal, feasible
+        )[0]  # fmt: skip
+        for _ in range(1000)
+    ]
+    assert np.mean(np.array(random) > result.designed_criterion) >= 0.99
+    # the designed file works as it is
+    designed = vt.ArticulatedModel.from_markers_file(tmp_path / "designed.markers.yaml")
+    assert len(designed.markers) == 6 and "drawer_marker_distance" not in designed.joint_names
+    estimator = vt.Estimator(designed, camera, pixel_sigma=0.5)
+    q = designed.initial_guess.copy()
+    q[:7] = viewset.views[12].base_pose()
+    q[7] = 0.1
+    seen = marker_visibility(designed, camera, q).visible
+    pixels = camera.project(designed.marker_positions(q)) + np.random.default_rng(1).normal(0, 0.5, (6, 2))
+    state = estimator.update(np.where(seen[:, None], pixels, np.nan), 0.0)
+    assert state.status == "ok" and abs(state.joints["rack"] - 0.1) < 0.01
+
+
+def test_design_halves_the_worst_sigma_on_the_default_grid(camera: vt.Camera, tmp_path: Path) -> None:
+    result = run_design(PRINTER_MARKERS, camera, tmp_path, candidates=100, select=6)
+    given, designed = result.on_common_rows
+    assert designed <= 0.5 * given
+
+
+def _cli(argv: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, str]:
+    code = main(argv)
+    return code, capsys.readouterr().err
+
+
+def test_design_bad_input_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    base = ["design", "--markers", str(PRINTER_MARKERS), "--camera", str(CAMERA_YAML),
+            "--out", str(tmp_path)]  # fmt: skip
+    views = tmp_path / "views.yaml"
+    views.write_text("views:\n  - {eye: [0, 0, -0.5], target: [0, 0, -0.5], up: [0, -1, 0]}\n")
+    code, err = _cli([*base, "--views", str(views)], capsys)
+    assert code == 2 and "views[0]" in err and "eye is at the target" in err and err.count("\n") == 1
+    candidates = tmp_path / "candidates.yaml"
+    candidates.write_text("markers:\n  - {name: c0, link: lid, xyz: [0, 0, 0], normal: [1, 0, 0]}\n")
+    code, err = _cli([*base, "--candidates", str(candidates), "--select", "1"], capsys)
+    assert code == 2 and "markers.c0.link" in err and "'lid'" in err and err.count("\n") == 1
+    code, err = _cli([*base, "--candidates", "5", "--select", "9"], capsys)
+    assert code == 2 and "--select" in err and "K = 9" in err and err.count("\n") == 1
