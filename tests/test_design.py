@@ -21,7 +21,6 @@ from vvstrack.design import (
     View,
     ViewSet,
     default_views,
-    grid_views,
     layout_information,
     parameter_targets,
     read_views,
