@@ -46,6 +46,7 @@ bench: $(STAMP)
 	$(BIN)/python bench/detector.py
 	$(BIN)/python bench/tracker.py
 	$(BIN)/python bench/ros_node.py
+	$(BIN)/python bench/design_calibrate.py
 
 lint: $(STAMP)
 	$(BIN)/ruff check src tests bench examples

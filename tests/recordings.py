@@ -67,40 +67,8 @@ def cabinet_recording(
     return recording
 
 
-def printer_walkaround(
-    model: vt.ArticulatedModel,
-    camera: vt.Camera,
-    frames: int = 300,
-    noise_px: float = 0.5,
-    seed: int = 0,
-    moving_camera: bool = True,
-    drawer: tuple[float, float] = (0.0, 0.2),
-    distance: float = 0.20,
-) -> list[Frame]:
-    """The printer seen by a camera walking +-25 deg around the demo's head camera (or standing at it) while
-    the drawer travels over ``drawer`` [m]; the markers visible by the model's geometry are detected with
-    ``noise_px`` of Gaussian noise on each coordinate."""
-    from vvstrack.design import grid_views
-    from vvstrack.geometry import marker_visibility
+def printer_walkaround(model: vt.ArticulatedModel, camera: vt.Camera, **options: object) -> list[Frame]:
+    """:func:`vvstrack.sim.scenario.walkaround` as test frames."""
+    from vvstrack.sim.scenario import walkaround
 
-    rng = np.random.default_rng(seed)
-    target = np.array([-0.02928, -0.10702, 0.05458])
-    up = np.array([0.0, -0.86603, 0.5])
-    front = np.array([0.15588, -0.36680, -0.63532])
-    recording = []
-    for k in range(frames):
-        phase = 2 * np.pi * k / frames
-        azimuth = 25.0 * np.sin(phase) if moving_camera else 0.0
-        elevation = 15.0 * np.sin(2 * phase + 0.5) if moving_camera else 0.0
-        view = grid_views(target, np.array([0.75 + (0.1 * np.sin(3 * phase) if moving_camera else 0.0)]),
-                          np.array([azimuth]), np.array([elevation]), up, front)[0]  # fmt: skip
-        q = model.initial_guess.copy()
-        q[:7] = view.base_pose()
-        q[7 + model.joint_names.index("rack")] = drawer[0] + (drawer[1] - drawer[0]) * 0.5 * (1 - np.cos(phase * 3))
-        if "drawer_marker_distance" in model.joint_names:
-            q[7 + model.joint_names.index("drawer_marker_distance")] = distance
-        seen = marker_visibility(model, camera, q).visible
-        pixels = camera.project(model.marker_positions(q)) + rng.normal(0.0, noise_px, (len(model.markers), 2))
-        detections = {name: (float(u), float(v)) for name, (u, v), ok in zip(model.marker_names, pixels, seen) if ok}
-        recording.append(Frame(k / 30.0, q, detections))
-    return recording
+    return [Frame(frame.t, frame.q, frame.detections) for frame in walkaround(model, camera, **options)]

@@ -8,9 +8,9 @@ from pathlib import Path
 import pytest
 
 PACKAGE = Path(__file__).parent.parent / "src" / "vvstrack"
-CORE = ["model", "markers_file", "urdf", "camera", "rotations", "status", "exceptions", "_fields", "detect",
-        "associate", "estimate", "track"]  # fmt: skip
-APPLICATIONS = {"cli", "demo", "report"}
+CORE = ["model", "markers_file", "urdf", "geometry", "camera", "rotations", "status", "exceptions", "_fields",
+        "detect", "associate", "estimate", "track"]  # fmt: skip
+APPLICATIONS = {"cli", "demo", "report", "ros_node", "design", "calibrate"}
 
 
 def imported(path: Path) -> set[str]:
@@ -41,7 +41,7 @@ def test_the_core_imports_no_sink_simulation_or_application(name: str) -> None:
         assert not imported(path) & ({"io", "sim", "data"} | APPLICATIONS), path
 
 
-@pytest.mark.parametrize("name", ["model", "markers_file", "urdf", "camera", "estimate"])
+@pytest.mark.parametrize("name", ["model", "markers_file", "urdf", "geometry", "camera", "estimate"])
 def test_model_camera_and_estimation_import_no_detector(name: str) -> None:
     for path in files(name):
         assert not imported(path) & {"detect", "associate", "track"}, path

@@ -141,3 +141,30 @@ def test_calibrate_bad_input_is_one_line(walkaround: list, tmp_path: Path, capsy
     gauge = _guessed_file(tmp_path, {"m4": DISPLACED["m4"], "m5": [0.0, 0.0, 0.0]}, distance=False)
     code, err = _cli([*base, "--markers", str(gauge)], capsys)
     assert code == 2 and "cannot fix rack" in err and "m0, m1, m2, m3" in err and err.count("\n") == 1
+
+
+@pytest.mark.slow
+def test_calibrate_from_images(printer: vt.ArticulatedModel, camera: vt.Camera, tmp_path: Path,
+                               capsys: pytest.CaptureFixture[str]) -> None:  # fmt: skip
+    """The image path: rendered frames of the walkaround, detected and named by the Tracker, then calibrated."""
+    import cv2
+
+    from vvstrack.geometry import marker_visibility
+    from vvstrack.sim.synthetic import model_rings, render_rings
+
+    rng = np.random.default_rng(4)
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    for k, frame in enumerate(printer_walkaround(printer, camera, frames=60, seed=3)):
+        seen = marker_visibility(printer, camera, frame.q).visible
+        rings = [ring for ring, ok in zip(model_rings(printer, frame.q), seen) if ok]
+        cv2.imwrite(str(frames / f"{k:04d}.png"), render_rings(camera, rings, rng=rng))
+    guessed = _guessed_file(tmp_path, {"m3": DISPLACED["m3"]}, distance=True)
+    code = main(["calibrate", "--markers", str(guessed), "--camera", str(CAMERA_YAML), "--input", str(frames),
+                 "--out", str(tmp_path)])  # fmt: skip
+    out = capsys.readouterr().out
+    assert code == 0, out
+    calibrated = vt.ArticulatedModel.from_markers_file(tmp_path / "calibrated.markers.yaml")
+    m3 = calibrated.markers[calibrated.marker_index["m3"]].position
+    assert np.linalg.norm(m3 - printer.markers[printer.marker_index["m3"]].position) < 1e-3
+    assert abs(calibrated.locked_joints["drawer_marker_distance"] - 0.20) < 5e-4

@@ -58,7 +58,7 @@ class CalibrationResult:
         undetermined: name -> the one-line reason (marker or virtual joint left at its guess).
         frames: frames used.
         sigma_px: the residuals' robust scale [px].
-        residuals_before: (m,) residual norms of the per-frame estimates with the guessed file [px].
+        residuals_before: (m,) residual norms of tracking the recording with the guessed file [px].
         residuals_after: (m,) residual norms after the adjustment [px].
         iterations: Levenberg-Marquardt iterations (of the last pass).
     """
@@ -253,10 +253,23 @@ def calibrate(
         undetermined,
         len(states),
         result["sigma"],
-        result["before"],
+        _tracking_residuals(model, camera, frames),
         result["after"],
         result["iterations"],
     )
+
+
+def _tracking_residuals(
+    model: ArticulatedModel, camera: Camera, frames: Sequence[tuple[float, Mapping[str, tuple[float, float]]]]
+) -> np.ndarray:
+    """Residual norms (m,) [px] of tracking the recording with the guessed file, every measured marker."""
+    estimator = Estimator(model, camera)
+    norms = []
+    for t, named in frames:
+        state = estimator.update(dict(named), t)
+        if state.status.has_estimate:
+            norms.extend(math.hypot(du, dv) for du, dv in state.residuals.values())
+    return np.array(norms) if norms else np.zeros(1)
 
 
 def _adjust(
@@ -722,8 +735,8 @@ def _residual_figure(path: Path, result: CalibrationResult) -> None:
         float(np.percentile(result.residuals_before, 99.5)), float(np.percentile(result.residuals_after, 99.5)), 1e-3
     )
     bins = np.linspace(0.0, top, 60)
-    ax.hist(np.clip(result.residuals_before, 0, top), bins=bins, alpha=0.6, label="before (guessed positions)")
-    ax.hist(np.clip(result.residuals_after, 0, top), bins=bins, alpha=0.6, label="after calibration")
+    ax.hist(np.clip(result.residuals_before, 0, top), bins=bins, alpha=0.6, label="tracked with the guessed file")
+    ax.hist(np.clip(result.residuals_after, 0, top), bins=bins, alpha=0.6, label="after the adjustment")
     ax.set_xlabel("reprojection error [px]")
     ax.set_ylabel("detections")
     ax.set_yscale("log")

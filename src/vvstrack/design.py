@@ -28,12 +28,21 @@ from ._fields import check_number, check_vector, load_yaml_mapping, require
 from .camera import Camera
 from .estimate.problem import compute_reprojection
 from .exceptions import InputError
-from .geometry import Visibility, circle_points, marker_visibility, sample_ring_sites
+from .geometry import View, Visibility, checked_view, circle_points, grid_views, marker_visibility, sample_ring_sites
 from .markers_file import Marker, marker_entry, read_markers_file, write_markers_file
 from .model import ArticulatedModel
-from .rotations import matrix_from_quaternion_xyzw, quaternion_xyzw_from_matrix
+from .rotations import matrix_from_quaternion_xyzw
 
-__all__ = ["View", "ViewSet", "Information", "read_views", "default_views", "layout_information", "run_design"]
+__all__ = [
+    "View",
+    "grid_views",
+    "ViewSet",
+    "Information",
+    "read_views",
+    "default_views",
+    "layout_information",
+    "run_design",
+]
 
 #: The base parameters, as the estimates file names them.
 BASE_PARAMETERS = ("x", "y", "z", "rx", "ry", "rz")
@@ -43,32 +52,6 @@ DEFAULT_TARGETS = (1e-3, math.radians(0.1), 1e-3, math.radians(0.2))
 _PRIOR = 1e-6
 #: Smallest centre distance of two chosen rings, in outer diameters.
 _SEPARATION = 1.5
-
-
-@dataclass(frozen=True)
-class View:
-    """A camera placement in F_o: at ``eye``, looking at ``target``, image "up" towards ``up``.
-
-    Attributes:
-        eye: (3,) camera centre in F_o [m].
-        target: (3,) the point it looks at, in F_o [m].
-        up: (3,) the direction that appears up in the image (image "down" is opposite).
-        grid: (distance [m], azimuth [deg], elevation [deg]) for a view of a grid, else None.
-    """
-
-    eye: np.ndarray
-    target: np.ndarray
-    up: np.ndarray
-    grid: tuple[float, float, float] | None = None
-
-    def base_pose(self) -> np.ndarray:
-        """(7,) position and quaternion (x, y, z, w) of F_o in the camera frame F_c."""
-        z = self.target - self.eye
-        z = z / np.linalg.norm(z)
-        down = -(self.up - (self.up @ z) * z)
-        y = down / np.linalg.norm(down)
-        R_oc = np.stack([np.cross(y, z), y, z], axis=1)  # camera axes in F_o
-        return np.concatenate([-R_oc.T @ self.eye, quaternion_xyzw_from_matrix(R_oc.T)])
 
 
 @dataclass(frozen=True)
@@ -84,24 +67,6 @@ class ViewSet:
         return all(view.grid is not None for view in self.views)
 
 
-def _checked_view(
-    eye: np.ndarray,
-    target: np.ndarray,
-    up: np.ndarray,
-    source: str | Path,
-    field: str,
-    grid: tuple[float, float, float] | None = None,
-) -> View:
-    direction = target - eye
-    if np.linalg.norm(direction) < 1e-6:
-        raise InputError(source, field, "the eye is at the target: a view needs a direction")
-    if np.linalg.norm(up) < 1e-12 or np.linalg.norm(np.cross(up, direction)) < 1e-9 * np.linalg.norm(
-        up
-    ) * np.linalg.norm(direction):
-        raise InputError(source, field, "up is zero or along the line of sight: the image's orientation is undefined")
-    return View(eye, target, up / np.linalg.norm(up), grid)
-
-
 def _range(value: Any, source: Path, field: str) -> np.ndarray:
     low, high, count = check_vector(value, 3, source, field)
     if count < 1 or count != int(count) or count > 1000:
@@ -109,41 +74,6 @@ def _range(value: Any, source: Path, field: str) -> np.ndarray:
     if high < low:
         raise InputError(source, field, f"expected [min, max, n] with min <= max, got {[low, high, count]}")
     return np.linspace(low, high, int(count))
-
-
-def grid_views(
-    target: np.ndarray,
-    distances: np.ndarray,
-    azimuths_deg: np.ndarray,
-    elevations_deg: np.ndarray,
-    up: np.ndarray,
-    front: np.ndarray,
-    source: str | Path = "argument",
-    field: str = "grid",
-) -> tuple[View, ...]:
-    """Views on a sphere around ``target``: azimuth about ``up`` from ``front``, elevation towards ``up``.
-
-    The order is distance, then azimuth, then elevation (the last varies fastest).
-    """
-    up = up / np.linalg.norm(up)
-    front = front - (front @ up) * up
-    if np.linalg.norm(front) < 1e-9:
-        raise InputError(source, field + ".front", "must not be along up")
-    front = front / np.linalg.norm(front)
-    side = np.cross(up, front)
-    views = []
-    for distance in distances:
-        if distance <= 0:
-            raise InputError(source, field + ".distance", f"must be positive, got {distance}")
-        for azimuth in azimuths_deg:
-            for elevation in elevations_deg:
-                a, e = math.radians(azimuth), math.radians(elevation)
-                direction = math.cos(e) * (math.cos(a) * front + math.sin(a) * side) + math.sin(e) * up
-                eye = target + distance * direction
-                views.append(
-                    _checked_view(eye, target, up, source, field, (float(distance), float(azimuth), float(elevation)))
-                )
-    return tuple(views)
 
 
 def read_views(path: str | Path, model: ArticulatedModel) -> ViewSet:
@@ -167,7 +97,7 @@ def read_views(path: str | Path, model: ArticulatedModel) -> ViewSet:
             eye = check_vector(require(item, "eye", path, f"views[{i}]."), 3, path, f"views[{i}].eye")
             target = check_vector(require(item, "target", path, f"views[{i}]."), 3, path, f"views[{i}].target")
             up = check_vector(item.get("up", [0, 0, 1]), 3, path, f"views[{i}].up")
-            views.append(_checked_view(eye, target, up, path, f"views[{i}]"))
+            views.append(checked_view(eye, target, up, path, f"views[{i}]"))
         views_tuple = tuple(views)
     else:
         grid = data["grid"]

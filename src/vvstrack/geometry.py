@@ -29,13 +29,14 @@ import numpy as np
 import pinocchio as pin
 
 from .exceptions import InputError
+from .rotations import quaternion_xyzw_from_matrix
 
 if TYPE_CHECKING:
     from .camera import Camera
     from .model import ArticulatedModel
     from .urdf import Shape
 
-__all__ = ["Surfaces", "Visibility", "read_mesh", "ring_visibility", "marker_visibility"]
+__all__ = ["Surfaces", "View", "Visibility", "grid_views", "read_mesh", "ring_visibility", "marker_visibility"]
 
 #: Points of a ring's outer circle projected for the image test, and traced for the occlusion test.
 _IMAGE_POINTS = 16
@@ -379,3 +380,85 @@ def sample_ring_sites(
                 if len(sites) >= count:
                     break
     return sites
+
+
+# -- where a camera is ---------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class View:
+    """A camera placement in F_o: at ``eye``, looking at ``target``, image "up" towards ``up``.
+
+    Attributes:
+        eye: (3,) camera centre in F_o [m].
+        target: (3,) the point it looks at, in F_o [m].
+        up: (3,) the direction that appears up in the image (image "down" is opposite).
+        grid: (distance [m], azimuth [deg], elevation [deg]) for a view of a grid, else None.
+    """
+
+    eye: np.ndarray
+    target: np.ndarray
+    up: np.ndarray
+    grid: tuple[float, float, float] | None = None
+
+    def base_pose(self) -> np.ndarray:
+        """(7,) position and quaternion (x, y, z, w) of F_o in the camera frame F_c."""
+        z = self.target - self.eye
+        z = z / np.linalg.norm(z)
+        down = -(self.up - (self.up @ z) * z)
+        y = down / np.linalg.norm(down)
+        R_oc = np.stack([np.cross(y, z), y, z], axis=1)  # camera axes in F_o
+        return np.concatenate([-R_oc.T @ self.eye, quaternion_xyzw_from_matrix(R_oc.T)])
+
+
+def checked_view(
+    eye: np.ndarray,
+    target: np.ndarray,
+    up: np.ndarray,
+    source: str | Path,
+    field: str,
+    grid: tuple[float, float, float] | None = None,
+) -> View:
+    direction = target - eye
+    if np.linalg.norm(direction) < 1e-6:
+        raise InputError(source, field, "the eye is at the target: a view needs a direction")
+    if np.linalg.norm(up) < 1e-12 or np.linalg.norm(np.cross(up, direction)) < 1e-9 * np.linalg.norm(
+        up
+    ) * np.linalg.norm(direction):
+        raise InputError(source, field, "up is zero or along the line of sight: the image's orientation is undefined")
+    return View(eye, target, up / np.linalg.norm(up), grid)
+
+
+def grid_views(
+    target: np.ndarray,
+    distances: np.ndarray,
+    azimuths_deg: np.ndarray,
+    elevations_deg: np.ndarray,
+    up: np.ndarray,
+    front: np.ndarray,
+    source: str | Path = "argument",
+    field: str = "grid",
+) -> tuple[View, ...]:
+    """Views on a sphere around ``target``: azimuth about ``up`` from ``front``, elevation towards ``up``.
+
+    The order is distance, then azimuth, then elevation (the last varies fastest).
+    """
+    up = up / np.linalg.norm(up)
+    front = front - (front @ up) * up
+    if np.linalg.norm(front) < 1e-9:
+        raise InputError(source, field + ".front", "must not be along up")
+    front = front / np.linalg.norm(front)
+    side = np.cross(up, front)
+    views = []
+    for distance in distances:
+        if distance <= 0:
+            raise InputError(source, field + ".distance", f"must be positive, got {distance}")
+        for azimuth in azimuths_deg:
+            for elevation in elevations_deg:
+                a, e = math.radians(azimuth), math.radians(elevation)
+                direction = math.cos(e) * (math.cos(a) * front + math.sin(a) * side) + math.sin(e) * up
+                eye = target + distance * direction
+                views.append(
+                    checked_view(eye, target, up, source, field, (float(distance), float(azimuth), float(elevation)))
+                )
+    return tuple(views)

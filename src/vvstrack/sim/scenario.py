@@ -127,3 +127,71 @@ def simulate(
         rings, names = measure_rings(model, camera, q, rng, centre_noise_px=noise_px)
         frames.append(SimulatedFrame(float(time), q, rings, names, command_at(schedule, float(time))))
     return frames
+
+
+@dataclass(frozen=True)
+class NamedFrame:
+    """One frame of named detections with its truth.
+
+    Attributes:
+        t: timestamp [s].
+        q: (7 + n,) true configuration.
+        detections: marker name -> measured (u, v) [px], the markers the camera sees.
+    """
+
+    t: float
+    q: np.ndarray
+    detections: dict[str, tuple[float, float]]
+
+
+#: The demo's head camera as a view of F_o (:func:`oblique_view` rounded; ``examples/printer.views.yaml``).
+HEAD_TARGET = np.array([-0.02928, -0.10702, 0.05458])
+HEAD_UP = np.array([0.0, -0.86603, 0.5])
+HEAD_FRONT = np.array([0.15588, -0.36680, -0.63532])
+
+
+def walkaround(
+    model: ArticulatedModel,
+    camera: Camera,
+    frames: int = 300,
+    noise_px: float = 0.5,
+    seed: int = 0,
+    moving_camera: bool = True,
+    drawer: tuple[float, float] = (0.0, 0.2),
+    distance: float = 0.20,
+    fps: float = 30.0,
+) -> list[NamedFrame]:
+    """A calibration recording of the printer: the camera walks around the demo's head camera.
+
+    Over ``frames`` frames the camera swings +-25 degrees in azimuth, +-15 in elevation and 0.65-0.85 m
+    in distance around the head camera's view (or stands at it), while the drawer travels over
+    ``drawer`` [m] and back three times; the markers visible by the model's geometry
+    (:func:`vvstrack.geometry.marker_visibility`) are measured with ``noise_px`` of Gaussian noise per
+    coordinate. ``model`` must be the printer's (joints ``rack`` and, optionally, ``drawer_marker_distance``).
+    """
+    from ..geometry import grid_views, marker_visibility
+
+    rng = np.random.default_rng(seed)
+    rack = 7 + model.joint_names.index("rack")
+    recording = []
+    for k in range(frames):
+        phase = 2 * np.pi * k / frames
+        swing = 1.0 if moving_camera else 0.0
+        view = grid_views(
+            HEAD_TARGET,
+            np.array([0.75 + swing * 0.1 * np.sin(3 * phase)]),
+            np.array([swing * 25.0 * np.sin(phase)]),
+            np.array([swing * 15.0 * np.sin(2 * phase + 0.5)]),
+            HEAD_UP,
+            HEAD_FRONT,
+        )[0]
+        q = model.initial_guess.copy()
+        q[:7] = view.base_pose()
+        q[rack] = drawer[0] + (drawer[1] - drawer[0]) * 0.5 * (1 - np.cos(3 * phase))
+        if "drawer_marker_distance" in model.joint_names:
+            q[7 + model.joint_names.index("drawer_marker_distance")] = distance
+        seen = marker_visibility(model, camera, q).visible
+        pixels = camera.project(model.marker_positions(q)) + rng.normal(0.0, noise_px, (len(model.markers), 2))
+        detections = {n: (float(u), float(v)) for n, (u, v), ok in zip(model.marker_names, pixels, seen) if ok}
+        recording.append(NamedFrame(k / fps, q, detections))
+    return recording
