@@ -13,7 +13,7 @@ import sys
 import time
 from collections import Counter
 from pathlib import Path
-from typing import TYPE_CHECKING, Callable, Iterable, Iterator, Sequence
+from typing import TYPE_CHECKING, Callable, Iterable, Iterator, Mapping, Sequence
 
 import numpy as np
 
@@ -21,7 +21,9 @@ from .exceptions import InputError, VvstrackError
 
 if TYPE_CHECKING:
     from .camera import Camera
+    from .estimate import Estimator
     from .io.sources import Frame
+    from .model import ArticulatedModel
 
 #: What each optional command needs beyond the core install, and the extra that brings it.
 EXTRAS = {
@@ -75,6 +77,8 @@ def _build_parser() -> argparse.ArgumentParser:
                        help="frame rate when frames carry no timestamps")  # fmt: skip
     track.add_argument("--pixel-sigma", type=_number(1e-4, 100, "px"), default=None,
                        help="the detector's noise per coordinate [px], if known (default: measured)")  # fmt: skip
+    track.add_argument("--lock", action="append", metavar="NAME=VALUE",
+                       help="keep a joint at a value, not estimated (repeat for several)")  # fmt: skip
     track.add_argument("--image-topic", help="image topic of the bag (when it has several)")
     track.add_argument("--camera-frame", help="frame_id of the camera in the output bag (default: the input's)")
     track.add_argument("--overlay", action="store_true", help="also write overlay.mp4: the model on the frames")
@@ -102,6 +106,8 @@ def _build_parser() -> argparse.ArgumentParser:
     ros.add_argument("--mode", choices=("converge", "paper"), default="converge")
     ros.add_argument("--pixel-sigma", type=_number(1e-4, 100, "px"), default=None,
                      help="detector noise per coordinate [px] if known; default: estimated")  # fmt: skip
+    ros.add_argument("--lock", action="append", metavar="NAME=VALUE",
+                     help="keep a joint at a value, not estimated (repeat for several)")  # fmt: skip
     ros.add_argument("--record", type=Path, help="also write the CSV files and the bag of 'vvstrack track' here")
     ros.add_argument("--seconds", type=_number(1e-3, 1e9, "s"), default=None, help="stop after this long [s]")
     ros.add_argument("--node-name", default="vvstrack", help="the node's name (ROS 1)")
@@ -180,12 +186,46 @@ def _require_extra(command: str) -> None:
         )
 
 
+def _locks(pairs: Sequence[str] | None) -> dict[str, float]:
+    """``--lock NAME=VALUE`` pairs as joint name -> value."""
+    locks: dict[str, float] = {}
+    for pair in pairs or ():
+        name, equals, text = pair.partition("=")
+        try:
+            value = float(text)
+        except ValueError:
+            value = math.nan
+        if not equals or not name or not math.isfinite(value):
+            raise InputError("argument", "--lock", f"expected NAME=VALUE with a finite number, got {pair!r}")
+        locks[name] = value
+    return locks
+
+
+def _note_unobservable(model: ArticulatedModel, locks: Mapping[str, float]) -> None:
+    """One line, once, for the joints no marker can ever observe (and ``--lock`` did not lock)."""
+    joints = [name for name in model.unobservable_joints if name not in locks]
+    if joints:
+        _say(
+            f"vvstrack: note: no marker moves with {', '.join(joints)}: never observable, so every "
+            "frame is degraded; lock them (locked_joints, --lock) or leave them out (ignored_joints) in the markers"
+            " file"
+        )
+
+
+def _estimator(args: argparse.Namespace, model: ArticulatedModel, camera: Camera) -> Estimator:
+    """The estimator ``track`` asks for: mode, noise, locked joints; the unobservable joints noted once."""
+    from .estimate import Estimator
+
+    locks = _locks(args.lock)
+    _note_unobservable(model, locks)
+    return Estimator(model, camera, mode=args.mode, pixel_sigma=args.pixel_sigma, locked_joints=locks)
+
+
 def _track_detections(args: argparse.Namespace) -> int:
     from contextlib import ExitStack
 
     from .camera import Camera
     from .detect.detections import Detections
-    from .estimate import Estimator
     from .io.csv_files import EstimatesWriter, read_detections
     from .model import ArticulatedModel
     from .track import Tracker
@@ -196,7 +236,7 @@ def _track_detections(args: argparse.Namespace) -> int:
     camera = Camera.from_file(args.camera)
     frames = read_detections(args.detections, model.marker_names)
     out = _output_folder(args.out)
-    tracker = Tracker(model, camera, estimator=Estimator(model, camera, mode=args.mode, pixel_sigma=args.pixel_sigma))
+    tracker = Tracker(model, camera, estimator=_estimator(args, model, camera))
     counts: Counter[str] = Counter()
     start = time.perf_counter()
     with ExitStack() as files:
@@ -282,7 +322,6 @@ def _camera_for(args: argparse.Namespace, source: object) -> Camera:
 def _track_images(args: argparse.Namespace) -> int:
     from contextlib import ExitStack
 
-    from .estimate import Estimator
     from .io.csv_files import DetectionsWriter, EstimatesWriter
     from .io.progress import Progress
     from .io.sources import open_source
@@ -292,7 +331,7 @@ def _track_images(args: argparse.Namespace) -> int:
     model = ArticulatedModel.from_markers_file(args.markers)
     source = open_source(args.input, args.fps, args.image_topic)
     camera = _camera_for(args, source)
-    tracker = Tracker(model, camera, estimator=Estimator(model, camera, mode=args.mode, pixel_sigma=args.pixel_sigma))
+    tracker = Tracker(model, camera, estimator=_estimator(args, model, camera))
     out = _output_folder(args.out)
     camera_frame = args.camera_frame or getattr(source, "frame_id", "") or "camera_optical_frame"
     counts: Counter[str] = Counter()
@@ -356,7 +395,9 @@ def _ros(args: argparse.Namespace) -> int:
         from .io.ros2_dds import Ros2Transport
 
         transport = Ros2Transport(args.image_topic, info_topic, model.robot_name, has_virtual)
-    node = RosNode(model, transport, camera, mode=args.mode, pixel_sigma=args.pixel_sigma, record=args.record,
+    _note_unobservable(model, _locks(args.lock))
+    node = RosNode(model, transport, camera, mode=args.mode, pixel_sigma=args.pixel_sigma,
+                   locked_joints=_locks(args.lock), record=args.record,
                    log=sys.stderr)  # fmt: skip
     return node.run(args.seconds)
 

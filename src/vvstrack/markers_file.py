@@ -103,6 +103,8 @@ class MarkersFile:
         base_parent: the link ``base_frame`` is given in, or None when F_o is the root link frame.
         base_frame: (4, 4) placement of F_o in ``base_parent``, or None.
         initial_guess: the initial guess, or None.
+        locked_joints: joint name -> the value it is kept at (not estimated).
+        ignored_joints: joints not estimated, kept at the initial guess (or the URDF's zero).
     """
 
     path: Path
@@ -113,6 +115,8 @@ class MarkersFile:
     base_parent: str | None = None
     base_frame: np.ndarray | None = None
     initial_guess: InitialGuess | None = None
+    locked_joints: Mapping[str, float] = field(default_factory=dict)
+    ignored_joints: tuple[str, ...] = ()
 
 
 def read_markers_file(path: str | Path) -> MarkersFile:
@@ -169,7 +173,23 @@ def read_markers_file(path: str | Path) -> MarkersFile:
     initial_guess = None
     if data.get("initial_guess") is not None:
         initial_guess = _initial_guess(data["initial_guess"], path)
-    return MarkersFile(path, urdf, package_paths, markers, virtual, base_parent, base_frame, initial_guess)
+    locked_value = data.get("locked_joints") or {}
+    if not isinstance(locked_value, dict):
+        raise InputError(path, "locked_joints", "expected a mapping joint name -> value")
+    locked = {
+        check_name(k, path, "locked_joints"): check_number(v, path, f"locked_joints.{k}")
+        for k, v in locked_value.items()
+    }
+    ignored_value = data.get("ignored_joints") or []
+    if not isinstance(ignored_value, list):
+        raise InputError(path, "ignored_joints", "expected a list of joint names")
+    ignored = tuple(check_name(name, path, f"ignored_joints[{i}]") for i, name in enumerate(ignored_value))
+    both = sorted(set(locked) & set(ignored))
+    if both:
+        raise InputError(path, "ignored_joints", f"{both} are also in locked_joints: a joint is one or the other")
+    return MarkersFile(
+        path, urdf, package_paths, markers, virtual, base_parent, base_frame, initial_guess, locked, ignored
+    )
 
 
 def _length(value: Any, path: Path, field: str) -> float:

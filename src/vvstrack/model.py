@@ -70,6 +70,9 @@ class ArticulatedModel:
             None for :meth:`default_guess`.
         package_paths: package name -> folder, to resolve ``package://`` URIs.
         source: the file to name in error messages (the markers file).
+        locked_joints: joint name -> value it is kept at, never estimated (see :attr:`locked_joints`).
+        ignored_joints: joints never estimated, kept at the initial guess (or the URDF's zero clipped to
+            the limits): joints nobody needs, e.g. a hand's fingers that carry no ring.
 
     Raises:
         InputError: the URDF is missing or malformed, a link or joint name is unknown or reserved, a
@@ -87,6 +90,8 @@ class ArticulatedModel:
         initial_guess: npt.ArrayLike | InitialGuess | None = None,
         package_paths: Mapping[str, str | Path] | None = None,
         source: str | Path | None = None,
+        locked_joints: Mapping[str, float] | None = None,
+        ignored_joints: Sequence[str] = (),
     ) -> None:
         self.package_paths = {k: Path(v) for k, v in (package_paths or {}).items()}
         self.source = Path(source) if source is not None else Path(urdf)
@@ -135,8 +140,30 @@ class ArticulatedModel:
             self.initial_guess = self.default_guess()
         else:
             self.initial_guess = self.check_configuration(initial_guess)
+        self._locked: dict[str, float] = {}
+        for field, names in (("locked_joints", list(locked_joints or {})), ("ignored_joints", list(ignored_joints))):
+            for name in names:
+                if name not in self.joint_names:
+                    raise InputError(
+                        self.source, f"{field}.{name}", f"no such joint (joints: {list(self.joint_names)})"
+                    )
+        for name, value in (locked_joints or {}).items():
+            lower, upper = self.joint_limits[name]
+            if not lower <= value <= upper:
+                raise InputError(
+                    self.source, f"locked_joints.{name}", f"{value} is outside the limits [{lower}, {upper}]"
+                )
+            self._locked[name] = float(value)
+        for name in ignored_joints:
+            self._locked[name] = float(self.initial_guess[7 + self.joint_names.index(name)])
         for name, value in self.locked_joints.items():
             self.initial_guess[7 + self.joint_names.index(name)] = value
+        #: Joints no marker can ever observe (none in their subtree) and nobody locked: always unobserved.
+        self.unobservable_joints: tuple[str, ...] = tuple(
+            name
+            for name in self.joint_names
+            if name not in self.locked_joints and not self.marker_support[:, self.velocity_index[name]].any()
+        )
 
     # -- construction -------------------------------------------------------------------------------
 
@@ -157,6 +184,8 @@ class ArticulatedModel:
             initial_guess=spec.initial_guess,
             package_paths=spec.package_paths,
             source=spec.path,
+            locked_joints=spec.locked_joints,
+            ignored_joints=spec.ignored_joints,
         )
 
     def _add_virtual_joints(self, document: Urdf) -> None:
@@ -207,11 +236,14 @@ class ArticulatedModel:
 
     @property
     def locked_joints(self) -> dict[str, float]:
-        """Virtual joints whose value the markers file gives (``value:``, e.g. from ``vvstrack calibrate``).
+        """Joints the model keeps at a value, never estimated: name -> value.
 
-        Every :class:`~vvstrack.Estimator` of the model keeps them there.
+        The markers file's ``locked_joints`` and ``ignored_joints`` (at the initial guess) and its virtual
+        joints with a ``value:`` (e.g. from ``vvstrack calibrate``). Every :class:`~vvstrack.Estimator` of
+        the model keeps them there; they never make a frame ``degraded``.
         """
-        return {joint.name: joint.value for joint in self.virtual_joints if joint.value is not None}
+        virtual = {joint.name: joint.value for joint in self.virtual_joints if joint.value is not None}
+        return {**virtual, **self._locked}
 
     @property
     def link_names(self) -> frozenset[str]:

@@ -17,7 +17,7 @@ from collections import Counter, deque
 from contextlib import ExitStack
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Protocol, TextIO
+from typing import Any, Callable, Mapping, Protocol, TextIO
 
 import numpy as np
 
@@ -127,6 +127,7 @@ class RosNode:
         camera: the camera (None: from the first CameraInfo).
         mode: the estimator's mode.
         pixel_sigma: the detector's noise if known [px].
+        locked_joints: joint name -> value, not estimated (beside the model's own locked joints).
         record: a folder for the estimates, detections and bag ``vvstrack track`` writes, or None.
         log: where the node's lines go.
     """
@@ -139,6 +140,7 @@ class RosNode:
         *,
         mode: str = "converge",
         pixel_sigma: float | None = None,
+        locked_joints: Mapping[str, float] | None = None,
         record: Path | None = None,
         log: TextIO,
     ) -> None:
@@ -148,6 +150,7 @@ class RosNode:
         self.camera = camera
         self.mode = mode
         self.pixel_sigma = pixel_sigma
+        self.locked_joints = dict(locked_joints or {})
         self.record = record
         self.log = log
         self.latest = LatestImage()
@@ -160,7 +163,9 @@ class RosNode:
         self._lock = threading.Lock()
 
     def _tracker(self, camera: Camera) -> Tracker:
-        estimator = Estimator(self.model, camera, mode=self.mode, pixel_sigma=self.pixel_sigma)
+        estimator = Estimator(
+            self.model, camera, mode=self.mode, pixel_sigma=self.pixel_sigma, locked_joints=self.locked_joints
+        )
         return Tracker(self.model, camera, estimator=estimator)
 
     def say(self, line: str, key: str | None = None) -> None:
