@@ -60,17 +60,22 @@ def run_core_test(programs: Path, model: vt.ArticulatedModel, q_pin: np.ndarray,
 def check_against_pinocchio(output: str, model: vt.ArticulatedModel, q_pin: np.ndarray) -> None:
     joints = [line.split()[1] for line in output.splitlines() if line.startswith("joint ")]
     assert tuple(joints) == model.joint_names
+    mimics = [line.split()[1] for line in output.splitlines() if line.startswith("mimic ")]
+    assert set(mimics) == set(model.mimic_joints)
     rows = [line.split() for line in output.splitlines() if line.startswith("marker ")]
     assert [row[1] for row in rows] == list(model.marker_names)
     positions = np.array([[float(x) for x in row[2:]] for row in rows])
     assert np.abs(positions - model.marker_positions_pinocchio(q_pin)).max() < 1e-12
 
 
-@pytest.mark.parametrize("name", ["printer", "cabinet"])
+@pytest.mark.parametrize("name", ["printer", "cabinet", "hand"])
 def test_test_program_passes_and_agrees_with_pinocchio(
     programs: Path, name: str, tmp_path: Path, request: pytest.FixtureRequest
 ) -> None:
-    model = request.getfixturevalue(name)
+    if name == "hand":  # mimic joints, one following from a sibling branch
+        model = vt.ArticulatedModel.from_markers_file(ROOT / "tests" / "data" / "hand.markers.yaml")
+    else:
+        model = request.getfixturevalue(name)
     q = random_configuration(model, np.random.default_rng(3))
     q[:3] = (0.02, -0.03, 1.0)
     q_pin = model.pinocchio_from_configuration(q)

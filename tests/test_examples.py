@@ -14,6 +14,7 @@ from pathlib import Path
 
 import cv2
 import pytest
+import yaml
 
 import vvstrack as vt
 from vvstrack.cli import main
@@ -69,6 +70,9 @@ def readme_files(tmp_path: Path) -> Path:
         writer.write(cv2.cvtColor(grey, cv2.COLOR_GRAY2BGR))
         cv2.imwrite(str(tmp_path / "photos" / f"photo{k}.png"), grey)
     writer.release()
+    distance = yaml.safe_load((tmp_path / "printer.markers.yaml").read_text())
+    distance["virtual_joints"][0]["calibrate"] = True
+    (tmp_path / "distance.markers.yaml").write_text(yaml.safe_dump(distance, sort_keys=False))
     with DetectionsWriter(tmp_path / "detections.csv") as csv_file:
         for frame in simulate(model, camera, seconds=1.0, noise_px=0.3):
             csv_file.write(frame.t, [(name, u, v) for name, (u, v) in frame.detections.items()])
@@ -95,7 +99,9 @@ def test_readme_commands_run(readme_files: Path, monkeypatch: pytest.MonkeyPatch
             shutil.rmtree(out)
         with contextlib.redirect_stdout(io.StringIO()):
             assert main(argv) == 0, argv
-        written = "detections.csv" if argv[0] == "detect" else "estimates.csv"
+        written = {"detect": "detections.csv", "design": "design.csv", "calibrate": "calibration.csv"}.get(
+            argv[0], "estimates.csv"
+        )
         assert (out / written).stat().st_size > 0
         if argv[0] == "track":
             table = read_estimates(out / "estimates.csv")

@@ -64,8 +64,9 @@ int main(int argc, char** argv) {
     for (std::size_t j = 0; j < model.joints().size(); ++j) {
       const vvstrack::Joint& joint = model.joints()[j];
       const int i = model.idx_q(static_cast<int>(j));
-      const double value = joint.type == vvstrack::JointType::Continuous ? std::atan2(q[i + 1], q[i]) : q[i];
-      const double sigma = std::sqrt(summary.covariance(6 + j, 6 + j));
+      const double value = joint.type == vvstrack::JointType::Continuous ? std::atan2(q[i + 1], q[i])
+                                                                          : model.value(static_cast<int>(j), q);
+      const double sigma = std::sqrt(summary.covariance(model.idx_v(static_cast<int>(j)), model.idx_v(static_cast<int>(j))));
       std::printf("joint %s = %.5f (sigma %.2g)\n", joint.name.c_str(), value, sigma);
     }
     return 0;

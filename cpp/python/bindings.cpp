@@ -24,11 +24,14 @@ using Vector = Eigen::Ref<const Eigen::VectorXd>;
 vvstrack::Model make_model(const std::vector<std::string>& names, const Eigen::VectorXi& parents, const Array& rotations,
                            const Array& translations, const std::vector<std::string>& types, const Array& axes,
                            const Vector& lower, const Vector& upper, const Eigen::VectorXi& marker_joints,
-                           const Array& marker_positions) {
+                           const Array& marker_positions, const Eigen::VectorXi& mimic, const Vector& scaling,
+                           const Vector& offset) {
   const auto n = static_cast<Eigen::Index>(names.size());
+  const bool mimics = mimic.size() != 0;
   if (parents.size() != n || rotations.rows() != 3 * n || translations.rows() != n || axes.rows() != n ||
       static_cast<Eigen::Index>(types.size()) != n || lower.size() != n || upper.size() != n ||
-      marker_positions.rows() != marker_joints.size())
+      marker_positions.rows() != marker_joints.size() ||
+      (mimics && (mimic.size() != n || scaling.size() != n || offset.size() != n)))
     throw std::invalid_argument("Model: inconsistent array sizes");
   std::vector<vvstrack::Joint> joints(n);
   for (Eigen::Index j = 0; j < n; ++j) {
@@ -40,6 +43,11 @@ vvstrack::Model make_model(const std::vector<std::string>& names, const Eigen::V
     joint.axis = axes.row(j).transpose();
     joint.lower = lower[j];
     joint.upper = upper[j];
+    if (mimics) {
+      joint.mimic = mimic[j];
+      joint.scaling = scaling[j];
+      joint.offset = offset[j];
+    }
     if (types[j] == "revolute")
       joint.type = vvstrack::JointType::Revolute;
     else if (types[j] == "continuous")
@@ -186,12 +194,15 @@ NB_MODULE(_core, m) {
       .def(nb::new_([](const std::vector<std::string>& names, const Eigen::VectorXi& parents, const Array& rotations,
                        const Array& translations, const std::vector<std::string>& types, const Array& axes,
                        const Vector& lower, const Vector& upper, const Eigen::VectorXi& marker_joints,
-                       const Array& marker_positions) {
+                       const Array& marker_positions, const Eigen::VectorXi& mimic, const Vector& scaling,
+                       const Vector& offset) {
              return make_model(names, parents, rotations, translations, types, axes, lower, upper, marker_joints,
-                               marker_positions);
+                               marker_positions, mimic, scaling, offset);
            }),
            "names"_a, "parents"_a, "rotations"_a, "translations"_a, "types"_a, "axes"_a, "lower"_a, "upper"_a,
-           "marker_joints"_a, "marker_positions"_a)
+           "marker_joints"_a, "marker_positions"_a, "mimic"_a, "scaling"_a, "offset"_a,
+           "The tree; ``mimic`` (n,) the index each joint follows (-1: its own), with ``scaling`` and ``offset`` "
+           "(empty arrays: no mimic joint).")
       .def_prop_ro("nq", &vvstrack::Model::nq)
       .def_prop_ro("nv", &vvstrack::Model::nv)
       .def("neutral", &vvstrack::Model::neutral)

@@ -67,8 +67,25 @@ Model::Model(std::vector<Joint> joints, std::vector<Marker> markers)
     if (std::abs(joint.axis.norm() - 1.0) > 1e-9) throw std::invalid_argument("joint " + joint.name + ": axis not unit");
     if (joint.type != JointType::Continuous && !(joint.lower <= joint.upper))
       throw std::invalid_argument("joint " + joint.name + ": lower limit above upper");
+    if (joint.mimic >= 0) {
+      idx_q_.push_back(-1);  // filled below, once every followed joint has its place
+      idx_v_.push_back(-1);
+      continue;
+    }
     idx_q_.push_back(nq_);
+    idx_v_.push_back(nv_);
     nq_ += joint.type == JointType::Continuous ? 2 : 1;
+    nv_ += 1;
+  }
+  for (int j = 0; j < n; ++j) {
+    const Joint& joint = joints_[j];
+    if (joint.mimic < 0) continue;
+    if (joint.mimic >= n || joints_[joint.mimic].mimic >= 0)
+      throw std::invalid_argument("joint " + joint.name + ": mimics a joint that is missing or itself a mimic");
+    if (joint.type == JointType::Continuous || joints_[joint.mimic].type == JointType::Continuous)
+      throw std::invalid_argument("joint " + joint.name + ": a continuous joint cannot mimic or be mimicked");
+    idx_q_[j] = idx_q_[joint.mimic];
+    idx_v_[j] = idx_v_[joint.mimic];
   }
   for (const Marker& marker : markers_) {
     if (marker.joint < -1 || marker.joint >= n) throw std::invalid_argument("marker " + marker.name + ": bad joint");
@@ -84,6 +101,7 @@ Eigen::VectorXd Model::neutral() const {
   q[6] = 1.0;
   for (std::size_t j = 0; j < joints_.size(); ++j) {
     const Joint& joint = joints_[j];
+    if (joint.mimic >= 0) continue;
     if (joint.type == JointType::Continuous)
       q[idx_q_[j]] = 1.0;
     else
@@ -109,8 +127,9 @@ void Model::integrate(const Eigen::VectorXd& q, const Eigen::VectorXd& v, Eigen:
   out[5] = result.z();
   out[6] = result.w();
   for (std::size_t j = 0; j < joints_.size(); ++j) {
+    if (joints_[j].mimic >= 0) continue;
     const int i = idx_q_[j];
-    const double w = v[6 + static_cast<int>(j)];
+    const double w = v[idx_v_[j]];
     if (joints_[j].type == JointType::Continuous) {
       const double c = q[i], s = q[i + 1], cw = std::cos(w), sw = std::sin(w);
       double nc = cw * c - sw * s, ns = sw * c + cw * s;
@@ -132,18 +151,19 @@ void Model::difference(const Eigen::VectorXd& q0, const Eigen::VectorXd& q1, Eig
   out.head<3>() = v;
   out.segment<3>(3) = w;
   for (std::size_t j = 0; j < joints_.size(); ++j) {
+    if (joints_[j].mimic >= 0) continue;
     const int i = idx_q_[j];
     if (joints_[j].type == JointType::Continuous)  // the angle from (c0, s0) to (c1, s1)
-      out[6 + static_cast<int>(j)] = std::atan2(q0[i] * q1[i + 1] - q0[i + 1] * q1[i], q0[i] * q1[i] + q0[i + 1] * q1[i + 1]);
+      out[idx_v_[j]] = std::atan2(q0[i] * q1[i + 1] - q0[i + 1] * q1[i], q0[i] * q1[i] + q0[i + 1] * q1[i + 1]);
     else
-      out[6 + static_cast<int>(j)] = q1[i] - q0[i];
+      out[idx_v_[j]] = q1[i] - q0[i];
   }
 }
 
 void Model::clip(Eigen::VectorXd& q) const {
   for (std::size_t j = 0; j < joints_.size(); ++j) {
     const Joint& joint = joints_[j];
-    if (joint.type == JointType::Continuous) continue;
+    if (joint.type == JointType::Continuous || joint.mimic >= 0) continue;
     double& value = q[idx_q_[j]];
     value = std::min(std::max(value, joint.lower), joint.upper);
   }
@@ -154,7 +174,7 @@ void Model::support(const Mask& visible, Mask& out) const {
   for (int i = 0; i < n_markers(); ++i) {
     if (!visible[i]) continue;
     out.head<6>().setConstant(true);
-    for (int j : chains_[i]) out[6 + j] = true;
+    for (int j : chains_[i]) out[idx_v_[j]] = true;
   }
 }
 
@@ -169,11 +189,11 @@ void Model::blocked_by_limits(const Eigen::VectorXd& q, const Eigen::VectorXd& d
   blocked.setConstant(nv(), false);
   for (std::size_t j = 0; j < joints_.size(); ++j) {
     const Joint& joint = joints_[j];
-    if (joint.type == JointType::Continuous) continue;
-    const double value = q[idx_q_[j]], d = dv[6 + static_cast<int>(j)];
+    if (joint.type == JointType::Continuous || joint.mimic >= 0) continue;
+    const double value = q[idx_q_[j]], d = dv[idx_v_[j]];
     const bool at_lower = value <= joint.lower + 1e-12 * (1.0 + std::abs(joint.lower));
     const bool at_upper = value >= joint.upper - 1e-12 * (1.0 + std::abs(joint.upper));
-    blocked[6 + static_cast<int>(j)] = (at_lower && d < 0.0) || (at_upper && d > 0.0);
+    blocked[idx_v_[j]] = (at_lower && d < 0.0) || (at_upper && d > 0.0);
   }
 }
 
@@ -203,10 +223,11 @@ const Frames& joint_frames(const Model& model, const Eigen::VectorXd& q) {
     const Mat3 Rj = Rp * joint.rotation;
     if (joint.type == JointType::Prismatic) {
       f.rotations[j] = Rj;
-      f.origins[j] = pp + Rp * joint.translation + Rj * (joint.axis * q[i]);
+      f.origins[j] = pp + Rp * joint.translation + Rj * (joint.axis * model.value(j, q));
     } else {
-      const double c = joint.type == JointType::Continuous ? q[i] : std::cos(q[i]);
-      const double s = joint.type == JointType::Continuous ? q[i + 1] : std::sin(q[i]);
+      const double angle = joint.type == JointType::Continuous ? 0.0 : model.value(j, q);
+      const double c = joint.type == JointType::Continuous ? q[i] : std::cos(angle);
+      const double s = joint.type == JointType::Continuous ? q[i + 1] : std::sin(angle);
       f.rotations[j] = Rj * axis_rotation(joint.axis, c, s);
       f.origins[j] = pp + Rp * joint.translation;
     }
@@ -257,7 +278,8 @@ void reproject(const Model& model, const Camera& camera, const Eigen::VectorXd& 
     for (int j : model.chain(m)) {
       const Joint& joint = model.joints()[j];
       const Vec3 dP = joint.type == JointType::Prismatic ? axes[j] : Vec3(axes[j].cross(P - origins[j]));
-      rows.col(6 + j) = D * dP;
+      // a mimic joint moves with the joint it follows, ``scaling`` times as fast
+      rows.col(model.idx_v(j)) += (joint.mimic < 0 ? 1.0 : joint.scaling) * (D * dP);
     }
   }
 }

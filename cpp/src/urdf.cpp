@@ -5,6 +5,8 @@
 #include <tinyxml2.h>
 
 #include <Eigen/Geometry>
+#include <algorithm>
+#include <cmath>
 #include <fstream>
 #include <functional>
 #include <map>
@@ -21,6 +23,8 @@ struct UrdfJoint {
   Vec3 translation = Vec3::Zero();
   Vec3 axis = Vec3::UnitX();
   double lower = 0.0, upper = 0.0;
+  std::string mimic;  ///< the joint a <mimic> follows, empty for none
+  double scaling = 1.0, offset = 0.0;
 };
 
 Vec3 triple(const char* text, const std::string& where, const Vec3& fallback) {
@@ -87,6 +91,15 @@ Model read_urdf(const std::string& xml, const std::vector<MarkerSpec>& markers) 
     } else if (joint.type != "continuous" && joint.type != "fixed") {
       throw std::invalid_argument(where + ": type " + joint.type + " is not supported");
     }
+    if (const auto* mimic = e->FirstChildElement("mimic")) {
+      const char* followed = mimic->Attribute("joint");
+      if (followed == nullptr || joint.name == followed) throw std::invalid_argument(where + ": <mimic> needs another joint=");
+      joint.mimic = followed;
+      joint.scaling = mimic->DoubleAttribute("multiplier", 1.0);
+      joint.offset = mimic->DoubleAttribute("offset", 0.0);
+      if (!std::isfinite(joint.scaling) || !std::isfinite(joint.offset))
+        throw std::invalid_argument(where + ": <mimic> multiplier and offset must be finite");
+    }
     if (parent_of.count(joint.child)) throw std::invalid_argument(where + ": link " + joint.child + " has two parents");
     parent_of[joint.child] = joint.parent;
     children[joint.parent][joint.name] = joint;
@@ -107,6 +120,7 @@ Model read_urdf(const std::string& xml, const std::vector<MarkerSpec>& markers) 
   };
   std::map<std::string, LinkFrame> frames;
   std::vector<Joint> joints;
+  std::vector<std::string> followed;  // per joint, the name its <mimic> follows
   // pre-order: a joint, then its child link's subtree, then the next sibling (as Pinocchio's parser)
   std::function<void(const std::string&, const LinkFrame&)> visit = [&](const std::string& link, const LinkFrame& frame) {
     frames[link] = frame;
@@ -130,11 +144,21 @@ Model read_urdf(const std::string& xml, const std::vector<MarkerSpec>& markers) 
                                             : JointType::Revolute;
       joint.lower = j.lower;
       joint.upper = j.upper;
+      joint.scaling = j.scaling;
+      joint.offset = j.offset;
       joints.push_back(joint);
+      followed.push_back(j.mimic);
       visit(j.child, {static_cast<int>(joints.size()) - 1, Mat3::Identity(), Vec3::Zero()});
     }
   };
   visit(root, {-1, Mat3::Identity(), Vec3::Zero()});
+  for (std::size_t j = 0; j < joints.size(); ++j) {  // mimic joints: the index of the joint they follow
+    if (followed[j].empty()) continue;
+    const auto it = std::find_if(joints.begin(), joints.end(), [&](const Joint& other) { return other.name == followed[j]; });
+    if (it == joints.end())
+      throw std::invalid_argument("URDF joint " + joints[j].name + ": <mimic> follows " + followed[j] + ", not a moving joint");
+    joints[j].mimic = static_cast<int>(it - joints.begin());
+  }
   std::vector<Marker> placed;
   for (const MarkerSpec& spec : markers) {
     const auto frame = frames.find(spec.link);

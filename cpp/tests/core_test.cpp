@@ -55,7 +55,8 @@ int main(int argc, char** argv) {
                                 {0.05, -0.1, 0.001, 0.002, 0.02});
   vvstrack::Reprojection r;
   vvstrack::reproject(model, camera, q, r);
-  for (const vvstrack::Joint& joint : model.joints()) std::printf("joint %s\n", joint.name.c_str());
+  for (const vvstrack::Joint& joint : model.joints())  // a mimic joint is no parameter: listed apart
+    std::printf("%s %s\n", joint.mimic < 0 ? "joint" : "mimic", joint.name.c_str());
   for (int i = 0; i < model.n_markers(); ++i)
     std::printf("marker %s %.17g %.17g %.17g\n", model.markers()[i].name.c_str(), r.positions(i, 0), r.positions(i, 1),
                 r.positions(i, 2));

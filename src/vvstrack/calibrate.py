@@ -139,15 +139,14 @@ def _frame_system(
     marker_slot: np.ndarray,
 ):
     """One frame's residuals (m, 2) and their Jacobians on the frame's tangent (m, 2, nv) and the structure."""
-    J = pin.computeJointJacobians(model.model, data, q_pin)
+    J = pin.computeJointJacobians(model.model, data, model.pinocchio_full(q_pin))
     joints = model._marker_joint[rows].tolist()
     local = model._marker_local[rows] + offsets[rows]
     R = np.array([data.oMi[j].rotation for j in joints])
     t = np.array([data.oMi[j].translation for j in joints])
     points = np.einsum("mij,mj->mi", R, local) + t
     pixels, dpix = camera.project_with_jacobian(points)
-    J_lin, J_ang = J[:3].T, J[3:].T  # (nv, 3)
-    point_jacobians = (J_lin[None] + np.cross(J_ang[None], points[:, None, :])) * model.marker_support[rows][:, :, None]
+    point_jacobians = model.point_jacobians(J, rows, points).transpose(0, 2, 1)  # (m, nv, 3)
     A = np.einsum("mkc,mvc->mkv", dpix, point_jacobians)  # (m, 2, nv)
     structure = np.zeros((len(rows), 2, layout.size))
     for i, row in enumerate(rows):
@@ -310,7 +309,7 @@ def _adjust(
     def with_joints(q: np.ndarray, values_now: np.ndarray) -> np.ndarray:
         q = q.copy()
         for k, name in enumerate(layout.joints):
-            q[model.model.joints[model.model.getJointId(name)].idx_q] = values_now[k]
+            q[model._idx_q[model.joint_names.index(name)]] = values_now[k]
         return q
 
     def structure_vector(offsets_now: np.ndarray, values_now: np.ndarray) -> np.ndarray:
@@ -473,7 +472,7 @@ def _levenberg_marquardt(
             step = -Ui @ (b + Wc @ step_s)
             v = np.zeros(model.nv)
             v[layout.frame_columns] = step
-            new_qs.append(model.clip_pinocchio(pin.integrate(model.model, q, v)))
+            new_qs.append(model.clip_pinocchio(model.integrate_pinocchio(q, v)))
         new_offsets = offsets.copy()
         for k, name in enumerate(layout.markers):
             new_offsets[model.marker_index[name]] += step_s[layout.marker_slice(k)]
@@ -619,7 +618,7 @@ def _undetermined(
 def _link_rotation(model: ArticulatedModel, name: str, q: np.ndarray) -> np.ndarray:
     i = model.marker_index[name]
     data = model.model.createData()
-    pin.forwardKinematics(model.model, data, model.pinocchio_from_configuration(q))
+    pin.forwardKinematics(model.model, data, model.pinocchio_full(model.pinocchio_from_configuration(q)))
     frame = model._marker_frames[i]
     return data.oMi[frame.parentJoint].rotation @ frame.placement.rotation
 

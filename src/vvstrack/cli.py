@@ -246,7 +246,7 @@ def _track_detections(args: argparse.Namespace) -> int:
 
             camera_frame = args.camera_frame or "camera_optical_frame"
             bag = files.enter_context(PoseBagWriter(out / "rosbag", model, camera_frame))
-        sink = files.enter_context(EstimatesWriter(out / "estimates.csv", model.joint_names))
+        sink = files.enter_context(EstimatesWriter(out / "estimates.csv", model.joint_names, model.mimic_joints))
         for frame in frames:
             if frame.named or not len(frame.unnamed):  # a detector that names its rings
                 state = tracker.process_named(frame.named, frame.t).state
@@ -343,7 +343,7 @@ def _track_images(args: argparse.Namespace) -> int:
             from .io.ros_bag import PoseBagWriter
 
             bag = files.enter_context(PoseBagWriter(out / "rosbag", model, camera_frame))
-        estimates = files.enter_context(EstimatesWriter(out / "estimates.csv", model.joint_names))
+        estimates = files.enter_context(EstimatesWriter(out / "estimates.csv", model.joint_names, model.mimic_joints))
         detections = files.enter_context(DetectionsWriter(out / "detections.csv", TrackResult.DETECTION_COLUMNS))
         video = None
         if args.overlay:

@@ -182,7 +182,7 @@ class Surfaces:
         if not self.links:
             return np.zeros((0, 3, 3))
         data = model.model.createData()
-        pin.framesForwardKinematics(model.model, data, q_pin)
+        pin.framesForwardKinematics(model.model, data, model.pinocchio_full(q_pin))
         placed = []
         for link, triangles in zip(self.links, self.triangles):
             placement = data.oMf[model.model.getFrameId(link, pin.FrameType.BODY)]

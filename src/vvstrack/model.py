@@ -127,6 +127,7 @@ class ArticulatedModel:
             document.add_root(BASE_LINK, np.linalg.inv(self.base_frame))
         #: The edited URDF that Pinocchio reads (virtual joints, F_o as the root link).
         self.urdf_xml = document.to_xml()
+        document.mimics()  # checked (one line naming the joint) before urdfdom reads them
         self.model = build_pinocchio_model(document)
         self.data = self.model.createData()
         self._index_joints()
@@ -267,9 +268,22 @@ class ArticulatedModel:
         return pin.SE3(self.base_frame[:3, :3].copy(), self.base_frame[:3, 3].copy())
 
     def _index_joints(self) -> None:
+        """Joint names, types, limits and layouts.
+
+        Pinocchio's model has every URDF joint, mimic joints included (``mimic=False``: Pinocchio 4.1
+        couples a joint only to one of its ancestors, and a gripper's fingers mimic a sibling). The package's
+        configuration (``q_pin``, the compiled core's layout) leaves the mimic joints out: Pinocchio's
+        layout without them. :meth:`pinocchio_full` expands it for Pinocchio's own calls, and
+        ``_extended_to_tangent`` maps Pinocchio's tangent back (a mimic joint moves the joint it follows,
+        ``multiplier`` times).
+        """
         model = self.model
-        names, kinds, idx_q, idx_v = [], [], [], []
+        #: URDF mimic joints: name -> (the joint it follows, multiplier, offset). Not free parameters: their
+        #: value is ``multiplier * value(followed) + offset`` (:meth:`mimic_values`), in every output.
+        self.mimic_joints: dict[str, tuple[str, float, float]] = self._document.mimics()
+        names, kinds, idx_q, idx_v, full_q, full_v = [], [], [], [], [], []
         lower, upper = [], []
+        nq, nv = 7, 6
         for joint_id in range(2, model.njoints):
             joint = model.joints[joint_id]
             kind = joint.shortname()
@@ -282,23 +296,30 @@ class ArticulatedModel:
                     "n_rejected, std_*): rename the joint",
                 )
             if kind in _PRISMATIC:
-                kinds.append("prismatic")
+                type_name = "prismatic"
             elif kind in _REVOLUTE:
-                kinds.append("revolute")
+                type_name = "revolute"
             elif kind in _CONTINUOUS:
-                kinds.append("continuous")
+                type_name = "continuous"
             else:
                 raise InputError(self.urdf_path, f"joint {name}", f"Pinocchio joint {kind} is not supported")
+            if name in self.mimic_joints:
+                continue
+            kinds.append(type_name)
             names.append(name)
-            idx_q.append(joint.idx_q)
-            idx_v.append(joint.idx_v)
-            if kinds[-1] == "continuous":
+            idx_q.append(nq)
+            idx_v.append(nv)
+            full_q.append(joint.idx_q)
+            full_v.append(joint.idx_v)
+            nq += joint.nq
+            nv += joint.nv
+            if type_name == "continuous":
                 lower.append(-math.inf)
                 upper.append(math.inf)
             else:
                 lower.append(float(model.lowerPositionLimit[joint.idx_q]))
                 upper.append(float(model.upperPositionLimit[joint.idx_q]))
-        #: Joint names in the model's order (the order of q[7:] and v[6:]).
+        #: Joint names in the model's order (the order of q[7:] and v[6:]); mimic joints are not among them.
         self.joint_names: tuple[str, ...] = tuple(names)
         #: ``prismatic``, ``revolute`` or ``continuous`` for each joint.
         self.joint_types: dict[str, str] = dict(zip(names, kinds))
@@ -307,16 +328,47 @@ class ArticulatedModel:
         self.lower = np.array(lower)
         self.upper = np.array(upper)
         self.nq = 7 + len(names)
-        self.nv = model.nv
+        #: Size of ``q_pin``: Pinocchio's configuration without the mimic joints (the core's).
+        self.nq_pin = nq
+        self.nv = nv
         self._idx_q = np.array(idx_q, dtype=int)
         self._continuous = np.array([k == "continuous" for k in kinds], dtype=bool)
         #: Index in the tangent vector of each joint's velocity.
         self.velocity_index: dict[str, int] = dict(zip(names, idx_v))
+        self._extended_to_tangent: np.ndarray | None = None
+        if self.mimic_joints:
+            for name, (driver, _, _) in self.mimic_joints.items():
+                if driver not in self.joint_types or self.joint_types[driver] == "continuous":
+                    raise InputError(self.urdf_path, f"joint {name}: mimic", f"{driver!r} is not a revolute or "
+                                     "prismatic joint of the model (a mimic joint follows one)")  # fmt: skip
+            own_q = [np.arange(f, f + n) for f, n in zip(full_q, [2 if c else 1 for c in self._continuous])]
+            self._full_q_index = np.concatenate([np.arange(7), *own_q]) if own_q else np.arange(7)
+            E = np.zeros((model.nv, nv))
+            E[:6, :6] = np.eye(6)
+            for k, column in enumerate(full_v):
+                E[column, idx_v[k]] = 1.0
+            self._mimic_full: list[tuple[int, int, float, float]] = []  # (full q index, q_pin index of driver, s, o)
+            for name, (driver, scaling, offset) in self.mimic_joints.items():
+                joint = model.joints[model.getJointId(name)]
+                E[joint.idx_v, self.velocity_index[driver]] = scaling
+                self._mimic_full.append((joint.idx_q, int(self._idx_q[names.index(driver)]), scaling, offset))
+            self._extended_to_tangent = E
+
+    def pinocchio_full(self, q_pin: np.ndarray) -> np.ndarray:
+        """Pinocchio's configuration (``model.nq``) from ``q_pin``: the mimic joints filled in."""
+        if self._extended_to_tangent is None:
+            return q_pin
+        full = pin.neutral(self.model)
+        full[self._full_q_index] = q_pin
+        for index, driver, scaling, offset in self._mimic_full:
+            full[index] = scaling * q_pin[driver] + offset
+        return full
 
     def _index_markers(self) -> None:
         model = self.model
         joint_ids, local = [], []
         mask = np.zeros((len(self.markers), self.nv), dtype=bool)
+        full = np.zeros((len(self.markers), model.nv), dtype=bool)  # in Pinocchio's tangent (mimic joints in)
         for i, marker in enumerate(self.markers):
             frame = model.frames[model.getBodyId(marker.link)]
             joint_ids.append(frame.parentJoint)
@@ -324,7 +376,13 @@ class ArticulatedModel:
             for support in model.supports[frame.parentJoint]:
                 if support > 0:
                     joint = model.joints[support]
-                    mask[i, joint.idx_v : joint.idx_v + joint.nv] = True
+                    full[i, joint.idx_v : joint.idx_v + joint.nv] = True
+                if support > 1:
+                    column = self.velocity_index[self._free(model.names[support])]
+                    mask[i, column : column + 1] = True
+                elif support == 1:
+                    mask[i, :6] = True
+        self._full_support = full
         #: Marker names in model order (the order of rows of every per-marker array).
         self.marker_names: tuple[str, ...] = tuple(m.name for m in self.markers)
         self.marker_index = {name: i for i, name in enumerate(self.marker_names)}
@@ -341,8 +399,21 @@ class ArticulatedModel:
         self._marker_frames = [model.frames[model.getBodyId(m.link)] for m in self.markers]
         #: Per marker, the joints that move it, root first (empty for the base markers).
         self.marker_chains: tuple[tuple[str, ...], ...] = tuple(
-            tuple(model.names[j] for j in model.supports[joint] if j >= 2) for joint in joint_ids
+            tuple(dict.fromkeys(self._free(model.names[j]) for j in model.supports[joint] if j >= 2))
+            for joint in joint_ids
         )
+
+    def _free(self, name: str) -> str:
+        """The free joint that moves a joint: itself, or the one a mimic joint follows."""
+        return self.mimic_joints[name][0] if name in self.mimic_joints else name
+
+    def mimic_values(self, q: npt.ArrayLike) -> dict[str, float]:
+        """The mimic joints' values at user configuration q: ``multiplier * followed + offset``."""
+        q = np.asarray(q, dtype=float)
+        return {
+            name: scaling * float(q[7 + self.joint_names.index(driver)]) + offset
+            for name, (driver, scaling, offset) in self.mimic_joints.items()
+        }
 
     def _core_model(self) -> _core.Model:
         """The compiled core's joint tree: Pinocchio's joint placements, axes and limits, and the markers.
@@ -353,28 +424,39 @@ class ArticulatedModel:
         model = self.model
         data = model.createData()
         pin.computeJointJacobians(model, data, pin.neutral(model))
-        names = self.joint_names
-        rotations, translations, axes, parents = [], [], [], []
-        for joint_id in range(2, model.njoints):
+        names = [model.names[joint_id] for joint_id in range(2, model.njoints)]  # mimic joints included
+        rotations, translations, axes, parents, kinds = [], [], [], [], []
+        mimic, scaling, offset, lower, upper = [], [], [], [], []
+        for joint_id, name in enumerate(names, start=2):
             placement = model.jointPlacements[joint_id]
             rotations.append(placement.rotation)
             translations.append(placement.translation)
-            subspace = pin.getJointJacobian(model, data, joint_id, pin.LOCAL)[:, model.joints[joint_id].idx_v]
-            kind = self.joint_types[model.names[joint_id]]
-            axes.append(subspace[:3] if kind == "prismatic" else subspace[3:])
             parents.append(model.parents[joint_id] - 2)  # the free flyer (id 1) is the core's base, -1
+            kind = model.joints[joint_id].shortname()
+            kinds.append("prismatic" if kind in _PRISMATIC else "continuous" if kind in _CONTINUOUS else "revolute")
+            subspace = pin.getJointJacobian(model, data, joint_id, pin.LOCAL)[:, model.joints[joint_id].idx_v]
+            axes.append(subspace[:3] if kinds[-1] == "prismatic" else subspace[3:])
+            driver, factor, shift = self.mimic_joints.get(name, (None, 1.0, 0.0))
+            mimic.append(-1 if driver is None else names.index(driver))
+            scaling.append(factor)
+            offset.append(shift)
+            lower.append(-math.inf if driver is not None else self.joint_limits[name][0])
+            upper.append(math.inf if driver is not None else self.joint_limits[name][1])
         n = len(names)
         return _core.Model(
-            list(names),
+            names,
             np.array(parents, dtype=np.int32),
             np.vstack(rotations) if n else np.zeros((0, 3)),
             np.array(translations).reshape(n, 3),
-            [self.joint_types[name] for name in names],
-            np.array(axes).reshape(n, 3),
-            self.lower,
-            self.upper,
+            kinds,
+            np.array(axes, dtype=float).reshape(n, 3),
+            np.array(lower, dtype=float),
+            np.array(upper, dtype=float),
             (self._marker_joint - 2).astype(np.int32),
             self._marker_local,
+            np.array(mimic if self.mimic_joints else [], dtype=np.int32),
+            np.array(scaling if self.mimic_joints else [], dtype=float),
+            np.array(offset if self.mimic_joints else [], dtype=float),
         )
 
     def _configuration_from_guess(self, guess: InitialGuess) -> np.ndarray:
@@ -434,11 +516,14 @@ class ArticulatedModel:
         return q
 
     def pinocchio_from_configuration(self, q: npt.ArrayLike) -> np.ndarray:
-        """Pinocchio configuration (model.nq,) from a user configuration (7 + n,)."""
+        """Pinocchio configuration ``q_pin`` (:attr:`nq_pin`,) from a user configuration (7 + n,).
+
+        Continuous joints become (cos, sin); mimic joints are not in it (:meth:`pinocchio_full` adds them).
+        """
         q = np.asarray(q, dtype=float)
-        if self.model.nq == self.nq:
+        if self.nq_pin == self.nq:
             return q.copy()
-        q_pin = np.empty(self.model.nq)
+        q_pin = np.empty(self.nq_pin)
         q_pin[:7] = q[:7]
         for value, idx, continuous in zip(q[7:], self._idx_q, self._continuous):
             if continuous:
@@ -448,9 +533,9 @@ class ArticulatedModel:
         return q_pin
 
     def configuration_from_pinocchio(self, q_pin: npt.ArrayLike) -> np.ndarray:
-        """User configuration (7 + n,) from a Pinocchio configuration (model.nq,)."""
+        """User configuration (7 + n,) from a Pinocchio configuration ``q_pin`` (:attr:`nq_pin`,)."""
         q_pin = np.asarray(q_pin, dtype=float)
-        if self.model.nq == self.nq:
+        if self.nq_pin == self.nq:
             return q_pin.copy()
         q = np.empty(self.nq)
         q[:7] = q_pin[:7]
@@ -460,12 +545,24 @@ class ArticulatedModel:
 
     def integrate(self, q: npt.ArrayLike, v: npt.ArrayLike) -> np.ndarray:
         """``q (+) v`` on the configuration manifold (Pinocchio's ``integrate``), user layout."""
-        q_pin = pin.integrate(self.model, self.pinocchio_from_configuration(q), np.asarray(v, dtype=float))
-        return self.configuration_from_pinocchio(q_pin)
+        return self.configuration_from_pinocchio(self.integrate_pinocchio(self.pinocchio_from_configuration(q), v))
+
+    def integrate_pinocchio(self, q_pin: np.ndarray, v: npt.ArrayLike) -> np.ndarray:
+        """``q_pin (+) v`` in Pinocchio's layout (Pinocchio's ``integrate``; with mimic joints, the core's)."""
+        v = np.asarray(v, dtype=float)
+        if self._extended_to_tangent is None:
+            return pin.integrate(self.model, q_pin, v)
+        return self.core.integrate(np.asarray(q_pin, dtype=float), v)
+
+    def difference_pinocchio(self, q0_pin: np.ndarray, q1_pin: np.ndarray) -> np.ndarray:
+        """Tangent v with ``integrate_pinocchio(q0_pin, v) == q1_pin`` (Pinocchio's ``difference``)."""
+        if self._extended_to_tangent is None:
+            return pin.difference(self.model, q0_pin, q1_pin)
+        return self.core.difference(np.asarray(q0_pin, dtype=float), np.asarray(q1_pin, dtype=float))
 
     def difference(self, q0: npt.ArrayLike, q1: npt.ArrayLike) -> np.ndarray:
         """Tangent (6 + n,) ``v`` such that ``integrate(q0, v) == q1`` (Pinocchio's ``difference``)."""
-        return pin.difference(self.model, self.pinocchio_from_configuration(q0), self.pinocchio_from_configuration(q1))
+        return self.difference_pinocchio(self.pinocchio_from_configuration(q0), self.pinocchio_from_configuration(q1))
 
     def clip_to_limits(self, q: npt.ArrayLike) -> np.ndarray:
         """User configuration with every bounded joint clipped to its limits."""
@@ -496,7 +593,7 @@ class ArticulatedModel:
 
     def marker_positions_pinocchio(self, q_pin: np.ndarray) -> np.ndarray:
         """Marker centres (p, 3) in F_c [m] at a Pinocchio configuration (model.nq,), by Pinocchio."""
-        pin.forwardKinematics(self.model, self.data, q_pin)
+        pin.forwardKinematics(self.model, self.data, self.pinocchio_full(q_pin))
         return self._gather_positions()
 
     def _gather_positions(self) -> np.ndarray:
@@ -507,23 +604,30 @@ class ArticulatedModel:
         return np.einsum("pij,pj->pi", T[:, :3, :3], self._marker_local) + T[:, :3, 3]
 
     def compute_marker_kinematics(self, q_pin: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Marker centres (p, 3) in F_c and the (6, nv) Jacobian of every joint in F_c, at a Pinocchio q.
+        """Marker centres (p, 3) in F_c and Pinocchio's (6, model.nv) joint Jacobians in F_c, at ``q_pin``.
 
         computeJointJacobians runs the forward kinematics and returns every joint's motion subspace
         expressed in the world (= camera) frame at the world origin, so a point P of a body moves with
-        ``dP = (J_lin - [P]x J_ang) v`` restricted to the joints that support it
-        (:attr:`marker_support`).
+        ``dP = (J_lin - [P]x J_ang) v`` restricted to the joints that support it (:meth:`point_jacobians`).
         """
-        J = pin.computeJointJacobians(self.model, self.data, q_pin)
+        J = pin.computeJointJacobians(self.model, self.data, self.pinocchio_full(q_pin))
         return self._gather_positions(), J
+
+    def point_jacobians(self, J: np.ndarray, rows: np.ndarray, points: np.ndarray) -> np.ndarray:
+        """``d P / d v`` (m, 3, nv) of points ``points`` (m, 3) in F_c fixed to the links of markers ``rows``.
+
+        ``J`` is :meth:`compute_marker_kinematics`'s; each point moves with the joints that support its
+        marker, and a mimic joint's motion is folded into the joint it follows, ``multiplier`` times.
+        """
+        J_lin, J_ang = J[:3].T, J[3:].T  # (model.nv, 3)
+        point = (J_lin[None] + np.cross(J_ang[None], points[:, None, :])) * self._full_support[rows][:, :, None]
+        if self._extended_to_tangent is not None:
+            point = np.einsum("mfc,fv->mvc", point, self._extended_to_tangent)
+        return point.transpose(0, 2, 1)
 
     def _jacobians_pin(self, q_pin: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         positions, J = self.compute_marker_kinematics(q_pin)
-        J_lin = J[:3].T  # (nv, 3)
-        J_ang = J[3:].T
-        point_jacobians = J_lin[None] + np.cross(J_ang[None], positions[:, None, :])  # (p, nv, 3)
-        point_jacobians *= self.marker_support[:, :, None]
-        return positions, point_jacobians.transpose(0, 2, 1)
+        return positions, self.point_jacobians(J, np.arange(len(self.markers)), positions)
 
     def marker_positions(self, q: npt.ArrayLike) -> np.ndarray:
         """Marker centres in the camera frame F_c, shape (p, 3) [m], rows in :attr:`marker_names` order (the core)."""
@@ -532,7 +636,7 @@ class ArticulatedModel:
     def marker_normals(self, q: npt.ArrayLike) -> np.ndarray:
         """Marker unit normals in the camera frame F_c, shape (p, 3)."""
         model, data = self.model, self.data
-        pin.forwardKinematics(model, data, self.pinocchio_from_configuration(q))
+        pin.forwardKinematics(model, data, self.pinocchio_full(self.pinocchio_from_configuration(q)))
         normals = np.empty((len(self.markers), 3))
         for i, (marker, frame) in enumerate(zip(self.markers, self._marker_frames)):
             normals[i] = data.oMi[frame.parentJoint].rotation @ frame.placement.rotation @ marker.normal

@@ -100,7 +100,9 @@ class Recording:
 
         folder.mkdir(parents=True, exist_ok=True)
         self.folder, self.model, self._files = folder, model, files
-        self._estimates = files.enter_context(EstimatesWriter(folder / "estimates.csv", model.joint_names))
+        self._estimates = files.enter_context(
+            EstimatesWriter(folder / "estimates.csv", model.joint_names, model.mimic_joints)
+        )
         self._detections = files.enter_context(
             DetectionsWriter(folder / "detections.csv", TrackResult.DETECTION_COLUMNS)
         )

@@ -244,6 +244,39 @@ class Urdf:
         """Names of every joint."""
         return {str(joint.get("name")) for joint in self.tree.iter("joint")}
 
+    def mimics(self) -> dict[str, tuple[str, float, float]]:
+        """The ``<mimic joint multiplier offset>`` of every joint: name -> (followed joint, multiplier, offset).
+
+        Raises:
+            InputError: a mimic names no joint, a fixed joint, another mimic joint or itself, or its numbers
+                are not finite.
+        """
+        joints = {str(joint.get("name")): joint for joint in self.tree.iter("joint")}
+        mimics = {}
+        for name, joint in joints.items():
+            element = joint.find("mimic")
+            if element is None:
+                continue
+            where = f"joint {name}: mimic"
+            followed = element.get("joint")
+            if not followed or followed not in joints or followed == name:
+                raise InputError(self.path, where, f"joint={followed!r} is not another joint of the URDF")
+            if joints[followed].get("type") == "fixed" or joint.get("type") == "fixed":
+                raise InputError(self.path, where, "a fixed joint cannot mimic or be mimicked")
+            numbers = []
+            for key, default in (("multiplier", "1"), ("offset", "0")):
+                try:
+                    numbers.append(float(element.get(key, default)))
+                except ValueError:
+                    numbers.append(math.nan)
+                if not math.isfinite(numbers[-1]):
+                    raise InputError(self.path, where, f"{key}={element.get(key)!r} is not a finite number")
+            mimics[name] = (followed, numbers[0], numbers[1])
+        for name, (followed, _, _) in mimics.items():
+            if followed in mimics:
+                raise InputError(self.path, f"joint {name}: mimic", f"{followed!r} is itself a mimic joint")
+        return mimics
+
     def fixed_placement_in_root(self, link: str) -> np.ndarray | None:
         """(4, 4) placement of ``link`` in the root link frame, or None if a moving joint is in between."""
         placement = np.eye(4)

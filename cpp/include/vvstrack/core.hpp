@@ -34,6 +34,11 @@ struct Joint {
   JointType type = JointType::Revolute;
   Vec3 axis = Vec3::UnitZ();           ///< unit axis in the joint frame
   double lower = -1e300, upper = 1e300;  ///< limits [rad or m], ignored for continuous joints
+  /// A URDF mimic joint: index of the joint it follows (-1: none), its value being
+  /// ``scaling * value(mimic) + offset``; it has no configuration or tangent entry of its own, and its
+  /// motion adds ``scaling`` times to the followed joint's column (its limits are not enforced).
+  int mimic = -1;
+  double scaling = 1.0, offset = 0.0;
 };
 
 /// A marker centre, rigidly attached to a joint's frame.
@@ -50,11 +55,18 @@ class Model {
   Model(std::vector<Joint> joints, std::vector<Marker> markers);
 
   int nq() const { return nq_; }
-  int nv() const { return static_cast<int>(joints_.size()) + 6; }
+  int nv() const { return nv_; }
   int n_markers() const { return static_cast<int>(markers_.size()); }
   const std::vector<Joint>& joints() const { return joints_; }
   const std::vector<Marker>& markers() const { return markers_; }
+  /// Where a joint's value is in q (a mimic joint: the followed joint's), and its tangent column.
   int idx_q(int joint) const { return idx_q_[joint]; }
+  int idx_v(int joint) const { return idx_v_[joint]; }
+  /// A joint's value at q [rad or m] (a continuous joint: use its (cos, sin) at idx_q instead).
+  double value(int joint, const Eigen::VectorXd& q) const {
+    const Joint& j = joints_[joint];
+    return j.mimic < 0 ? q[idx_q_[joint]] : j.scaling * q[idx_q_[joint]] + j.offset;
+  }
   /// Joints that move marker i, root first.
   const std::vector<int>& chain(int marker) const { return chains_[marker]; }
   /// The tangent columns (nv) that the ``visible`` markers (p) move: the base's, and their chains' joints.
@@ -78,9 +90,9 @@ class Model {
  private:
   std::vector<Joint> joints_;
   std::vector<Marker> markers_;
-  std::vector<int> idx_q_;
+  std::vector<int> idx_q_, idx_v_;
   std::vector<std::vector<int>> chains_;
-  int nq_ = 7;
+  int nq_ = 7, nv_ = 6;
 };
 
 enum class Distortion { PlumbBob, RationalPolynomial, Equidistant };

@@ -31,7 +31,6 @@ from typing import Iterator, Mapping, NamedTuple, Sequence
 
 import numpy as np
 import numpy.typing as npt
-import pinocchio as pin
 
 from ..camera import Camera
 from ..exceptions import InputError
@@ -297,7 +296,7 @@ class Estimator:
         # paper mode: a marker this many robust scales off is an outlier (a one-step residual carries the
         # frame's noise and the estimate's own: twice the variance)
         self._outlier_threshold = math.sqrt(2.0 * chi_square_quantile(2, self.false_alarm))
-        self._same_layout = model.model.nq == model.nq  # no continuous joint: Pinocchio's q is the user's
+        self._same_layout = model.nq_pin == model.nq  # no continuous joint: Pinocchio's q is the user's
         self._n_estimated = int(self._estimated.sum())
         self._all_markers = np.ones(len(model.markers), dtype=bool)  # the visible mask of a frame that sees all
         self._all_markers.flags.writeable = False
@@ -721,8 +720,8 @@ class Estimator:
 
     def _innovation(self, previous: np.ndarray, current: np.ndarray, covariance: np.ndarray, Ts: float) -> float | None:
         """Sigma of the change from the last estimate (constant-velocity prediction) if it is a jump, else None."""
-        predicted = pin.integrate(self.model.model, previous, self._velocity_prior * Ts)
-        d = pin.difference(self.model.model, predicted, current)
+        predicted = self.model.integrate_pinocchio(previous, self._velocity_prior * Ts)
+        d = self.model.difference_pinocchio(predicted, current)
         d[self._locked] = 0.0  # the encoders move those
         assert self._last_covariance is not None
         total = covariance + self._last_covariance + np.diag(self._motion_variance * Ts * Ts)

@@ -17,7 +17,7 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
-from typing import IO, Sequence
+from typing import IO, Mapping, Sequence
 
 import numpy as np
 
@@ -148,8 +148,8 @@ class DetectionsWriter:
         self.close()
 
 
-def estimate_columns(joint_names: Sequence[str]) -> list[str]:
-    """Header of an estimates CSV for these joints."""
+def estimate_columns(joint_names: Sequence[str], mimic_names: Sequence[str] = ()) -> list[str]:
+    """Header of an estimates CSV for these joints (the mimic joints' values appended at the end)."""
     return [
         "t",
         "status",
@@ -171,6 +171,7 @@ def estimate_columns(joint_names: Sequence[str]) -> list[str]:
         "std_rz",
         *(f"std_{name}" for name in joint_names),
         "n_rejected",
+        *mimic_names,
     ]
 
 
@@ -181,16 +182,27 @@ def _cell(value: float) -> str:
 class EstimatesWriter:
     """Write one estimates CSV row per frame, flushed as written."""
 
-    def __init__(self, path: str | Path, joint_names: Sequence[str]) -> None:
+    def __init__(
+        self,
+        path: str | Path,
+        joint_names: Sequence[str],
+        mimic_joints: Mapping[str, tuple[str, float, float]] | None = None,
+    ) -> None:
+        """Open the file and write its header.
+
+        ``mimic_joints``: the model's (:attr:`~vvstrack.ArticulatedModel.mimic_joints`), written as columns
+        after ``n_rejected``.
+        """
         self.path = Path(path)
         self.joint_names = tuple(joint_names)
-        columns = estimate_columns(self.joint_names)
+        self.mimic_joints = dict(mimic_joints or {})
+        columns = estimate_columns(self.joint_names, tuple(self.mimic_joints))
         for name in columns:
             if columns.count(name) > 1:  # checked before the file is opened: nothing written is lost
                 raise InputError(self.path, "header", f"column {name!r} would be written twice: rename the joint")
         self._handle: IO[str] = self.path.open("w", newline="")
         self._writer = csv.writer(self._handle)
-        self._writer.writerow(estimate_columns(self.joint_names))
+        self._writer.writerow(columns)
         self._handle.flush()
 
     def write(self, state: State) -> None:
@@ -198,6 +210,7 @@ class EstimatesWriter:
         if not state.status.has_estimate:
             empty = [""] * (7 + len(self.joint_names) + 1)
             row = [repr(state.t), str(state.status), *empty, "0", *[""] * (6 + len(self.joint_names)), "0"]
+            row += [""] * len(self.mimic_joints)
         else:
             deviations = state.standard_deviations
             row = [
@@ -210,6 +223,8 @@ class EstimatesWriter:
                 *(_cell(deviations[name]) for name in self.joint_names),
                 str(state.n_rejected),
             ]
+            joints = state.joints
+            row += [_cell(s * joints[driver] + o) for driver, s, o in self.mimic_joints.values()]
         self._writer.writerow(row)
         self._handle.flush()
 

@@ -66,7 +66,7 @@ class Overlay:
         if state is not None and state.status.has_estimate:
             model = self.model
             q_pin = model.pinocchio_from_configuration(state.q)
-            pin.framesForwardKinematics(model.model, model.data, q_pin)
+            pin.framesForwardKinematics(model.model, model.data, model.pinocchio_full(q_pin))
             for link, edges in self._edges.items():
                 placement = model.data.oMf[self._frames[link]]
                 points = edges.reshape(-1, 3) @ placement.rotation.T + placement.translation

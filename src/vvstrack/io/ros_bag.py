@@ -100,10 +100,12 @@ def estimate_message(
     joints = state.joints
 
     def joint_state(names: list[str]) -> tuple[list[str], list[float], list[float]]:
+        """Names, positions and velocities; a mimic joint follows its joint (``multiplier`` times)."""
+        drivers = {name: model.mimic_joints.get(name, (name, 1.0, 0.0)) for name in names}
         velocity = []
         if state.velocity is not None:
-            velocity = [float(state.velocity[model.velocity_index[name]]) for name in names]
-        return names, [joints[name] for name in names], velocity
+            velocity = [s * float(state.velocity[model.velocity_index[d]]) for d, s, _ in drivers.values()]
+        return names, [s * joints[d] + o for d, s, o in drivers.values()], velocity
 
     return EstimateMessage(
         ns,
@@ -112,7 +114,7 @@ def estimate_message(
         (x, y, z),
         (qx, qy, qz, qw),
         tuple(float(value) for value in finite.reshape(-1)),
-        joint_state([name for name in model.joint_names if name not in virtual]),
+        joint_state([name for name in model.joint_names if name not in virtual] + list(model.mimic_joints)),
         joint_state([name for name in model.joint_names if name in virtual]),
     )
 
