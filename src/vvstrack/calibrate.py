@@ -21,9 +21,9 @@ from __future__ import annotations
 
 import csv
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Mapping, Sequence, TextIO
+from typing import Any, Iterator, Mapping, NamedTuple, Sequence, TextIO
 
 import numpy as np
 import pinocchio as pin
@@ -171,7 +171,6 @@ def calibrate(
     camera: Camera,
     frames: Sequence[tuple[float, Mapping[str, tuple[float, float]]]],
     source: Path,
-    stream: TextIO | None = None,
 ) -> CalibrationResult:
     """Bundle adjustment of the calibrated markers and virtual joints over a recording's named detections.
 
@@ -180,7 +179,6 @@ def calibrate(
         camera: the camera.
         frames: (t, marker name -> (u, v)) per frame.
         source: the markers file (named in errors).
-        stream: unused, kept for symmetry with :func:`run_calibrate` (None).
 
     Raises:
         InputError: nothing is marked calibrate, the fixed markers do not define the gauge, or the
@@ -227,7 +225,7 @@ def calibrate(
         active_markers = [n for n in markers if n not in undetermined]
         active_joints = [n for n in joints if n not in undetermined]
         kept = [{n: uv for n, uv in named.items() if n not in undetermined} for named in observed]
-        result = _adjust(model, camera, states, kept, _Layout(model, active_markers, active_joints), guesses, values)
+        result = _adjust(model, camera, states, kept, _Layout(model, active_markers, active_joints), values)
         reasons = _undetermined(model, result, active_markers, active_joints, states, observed)
         if not reasons:
             break
@@ -237,13 +235,13 @@ def calibrate(
     joint_values = dict(values)
     joint_std = {name: math.nan for name in joints}
     for name in markers:
-        if name in result["positions"]:
-            positions[name] = result["positions"][name]
-            position_std[name] = result["position_std"][name]
+        if name in result.positions:
+            positions[name] = result.positions[name]
+            position_std[name] = result.position_std[name]
     for name in joints:
-        if name in result["values"]:
-            joint_values[name] = result["values"][name]
-            joint_std[name] = result["value_std"][name]
+        if name in result.values:
+            joint_values[name] = result.values[name]
+            joint_std[name] = result.value_std[name]
     return CalibrationResult(
         positions,
         position_std,
@@ -251,10 +249,10 @@ def calibrate(
         joint_std,
         undetermined,
         len(states),
-        result["sigma"],
+        result.sigma,
         _tracking_residuals(model, camera, frames),
-        result["after"],
-        result["iterations"],
+        result.after,
+        result.iterations,
     )
 
 
@@ -271,260 +269,172 @@ def _tracking_residuals(
     return np.array(norms) if norms else np.zeros(1)
 
 
-def _adjust(
-    model: ArticulatedModel,
-    camera: Camera,
-    states: list,
-    observed: list,
-    layout: _Layout,
-    guesses: Mapping[str, np.ndarray],
-    values: Mapping[str, float],
-) -> dict[str, Any]:
-    """One bundle adjustment (robust scale rounds of Levenberg-Marquardt).
+class _Unknowns(NamedTuple):
+    """The unknowns of a pass: every frame's ``q_pin``, the calibrated markers' offsets, the constant joints."""
 
-    Returns the solution, its marginal sigmas and the data-only covariance of the structure.
-    """
-    data = model.model.createData()
-    p = len(model.markers)
-    marker_slot = np.full(p, -1)
-    for k, name in enumerate(layout.markers):
-        marker_slot[model.marker_index[name]] = k
-    frame_rows, frame_measured = [], []
-    for named in observed:
-        rows = np.array(sorted(model.marker_index[n] for n in named if n in model.marker_index), dtype=int)
-        frame_rows.append(rows)
-        frame_measured.append(np.array([named[model.marker_names[r]] for r in rows], dtype=float))
-    qs = [model.pinocchio_from_configuration(state.q) for state in states]
-    guess_local = {name: _joint_local(model, name, guesses[name]) for name in layout.markers}
-    offsets = np.zeros((p, 3))  # (p, 3) marker offset in its parent joint frame from the model's position
-    for name in layout.markers:
-        offsets[model.marker_index[name]] = guess_local[name] - model._marker_local[model.marker_index[name]]
-    joint_values = np.array([values[name] for name in layout.joints], dtype=float)
-    priors = np.zeros(layout.size)
-    for k, name in enumerate(layout.markers):
-        std = model.markers[model.marker_index[name]].prior_std
-        priors[layout.marker_slice(k)] = 0.0 if std is None else 1.0 / std**2
-    prior_centre = np.zeros(layout.size)
+    qs: list[np.ndarray]
+    offsets: np.ndarray  # (p, 3) offset of each marker in its parent joint frame from the file's place
+    values: np.ndarray  # (len(layout.joints),)
 
-    def with_joints(q: np.ndarray, values_now: np.ndarray) -> np.ndarray:
-        q = q.copy()
-        for k, name in enumerate(layout.joints):
-            q[model._idx_q[model.joint_names.index(name)]] = values_now[k]
-        return q
 
-    def structure_vector(offsets_now: np.ndarray, values_now: np.ndarray) -> np.ndarray:
-        x = np.zeros(layout.size)
+class _Adjustment:
+    """One pass of the bundle adjustment: the named detections, the unknowns' layout and the priors."""
+
+    def __init__(self, model: ArticulatedModel, camera: Camera, observed: list, layout: _Layout) -> None:
+        self.model, self.camera, self.layout = model, camera, layout
+        self.data = model.model.createData()
+        self.slot = np.full(len(model.markers), -1)  # per marker, its place among the calibrated ones
         for k, name in enumerate(layout.markers):
-            x[layout.marker_slice(k)] = offsets_now[model.marker_index[name]] - (
-                guess_local[name] - model._marker_local[model.marker_index[name]]
-            )
-        x[3 * len(layout.markers) :] = values_now
-        return x
+            self.slot[model.marker_index[name]] = k
+        self.rows, self.measured = [], []
+        for named in observed:
+            rows = np.array(sorted(model.marker_index[n] for n in named if n in model.marker_index), dtype=int)
+            self.rows.append(rows)
+            self.measured.append(np.array([named[model.marker_names[r]] for r in rows], dtype=float))
+        self.priors = np.zeros(layout.size)  # information of each structure parameter's prior [1/m^2]
+        for k, name in enumerate(layout.markers):
+            std = model.markers[model.marker_index[name]].prior_std
+            self.priors[layout.marker_slice(k)] = 0.0 if std is None else 1.0 / std**2
+        self._joint_q = [model._idx_q[model.joint_names.index(name)] for name in layout.joints]
 
-    def residual_norms(qs_now: list, offsets_now: np.ndarray, values_now: np.ndarray) -> np.ndarray:
-        norms = []
-        for q, rows, measured in zip(qs_now, frame_rows, frame_measured):
-            e, _, _ = _frame_system(
-                model, camera, data, with_joints(q, values_now), offsets_now, rows, measured, layout, marker_slot
-            )
-            norms.append(np.linalg.norm(e, axis=1))
-        return np.concatenate(norms)
+    def structure(self, unknowns: _Unknowns) -> np.ndarray:
+        """The shared parameters as one vector: the calibrated markers' offsets, then the joints' values."""
+        offsets = [unknowns.offsets[self.model.marker_index[name]] for name in self.layout.markers]
+        return np.concatenate([*offsets, unknowns.values]) if self.layout.size else np.zeros(0)
 
-    before = residual_norms(qs, offsets, joint_values)
-    norms = before
-    iterations = 0
+    def systems(self, unknowns: _Unknowns) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        """Per frame: residuals (m, 2), their Jacobians on the frame's tangent and on the structure."""
+        for q, rows, measured in zip(unknowns.qs, self.rows, self.measured):
+            q = q.copy()
+            q[self._joint_q] = unknowns.values
+            yield _frame_system(self.model, self.camera, self.data, q, unknowns.offsets, rows, measured, self.layout,
+                                self.slot)  # fmt: skip
+
+    def norms(self, unknowns: _Unknowns) -> np.ndarray:
+        """Every detection's reprojection error [px]."""
+        return np.concatenate([np.linalg.norm(e, axis=1) for e, _, _ in self.systems(unknowns)])
+
+    def cost(self, unknowns: _Unknowns, sigma: float) -> float:
+        """Cauchy's cost at 2.5 sigma plus the priors' [px^2]."""
+        x = self.structure(unknowns)
+        return _cost(self.norms(unknowns), _CAUCHY * sigma, float(np.sum(self.priors * x**2)) * sigma**2 / 2)
+
+    def normal_equations(self, unknowns: _Unknowns, scale: float) -> tuple[list, np.ndarray, np.ndarray]:
+        """Reweighted normal equations: per frame (U, W, b), and the structure's own block S and gradient g."""
+        layout = self.layout
+        S, g, blocks = np.zeros((layout.size, layout.size)), np.zeros(layout.size), []
+        for e, A, K in self.systems(unknowns):
+            w = np.repeat(_cauchy_weights(np.linalg.norm(e, axis=1), scale), 2)
+            Jf = A[:, :, layout.frame_columns].reshape(-1, len(layout.frame_columns))
+            Kf = K.reshape(len(e) * 2, layout.size)
+            ef = e.reshape(-1)
+            blocks.append((Jf.T @ (w[:, None] * Jf), Jf.T @ (w[:, None] * Kf), Jf.T @ (w * ef)))
+            S += Kf.T @ (w[:, None] * Kf)
+            g += Kf.T @ (w * ef)
+        return blocks, S, g
+
+    def information(self, unknowns: _Unknowns, scale: float) -> np.ndarray:
+        """The structure's information from the detections alone, the frames eliminated (Schur complement)."""
+        blocks, S, _ = self.normal_equations(unknowns, scale)
+        for U, W, _ in blocks:
+            S = S - W.T @ _safe_inverse(U) @ W
+        return S
+
+    def levenberg_marquardt(self, unknowns: _Unknowns, sigma: float) -> tuple[_Unknowns, int]:
+        """Levenberg-Marquardt at a fixed robust scale; each step eliminates the frames (one small solve each)."""
+        model, layout, scale = self.model, self.layout, _CAUCHY * sigma
+        cost = self.cost(unknowns, sigma)
+        damping, iterations = 1e-3, 0
+        for iterations in range(1, 101):  # noqa: B007 (returned)
+            blocks, S, g = self.normal_equations(unknowns, scale)
+            g = g + self.priors * self.structure(unknowns) * sigma**2
+            S = S + np.diag(self.priors) * sigma**2
+            reduced = [np.linalg.inv(U + damping * np.diag(np.diag(U)) + 1e-12 * np.eye(len(U))) for U, _, _ in blocks]
+            schur, rhs = S + damping * np.diag(np.diag(S)) + 1e-12 * np.eye(layout.size), g.copy()
+            for (_, W, b), Ui in zip(blocks, reduced):
+                schur -= W.T @ Ui @ W
+                rhs -= W.T @ Ui @ b
+            step = -np.linalg.solve(schur, rhs) if layout.size else np.zeros(0)
+            qs = []
+            for q, (_, W, b), Ui in zip(unknowns.qs, blocks, reduced):
+                v = np.zeros(model.nv)
+                v[layout.frame_columns] = -Ui @ (b + W @ step)
+                qs.append(model.clip_pinocchio(model.integrate_pinocchio(q, v)))
+            offsets = unknowns.offsets.copy()
+            for k, name in enumerate(layout.markers):
+                offsets[model.marker_index[name]] += step[layout.marker_slice(k)]
+            values = unknowns.values + step[3 * len(layout.markers) :]
+            for k, name in enumerate(layout.joints):
+                values[k] = min(max(values[k], model.joint_limits[name][0]), model.joint_limits[name][1])
+            trial = _Unknowns(qs, offsets, values)
+            new_cost = self.cost(trial, sigma)
+            if new_cost < cost:
+                converged = cost - new_cost < 1e-7 * cost or np.abs(step).max(initial=0.0) < 1e-7
+                unknowns, cost, damping = trial, new_cost, max(damping / 3, 1e-9)
+                if converged:
+                    break
+            else:
+                damping *= 4
+                if damping > 1e8:
+                    break
+        return unknowns, iterations
+
+
+class _Pass(NamedTuple):
+    """What one pass of the adjustment found."""
+
+    positions: dict[str, np.ndarray]
+    position_std: dict[str, np.ndarray]
+    values: dict[str, float]
+    value_std: dict[str, float]
+    data_covariance: np.ndarray  # of the structure, from the detections alone [m^2, rad^2]
+    layout: _Layout
+    sigma: float
+    after: np.ndarray
+    iterations: int
+
+
+def _adjust(model: ArticulatedModel, camera: Camera, states: list, observed: list, layout: _Layout,
+            values: Mapping[str, float]) -> _Pass:  # fmt: skip
+    """One bundle adjustment: rounds of robust scale and Levenberg-Marquardt, then the marginal sigmas."""
+    problem = _Adjustment(model, camera, observed, layout)
+    unknowns = _Unknowns(
+        [model.pinocchio_from_configuration(state.q) for state in states],
+        np.zeros((len(model.markers), 3)),
+        np.array([values[name] for name in layout.joints], dtype=float),
+    )
+    norms, iterations = problem.norms(unknowns), 0
     for round_ in range(5):  # the robust scale from the residuals, then the fit at that scale, again
         # the median of 2-D Gaussian residual norms is sigma sqrt(2 ln 2); the first round, from a start whose
         # fixed markers fit exactly, is held at 1 px or more so that the guessed markers still pull
         sigma = max(float(np.median(norms)) / math.sqrt(2 * math.log(2)), 1.0 if round_ == 0 else 0.02)
-        qs, offsets, joint_values, iterations = _levenberg_marquardt(
-            model,
-            camera,
-            data,
-            qs,
-            offsets,
-            joint_values,
-            layout,
-            marker_slot,
-            frame_rows,
-            frame_measured,
-            priors,
-            prior_centre,
-            sigma,
-            structure_vector,
-            residual_norms,
-            with_joints,
-        )
-        new_norms = residual_norms(qs, offsets, joint_values)
+        unknowns, iterations = problem.levenberg_marquardt(unknowns, sigma)
+        new_norms = problem.norms(unknowns)
         settled = round_ > 0 and abs(np.median(new_norms) - np.median(norms)) < 0.02 * np.median(norms)
         norms = new_norms
         if settled:
             break
     scale = _CAUCHY * sigma
-    after = norms
     # the noise for the covariance: the inliers' sum of squares over their degrees of freedom (each frame
     # takes its own parameters out of the residuals, which the median above does not see)
     inliers = norms < 3.0 * scale
-    dof = 2 * int(inliers.sum()) - len(qs) * len(layout.frame_columns) - layout.size
+    dof = 2 * int(inliers.sum()) - len(unknowns.qs) * len(layout.frame_columns) - layout.size
     if dof > 0:
         sigma = float(math.sqrt(np.sum(norms[inliers] ** 2) / dof))
-    # marginal covariance of the structure at the solution (Cauchy weights, no damping): the Schur complement
-    information, data_information = _structure_information(
-        model,
-        camera,
-        data,
-        qs,
-        frame_rows,
-        frame_measured,
-        layout,
-        marker_slot,
-        offsets,
-        joint_values,
-        scale,
-        with_joints,
-    )
-    sigma2 = sigma**2
-    covariance = np.linalg.pinv(information + np.diag(priors) * sigma2) * sigma2 if layout.size else np.zeros((0, 0))
-    data_covariance = _safe_inverse(data_information) * sigma2
+    information = problem.information(unknowns, scale)  # Cauchy weights at the solution, no damping
+    covariance = np.linalg.pinv(information + np.diag(problem.priors) * sigma**2) * sigma**2
     positions, position_std, values_out, value_std = {}, {}, {}, {}
     for k, name in enumerate(layout.markers):
         i = model.marker_index[name]
-        positions[name] = _link_position(model, name, model._marker_local[i] + offsets[i])
+        positions[name] = _link_position(model, name, model._marker_local[i] + unknowns.offsets[i])
         rotation = _joint_to_link(model, name)
         block = rotation @ covariance[layout.marker_slice(k), layout.marker_slice(k)] @ rotation.T
         position_std[name] = np.sqrt(np.maximum(np.diag(block), 0.0))
     for k, name in enumerate(layout.joints):
-        values_out[name] = float(joint_values[k])
+        values_out[name] = float(unknowns.values[k])
         value_std[name] = float(math.sqrt(max(covariance[layout.joint_index(k), layout.joint_index(k)], 0.0)))
-    return {
-        "positions": positions,
-        "position_std": position_std,
-        "values": values_out,
-        "value_std": value_std,
-        "data_covariance": data_covariance,
-        "layout": layout,
-        "sigma": sigma,
-        "before": before,
-        "after": after,
-        "iterations": iterations,
-        "qs": qs,
-    }
-
-
-def _levenberg_marquardt(
-    model,
-    camera,
-    data,
-    qs,
-    offsets,
-    joint_values,
-    layout,
-    marker_slot,
-    frame_rows,  # noqa: ANN001,ANN202
-    frame_measured,
-    priors,
-    prior_centre,
-    sigma,
-    structure_vector,
-    residual_norms,
-    with_joints,
-):  # noqa: ANN001
-    """Levenberg-Marquardt at a fixed robust scale, the frames eliminated (Schur complement) at each step."""
-    scale = _CAUCHY * sigma
-
-    def prior_cost(x: np.ndarray) -> float:
-        return float(np.sum(priors * (x - prior_centre) ** 2)) * sigma**2 / 2
-
-    cost = _cost(residual_norms(qs, offsets, joint_values), scale, prior_cost(structure_vector(offsets, joint_values)))
-    damping = 1e-3
-    iterations = 0
-    for iterations in range(1, 101):  # noqa: B007 (returned)
-        S = np.zeros((layout.size, layout.size))
-        g = np.zeros(layout.size)
-        blocks = []
-        for q, rows, measured in zip(qs, frame_rows, frame_measured):
-            e, A, K = _frame_system(
-                model, camera, data, with_joints(q, joint_values), offsets, rows, measured, layout, marker_slot
-            )
-            w = _cauchy_weights(np.linalg.norm(e, axis=1), scale)
-            Jf = A[:, :, layout.frame_columns].reshape(-1, len(layout.frame_columns))
-            Kf = K.reshape(2 * len(rows), layout.size)
-            W = np.repeat(w, 2)
-            ef = e.reshape(-1)
-            U = Jf.T @ (W[:, None] * Jf)
-            Wc = Jf.T @ (W[:, None] * Kf)
-            b = Jf.T @ (W * ef)
-            S += Kf.T @ (W[:, None] * Kf)
-            g += Kf.T @ (W * ef)
-            blocks.append((U, Wc, b))
-        x = structure_vector(offsets, joint_values)
-        g += priors * (x - prior_centre) * sigma**2
-        S_full = S + np.diag(priors) * sigma**2
-        reduced = [np.linalg.inv(U + damping * np.diag(np.diag(U)) + 1e-12 * np.eye(len(U))) for U, _, _ in blocks]
-        S_schur = S_full + damping * np.diag(np.diag(S_full)) + 1e-12 * np.eye(layout.size)
-        rhs = g.copy()
-        for (_, Wc, b), Ui in zip(blocks, reduced):
-            S_schur -= Wc.T @ Ui @ Wc
-            rhs -= Wc.T @ Ui @ b
-        step_s = -np.linalg.solve(S_schur, rhs) if layout.size else np.zeros(0)
-        new_qs = []
-        for q, (_, Wc, b), Ui in zip(qs, blocks, reduced):
-            step = -Ui @ (b + Wc @ step_s)
-            v = np.zeros(model.nv)
-            v[layout.frame_columns] = step
-            new_qs.append(model.clip_pinocchio(model.integrate_pinocchio(q, v)))
-        new_offsets = offsets.copy()
-        for k, name in enumerate(layout.markers):
-            new_offsets[model.marker_index[name]] += step_s[layout.marker_slice(k)]
-        new_values = joint_values + step_s[3 * len(layout.markers) :]
-        for k, name in enumerate(layout.joints):
-            lower, upper = model.joint_limits[name]
-            new_values[k] = min(max(new_values[k], lower), upper)
-        new_cost = _cost(
-            residual_norms(new_qs, new_offsets, new_values),
-            scale,
-            prior_cost(structure_vector(new_offsets, new_values)),
-        )
-        if new_cost < cost:
-            converged = cost - new_cost < 1e-7 * cost or np.abs(step_s).max(initial=0.0) < 1e-7
-            qs, offsets, joint_values, cost = new_qs, new_offsets, new_values, new_cost
-            damping = max(damping / 3, 1e-9)
-            if converged:
-                break
-        else:
-            damping *= 4
-            if damping > 1e8:
-                break
-    return qs, offsets, joint_values, iterations
-
-
-def _structure_information(
-    model,
-    camera,
-    data,
-    qs,
-    frame_rows,
-    frame_measured,
-    layout,
-    marker_slot,
-    offsets,  # noqa: ANN001
-    joint_values,
-    scale,
-    with_joints,
-):  # noqa: ANN001,ANN202
-    """The structure's information with the frames eliminated (Schur complement), IRLS weights at the solution."""
-    S = np.zeros((layout.size, layout.size))
-    for q, rows, measured in zip(qs, frame_rows, frame_measured):
-        e, A, K = _frame_system(
-            model, camera, data, with_joints(q, joint_values), offsets, rows, measured, layout, marker_slot
-        )
-        W = np.repeat(_cauchy_weights(np.linalg.norm(e, axis=1), scale), 2)
-        Jf = A[:, :, layout.frame_columns].reshape(-1, len(layout.frame_columns))
-        Kf = K.reshape(2 * len(rows), layout.size)
-        U = Jf.T @ (W[:, None] * Jf)
-        Wc = Jf.T @ (W[:, None] * Kf)
-        S += Kf.T @ (W[:, None] * Kf) - Wc.T @ _safe_inverse(U) @ Wc
-    return S, S
+    return _Pass(positions, position_std, values_out, value_std, _safe_inverse(information) * sigma**2, layout,
+                 sigma, norms, iterations)  # fmt: skip
 
 
 def _safe_inverse(matrix: np.ndarray) -> np.ndarray:
@@ -543,11 +453,6 @@ def _joint_to_link(model: ArticulatedModel, name: str) -> np.ndarray:
     return frame.placement.rotation.T
 
 
-def _joint_local(model: ArticulatedModel, name: str, position: np.ndarray) -> np.ndarray:
-    frame = model._marker_frames[model.marker_index[name]]
-    return frame.placement.act(np.asarray(position, dtype=float))
-
-
 def _link_position(model: ArticulatedModel, name: str, local: np.ndarray) -> np.ndarray:
     frame = model._marker_frames[model.marker_index[name]]
     return frame.placement.actInv(np.asarray(local, dtype=float))
@@ -555,15 +460,15 @@ def _link_position(model: ArticulatedModel, name: str, local: np.ndarray) -> np.
 
 def _undetermined(
     model: ArticulatedModel,
-    result: Mapping[str, Any],
+    result: _Pass,
     markers: Sequence[str],
     joints: Sequence[str],
     states: list,
     observed: list,
 ) -> dict[str, str]:
     """The calibrated parameters the recording alone leaves above the thresholds, with why."""
-    layout: _Layout = result["layout"]
-    covariance = result["data_covariance"]
+    layout = result.layout
+    covariance = result.data_covariance
     reasons = {}
     for k, name in enumerate(layout.markers):
         rotation = _joint_to_link(model, name)
@@ -636,7 +541,7 @@ def run_calibrate(
     """Calibrate, then write ``calibrated.markers.yaml``, ``calibration.csv`` and ``residuals.png``."""
     say = (lambda text: print(text, file=stream)) if stream is not None else (lambda text: None)
     model = ArticulatedModel.from_markers_file(markers)
-    result = calibrate(model, camera, frames, markers, stream)
+    result = calibrate(model, camera, frames, markers)
     data = load_yaml_mapping(markers)
     document = dict(data)
     items = []
@@ -748,11 +653,3 @@ def _residual_figure(path: Path, result: CalibrationResult) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
-
-
-def replace_positions(model_markers: Sequence[Any], positions: Mapping[str, np.ndarray]) -> list[Any]:
-    """The markers with the given positions (for tests that build a displaced model)."""
-    return [
-        replace(m, position=np.asarray(positions[m.name], dtype=float)) if m.name in positions else m
-        for m in model_markers
-    ]
