@@ -12,7 +12,7 @@ from .exceptions import InputError, VvstrackError
 from .markers_file import Marker, VirtualJoint
 from .model import ArticulatedModel
 from .status import Status
-from .track import Tracker, TrackResult
+from .track import ObjectsTracker, Tracker, TrackResult
 
 __version__ = "0.2.0"
 
@@ -23,6 +23,7 @@ __all__ = [
     "Estimator",
     "InputError",
     "Marker",
+    "ObjectsTracker",
     "RigidBaseline",
     "State",
     "Status",

@@ -13,7 +13,7 @@ import sys
 import time
 from collections import Counter
 from pathlib import Path
-from typing import TYPE_CHECKING, Callable, Iterable, Iterator, Mapping, Sequence
+from typing import TYPE_CHECKING, Any, Callable, Iterable, Iterator, Mapping, Sequence
 
 import numpy as np
 
@@ -67,7 +67,8 @@ def _build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--no-render", action="store_true", help="projected centres with noise, no OpenGL")
 
     track = commands.add_parser("track", help="estimate the configuration frame by frame")
-    track.add_argument("--markers", type=Path, required=True, help="markers file (YAML)")
+    track.add_argument("--markers", type=Path, required=True, action="append",
+                       help="markers file (YAML); repeat it for several objects in one stream")  # fmt: skip
     track.add_argument("--camera", type=Path, help="camera file (ROS or OpenCV YAML); default: the bag's CameraInfo")
     source = track.add_mutually_exclusive_group(required=True)
     source.add_argument("--input", help="video, image folder, image, ROS 1/2 bag (.bag, .mcap, folder) or camera index")
@@ -263,6 +264,97 @@ def _track_detections(args: argparse.Namespace) -> int:
         f"vvstrack track: {len(frames)} frames, {summary}; {1e6 * elapsed / len(frames):.0f} us per frame; "
         f"wrote {written}"
     )
+    return 0
+
+
+def _track_objects(args: argparse.Namespace) -> int:
+    """``track`` with several ``--markers``: one stream, an estimate, a CSV file and topics per object."""
+    from contextlib import ExitStack
+
+    from .camera import Camera
+    from .detect.detections import Detections
+    from .estimate import Estimator
+    from .io.csv_files import DetectionsWriter, EstimatesWriter, read_detections
+    from .model import ArticulatedModel
+    from .track import ObjectsTracker, check_object_names
+
+    if args.mode != "converge" or args.lock or args.overlay:
+        option = "--mode paper" if args.mode != "converge" else "--lock" if args.lock else "--overlay"
+        raise InputError("argument", option, "works with one --markers file only")
+    models = [ArticulatedModel.from_markers_file(path) for path in args.markers]
+    check_object_names(models)
+    for model in models:
+        _note_unobservable(model, {})
+    if args.detections is not None:
+        if args.camera is None:
+            raise InputError(args.detections, "--camera", "needed with --detections (a CSV carries no camera)")
+        camera = Camera.from_file(args.camera)
+        owner: dict[str, str] = {}
+        for model in models:
+            for marker in model.marker_names:
+                if marker in owner:
+                    problem = f"also a marker of {owner[marker]}: name the rings apart, or leave the CSV's names empty"
+                    raise InputError(args.markers[models.index(model)], f"markers.{marker}", problem)
+                owner[marker] = model.robot_name
+        frames: Iterable[Any] = read_detections(args.detections, list(owner))
+        source = None
+    else:
+        from .io.sources import open_source
+
+        source = open_source(args.input, args.fps, args.image_topic)
+        camera = _camera_for(args, source)
+        frames = _in_order(source)
+    tracker = ObjectsTracker(models, camera)
+    for model in models:
+        tracker.trackers[model.robot_name].estimator = Estimator(model, camera, pixel_sigma=args.pixel_sigma)
+    out = _output_folder(args.out)
+    counts: dict[str, Counter[str]] = {model.robot_name: Counter() for model in models}
+    start = time.perf_counter()
+    n = 0
+    with ExitStack() as files:
+        bag = None
+        if not args.no_bag:
+            from .io.ros_bag import PoseBagWriter
+
+            camera_frame = args.camera_frame or getattr(source, "frame_id", "") or "camera_optical_frame"
+            bag = files.enter_context(PoseBagWriter(out / "rosbag", models, camera_frame))
+        sinks = {
+            m.robot_name: files.enter_context(
+                EstimatesWriter(out / f"estimates-{m.robot_name}.csv", m.joint_names, m.mimic_joints)
+            )
+            for m in models
+        }
+        rings = None if source is None else files.enter_context(DetectionsWriter(out / "detections.csv"))
+        for frame in frames:
+            if source is None:
+                if frame.named:
+                    named = {name: {} for name in tracker.trackers}
+                    for marker, uv in frame.named.items():
+                        if marker in owner:
+                            named[owner[marker]][marker] = uv
+                    results = tracker.process_named(named, frame.t)
+                else:
+                    results = tracker.process_detections(Detections.from_centres(frame.unnamed), frame.t)
+                stamp = None
+            else:
+                _check_size(camera, frame.image, frame.name)
+                results = tracker.process(frame.image, frame.t)
+                stamp = frame.stamp_ns
+            n += 1
+            for name, result in results.items():
+                counts[name][result.state.status] += 1
+                sinks[name].write(result.state)
+                if bag is not None:
+                    bag.write(result.state, stamp, name)
+            if rings is not None:
+                rows = [(f"{name}/{marker}", float(u), float(v)) for name, result in results.items()
+                        for marker, (u, v) in result.named().items()]  # fmt: skip
+                rings.write(frame.t, rows)
+    elapsed = time.perf_counter() - start
+    summary = "; ".join(f"{name}: {_status_summary(count)}" for name, count in counts.items())
+    print(f"vvstrack track: {n} frames, {summary}; {1e3 * elapsed / max(n, 1):.1f} ms per frame; wrote "
+          f"{', '.join(str(out / f'estimates-{name}.csv') for name in counts)}"
+          f"{'' if args.no_bag else ', ' + str(out / 'rosbag/')}")  # fmt: skip
     return 0
 
 
@@ -477,6 +569,9 @@ def _run(args: argparse.Namespace) -> int:
                  progress=sys.stderr)  # fmt: skip
         return 0
     if args.command == "track":
+        if len(args.markers) > 1:
+            return _track_objects(args)
+        args.markers = args.markers[0]
         if args.detections is not None:
             return _track_detections(args)
         return _track_images(args)

@@ -12,6 +12,7 @@ from __future__ import annotations
 import time
 from collections import Counter
 from dataclasses import dataclass
+from typing import Any, Sequence
 
 import numpy as np
 import numpy.typing as npt
@@ -78,6 +79,12 @@ class Tracker:
             marker type other than ``whycon`` rings.
     """
 
+    def __new__(cls, model: ArticulatedModel | Sequence[ArticulatedModel], *args: Any, **kwargs: Any) -> Any:
+        """One object, or several: ``Tracker([model_a, model_b], camera)`` is an :class:`ObjectsTracker`."""
+        if isinstance(model, (list, tuple)):
+            return ObjectsTracker(model, *args, **kwargs)
+        return super().__new__(cls)
+
     def __init__(
         self,
         model: ArticulatedModel,
@@ -89,15 +96,7 @@ class Tracker:
     ) -> None:
         self.model = model
         self.camera = camera
-        if detector is None:
-            designs = Counter((m.type, m.outer_diameter, m.inner_diameter) for m in model.markers)
-            if len(designs) > 1:
-                raise InputError(model.source, "markers", f"one ring design is supported, found {sorted(designs)}")
-            kind, outer, inner = next(iter(designs))
-            if kind != "whycon":
-                raise InputError(model.source, "markers.type", f"the ring detector reads 'whycon' rings, not {kind!r}")
-            detector = RingDetector(inner / outer, camera=camera, outer_diameter=outer)
-        self.detector = detector
+        self.detector = detector or ring_detector([model], camera)
         self.associator = associator or Associator(model, camera)
         self.estimator = estimator or Estimator(model, camera)
         self.last: TrackResult | None = None
@@ -242,3 +241,123 @@ def _without(names: tuple[str | None, ...], rejected: tuple[str, ...]) -> tuple[
     if not rejected:
         return names
     return tuple(None if name in rejected else name for name in names)
+
+
+def ring_detector(models: Sequence[ArticulatedModel], camera: Camera) -> RingDetector:
+    """The ring detector for the models' rings (one design: WhyCon rings of one size and ratio).
+
+    Raises:
+        InputError: rings of several designs, or a marker type other than ``whycon``.
+    """
+    designs = Counter((m.type, m.outer_diameter, m.inner_diameter) for model in models for m in model.markers)
+    source = models[0].source if len(models) == 1 else "markers files"
+    if len(designs) > 1:
+        raise InputError(source, "markers", f"one ring design is supported, found {sorted(designs)}")
+    kind, outer, inner = next(iter(designs))
+    if kind != "whycon":
+        raise InputError(source, "markers.type", f"the ring detector reads 'whycon' rings, not {kind!r}")
+    return RingDetector(inner / outer, camera=camera, outer_diameter=outer)
+
+
+def check_object_names(models: Sequence[ArticulatedModel]) -> None:
+    """Refuse two objects with one robot name (their files and topics are named after it)."""
+    names = [model.robot_name for model in models]
+    twice = sorted({name for name in names if names.count(name) > 1})
+    if twice:
+        raise InputError("markers files", "robot", f"two objects are named {twice[0]!r}: their outputs would collide")
+
+
+class ObjectsTracker:
+    """Several objects in one stream, with identical rings: one detector, one naming, an estimate each.
+
+    Each frame's rings are named object by object: the objects being tracked first (each by its own
+    prediction), then those to be found (each by its start-up search), each among the rings no object
+    before it named, so that no ring is named twice. Each object has its own :class:`Tracker` (its
+    estimator, its state, its losses): an object that is lost searches only the rings the others left,
+    and never takes a ring from them.
+
+    Args:
+        models: the objects, with distinct robot names (their outputs are keyed by them).
+        camera: the camera.
+
+    Raises:
+        InputError: two objects with one robot name, or rings of different designs.
+    """
+
+    def __init__(self, models: Sequence[ArticulatedModel], camera: Camera) -> None:
+        if not models:
+            raise InputError("argument", "models", "at least one object is needed")
+        check_object_names(models)
+        self.models = tuple(models)
+        self.camera = camera
+        self.detector = ring_detector(models, camera)
+        #: One tracker per object, by robot name, in the models' order.
+        self.trackers = {model.robot_name: Tracker(model, camera, detector=self.detector) for model in models}
+        self.last: dict[str, TrackResult] = {}
+        #: while every object is tracked, the whole image is searched for missing rings every this many frames
+        self.search_every = 3
+        #: seconds spent detecting since construction (each object's tracker counts its naming and estimate)
+        self.timing = {"detect": 0.0}
+        self._frame = 0
+        self._detections: Detections | None = None  # the last frame's rings, and who each was named for
+        self._owners: list[tuple[str, str] | None] = []
+
+    def reset(self) -> None:
+        """Forget the stream for every object."""
+        for tracker in self.trackers.values():
+            tracker.reset()
+        self.last = {}
+        self._detections, self._owners = None, []
+
+    def process(self, image: npt.ArrayLike, t: float) -> dict[str, TrackResult]:
+        """Detect, name and estimate every object on one image (robot name -> result).
+
+        While every object is tracked, the rings are re-measured where each model predicts them, and the
+        whole image is searched for missing ones every ``search_every`` frames, as :class:`Tracker` does;
+        otherwise the whole image is searched.
+        """
+        start = time.perf_counter()
+        expected = sum(len(model.markers) for model in self.models)
+        tracked = {name for name, tracker in self.trackers.items() if tracker._tracking() and tracker.last is not None}
+        keep = [k for k, owner in enumerate(self._owners) if owner is not None and owner[0] in tracked]
+        if self._detections is not None and keep:
+            previous = self._detections.subset(np.array(keep, dtype=int))
+            where = np.empty((len(keep), 2))
+            predictions = {name: self.trackers[name].associator.predict(self.trackers[name].last.state.q)
+                           for name in tracked}  # fmt: skip
+            for row, k in enumerate(keep):
+                name, marker = self._owners[k]
+                where[row] = predictions[name][self.trackers[name].model.marker_index[marker]]
+            # the tracked objects' rings are re-measured where predicted (the same measurement whatever the
+            # other objects do); the whole image is searched too when an object is missing, else every few frames
+            self._frame += 1
+            search = len(tracked) < len(self.trackers) or self._frame % self.search_every == 0
+            detections = self.detector.track(
+                image, previous, expected=expected if search else len(keep), predicted=where
+            )
+        else:
+            detections = self.detector.detect(image, expected=expected)
+        self.timing["detect"] += time.perf_counter() - start
+        return self.process_detections(detections, t)
+
+    def process_detections(self, detections: Detections, t: float) -> dict[str, TrackResult]:
+        """Name and estimate every object from one frame's rings (robot name -> result, its own rings)."""
+        owners: list[tuple[str, str] | None] = [None] * len(detections)  # (object, marker) of each ring
+        order = sorted(self.trackers, key=lambda name: not self.trackers[name]._tracking())  # tracked first
+        results = {}
+        for name in order:
+            free = np.array([k for k, owner in enumerate(owners) if owner is None], dtype=int)
+            result = self.trackers[name].process_detections(detections.subset(free), t)
+            for k, marker in zip(free, result.names):
+                if marker is not None:
+                    owners[k] = (name, marker)
+            results[name] = result
+        self.last = {name: results[name] for name in self.trackers}
+        usable = len(detections) and np.all(np.isfinite(detections.outer))  # measured rings, not bare centres
+        self._detections, self._owners = (detections, owners) if usable else (None, [])
+        return self.last
+
+    def process_named(self, named: dict[str, dict[str, tuple[float, float]]], t: float) -> dict[str, TrackResult]:
+        """Estimate each object from detections already named: robot name -> (marker name -> (u, v))."""
+        self.last = {name: tracker.process_named(named.get(name, {}), t) for name, tracker in self.trackers.items()}
+        return self.last

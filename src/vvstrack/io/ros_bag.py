@@ -21,6 +21,7 @@ import shutil
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
+from typing import Sequence
 
 import numpy as np
 import pinocchio as pin
@@ -124,16 +125,21 @@ class PoseBagWriter:
 
     Args:
         path: the bag folder to create (a bag already there, from an earlier run, is replaced).
-        model: the articulated model (joint names, root link, base frame).
+        model: the articulated model (joint names, root link, base frame), or several: each gets its
+            topics ``/vvstrack/<robot name>/...`` and :meth:`write` names the object.
         camera_frame: ``frame_id`` of the camera (its optical frame).
-        object_name: prefix of the topics and of the TF child frame (default: the URDF robot name).
+        object_name: prefix of the first object's topics and TF child frame (default: its URDF robot name).
 
     Raises:
         InputError: the path exists and is not a ROS 2 bag.
     """
 
     def __init__(
-        self, path: str | Path, model: ArticulatedModel, camera_frame: str, object_name: str | None = None
+        self,
+        path: str | Path,
+        model: ArticulatedModel | Sequence[ArticulatedModel],
+        camera_frame: str,
+        object_name: str | None = None,
     ) -> None:
         from rosbags.rosbag2 import StoragePlugin, Writer
         from rosbags.typesys import Stores, get_typestore
@@ -143,29 +149,40 @@ class PoseBagWriter:
             if not (self.path / "metadata.yaml").exists():
                 raise InputError(self.path, "bag", "exists and is not a ROS 2 bag; choose another --out")
             shutil.rmtree(self.path)  # a bag of an earlier run into the same folder, like its CSV files
-        self.model = model
+        models = list(model) if isinstance(model, (list, tuple)) else [model]
+        self.model = models[0]
         self.camera_frame = camera_frame
-        self.object_name = object_name or model.robot_name
+        self.object_name = object_name or self.model.robot_name
         self._types = get_typestore(Stores.ROS2_HUMBLE)
         self._writer = Writer(self.path, version=8, storage_plugin=StoragePlugin.MCAP)
         self._writer.open()
-        self._virtual = bool(model.virtual_joints)
-        base = f"/vvstrack/{self.object_name}"
         add = self._writer.add_connection
-        self._connections = {
-            "pose": add(f"{base}/pose", "geometry_msgs/msg/PoseStamped", typestore=self._types),
-            "pose_cov": add(
-                f"{base}/pose_with_covariance", "geometry_msgs/msg/PoseWithCovarianceStamped", typestore=self._types
-            ),
-            "joints": add(f"{base}/joint_states", "sensor_msgs/msg/JointState", typestore=self._types),
-            "virtual": add(f"{base}/virtual_joint_states", "sensor_msgs/msg/JointState", typestore=self._types),
-            "tf": add("/tf", "tf2_msgs/msg/TFMessage", typestore=self._types),
-        }
+        tf = add("/tf", "tf2_msgs/msg/TFMessage", typestore=self._types)
+        #: per object name: its model and its topics' connections
+        self._objects: dict[str, tuple[ArticulatedModel, dict[str, object]]] = {}
+        for k, each in enumerate(models):
+            name = self.object_name if k == 0 else each.robot_name
+            base = f"/vvstrack/{name}"
+            connections = {
+                "pose": add(f"{base}/pose", "geometry_msgs/msg/PoseStamped", typestore=self._types),
+                "pose_cov": add(
+                    f"{base}/pose_with_covariance", "geometry_msgs/msg/PoseWithCovarianceStamped", typestore=self._types
+                ),
+                "joints": add(f"{base}/joint_states", "sensor_msgs/msg/JointState", typestore=self._types),
+                "tf": tf,
+            }
+            if each.virtual_joints:
+                connections["virtual"] = add(
+                    f"{base}/virtual_joint_states", "sensor_msgs/msg/JointState", typestore=self._types
+                )
+            self._objects[name] = (each, connections)
         self.count = 0
 
-    def write(self, state: State, stamp_ns: int | None = None) -> None:
-        """Write one estimate (nothing for a lost or ambiguous one), stamped ``stamp_ns`` or ``state.t``."""
-        message = estimate_message(self.model, state, self.camera_frame, self.object_name, stamp_ns)
+    def write(self, state: State, stamp_ns: int | None = None, object_name: str | None = None) -> None:
+        """Write one estimate of an object (default: the first; nothing for a lost or ambiguous one)."""
+        name = object_name or self.object_name
+        model, connections = self._objects[name]
+        message = estimate_message(model, state, self.camera_frame, name, stamp_ns)
         if message is None:
             return
         T = self._types.types
@@ -200,10 +217,10 @@ class PoseBagWriter:
             ),
         }
         for key, ros_message in messages.items():
-            if key == "virtual" and not self._virtual:
+            if key not in connections:
                 continue
             data = self._types.serialize_cdr(ros_message, ros_message.__msgtype__)
-            self._writer.write(self._connections[key], message.stamp_ns, data)
+            self._writer.write(connections[key], message.stamp_ns, data)
         self.count += 1
 
     def _joint_state(self, header: object, joints: tuple[list[str], list[float], list[float]]) -> object:
