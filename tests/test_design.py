@@ -212,3 +212,43 @@ def test_design_bad_input_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixt
     assert code == 2 and "markers.c0.link" in err and "'lid'" in err and err.count("\n") == 1
     code, err = _cli([*base, "--candidates", "5", "--select", "9"], capsys)
     assert code == 2 and "--select" in err and "K = 9" in err and err.count("\n") == 1
+
+
+def test_the_tracker_expects_no_ring_the_drawer_hides(printer: vt.ArticulatedModel, camera: vt.Camera) -> None:
+    """Prediction while tracking: a marker hidden by the object's own links is not expected, so a ring seen
+    where it would be is not named after it."""
+    from vvstrack.associate import Associator
+
+    model = _ring_above_drawer(printer)
+    root_to_base = np.linalg.inv(model.base_frame)
+    eye, target = np.array([0.9, 0.0, -0.6]), np.array([0.24, 0.0, -0.05])
+    view = View(root_to_base[:3, :3] @ eye + root_to_base[:3, 3], root_to_base[:3, :3] @ target + root_to_base[:3, 3],
+                root_to_base[:3, :3] @ np.array([0.0, 0.0, 1.0]))  # fmt: skip
+    associator = Associator(model, camera)
+    closed = np.concatenate([view.base_pose(), [0.0]])
+    opened = np.concatenate([view.base_pose(), [0.2]])
+    at = camera.project(model.marker_positions(opened))  # where the hidden ring would be
+    assert np.isfinite(associator.predict(closed)).all()
+    assert np.isnan(associator.predict(opened)).all()
+    assert associator.track(at, opened).names == (None,)
+    assert associator.track(camera.project(model.marker_positions(closed)), closed).names == ("h",)
+
+
+def test_unknown_shapes_hide_nothing_and_are_named(tmp_path: Path) -> None:
+    text = (Path(PRINTER_MARKERS).parent / "mc_int_obj_description/urdf/printer.urdf").read_text()
+    text = text.replace(
+        '<mesh filename="package://mc_int_obj_description/meshes/printer/rack.stl" />',
+        '<capsule radius="0.1" length="0.2"/>',
+    )
+    folder = tmp_path / "mc_int_obj_description" / "urdf"
+    folder.mkdir(parents=True)
+    (folder / "printer.urdf").write_text(text)
+    (tmp_path / "printer.markers.yaml").write_text(Path(PRINTER_MARKERS).read_text())
+    import shutil
+
+    shutil.copytree(
+        Path(PRINTER_MARKERS).parent / "mc_int_obj_description/meshes", tmp_path / "mc_int_obj_description/meshes"
+    )
+    model = vt.ArticulatedModel.from_markers_file(tmp_path / "printer.markers.yaml")
+    assert model.surfaces.links == ("printer",)
+    assert len(model.surfaces.skipped) == 1 and "<capsule>" in model.surfaces.skipped[0]

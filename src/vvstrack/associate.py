@@ -47,6 +47,7 @@ from .estimate.problem import Problem, compute_reprojection
 from .estimate.rigid import kabsch_batch
 from .estimate.solve import in_front, solve_least_squares
 from .exceptions import InputError
+from .geometry import ExpectedMarkers
 from .model import ArticulatedModel
 from .rotations import matrix_from_quaternion_xyzw, matrix_from_rotation_vector
 from .status import Status
@@ -212,6 +213,7 @@ class Associator:
         self._affine = self._affine_frame()
         self._plane_coordinates = self._in_plane(self._anchor_points)
         self._resume = 0
+        self._expected = ExpectedMarkers(model)
 
     # -- construction -------------------------------------------------------------------------------
 
@@ -304,8 +306,15 @@ class Associator:
     # -- tracking -----------------------------------------------------------------------------------
 
     def predict(self, q: np.ndarray) -> np.ndarray:
-        """(p, 2) pixels of the model's markers at configuration q (NaN behind the camera)."""
-        return self.camera.project(self.model.marker_positions(q))
+        """(p, 2) pixels of the model's markers at configuration q.
+
+        NaN for a marker the camera cannot see there: behind it, turned away, or hidden by the object's
+        own links (:class:`~vvstrack.geometry.ExpectedMarkers`), so that no ring is named after it.
+        """
+        q_pin = self.model.pinocchio_from_configuration(q)
+        pixels = self.camera.project(self.model.core.marker_positions(q_pin))
+        pixels[~self._expected(q_pin)] = np.nan
+        return pixels
 
     def track(self, centres: np.ndarray, q: np.ndarray) -> Naming:
         """Names of detections (k, 2) [px] by optimal assignment to the markers predicted at q.

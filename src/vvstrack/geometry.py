@@ -36,7 +36,16 @@ if TYPE_CHECKING:
     from .model import ArticulatedModel
     from .urdf import Shape
 
-__all__ = ["Surfaces", "View", "Visibility", "grid_views", "read_mesh", "ring_visibility", "marker_visibility"]
+__all__ = [
+    "ExpectedMarkers",
+    "Surfaces",
+    "View",
+    "Visibility",
+    "grid_views",
+    "read_mesh",
+    "ring_visibility",
+    "marker_visibility",
+]
 
 #: Points of a ring's outer circle projected for the image test, and traced for the occlusion test.
 _IMAGE_POINTS = 16
@@ -145,8 +154,10 @@ def shape_triangles(shape: Shape) -> np.ndarray:
         local = _box(shape.size)
     elif shape.kind == "cylinder":
         local = _cylinder(float(shape.size[0]), float(shape.size[1]))
-    else:
+    elif shape.kind == "sphere":
         local = _sphere(float(shape.size[0]))
+    else:
+        raise InputError(f"link {shape.link}", f"<{shape.kind}>", "is not a URDF shape (box, cylinder, sphere, mesh)")
     return local @ shape.placement[:3, :3].T + shape.placement[:3, 3]
 
 
@@ -320,6 +331,51 @@ def marker_visibility(
         model.surfaces.placed(model, q_pin),
         max_view_angle_deg,
     )
+
+
+class ExpectedMarkers:
+    """Which markers the camera can see at a configuration, cheaply enough for every tracked frame.
+
+    A marker is expected unless it is turned away (more than ``max_view_angle_deg`` from face-on) or the
+    line from its centre to the camera's centre crosses a link (one line per marker: its centre, not its
+    rim, as the detector needs the centre region to find a ring). The answer is cached and computed
+    again only when a marker has moved more than ``tolerance`` [m] in the camera frame, or a joint or the
+    base's orientation by more than ``tolerance`` [m, rad, quaternion units] (the links that hide rings
+    move with the joints, not only the rings), so a slowly moving scene costs microseconds per frame.
+    """
+
+    def __init__(self, model: ArticulatedModel, max_view_angle_deg: float = 85.0, tolerance: float = 0.005) -> None:
+        self.model = model
+        self.cos_limit = math.cos(math.radians(max_view_angle_deg))
+        self.tolerance = float(tolerance)
+        self._positions: np.ndarray | None = None
+        self._q_pin = np.zeros(0)
+        self._expected = np.ones(len(model.markers), dtype=bool)
+        self._occluders = bool(model.surfaces.links)
+
+    def __call__(self, q_pin: np.ndarray) -> np.ndarray:
+        """(p,) True for the markers expected in view at ``q_pin`` (a read-only array; do not modify)."""
+        model = self.model
+        positions = model.core.marker_positions(q_pin)
+        if (
+            self._positions is not None
+            and np.abs(positions - self._positions).max() <= self.tolerance
+            and np.abs(q_pin[3:] - self._q_pin[3:]).max() <= self.tolerance
+        ):
+            return self._expected
+        q = model.configuration_from_pinocchio(q_pin)
+        normals = model.marker_normals(q)
+        distance = np.linalg.norm(positions, axis=1)
+        facing = -np.einsum("pk,pk->p", normals, positions) >= self.cos_limit * np.maximum(distance, 1e-12)
+        expected = facing & (positions[:, 2] > 1e-3)
+        if self._occluders and expected.any():
+            rows = np.flatnonzero(expected)
+            triangles = model.surfaces.placed(model, q_pin)
+            hits = nearest_hit(positions[rows], -positions[rows] / distance[rows, None], triangles, _START_MARGIN)
+            expected[rows[hits < distance[rows]]] = False
+        expected.flags.writeable = False
+        self._positions, self._q_pin, self._expected = positions, np.array(q_pin, dtype=float), expected
+        return expected
 
 
 def sample_ring_sites(

@@ -330,10 +330,9 @@ class Urdf:
                     shapes.append(Shape(name, placement, "mesh", scale, path, visual))
                     continue
                 sizes = {"box": ("size",), "cylinder": ("radius", "length"), "sphere": ("radius",)}.get(shape.tag)
-                if sizes is None:
-                    raise InputError(
-                        self.path, where, f"<{shape.tag}> is not a URDF shape (box, cylinder, sphere, mesh)"
-                    )
+                if sizes is None:  # not URDF (a <capsule> of some exporters): kept, and skipped by its reader
+                    shapes.append(Shape(name, placement, shape.tag, np.zeros(0), None, visual))
+                    continue
                 if shape.tag == "box":
                     size = _numbers(shape, "size", "", self.path, where + ": box")
                 else:
