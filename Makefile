@@ -47,6 +47,7 @@ bench: $(STAMP)
 	$(BIN)/python bench/tracker.py
 	$(BIN)/python bench/ros_node.py
 	$(BIN)/python bench/design_calibrate.py
+	$(BIN)/python bench/naming.py
 
 lint: $(STAMP)
 	$(BIN)/ruff check src tests bench examples

@@ -34,7 +34,7 @@ import itertools
 import math
 import time
 from dataclasses import dataclass, field
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
@@ -701,16 +701,18 @@ class Associator:
         return namings
 
     def _group_options(
-        self, rings: _Rings, rows: list[int] | tuple[int, ...], q: np.ndarray, group: _Group
-    ) -> tuple[np.ndarray, list[tuple[int, float, int, tuple[int, ...]]]]:
+        self, rings: _Rings, rows: list[int] | tuple[int, ...], q: np.ndarray, group: _Group, most_only: bool = False
+    ) -> tuple[np.ndarray, Any]:
         """The free detections, and the group's assignments to them that explain most markers at base pose q.
 
         With the rings' own 3D, a detection whose 3D is outside the sphere bounding the group's loci is not
-        free for it (a distractor ring at another depth).
+        free for it (a distractor ring at another depth). With ``most_only``, only how many markers the
+        best assignment explains (an int: what :meth:`_reachable` needs, without listing assignments).
         """
-        free = np.array([d for d in range(len(rings.centres)) if d not in rows], dtype=np.intp)
+        taken = set(rows)
+        free = np.array([d for d in range(len(rings.centres)) if d not in taken], dtype=np.intp)
         if not len(free):
-            return free, []
+            return free, 0 if most_only else []
         R = matrix_from_quaternion_xyzw(q[3:7])
         allowed = None
         in_camera = group.loci @ R.T + q[:3]  # (S, g, 3)
@@ -720,19 +722,18 @@ class Associator:
             near = np.linalg.norm(points - (R @ group.centre + q[:3]), axis=1) <= group.radius + tolerance
             free, points, tolerance = free[near], points[near], tolerance[near]
             if not len(free):
-                return free, []
+                return free, 0 if most_only else []
             allowed = np.linalg.norm(in_camera[:, :, None, :] - points[None, None], axis=3) <= tolerance  # (S, g, F)
         loci = self.camera.project(in_camera.reshape(-1, 3)).reshape(len(group.samples), -1, 2)
         gate = 2 * self.inlier_px + 0.1 * _scale_px(self.camera.project(self.model.marker_positions(q)))
-        return free, _assignments(loci, rings.centres[free], gate, allowed)
+        return free, _assignments(loci, rings.centres[free], gate, allowed, most_only)
 
     def _reachable(self, rings: _Rings, base_rows: tuple[int, ...], q_pin: np.ndarray) -> int:
         """An upper bound of the markers a base naming can grow to: its own and what the loci can reach."""
         q = self.model.configuration_from_pinocchio(q_pin)
         reach = sum(r >= 0 for r in base_rows)
         for group in self._groups:
-            _, options = self._group_options(rings, base_rows, q, group)
-            reach += options[0][0] if options else 0
+            reach += self._group_options(rings, base_rows, q, group, most_only=True)[1]
         return reach
 
     def _grow(
@@ -824,8 +825,8 @@ class Associator:
 
 
 def _assignments(
-    loci: np.ndarray, free: np.ndarray, gate: float, allowed: np.ndarray | None = None
-) -> list[tuple[int, float, int, tuple[int, ...]]]:
+    loci: np.ndarray, free: np.ndarray, gate: float, allowed: np.ndarray | None = None, most_only: bool = False
+) -> Any:
     """Distinct assignments of a group's markers to free detections over the joint samples, best first.
 
     Args:
@@ -833,6 +834,7 @@ def _assignments(
         free: (F, 2) the free detections [px].
         gate: largest distance of a detection to a marker's locus point [px].
         allowed: (S, g, F) which detections may take each marker at each sample (their own 3D agrees).
+        most_only: return only the largest number of markers matched (an int).
 
     Returns:
         (markers matched, their total distance, the best sample, detection index per marker or -1),
@@ -851,6 +853,8 @@ def _assignments(
         loser = np.where(gap[:, a] <= gap[:, b], b, a)
         chosen[clash, loser[clash]] = -1
     count = (chosen >= 0).sum(axis=1)
+    if most_only:
+        return int(count.max(initial=0))
     total = np.where(chosen >= 0, gap, 0.0).sum(axis=1)
     best: dict[tuple[int, ...], tuple[int, float, int]] = {}
     for s in np.flatnonzero(count > 0):
