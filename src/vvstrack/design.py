@@ -499,7 +499,6 @@ def select_layout(
             count for nothing).
     """
     prior = _PRIOR / targets**2
-    n = candidates.shape[1]
 
     def criteria(base: np.ndarray, options: np.ndarray) -> np.ndarray:
         if not len(options):
@@ -534,7 +533,6 @@ def select_layout(
             k = int(np.argmin(values))
             if values[k] < best * (1 - 1e-9) and options[k] != chosen[slot]:
                 chosen[slot], best, improved = int(options[k]), float(values[k]), True
-    del n
     return chosen
 
 
