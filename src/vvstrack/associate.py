@@ -34,7 +34,7 @@ import itertools
 import math
 import time
 from dataclasses import dataclass, field
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, Sequence
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
@@ -161,7 +161,8 @@ class Associator:
         ambiguity_chi2: two namings closer than this in ``cost / sigma^2`` are ``ambiguous``.
         max_hypotheses: at most this many namings are solved per start-up search.
         budget_s: at most this much CPU time per start-up search [s] (the thread's own time, so other
-            processes do not shorten it).
+            processes do not shorten it). Many identical rings need more (``bench/naming.py``), but a
+            humanoid's symmetric limbs can then be named wrongly: see the README's limits.
         depth_tolerance: relative error of a ring's own 3D distance, for matching base-marker
             distances (about 1 % measured; 3 % by default).
 
@@ -430,22 +431,27 @@ class Associator:
                 if base is None:
                     continue
                 q_pin = base.q_pin
-            rows, q_start, ambiguous, spent, grown = self._grow(rings, base_rows, q_pin)
-            budget.hypotheses -= spent
+            candidate = None
+            # links grown in the tree's order, then (when that left rings unnamed) in the reverse order: a
+            # link grown first can take rings of a link grown later (a hand hanging by the hip)
+            for groups in (self._groups, self._groups[::-1]):
+                grown_candidate = self._grown_candidate(rings, base_rows, q_pin, groups, budget)
+                if grown_candidate is not None and (
+                    candidate is None or (grown_candidate.n, -grown_candidate.cost) > (candidate.n, -candidate.cost)
+                ):
+                    candidate = grown_candidate
+                if candidate is not None and candidate.n == min(k, len(self.model.markers)):
+                    break
+                if len(self._groups) < 2 or budget.spent():
+                    break
+            if candidate is None:
+                continue
+            rows = candidate.rows
             if rows in candidates or any(_sub_naming(rows, bigger) for bigger in valid):
                 continue
-            if grown is not None and grown.rows == rows:
-                candidate: _Candidate | None = grown  # the last link's solve was of the whole naming
-            else:
-                budget.hypotheses -= 1
-                candidate = self._fit(rings, rows, q_start)
-            if candidate is not None and rings.positions is None and not self._consistent(candidate):
-                candidate = None  # from centres alone nothing else checks a naming: it must fit the noise
-            if candidate is not None:
-                candidate.ambiguous = ambiguous
-                candidates[rows] = candidate
-                valid.append(rows)
-                best_n = max(best_n, candidate.n)
+            candidates[rows] = candidate
+            valid.append(rows)
+            best_n = max(best_n, candidate.n)
         solved = self.max_hypotheses - budget.hypotheses
         complete = not budget.truncated
         if not candidates:
@@ -736,10 +742,58 @@ class Associator:
             reach += self._group_options(rings, base_rows, q, group, most_only=True)[1]
         return reach
 
+    def _grown_candidate(
+        self, rings: _Rings, base_rows: tuple[int, ...], q_pin: np.ndarray, groups: Sequence[_Group], budget: _Budget
+    ) -> _Candidate | None:
+        """A base naming grown along ``groups``, solved, then completed by prediction (None if it does not fit)."""
+        rows, q_start, ambiguous, spent, grown = self._grow(rings, base_rows, q_pin, groups)
+        budget.hypotheses -= spent
+        if grown is not None and grown.rows == rows:
+            candidate = grown  # the last link's solve was of the whole naming
+        else:
+            budget.hypotheses -= 1
+            candidate = self._fit(rings, rows, q_start)
+        if candidate is not None and rings.positions is None and not self._consistent(candidate):
+            return None  # from centres alone nothing else checks a naming: it must fit the noise
+        if candidate is None:
+            return None
+        candidate.ambiguous = ambiguous
+        if rings.positions is not None:
+            budget.hypotheses -= 1
+            candidate = self._completed(rings, candidate)
+        return candidate
+
+    def _completed(self, rings: _Rings, candidate: _Candidate) -> _Candidate:
+        """The naming with its unnamed markers given the unnamed rings their prediction alone points at.
+
+        At the candidate's configuration, each unnamed marker takes the one unnamed ring inside its gate
+        (none when several are); the whole naming is solved again and kept only if every ring still fits.
+        """
+        named = {row for row in candidate.rows if row >= 0}
+        free = np.array([d for d in range(len(rings.centres)) if d not in named], dtype=np.intp)
+        unnamed = np.array([row < 0 for row in candidate.rows])
+        if not len(free) or not unnamed.any():
+            return candidate
+        predicted = self.camera.project(self.model.core.marker_positions(candidate.q_pin))
+        predicted[~unnamed] = np.nan
+        predicted[~self._expected(candidate.q_pin)] = np.nan
+        rows, contested = self._assign(rings.centres[free], predicted)
+        trial = list(candidate.rows)
+        for marker, row in enumerate(rows):
+            if row >= 0 and marker not in contested:
+                trial[marker] = int(free[row])
+        if tuple(trial) == candidate.rows:
+            return candidate
+        fitted = self._fit(rings, tuple(trial), candidate.q_pin)
+        if fitted is None or fitted.n <= candidate.n:
+            return candidate
+        fitted.ambiguous = candidate.ambiguous
+        return fitted
+
     def _grow(
-        self, rings: _Rings, base_rows: tuple[int, ...], q_pin: np.ndarray
+        self, rings: _Rings, base_rows: tuple[int, ...], q_pin: np.ndarray, groups: Sequence[_Group] | None = None
     ) -> tuple[tuple[int, ...], np.ndarray, tuple[str, ...], int, _Candidate | None]:
-        """Add the joint-dependent markers a link at a time.
+        """Add the joint-dependent markers a link at a time (along ``groups``, default the tree's order).
 
         Returns:
             The naming, the configuration to solve it from, the markers left unnamed as ambiguous, the
@@ -751,7 +805,7 @@ class Associator:
         solves = 0
         last: _Candidate | None = None
         q = model.configuration_from_pinocchio(q_pin)
-        for group in self._groups:
+        for group in self._groups if groups is None else groups:
             free, options = self._group_options(rings, rows, q, group)
             if not options:
                 continue
