@@ -30,14 +30,32 @@ def shuffled_detections(
     return detections, tuple(model.marker_names[i] for i in rows)
 
 
+def seen_view(model: vt.ArticulatedModel, camera: vt.Camera, rng: np.random.Generator) -> np.ndarray:
+    """A random oblique view (``random_oblique_view``) in which the object's own links hide none of its rings.
+
+    The naming does not name a ring the camera cannot see (``Associator._seen_where_named``); these tests
+    put every ring in the image, so their views must be ones where every ring can be seen.
+    """
+    from vvstrack.geometry import marker_visibility
+
+    while True:
+        q = random_oblique_view(model, rng)
+        if marker_visibility(model, camera, q, max_view_angle_deg=85.0).visible.all():
+            return q
+
+
 @pytest.mark.slow
 def test_naming_with_no_initial_guess_over_1000_random_views(printer: vt.ArticulatedModel, camera: vt.Camera) -> None:
-    """All six rings visible, in random order: right in >= 99.5 % of views, never wrong and 'found'."""
+    """All six rings visible, in random order: right in >= 99.5 % of views, never wrong and 'found'.
+
+    The views are those where the printer's own geometry hides none of the six (the open drawer hides
+    the rings above it from below): a ring the camera cannot see is not named (``_seen_where_named``).
+    """
     associator = Associator(printer, camera)
     rng = np.random.default_rng(11)
     right = wrong_but_flagged = 0
     for _ in range(1000):
-        q = random_oblique_view(printer, rng)
+        q = seen_view(printer, camera, rng)
         detections, truth = shuffled_detections(printer, camera, q, rng)
         association = associator.search(detections)
         if association.names == truth and association.status == "ok":
@@ -53,7 +71,7 @@ def test_naming_with_no_initial_guess_over_1000_random_views(printer: vt.Articul
 def test_base_markers_alone_are_ambiguous(printer: vt.ArticulatedModel, camera: vt.Camera) -> None:
     """The four base rings form a rectangle: turned by 180 degrees it fits as well, so no guess."""
     rng = np.random.default_rng(2)
-    q = random_oblique_view(printer, rng)
+    q = seen_view(printer, camera, rng)
     detections, _ = shuffled_detections(printer, camera, q, rng, keep=[0, 1, 2, 3])
     association = Associator(printer, camera).search(detections)
     assert association.status == "ambiguous"
@@ -64,7 +82,7 @@ def test_distractor_rings_are_left_unnamed(printer: vt.ArticulatedModel, camera:
     rng = np.random.default_rng(3)
     associator = Associator(printer, camera)
     for _ in range(20):
-        q = random_oblique_view(printer, rng)
+        q = seen_view(printer, camera, rng)
         positions = printer.marker_positions(q)
         normals = printer.marker_normals(q)
         extra = positions[:2] + np.array([[0.05, -0.12, 0.02], [-0.2, 0.1, 0.05]])  # two stray rings
@@ -87,7 +105,7 @@ def test_naming_from_centres_alone_uses_pnp(printer: vt.ArticulatedModel, camera
     rng = np.random.default_rng(4)
     associator = Associator(printer, camera)
     for _ in range(20):
-        q = random_oblique_view(printer, rng)
+        q = seen_view(printer, camera, rng)
         full, truth = shuffled_detections(printer, camera, q, rng)
         bare = Detections(full.centres, full.outer, full.inner, full.quality, full.thresholds)
         assert not bare.has_3d
@@ -99,7 +117,7 @@ def test_naming_from_centres_alone_uses_pnp(printer: vt.ArticulatedModel, camera
 def test_tracking_assignment_follows_the_prediction(printer: vt.ArticulatedModel, camera: vt.Camera) -> None:
     rng = np.random.default_rng(5)
     associator = Associator(printer, camera)
-    q = random_oblique_view(printer, rng)
+    q = seen_view(printer, camera, rng)
     moved = q.copy()
     moved[0] += 0.004  # 3 px between frames
     pixels = camera.project(printer.marker_positions(moved))
@@ -148,7 +166,7 @@ def test_start_up_search_in_clutter_is_bounded_and_right(printer: vt.Articulated
     for count in (0, 10, 20, 40):
         times, right, lost = [], 0, 0
         for _ in range(20):
-            q = random_oblique_view(printer, rng)
+            q = seen_view(printer, camera, rng)
             stray_centres, stray_normals = clutter_rings(camera, count, rng)
             centres = np.vstack((printer.marker_positions(q), stray_centres))
             normals = np.vstack((printer.marker_normals(q), stray_normals))

@@ -442,7 +442,7 @@ class Associator:
                     candidate = grown_candidate
                 if candidate is not None and candidate.n == min(k, len(self.model.markers)):
                     break
-                if len(self._groups) < 2 or budget.spent():
+                if len(self._groups) <= 2 or budget.spent():  # two links: one order is as good as the other
                     break
             if candidate is None:
                 continue
@@ -458,6 +458,12 @@ class Associator:
             self._resume = (self._resume + tried) % max(len(ordered), 1) if not complete else 0
             return Association((None,) * k, Status.LOST, hypotheses=solved, complete=complete)
         ranked = sorted(candidates.values(), key=lambda c: (-c.n, c.cost))
+        best = ranked[0]
+        # a naming that gives a ring to a marker the camera could not see there (turned away, or inside
+        # another link: a left shin where the right one is) is no naming
+        ranked = [candidate for candidate in ranked if self._seen_where_named(candidate)]
+        if not ranked:
+            return Association((None,) * k, Status.LOST, hypotheses=solved, complete=complete)
         best = ranked[0]
         full = best.n == min(k, len(self.model.markers))
         if not complete and not (full and (rings.positions is not None or best.dof >= _TRUSTED_DOF)):
@@ -745,7 +751,7 @@ class Associator:
     def _grown_candidate(
         self, rings: _Rings, base_rows: tuple[int, ...], q_pin: np.ndarray, groups: Sequence[_Group], budget: _Budget
     ) -> _Candidate | None:
-        """A base naming grown along ``groups``, solved, then completed by prediction (None if it does not fit)."""
+        """A base naming grown along ``groups`` and solved (None if it does not fit)."""
         rows, q_start, ambiguous, spent, grown = self._grow(rings, base_rows, q_pin, groups)
         budget.hypotheses -= spent
         if grown is not None and grown.rows == rows:
@@ -758,37 +764,12 @@ class Associator:
         if candidate is None:
             return None
         candidate.ambiguous = ambiguous
-        if rings.positions is not None:
-            budget.hypotheses -= 1
-            candidate = self._completed(rings, candidate)
         return candidate
 
-    def _completed(self, rings: _Rings, candidate: _Candidate) -> _Candidate:
-        """The naming with its unnamed markers given the unnamed rings their prediction alone points at.
-
-        At the candidate's configuration, each unnamed marker takes the one unnamed ring inside its gate
-        (none when several are); the whole naming is solved again and kept only if every ring still fits.
-        """
-        named = {row for row in candidate.rows if row >= 0}
-        free = np.array([d for d in range(len(rings.centres)) if d not in named], dtype=np.intp)
-        unnamed = np.array([row < 0 for row in candidate.rows])
-        if not len(free) or not unnamed.any():
-            return candidate
-        predicted = self.camera.project(self.model.core.marker_positions(candidate.q_pin))
-        predicted[~unnamed] = np.nan
-        predicted[~self._expected(candidate.q_pin)] = np.nan
-        rows, contested = self._assign(rings.centres[free], predicted)
-        trial = list(candidate.rows)
-        for marker, row in enumerate(rows):
-            if row >= 0 and marker not in contested:
-                trial[marker] = int(free[row])
-        if tuple(trial) == candidate.rows:
-            return candidate
-        fitted = self._fit(rings, tuple(trial), candidate.q_pin)
-        if fitted is None or fitted.n <= candidate.n:
-            return candidate
-        fitted.ambiguous = candidate.ambiguous
-        return fitted
+    def _seen_where_named(self, candidate: _Candidate) -> bool:
+        """Every named marker is one the camera can see at the candidate's configuration."""
+        expected = self._expected(candidate.q_pin)
+        return all(expected[marker] for marker, row in enumerate(candidate.rows) if row >= 0)
 
     def _grow(
         self, rings: _Rings, base_rows: tuple[int, ...], q_pin: np.ndarray, groups: Sequence[_Group] | None = None
