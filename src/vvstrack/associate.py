@@ -313,8 +313,9 @@ class Associator:
         own links (:class:`~vvstrack.geometry.ExpectedMarkers`), so that no ring is named after it.
         """
         q_pin = self.model.pinocchio_from_configuration(q)
-        pixels = self.camera.project(self.model.core.marker_positions(q_pin))
-        pixels[~self._expected(q_pin)] = np.nan
+        positions = self.model.core.marker_positions(q_pin)
+        pixels = self.camera.project(positions)
+        pixels[~self._expected(q_pin, positions)] = np.nan
         return pixels
 
     def track(self, centres: np.ndarray, q: np.ndarray) -> Naming:

@@ -485,7 +485,7 @@ def _undetermined(
         sight = []
         for f in seen:
             q = states[f].q
-            frame_rotation = _link_rotation(model, name, q)
+            frame_rotation = model.marker_link_rotations(q)[i]
             point = model.marker_positions(q)[i]
             sight.append(frame_rotation.T @ (-point / np.linalg.norm(point)))
         if sight:
@@ -518,14 +518,6 @@ def _undetermined(
                 "enough; left at its guess"
             )
     return reasons
-
-
-def _link_rotation(model: ArticulatedModel, name: str, q: np.ndarray) -> np.ndarray:
-    i = model.marker_index[name]
-    data = model.model.createData()
-    pin.forwardKinematics(model.model, data, model.pinocchio_full(model.pinocchio_from_configuration(q)))
-    frame = model._marker_frames[i]
-    return data.oMi[frame.parentJoint].rotation @ frame.placement.rotation
 
 
 # -- the command -----------------------------------------------------------------------------------

@@ -273,7 +273,6 @@ def _track_objects(args: argparse.Namespace) -> int:
 
     from .camera import Camera
     from .detect.detections import Detections
-    from .estimate import Estimator
     from .io.csv_files import DetectionsWriter, EstimatesWriter, read_detections
     from .model import ArticulatedModel
     from .track import ObjectsTracker, check_object_names
@@ -304,9 +303,7 @@ def _track_objects(args: argparse.Namespace) -> int:
         source = open_source(args.input, args.fps, args.image_topic)
         camera = _camera_for(args, source)
         frames = _in_order(source)
-    tracker = ObjectsTracker(models, camera)
-    for model in models:
-        tracker.trackers[model.robot_name].estimator = Estimator(model, camera, pixel_sigma=args.pixel_sigma)
+    tracker = ObjectsTracker(models, camera, pixel_sigma=args.pixel_sigma)
     out = _output_folder(args.out)
     counts: dict[str, Counter[str]] = {model.robot_name: Counter() for model in models}
     start = time.perf_counter()

@@ -260,6 +260,19 @@ def circle_points(centres: np.ndarray, normals: np.ndarray, radii: np.ndarray, c
     return centres[:, None, :] + radii[:, None, None] * offsets
 
 
+def facing_camera(centres: np.ndarray, normals: np.ndarray, max_view_angle_deg: float) -> np.ndarray:
+    """(n,) True where a ring (centre and unit normal in the camera frame) is within the angle of face-on."""
+    distance = np.linalg.norm(centres, axis=1)
+    cosine = -np.einsum("nk,nk->n", normals, centres)
+    return cosine >= math.cos(math.radians(max_view_angle_deg)) * np.maximum(distance, 1e-12)
+
+
+def hidden_from_camera(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    """(m,) True where the segment from a point (camera frame) to the camera's centre crosses a surface."""
+    lengths = np.linalg.norm(points, axis=1)
+    return nearest_hit(points, -points / lengths[:, None], triangles, _START_MARGIN) < lengths
+
+
 class Visibility(NamedTuple):
     """Which rings the camera sees, and why not (each (n,) bool).
 
@@ -297,9 +310,7 @@ def ring_visibility(
     inside = (pixels[..., 0] >= 0) & (pixels[..., 0] <= camera.width - 1) & (pixels[..., 1] >= 0)
     inside &= pixels[..., 1] <= camera.height - 1
     in_image = np.all(inside & (rim[..., 2] > 1e-3), axis=1)
-    distance = np.linalg.norm(centres, axis=1)
-    cosine = -np.einsum("nk,nk->n", normals, centres) / np.maximum(distance, 1e-12)
-    facing = cosine >= math.cos(math.radians(max_view_angle_deg))
+    facing = facing_camera(centres, normals, max_view_angle_deg)
     unhidden = np.ones(n, dtype=bool)
     tested = np.flatnonzero(in_image & facing)
     if len(tested) and len(triangles):
@@ -310,10 +321,7 @@ def ring_visibility(
             ],
             axis=1,
         ).reshape(-1, 3)
-        lengths = np.linalg.norm(starts, axis=1)
-        hits = nearest_hit(starts, -starts / lengths[:, None], triangles, _START_MARGIN)
-        blocked = (hits < lengths).reshape(len(tested), -1).any(axis=1)
-        unhidden[tested] = ~blocked
+        unhidden[tested] = ~hidden_from_camera(starts, triangles).reshape(len(tested), -1).any(axis=1)
     return Visibility(in_image, facing, unhidden, in_image & facing & unhidden)
 
 
@@ -346,33 +354,31 @@ class ExpectedMarkers:
 
     def __init__(self, model: ArticulatedModel, max_view_angle_deg: float = 85.0, tolerance: float = 0.005) -> None:
         self.model = model
-        self.cos_limit = math.cos(math.radians(max_view_angle_deg))
+        self.max_view_angle_deg = float(max_view_angle_deg)
         self.tolerance = float(tolerance)
         self._positions: np.ndarray | None = None
         self._q_pin = np.zeros(0)
         self._expected = np.ones(len(model.markers), dtype=bool)
         self._occluders = bool(model.surfaces.links)
 
-    def __call__(self, q_pin: np.ndarray) -> np.ndarray:
-        """(p,) True for the markers expected in view at ``q_pin`` (a read-only array; do not modify)."""
+    def __call__(self, q_pin: np.ndarray, positions: np.ndarray | None = None) -> np.ndarray:
+        """(p,) True for the markers expected in view at ``q_pin`` (a read-only array; do not modify).
+
+        ``positions``: the markers in the camera frame at ``q_pin``, when the caller has them already.
+        """
         model = self.model
-        positions = model.core.marker_positions(q_pin)
+        positions = model.core.marker_positions(q_pin) if positions is None else positions
         if (
             self._positions is not None
             and np.abs(positions - self._positions).max() <= self.tolerance
             and np.abs(q_pin[3:] - self._q_pin[3:]).max() <= self.tolerance
         ):
             return self._expected
-        q = model.configuration_from_pinocchio(q_pin)
-        normals = model.marker_normals(q)
-        distance = np.linalg.norm(positions, axis=1)
-        facing = -np.einsum("pk,pk->p", normals, positions) >= self.cos_limit * np.maximum(distance, 1e-12)
-        expected = facing & (positions[:, 2] > 1e-3)
+        normals = model.marker_normals(model.configuration_from_pinocchio(q_pin))
+        expected = facing_camera(positions, normals, self.max_view_angle_deg) & (positions[:, 2] > 1e-3)
         if self._occluders and expected.any():
             rows = np.flatnonzero(expected)
-            triangles = model.surfaces.placed(model, q_pin)
-            hits = nearest_hit(positions[rows], -positions[rows] / distance[rows, None], triangles, _START_MARGIN)
-            expected[rows[hits < distance[rows]]] = False
+            expected[rows[hidden_from_camera(positions[rows], model.surfaces.placed(model, q_pin))]] = False
         expected.flags.writeable = False
         self._positions, self._q_pin, self._expected = positions, np.array(q_pin, dtype=float), expected
         return expected

@@ -635,12 +635,16 @@ class ArticulatedModel:
 
     def marker_normals(self, q: npt.ArrayLike) -> np.ndarray:
         """Marker unit normals in the camera frame F_c, shape (p, 3)."""
+        normals = np.array([marker.normal for marker in self.markers])
+        return np.einsum("pij,pj->pi", self.marker_link_rotations(q), normals)
+
+    def marker_link_rotations(self, q: npt.ArrayLike) -> np.ndarray:
+        """(p, 3, 3) rotation of each marker's link frame in the camera frame F_c at user configuration q."""
         model, data = self.model, self.data
         pin.forwardKinematics(model, data, self.pinocchio_full(self.pinocchio_from_configuration(q)))
-        normals = np.empty((len(self.markers), 3))
-        for i, (marker, frame) in enumerate(zip(self.markers, self._marker_frames)):
-            normals[i] = data.oMi[frame.parentJoint].rotation @ frame.placement.rotation @ marker.normal
-        return normals
+        return np.array(
+            [data.oMi[frame.parentJoint].rotation @ frame.placement.rotation for frame in self._marker_frames]
+        )
 
     def marker_jacobians(self, q: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         """Marker centres and their Jacobians.

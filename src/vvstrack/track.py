@@ -279,12 +279,13 @@ class ObjectsTracker:
     Args:
         models: the objects, with distinct robot names (their outputs are keyed by them).
         camera: the camera.
+        pixel_sigma: the detector's noise per coordinate [px] if known (default: each estimator measures it).
 
     Raises:
         InputError: two objects with one robot name, or rings of different designs.
     """
 
-    def __init__(self, models: Sequence[ArticulatedModel], camera: Camera) -> None:
+    def __init__(self, models: Sequence[ArticulatedModel], camera: Camera, *, pixel_sigma: float | None = None) -> None:
         if not models:
             raise InputError("argument", "models", "at least one object is needed")
         check_object_names(models)
@@ -292,7 +293,12 @@ class ObjectsTracker:
         self.camera = camera
         self.detector = ring_detector(models, camera)
         #: One tracker per object, by robot name, in the models' order.
-        self.trackers = {model.robot_name: Tracker(model, camera, detector=self.detector) for model in models}
+        self.trackers = {
+            model.robot_name: Tracker(
+                model, camera, detector=self.detector, estimator=Estimator(model, camera, pixel_sigma=pixel_sigma)
+            )
+            for model in models
+        }
         self.last: dict[str, TrackResult] = {}
         #: while every object is tracked, the whole image is searched for missing rings every this many frames
         self.search_every = 3
