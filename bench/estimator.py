@@ -23,7 +23,7 @@ import numpy as np  # noqa: E402
 
 import vvstrack as vt  # noqa: E402
 from vvstrack.data import load_printer  # noqa: E402
-from vvstrack.estimate.problem import core_solver  # noqa: E402
+from vvstrack.estimate.problem import core_solver, frame_settings  # noqa: E402
 from vvstrack.sim.scenario import oblique_view  # noqa: E402
 
 cv2.setNumThreads(1)
@@ -103,17 +103,18 @@ def main() -> None:
     nq, nv, p = len(start), model.nv, len(model.markers)
     summary_size = nv * (nv + 1) + 2 * p
 
+    constants = frame_settings(estimated, diameters, max_iterations=8, tolerance_px=1e-2, min_depth=0.01)
+
     def core_frame() -> None:
         for frame in detections:
-            solver.fit(start, frame, estimated, 8, 1e-2, 0.01, NOISE_PX, diameters, np.empty(nq + nv + summary_size))
+            solver.fit(start, frame, constants, NOISE_PX, np.empty(nq + nv + summary_size))
 
-    previous, previous_base = np.zeros(model.nv), np.zeros(3)
+    previous, previous_base, no_feedforward = np.zeros(model.nv), np.zeros(3), np.zeros((0, 2))
 
     def core_vvs() -> None:
         for frame in detections:
-            solver.vvs_step(start, frame, estimated, np.zeros((0, 2)), previous, previous_base, (5.0, 2.0, 0.1),
-                            "cauchy", 2.385, NOISE_PX, 4.3, 1.0 / 30.0, 0.01, diameters,
-                            np.empty(nq + nv + 3 + 3 * p + summary_size))  # fmt: skip
+            solver.vvs_frame(start, frame, no_feedforward, previous, previous_base, 1.0 / 30.0, NOISE_PX, constants,
+                             np.empty(nq + nv + 3 + 3 * p + summary_size))  # fmt: skip
 
     timed.update(core=core_solve, core_frame=core_frame, core_vvs=core_vvs, sqpnp=sqpnp, refine_vvs=refine_vvs)
     results = best_of_rounds(timed)

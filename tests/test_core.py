@@ -151,7 +151,7 @@ def test_solver_agrees_with_the_python_reference(
 @pytest.mark.parametrize("model_name", ["printer", "cabinet"])
 def test_a_whole_frame_fit_equals_the_reference(model_name: str, request: pytest.FixtureRequest) -> None:
     """``Solver.fit`` (one call per frame): the reference solve, the LAPACK covariance, residuals, counts, step."""
-    from vvstrack.estimate.problem import Summary, core_solver
+    from vvstrack.estimate.problem import Summary, core_solver, frame_settings
 
     model = request.getfixturevalue(model_name)
     rng = np.random.default_rng(11)
@@ -172,9 +172,9 @@ def test_a_whole_frame_fit_equals_the_reference(model_name: str, request: pytest
         active = model.marker_support[visible].any(axis=0) & estimated
         start = offset_start(model, q_true, rng)
         block = np.empty(nq + nv + Summary.size(nv, p))
-        cost, iterations, status, worst, n_visible, n_active, dof, flags = core_solver(model, camera).fit(
-            start, measured, estimated, 20, 1e-3, 0.01, 0.5, diameters, block
-        )
+        constants = frame_settings(estimated, diameters, max_iterations=20, tolerance_px=1e-3, min_depth=0.01)
+        fitted = core_solver(model, camera).fit(start, measured, constants, 0.5, block)
+        cost, iterations, status, worst, n_visible, n_active, dof, *flags = fitted
         problem = Problem(np.where(visible[:, None], measured, np.nan), visible, active)
         theirs = reference.solve(
             model,
@@ -186,7 +186,7 @@ def test_a_whole_frame_fit_equals_the_reference(model_name: str, request: pytest
             tolerance_px=1e-3,
         )
         q_pin, step = block[:nq], block[nq : nq + nv]
-        summary = Summary.from_core(block, nq + nv, nv, p, flags)
+        summary = Summary.from_core(block, nq + nv, nv, p, *flags)
         assert (n_visible, n_active, dof) == (visible.sum(), active.sum(), 2 * visible.sum() - active.sum())
         assert (iterations, CORE_STATUSES[status]) == (theirs.iterations, theirs.status)
         assert np.abs(pin.difference(model.model, q_pin, theirs.reprojection.q_pin)).max() < 1e-9

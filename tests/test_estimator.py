@@ -204,6 +204,46 @@ def test_too_few_markers_is_lost_then_recovers(printer: vt.ArticulatedModel, cam
     assert state.status == "degraded" and np.all(np.isfinite(state.q))
 
 
+@pytest.mark.parametrize("mode", ["converge", "paper"])
+def test_an_array_with_too_few_finite_rows_is_lost_and_changes_nothing(
+    printer: vt.ArticulatedModel, camera: vt.Camera, mode: str
+) -> None:
+    """The tracker's (p, 2) arrays are counted by the core: under three finite rows is lost, as for a mapping."""
+    q_true = paper_test_view(printer)
+    truth = camera.project(printer.marker_positions(q_true))
+    estimator = vt.Estimator(printer, camera, mode=mode, pixel_sigma=0.5)
+    first = estimator.update(truth, 0.0)
+    assert first.status == "ok"
+    few = np.full_like(truth, np.nan)
+    few[:2] = truth[:2]
+    few[2, 0] = truth[2, 0]  # a half-measured row is not a measurement
+    for k, frame in enumerate((few, np.full_like(truth, np.nan))):
+        state = estimator.update(frame, 0.1 * (k + 1))
+        assert (state.status, state.reasons) == ("lost", ("fewer than 3 markers",))
+        np.testing.assert_array_equal(state.q, first.q)
+    half = truth.copy()
+    half[5, 1] = np.inf  # one half-measured row of six: five markers, the rest as a mapping of five gives
+    state = estimator.update(half, 0.3)
+    reference = vt.Estimator(printer, camera, mode=mode, pixel_sigma=0.5)
+    reference.update(truth, 0.0)
+    reference.update(dict(zip(printer.marker_names[:5], truth[:5])), 0.3)
+    assert state.n_markers == 5 and "m5" not in state.residuals
+    np.testing.assert_allclose(state.q, reference.state.q, atol=1e-12)
+
+
+def test_gain_replaced_after_construction_is_used(printer: vt.ArticulatedModel, camera: vt.Camera) -> None:
+    """The paper law's gain lives in the core's settings: replacing it rebuilds them (a smaller gain, a shorter step)."""
+    truth = camera.project(printer.marker_positions(paper_test_view(printer)))
+    moved = []
+    for gain in (vt.AdaptiveGain(), vt.AdaptiveGain(lambda_max=1.0, lambda_min=0.5)):
+        estimator = vt.Estimator(printer, camera, mode="paper", pixel_sigma=0.5)
+        start = estimator.update(truth, 0.0).q
+        estimator.gain = gain
+        after = estimator.update(truth + 3.0, 1.0 / 30.0).q
+        moved.append(float(np.linalg.norm(printer.difference(start, after))))
+    assert moved[1] < 0.5 * moved[0]
+
+
 def test_markers_stay_in_front_of_the_camera(printer: vt.ArticulatedModel, camera: vt.Camera) -> None:
     rng = np.random.default_rng(5)
     q_true = paper_test_view(printer)

@@ -108,7 +108,7 @@ def test_adaptive_gain_limits_and_bad_settings() -> None:
 def test_core_step_equals_the_numpy_law(model_name: str, request: pytest.FixtureRequest) -> None:
     """The core's eq. 5 + 6 (weights, feed-forward, locked columns, unseen markers) equals the numpy reference."""
     from vvstrack.estimate import CauchyLoss
-    from vvstrack.estimate.problem import Problem, core_solver
+    from vvstrack.estimate.problem import Problem, core_solver, frame_settings
     from vvstrack.estimate.vvs import vvs_step
 
     from . import reference
@@ -128,6 +128,10 @@ def test_core_step_equals_the_numpy_law(model_name: str, request: pytest.Fixture
         if trial % 3 == 0:
             measured[int(rng.integers(len(measured)))] += 40.0  # one marker stands out: weighted law
         visible = rng.random(len(measured)) > 0.15
+        if trial % 5 == 4:  # three markers, one of them on a joint: more columns than rows, the minimum-norm solve
+            moving = int(rng.choice(np.flatnonzero(model.marker_support[:, 6:].any(axis=1))))
+            others = rng.choice(np.setdiff1d(np.arange(len(measured)), [moving]), size=2, replace=False)
+            visible = np.isin(np.arange(len(measured)), [moving, *others])
         measured[~visible] = np.nan
         estimated = np.ones(model.nv, dtype=bool)
         if trial % 4 == 1:
@@ -137,9 +141,19 @@ def test_core_step_equals_the_numpy_law(model_name: str, request: pytest.Fixture
         rates = rng.normal(0.0, 30.0, measured.shape) if trial % 2 else None
         previous, previous_base = rng.normal(0.0, 0.1, model.nv), rng.normal(0.0, 0.05, 3)
 
-        ours = vvs_step(core_solver(model, camera), measured, estimated, q_pin, previous, previous_base, gain=gain,
-                        loss=loss, noise_px=noise, outlier_threshold=threshold, Ts=Ts, feedforward=rates,
-                        ring_diameters=np.full(len(model.markers), 0.04))  # fmt: skip
+        constants = frame_settings(
+            estimated,
+            np.full(len(model.markers), 0.04),
+            max_iterations=1,
+            tolerance_px=1e-2,
+            min_depth=0.01,
+            gain=(gain.lambda_max, gain.lambda_min, gain.slope),
+            loss=loss.name,
+            loss_parameter=loss.parameter,
+            outlier_threshold=threshold,
+        )
+        solver = core_solver(model, camera)
+        ours = vvs_step(solver, constants, measured, q_pin, previous, previous_base, noise, Ts, rates)
 
         e, A, norms = problem.error(current), problem.jacobian(current), problem.marker_errors(current)
         scale = reference.robust_scale(norms, noise)

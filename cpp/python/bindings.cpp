@@ -164,6 +164,21 @@ void check_diameters(const vvstrack::Model& model, const Vector& ring_diameters)
   if (ring_diameters.size() != model.n_markers()) throw std::invalid_argument("one ring diameter per marker");
 }
 
+/// What stays the same from frame to frame of one estimator: the columns it estimates, the rings'
+/// diameters and the solvers' options. Built once, so that a frame's call converts only its own
+/// arrays (each NumPy argument costs a few hundred nanoseconds to check and wrap).
+struct FrameSettings {
+  vvstrack::Mask estimated;
+  Eigen::VectorXd ring_diameters;
+  vvstrack::SolveOptions fit;
+  vvstrack::VvsOptions vvs;
+};
+
+void check_settings(const vvstrack::Model& model, const FrameSettings& settings, const char* what) {
+  if (settings.estimated.size() != model.nv() || settings.ring_diameters.size() != model.n_markers())
+    throw std::invalid_argument(std::string(what) + ": the settings are for another model");
+}
+
 /// (k, 3, 3) conics from a (3k, 3) row-major stack, and back.
 std::vector<vvstrack::Conic> conics_from(const Array& stack) {
   if (stack.cols() != 3 || stack.rows() % 3) throw std::invalid_argument("conics: expected a (k, 3, 3) stack");
@@ -293,32 +308,28 @@ NB_MODULE(_core, m) {
           "Levenberg-Marquardt from q: ((q, pixels, A, depths), cost, iterations, status, weights, norms).")
       .def(
           "fit",
-          [](vvstrack::Solver& solver, const Vector& q, const Array& measured, const Flags& estimated,
-             int max_iterations, double tolerance_px, double min_depth, double sigma,
-             const Vector& ring_diameters, Out out) {
+          [](vvstrack::Solver& solver, const Vector& q, const Array& measured, const FrameSettings& settings,
+             double sigma, Out out) {
             const vvstrack::Model& model = solver.model();
-            check_frame(model, q, measured, estimated, "fit");
-            check_diameters(model, ring_diameters);
+            check_frame(model, q, measured, settings.estimated, "fit");
+            check_settings(model, settings, "fit");
             check_out(out, model.nq() + model.nv() + summary_size(model), "fit");
-            vvstrack::SolveOptions options;
+            vvstrack::SolveOptions options = settings.fit;
             options.noise_px = sigma;
-            options.max_iterations = max_iterations;
-            options.tolerance_px = tolerance_px;
-            options.min_depth = min_depth;
-            const vvstrack::FrameFit& f = solver.fit(q, measured, estimated, options, ring_diameters);
+            const vvstrack::FrameFit& f = solver.fit(q, measured, settings.estimated, options, settings.ring_diameters);
             const vvstrack::Solution& s = *f.solution;
             const vvstrack::Summary& summary = f.summary;
             Packer packer(out);
             put_summary(packer.put(s.reprojection.q).put(f.step), summary);
-            return nb::make_tuple(
-                s.cost, s.iterations, static_cast<int>(s.status), f.worst_norm, f.n_visible, f.n_active, f.dof,
-                summary_flags(summary));
+            return nb::make_tuple(s.cost, s.iterations, static_cast<int>(s.status), f.worst_norm, f.n_visible,
+                                  f.n_active, f.dof, summary.full_rank, summary.max_ring_px,
+                                  summary.precision.allFinite());
           },
-          "q"_a, "measured"_a, "estimated"_a, "max_iterations"_a, "tolerance_px"_a, "min_depth"_a, "sigma"_a,
-          "ring_diameters"_a, "out"_a,
-          "A frame's least-squares fit and its summary in one call (markers: the finite rows of measured): (cost, "
-          "iterations, status, worst marker norm, n visible, n active, dof, (full rank, largest ring, precision "
-          "finite)); out receives q (nq) | step from q0 (nv) | covariance (nv * nv) | residuals (2p) | precision (nv).")
+          "q"_a, "measured"_a, "settings"_a, "sigma"_a, "out"_a,
+          "A frame's least-squares fit from q and its summary in one call (markers: the finite rows of measured; "
+          "the settings' estimated columns, iteration budget, tolerance and depth): (cost, iterations, status, worst "
+          "marker norm, n visible, n active, dof, full rank, largest ring [px], precision finite); out receives q "
+          "(nq) | step from q (nv) | covariance (nv * nv) | residuals (2p) | precision (nv).")
       .def(
           "summarize",
           [](vvstrack::Solver& solver, const Vector& q, const Array& measured,
@@ -340,49 +351,64 @@ NB_MODULE(_core, m) {
           "(full rank, largest ring [px], precision finite) of the visible markers at q; out receives covariance "
           "(nv * nv) | residuals (2p) | precision (nv).")
       .def(
-          "vvs_step",
-          [](vvstrack::Solver& solver, const Vector& q, const Array& measured, const Flags& estimated,
-             const Array& feedforward, const Vector& previous_velocity,
-             const Eigen::Vector3d& previous_base_velocity, std::tuple<double, double, double> gain,
-             const std::string& loss_name, double loss_parameter, double noise_px, double outlier_threshold,
-             double period, double min_depth, const Vector& ring_diameters, Out out) {
+          "vvs_frame",
+          [](vvstrack::Solver& solver, const Vector& q, const Array& measured, const Array& feedforward,
+             const Vector& previous_velocity, const Eigen::Vector3d& previous_base_velocity, double period,
+             double sigma, const FrameSettings& settings, Out out) {
             const vvstrack::Model& model = solver.model();
-            check_frame(model, q, measured, estimated, "vvs_step");
-            check_diameters(model, ring_diameters);
-            check_out(out, model.nq() + model.nv() + 3 + 3 * model.n_markers() + summary_size(model), "vvs_step");
-            BoolVector visible, active;
-            model.observed(measured, estimated, visible, active);
-            if (previous_velocity.size() != model.nv() || (feedforward.size() && feedforward.rows() != model.n_markers()))
-              throw std::invalid_argument("vvs_step: inconsistent sizes");
-            vvstrack::VvsOptions options;
-            options.gain = {std::get<0>(gain), std::get<1>(gain), std::get<2>(gain)};
-            options.loss = loss(loss_name);
-            options.loss_parameter = loss_parameter;
-            options.noise_px = noise_px;
-            options.outlier_threshold = outlier_threshold;
-            options.period = period;
-            options.min_depth = min_depth;
-            const vvstrack::VvsStep& s = solver.vvs_step(q, measured, visible, active, feedforward, previous_velocity,
-                                                         previous_base_velocity, options);
-            // the summary of every visible marker after the step: the caller's when it rejects none
-            vvstrack::Summary summary;
-            vvstrack::summarize(s.reprojection, measured, visible, active, estimated, noise_px, ring_diameters,
-                                solver.camera().fx, summary);
+            check_frame(model, q, measured, settings.estimated, "vvs_frame");
+            check_settings(model, settings, "vvs_frame");
             const int p = model.n_markers();
+            check_out(out, model.nq() + model.nv() + 3 + 3 * p + summary_size(model), "vvs_frame");
+            if (previous_velocity.size() != model.nv() || (feedforward.size() && feedforward.rows() != p))
+              throw std::invalid_argument("vvs_frame: inconsistent sizes");
+            vvstrack::VvsOptions options = settings.vvs;
+            options.noise_px = sigma;
+            options.period = period;
+            const vvstrack::VvsStep& s = solver.vvs_frame(q, measured, settings.estimated, feedforward,
+                                                          previous_velocity, previous_base_velocity, options,
+                                                          settings.ring_diameters);
             Packer packer(out);
             packer.put(s.reprojection.q).put(s.velocity).put(s.base_velocity).put(s.weights, p).put(s.norms, p);
-            put_summary(packer.put(s.norms_after, p), summary);
-            return nb::make_tuple(s.moved, s.weighted, s.scale, s.cost_after, static_cast<int>(visible.count()),
-                                  static_cast<int>(active.count()), summary_flags(summary));
+            put_summary(packer.put(s.norms_after, p), s.summary);
+            return nb::make_tuple(s.moved, s.weighted, s.scale, s.cost_after, static_cast<int>(s.norms.size()),
+                                  static_cast<int>(s.active.count()), s.summary.full_rank, s.summary.max_ring_px,
+                                  s.summary.precision.allFinite());
           },
-          "q"_a, "measured"_a, "estimated"_a, "feedforward"_a, "previous_velocity"_a,
-          "previous_base_velocity"_a, "gain"_a, "loss"_a, "loss_parameter"_a, "noise_px"_a, "outlier_threshold"_a,
-          "period"_a, "min_depth"_a, "ring_diameters"_a, "out"_a,
-          "One VVS update on the finite rows of measured: (moved, weighted, scale, cost after, m visible, n active, (full rank, "
-          "largest ring, precision finite)); out receives q "
-          "(nq) | velocity (nv) | base velocity (3) | weights, norms, norms after (each p slots, the m visible first, "
-          "NaN-padded) | the summary of every visible marker after the step: covariance (nv * nv) | residuals (2p) | "
-          "precision (nv).");
+          "q"_a, "measured"_a, "feedforward"_a, "previous_velocity"_a, "previous_base_velocity"_a, "period"_a,
+          "sigma"_a, "settings"_a, "out"_a,
+          "One VVS update from q on the finite rows of measured (feedforward: sdot* (p, 2) [px/s] or empty): (moved, "
+          "weighted, scale, cost after, m visible, n active, full rank, largest ring [px], precision finite); out "
+          "receives q (nq) | velocity (nv) | base velocity (3) | weights, norms, norms after (each p slots, the m "
+          "visible first, NaN-padded) | the summary of every visible marker after the step: covariance (nv * nv) | "
+          "residuals (2p) | precision (nv).");
+
+  nb::class_<FrameSettings>(m, "FrameSettings", "An estimator's per-frame constants: columns, rings, options.")
+      .def(
+          "__init__",
+          [](FrameSettings* self, const Eigen::Matrix<bool, Eigen::Dynamic, 1>& estimated,
+             const Eigen::VectorXd& ring_diameters, int max_iterations, double tolerance_px, double min_depth,
+             std::tuple<double, double, double> gain, const std::string& loss_name, double loss_parameter,
+             double outlier_threshold) {
+            if (ring_diameters.size() != 0 && !ring_diameters.allFinite())
+              throw std::invalid_argument("FrameSettings: ring diameters must be finite");
+            FrameSettings* s = new (self) FrameSettings();
+            s->estimated = estimated;
+            s->ring_diameters = ring_diameters;
+            s->fit.max_iterations = max_iterations;
+            s->fit.tolerance_px = tolerance_px;
+            s->fit.min_depth = min_depth;
+            s->vvs.gain = {std::get<0>(gain), std::get<1>(gain), std::get<2>(gain)};
+            s->vvs.loss = loss(loss_name);
+            s->vvs.loss_parameter = loss_parameter;
+            s->vvs.outlier_threshold = outlier_threshold;
+            s->vvs.min_depth = min_depth;
+          },
+          "estimated"_a, "ring_diameters"_a, "max_iterations"_a, "tolerance_px"_a, "min_depth"_a, "gain"_a, "loss"_a,
+          "loss_parameter"_a, "outlier_threshold"_a,
+          "estimated (nv) columns, ring outer diameters (p) [m]; fit: iteration budget, tolerance [px], min depth [m]; "
+          "VVS: gain (lambda max, lambda min, slope), the robust loss by name and its parameter, the outlier threshold "
+          "[robust scales].");
 
   m.def(
       "covariance",

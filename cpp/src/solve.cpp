@@ -7,6 +7,7 @@
 #include <cmath>
 #include <limits>
 
+#include "small_matrices.hpp"
 #include "vvstrack/core.hpp"
 
 namespace vvstrack {
@@ -108,7 +109,7 @@ void Solver::normal_equations(const Reprojection& r, const Terms& t, bool weight
     H_.noalias() = Aa_.transpose() * WA;
     g_.noalias() = WA.transpose() * t.e;
   } else {
-    H_.noalias() = Aa_.transpose() * Aa_;
+    gram(Aa_, H_);
     g_.noalias() = Aa_.transpose() * t.e;
   }
   const double floor = 1e-12 * std::max(H_.maxCoeff(), 1.0);
@@ -249,26 +250,28 @@ const Solution& Solver::solve(const Eigen::VectorXd& q0, const RowMatrix& measur
 }
 
 bool covariance(const RowMatrix& A, const Mask& active, double sigma, Eigen::MatrixXd& out) {
+  // buffers kept per thread: a control loop calls this every frame, with the same sizes
+  thread_local std::vector<int> columns;
+  thread_local Eigen::MatrixXd information, inverse, inverse_factor;
+  thread_local Eigen::LLT<Eigen::MatrixXd> llt;
   const int nv = static_cast<int>(active.size()), k = static_cast<int>(A.cols());
-  std::vector<int> columns;
+  columns.clear();
   for (int j = 0; j < nv; ++j)
     if (active[j]) columns.push_back(j);
   out.setZero(nv, nv);
-  const Eigen::MatrixXd information = A.transpose() * A;
+  gram(A, information);
   if (!information.allFinite()) {  // a degenerate configuration (markers at infinity)
     for (int j : columns) out(j, j) = std::numeric_limits<double>::infinity();
     return false;
   }
-  Eigen::MatrixXd inverse;
-  const Eigen::LLT<Eigen::MatrixXd> llt(information);
+  llt.compute(information);
   bool full_rank = false;
   if (llt.info() == Eigen::Success && k > 0) {
-    const Eigen::VectorXd d = llt.matrixLLT().diagonal().cwiseAbs();
+    const auto d = llt.matrixLLT().diagonal().cwiseAbs();
     full_rank = d.minCoeff() > 1e-6 * d.maxCoeff();
   }
   if (full_rank) {
-    inverse = llt.solve(Eigen::MatrixXd::Identity(k, k));
-    inverse = 0.5 * (inverse + inverse.transpose()).eval();
+    inverse_from_cholesky(llt.matrixLLT(), inverse, inverse_factor);
   } else {  // the pseudo-inverse (as numpy's pinv, hermitian, rcond 1e-15)
     const Eigen::SelfAdjointEigenSolver<Eigen::MatrixXd> eigen(information);
     if (eigen.info() != Eigen::Success) {
@@ -281,8 +284,9 @@ bool covariance(const RowMatrix& A, const Mask& active, double sigma, Eigen::Mat
     for (int i = 0; i < k; ++i) inv_s[i] = s[i] > cutoff ? 1.0 / eigen.eigenvalues()[i] : 0.0;
     inverse = eigen.eigenvectors() * inv_s.asDiagonal() * eigen.eigenvectors().transpose();
   }
+  const double variance = sigma * sigma;
   for (int a = 0; a < k; ++a)
-    for (int b = 0; b < k; ++b) out(columns[a], columns[b]) = sigma * sigma * inverse(a, b);
+    for (int b = 0; b < k; ++b) out(columns[a], columns[b]) = variance * inverse(a, b);
   return full_rank;
 }
 

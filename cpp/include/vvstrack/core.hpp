@@ -11,6 +11,7 @@
 
 #include <Eigen/Cholesky>
 #include <Eigen/Core>
+#include <Eigen/QR>
 #include <array>
 #include <string>
 #include <vector>
@@ -173,6 +174,16 @@ struct VvsOptions {
   double min_depth = 0.01;
 };
 
+/// What a frame's state reports about a solution, beyond the configuration.
+struct Summary {
+  Eigen::MatrixXd covariance;  ///< (nv, nv) sigma^2 (A^T A)^-1 of the visible rows on the active columns,
+                               ///< infinite variance on the estimated columns that are not active
+  bool full_rank = false;
+  RowMatrix residuals;         ///< (p, 2) projected - measured of every measured marker (finite row), else NaN [px]
+  double max_ring_px = 0;      ///< largest visible ring's outer diameter in the image (NaN if not finite) [px]
+  Eigen::VectorXd precision;   ///< (nv) each active parameter's sigma per pixel of noise (0 elsewhere)
+};
+
 /// One update of the paper's law (eq. 5) integrated with eq. 6, robustly weighted.
 struct VvsStep {
   Reprojection reprojection;      ///< after the step (the start if no shortened step kept the markers in front)
@@ -185,16 +196,10 @@ struct VvsStep {
   double scale = 1.0;             ///< the robust scale [px]
   Eigen::VectorXd norms_after;    ///< (m) residual norms after the step [px]
   double cost_after = 0.0;        ///< ||e||^2 after the step [px^2]
-};
-
-/// What a frame's state reports about a solution, beyond the configuration.
-struct Summary {
-  Eigen::MatrixXd covariance;  ///< (nv, nv) sigma^2 (A^T A)^-1 of the visible rows on the active columns,
-                               ///< infinite variance on the estimated columns that are not active
-  bool full_rank = false;
-  RowMatrix residuals;         ///< (p, 2) projected - measured of every measured marker (finite row), else NaN [px]
-  double max_ring_px = 0;      ///< largest visible ring's outer diameter in the image (NaN if not finite) [px]
-  Eigen::VectorXd precision;   ///< (nv) each active parameter's sigma per pixel of noise (0 elsewhere)
+  // filled by Solver::vvs_frame only:
+  Mask visible;                   ///< (p) the markers the frame measured (finite rows)
+  Mask active;                    ///< (nv) the estimated columns they move
+  Summary summary;                ///< of every visible marker after the step, sigma = the options' noise_px
 };
 
 /// The covariance, residuals and ring sizes of the visible markers at a reprojection. ``estimated``
@@ -237,6 +242,12 @@ class Solver {
   const VvsStep& vvs_step(const Eigen::VectorXd& q, const RowMatrix& measured, const Mask& visible, const Mask& active,
                           const RowMatrix& feedforward, const Eigen::VectorXd& previous_velocity,
                           const Vec3& previous_base_velocity, const VvsOptions& options);
+  /// A whole paper-mode frame: the markers of ``measured`` with finite rows, the ``estimated`` columns
+  /// they move, one VVS update from q and the summary of every visible marker after it, in one call.
+  const VvsStep& vvs_frame(const Eigen::VectorXd& q, const RowMatrix& measured, const Mask& estimated,
+                           const RowMatrix& feedforward, const Eigen::VectorXd& previous_velocity,
+                           const Vec3& previous_base_velocity, const VvsOptions& options,
+                           const Eigen::VectorXd& ring_diameters);
 
  private:
   struct Terms {
@@ -248,6 +259,8 @@ class Solver {
   void terms(const Reprojection& r, Terms& t, Loss loss, double c, double scale) const;
   void normal_equations(const Reprojection& r, const Terms& t, bool weighted);
   double robust_scale(const Eigen::VectorXd& norms, double noise) const;
+  /// The minimum-norm least-squares solution of A x = b.
+  void minimum_norm_solve(const RowMatrix& A, const Eigen::VectorXd& b, Eigen::VectorXd& x);
 
   Model model_;
   Camera camera_;
@@ -262,6 +275,10 @@ class Solver {
   Eigen::MatrixXd H_, damped_;
   Eigen::VectorXd g_, diagonal_, step_, dv_, q_next_, rhs_, norms_;
   Eigen::LLT<Eigen::MatrixXd> llt_;
+  RowMatrix vvs_A_;
+  Eigen::VectorXd vvs_target_, vvs_velocity_, vvs_v_, vvs_joints_, vvs_solution_, scale_;
+  Eigen::MatrixXd normal_;
+  Eigen::CompleteOrthogonalDecomposition<Eigen::MatrixXd> cod_;
   Mask blocked_, limits_;
   std::vector<int> free_;
   mutable Eigen::VectorXd median_buffer_;

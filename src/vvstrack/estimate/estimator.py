@@ -32,6 +32,7 @@ from typing import Iterator, Mapping, NamedTuple, Sequence
 import numpy as np
 import numpy.typing as npt
 
+from .. import _core
 from ..camera import Camera
 from ..exceptions import InputError
 from ..model import ArticulatedModel
@@ -41,7 +42,7 @@ from .checks import chi_square_quantile, mahalanobis_squared, residuals_consiste
 from .gain import AdaptiveGain
 from .noise import NoiseScale
 from .pnp import pnp_poses
-from .problem import Problem, Reprojection, Summary, compute_reprojection, core_solver
+from .problem import Problem, Reprojection, Summary, compute_reprojection, core_solver, frame_settings
 from .robust import CauchyLoss, RobustLoss
 from .solve import CORE_LOSSES, CORE_STATUSES, Solution, SolverStatus, in_front, solve_least_squares
 from .vvs import vvs_step
@@ -166,6 +167,10 @@ class State(NamedTuple):
 
 #: Iterations a least-squares solve gets when its result is only tested (a consistent one needs 2-4).
 _TEST_BUDGET = 8
+_TOO_FEW = "fewer than 3 markers"
+#: a named tuple from its fields in order: ``tuple.__new__`` skips the keyword handling of ``State(...)``,
+#: about 0.8 us of a frame that builds one per control cycle
+_new_tuple = tuple.__new__
 
 
 class _Fit(NamedTuple):
@@ -267,7 +272,7 @@ class Estimator:
         self.model = model
         self.camera = camera
         self.mode = mode
-        self.gain = gain or AdaptiveGain()
+        self._gain = gain or AdaptiveGain()
         self.feedforward = feedforward
         self.startup = startup
         self.noise = NoiseScale(pixel_sigma)
@@ -303,10 +308,21 @@ class Estimator:
         self._base_rows, self._base_points = self._base_points_in_base_frame()
         self._ring_diameters = np.array([m.outer_diameter for m in model.markers])
         self._core = core_solver(model, camera)
+        self._settings = self._frame_settings()
         self._parameter_names = ("x", "y", "z", "rx", "ry", "rz", *model.joint_names)
         self._motion_variance = self._motion_allowance()
         self._precision: deque[np.ndarray] = deque(maxlen=60)  # recent ok frames' sigma / noise per parameter
         self.reset()
+
+    @property
+    def gain(self) -> AdaptiveGain:
+        """The adaptive gain of paper mode."""
+        return self._gain
+
+    @gain.setter
+    def gain(self, gain: AdaptiveGain) -> None:
+        self._gain = gain
+        self._settings = self._frame_settings()
 
     @property
     def pixel_sigma(self) -> float:
@@ -359,7 +375,7 @@ class Estimator:
             raise InputError("argument", "t", f"timestamp must be finite, got {t}")
         if self._last_t is not None and t <= self._last_t:
             raise InputError("argument", "t", f"timestamps must increase: {t} after {self._last_t}")
-        measured, visible, n_visible = self._measurement_array(detections)
+        measured, visible, n_visible = self._measurement_array(detections)  # visible None: not checked yet
         if joints:
             self._set_locked_values(joints)
         Ts = self.period if self._last_t is None else t - self._last_t
@@ -367,18 +383,25 @@ class Estimator:
         if self._locked_values:
             self._q = self._with_locked(self._q.copy())
 
-        if n_visible < 3:
-            return self._lost(t, "fewer than 3 markers")
+        if n_visible < 3:  # known only for mappings here; the tracker's arrays are counted by the core
+            return self._lost(t, _TOO_FEW)
         velocity = None
         previous_q = self._q
         continuing = self._has_estimate and not self._needs_start
+        fit: _Fit | None
         if self._needs_start and (self.startup or self.mode == "converge"):
+            if visible is None:
+                visible, n_visible = self._seen(measured)
+            if n_visible < 3:
+                return self._lost(t, _TOO_FEW)
             fit = self._start(measured, visible)
             if fit is None:
                 return self._lost(t, "no configuration fits the detections")
             self._velocity, self._base_velocity = np.zeros(self.model.nv), np.zeros(3)
         elif self.mode == "converge":
             fit = self._fit(measured, visible, self._q)
+            if fit is None:
+                return self._lost(t, _TOO_FEW)
             if self._rms(fit) > self.lost_error_px:
                 self._needs_start = True
                 return self._lost(t, f"the fit ends {self._rms(fit):.1f} px from the detections")
@@ -386,13 +409,16 @@ class Estimator:
                 velocity = fit.step / Ts  # the fit started from the previous estimate
         else:
             fit = self._paper_step(measured, visible, Ts)
+            if fit is None:
+                return self._lost(t, _TOO_FEW)
             velocity = self._velocity  # a fresh array each step, never written to
         self._q = fit.q_pin
-        implausible = self._implausible(fit.summary.max_ring_px)
+        implausible = "" if fit.summary.max_ring_px >= self.min_ring_px else self._implausible(fit.summary.max_ring_px)
         if implausible:
             self._needs_start = True
             return self._lost(t, implausible)
-        state = self._make_state(t, fit, velocity, previous_q if continuing else None, Ts, tuple(withheld))
+        withheld = withheld if type(withheld) is tuple else tuple(withheld)
+        state = self._make_state(t, fit, velocity, previous_q if continuing else None, Ts, withheld)
         self._needs_start = False
         self._has_estimate = True
         self._last_measured = measured
@@ -426,13 +452,15 @@ class Estimator:
         return Problem(measured, visible, self.model.marker_support[visible].any(axis=0) & self._estimated)
 
     def _fit(
-        self, measured: np.ndarray, visible: np.ndarray, start: np.ndarray, robust_start: Solution | None = None
-    ) -> _Fit:
+        self, measured: np.ndarray, visible: np.ndarray | None, start: np.ndarray, robust_start: Solution | None = None
+    ) -> _Fit | None:
         """Least squares; if inconsistent with the noise, reject the markers a robust fit disowns and refit.
+
+        None when fewer than three markers were measured.
 
         Args:
             measured: (p, 2) the frame's centres, NaN rows for the markers not seen.
-            visible: (p,) the markers seen.
+            visible: (p,) the markers seen, or None if not counted yet (the core counts them).
             start: the warm start (Pinocchio layout).
             robust_start: a robust solution already computed from ``start`` (start-up), or None.
         """
@@ -441,17 +469,32 @@ class Estimator:
         # fails the test anyway: it gets a short budget
         noise, nq, nv, p = self.noise.value, len(start), self.model.nv, len(measured)
         block = np.empty(nq + nv + Summary.size(nv, p))  # the core writes q | step | summary into it
-        estimated, diameters = self._estimated, self._ring_diameters
-        cost, iterations, status, worst, n_visible, n_active, dof, flags = self._core.fit(
-            start, measured, estimated, _TEST_BUDGET, self.tolerance_px, self.min_depth, noise, diameters, block
-        )
+        fitted = self._core.fit(start, measured, self._settings, noise, block)
+        cost, iterations, status, worst, n_visible, n_active, dof, full_rank, max_ring_px, precision_finite = fitted
+        if visible is None:  # the core counted the measured rows
+            visible = self._all_markers if n_visible == p else self._seen(measured)[0]
+        if n_visible < 3:
+            return None
         ran_out = CORE_STATUSES[status] is SolverStatus.MAX_ITERATIONS
         if not ran_out and residuals_consistent(cost, worst, dof, noise, self.false_alarm):
-            summary = Summary.from_core(block, nq + nv, nv, p, flags)
+            summary = Summary.from_core(block, nq + nv, nv, p, full_rank, max_ring_px, precision_finite)
             q_pin, step = block[:nq], block[nq : nq + nv]
-            return _Fit(
-                q_pin, step, cost, visible, n_visible, n_active, dof, None, True, (), iterations, summary, (cost, dof)
+            fields = (
+                q_pin,
+                step,
+                cost,
+                visible,
+                n_visible,
+                n_active,
+                dof,
+                None,
+                True,
+                (),
+                iterations,
+                summary,
+                (cost, dof),
             )
+            return _new_tuple(_Fit, fields)  # positional, without NamedTuple's keyword handling
         problem = self._problem(measured, visible)
         robust = robust_start or self._solve(problem, start, robust=True)
         iterations += 0 if robust_start is not None else robust.iterations
@@ -554,53 +597,48 @@ class Estimator:
             return None
         return fit
 
-    def _paper_step(self, measured: np.ndarray, visible: np.ndarray, Ts: float) -> _Fit:
-        """One update of the VVS law (eq. 5), robustly weighted, integrated with eq. 6."""
+    def _frame_settings(self) -> _core.FrameSettings:
+        """What the core's frame calls keep from frame to frame (rebuilt when the gain is replaced)."""
+        gain = self._gain
+        return frame_settings(
+            self._estimated,
+            self._ring_diameters,
+            max_iterations=_TEST_BUDGET,
+            tolerance_px=self.tolerance_px,
+            min_depth=self.min_depth,
+            gain=(gain.lambda_max, gain.lambda_min, gain.slope),
+            loss=self.loss.name,
+            loss_parameter=self.loss.parameter,
+            outlier_threshold=self._outlier_threshold,
+        )
+
+    def _paper_step(self, measured: np.ndarray, visible: np.ndarray | None, Ts: float) -> _Fit | None:
+        """One update of the VVS law (eq. 5), robustly weighted, integrated with eq. 6 (None: under 3 markers)."""
         threshold = self._outlier_threshold
         feedforward = None
         if self.feedforward and self._last_measured is not None:
             feedforward = (measured - self._last_measured) / Ts
         step = vvs_step(
-            self._core,
-            measured,
-            self._estimated,
-            self._q,
-            self._velocity,
-            self._base_velocity,
-            gain=self.gain,
-            loss=self.loss,
-            noise_px=self.noise.value,
-            outlier_threshold=threshold,
-            Ts=Ts,
-            feedforward=feedforward,
-            min_depth=self.min_depth,
-            ring_diameters=self._ring_diameters,
-        )
+            self._core, self._settings, measured, self._q, self._velocity, self._base_velocity, self.noise.value, Ts,
+            feedforward,
+        )  # fmt: skip
+        n_visible = step.n_visible
+        if visible is None:  # the core counted the measured rows
+            visible = self._all_markers if n_visible == len(measured) else self._seen(measured)[0]
+        if n_visible < 3:
+            return None
         if step.moved:
             self._velocity = step.velocity
             self._base_velocity = step.base_velocity
         # markers the robust weights disown are reported as rejected and left out of the covariance; the
         # residual of a one-step estimate carries this frame's noise and the estimate's own (about as
         # much): the test allows for twice the variance
-        n_visible = len(step.norms)
         if not step.weighted:  # the common case: the core's summary of every visible marker is the state's
             dof = 2 * n_visible - step.n_active
-            sample = (step.cost_after, dof)
-            return _Fit(
-                step.q_pin,
-                None,
-                step.cost_after,
-                visible,
-                n_visible,
-                step.n_active,
-                dof,
-                None,
-                True,
-                (),
-                1,
-                step.summary,
-                sample,
-            )
+            cost = step.cost_after
+            fields = (step.q_pin, None, cost, visible, n_visible, step.n_active, dof, None, True, (), 1, step.summary,
+                      (cost, dof))  # fmt: skip
+            return _new_tuple(_Fit, fields)
         rejected = np.zeros(len(self.model.markers), dtype=bool)
         rejected[np.flatnonzero(visible)[step.norms > threshold * step.scale]] = True
         subset = self._problem(measured, visible).restricted(
@@ -643,7 +681,7 @@ class Estimator:
         flags = self._core.summarize(
             q_pin, measured, visible, active, self._estimated, self.noise.value, self._ring_diameters, block
         )
-        return Summary.from_core(block, 0, nv, p, flags)
+        return Summary.from_core(block, 0, nv, p, *flags)
 
     def _make_state(
         self,
@@ -692,31 +730,18 @@ class Estimator:
                     f"leaving out {', '.join(left_out)} leaves {self._parameter_names[worst]} {ratio[worst]:.1f} x "
                     "less precise than usual"
                 )
-        marginal = bool(rejected) or dof <= 0 or chi2 > chi_square_quantile(dof, 0.05)
-        if marginal and previous is not None and self.mode == "converge" and self._last_covariance is not None:
-            jump = self._innovation(previous, fit.q_pin, covariance, Ts)
+        if previous is not None and self.mode == "converge" and self._last_covariance is not None:
+            marginal = bool(rejected) or dof <= 0 or chi2 > chi_square_quantile(dof, 0.05)
+            jump = self._innovation(previous, fit.q_pin, covariance, Ts) if marginal else None
             if jump is not None:
                 reasons.append(f"a jump of {jump:.0f} sigma from the last frame with a marginal fit")
         if not reasons and summary.precision_finite:
             self._precision.append(precision)
-        return State(
-            t=t,
-            status=Status.DEGRADED if reasons else Status.OK,
-            q=self._user(fit.q_pin),
-            error_px=error_px,
-            error_norm=math.sqrt(squared_norm),
-            covariance=covariance,
-            residuals=residuals,
-            rejected=rejected,
-            unobserved=unobserved,
-            reasons=tuple(reasons),
-            iterations=fit.iterations,
-            velocity=velocity,
-            joint_names=model.joint_names,
-            chi2=chi2,
-            dof=dof,
-            noise_px=noise,
-        )
+        status = Status.DEGRADED if reasons else Status.OK
+        q = self._user(fit.q_pin)
+        fields = (t, status, q, error_px, math.sqrt(squared_norm), covariance, residuals, rejected, unobserved,
+                  tuple(reasons), fit.iterations, velocity, model.joint_names, chi2, dof, noise)  # fmt: skip
+        return _new_tuple(State, fields)  # State's fields in order
 
     def _innovation(self, previous: np.ndarray, current: np.ndarray, covariance: np.ndarray, Ts: float) -> float | None:
         """Sigma of the change from the last estimate (constant-velocity prediction) if it is a jump, else None."""
@@ -812,12 +837,16 @@ class Estimator:
 
     def _measurement_array(
         self, detections: Mapping[str, npt.ArrayLike] | npt.ArrayLike
-    ) -> tuple[np.ndarray, np.ndarray, int]:
-        """(p, 2) measured centres in model order (NaN rows for markers not seen), the (p,) seen mask and its count."""
+    ) -> tuple[np.ndarray, np.ndarray | None, int]:
+        """(p, 2) measured centres in model order (NaN rows for markers not seen), the (p,) seen mask and its count.
+
+        The tracker's (p, 2) array is only copied: its rows are counted by the core's frame call (a numpy
+        reduction costs about 0.6 us), so its mask is None and its count p until then.
+        """
         p = len(self.model.marker_names)
         if type(detections) is np.ndarray and detections.shape == (p, 2):  # the tracker's: kept cheap
-            measured = detections.astype(float)  # a copy: the caller may reuse its array
-        elif isinstance(detections, Mapping):
+            return detections.astype(float), None, p  # a copy: the caller may reuse its array
+        if isinstance(detections, Mapping):
             measured = np.full((p, 2), np.nan)
             for name, uv in detections.items():
                 if name not in self.model.marker_index:
@@ -835,11 +864,15 @@ class Estimator:
                 raise InputError("argument", "detections", "expected a (p, 2) array of pixels") from None
             if measured.shape != (p, 2):
                 raise InputError("argument", "detections", f"expected shape ({p}, 2), got {measured.shape}")
-        if math.isfinite(measured.sum()):  # every marker seen (a NaN or inf makes the sum so): kept cheap
-            return measured, self._all_markers, p
+        return (measured, *self._seen(measured))
+
+    def _seen(self, measured: np.ndarray) -> tuple[np.ndarray, int]:
+        """The (p,) mask of the markers measured (finite rows; the others become NaN rows, in place) and its count."""
+        if math.isfinite(np.add.reduce(measured, None)):  # a NaN or inf anywhere makes the sum so
+            return self._all_markers, len(measured)
         visible = np.isfinite(measured).all(axis=1)
         measured[~visible] = np.nan
-        return measured, visible, int(visible.sum())
+        return visible, int(visible.sum())
 
     def _base_points_in_base_frame(self) -> tuple[np.ndarray, np.ndarray]:
         """Rows and F_o coordinates (at the initial guess's joints) of the base markers."""

@@ -67,15 +67,53 @@ class Summary(NamedTuple):
         return nv * (nv + 1) + 2 * p
 
     @classmethod
-    def from_core(cls, block: np.ndarray, start: int, nv: int, p: int, flags: tuple[bool, float, bool]) -> Summary:
+    def from_core(
+        cls, block: np.ndarray, start: int, nv: int, p: int, full_rank: bool, max_ring_px: float, precision_finite: bool
+    ) -> Summary:
         """Views of the summary the core wrote at ``block[start:]``, with the flags it returned."""
         middle = start + nv * nv
         end = middle + 2 * p
-        full_rank, max_ring_px, precision_finite = flags
         covariance = block[start:middle].reshape(nv, nv)
-        return cls(
-            covariance, full_rank, block[middle:end].reshape(p, 2), max_ring_px, block[end : end + nv], precision_finite
-        )
+        fields = (covariance, full_rank, block[middle:end].reshape(p, 2), max_ring_px, block[end : end + nv])
+        return tuple.__new__(cls, (*fields, precision_finite))  # the fields in order (once a frame: no keywords)
+
+
+def frame_settings(
+    estimated: np.ndarray,
+    ring_diameters: np.ndarray,
+    *,
+    max_iterations: int,
+    tolerance_px: float,
+    min_depth: float,
+    gain: tuple[float, float, float] = (5.0, 2.0, 0.1),
+    loss: str = "cauchy",
+    loss_parameter: float = 2.385,
+    outlier_threshold: float = 4.3,
+) -> _core.FrameSettings:
+    """An estimator's per-frame constants for the core's frame calls (``fit``, ``vvs_frame``), built once.
+
+    Args:
+        estimated: (nv,) the tangent columns estimated (not locked).
+        ring_diameters: (p,) the rings' outer diameters [m] (for the summary's ring sizes).
+        max_iterations: the least-squares fit's budget.
+        tolerance_px: the fit stops when a step moves no marker by more than this [px].
+        min_depth: markers stay this far in front of the camera [m].
+        gain: the VVS law's (lambda_max, lambda_min, slope).
+        loss: the VVS law's robust loss by name.
+        loss_parameter: the loss's constant.
+        outlier_threshold: the VVS law is weighted when a marker is this many robust scales off.
+    """
+    return _core.FrameSettings(
+        np.asarray(estimated, dtype=bool),
+        np.asarray(ring_diameters, dtype=float),
+        int(max_iterations),
+        float(tolerance_px),
+        float(min_depth),
+        tuple(float(g) for g in gain),
+        loss,
+        float(loss_parameter),
+        float(outlier_threshold),
+    )
 
 
 _solvers: WeakKeyDictionary[ArticulatedModel, dict[Camera, _core.Solver]] = WeakKeyDictionary()
