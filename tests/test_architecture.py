@@ -9,7 +9,7 @@ import pytest
 
 PACKAGE = Path(__file__).parent.parent / "src" / "vvstrack"
 CORE = ["model", "markers_file", "urdf", "geometry", "camera", "rotations", "status", "exceptions", "_fields",
-        "detect", "associate", "estimate", "track"]  # fmt: skip
+        "threads", "detect", "associate", "estimate", "track"]  # fmt: skip
 APPLICATIONS = {"cli", "demo", "report", "ros_node", "design", "calibrate"}
 
 

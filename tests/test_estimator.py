@@ -232,7 +232,7 @@ def test_an_array_with_too_few_finite_rows_is_lost_and_changes_nothing(
 
 
 def test_gain_replaced_after_construction_is_used(printer: vt.ArticulatedModel, camera: vt.Camera) -> None:
-    """The paper law's gain lives in the core's settings: replacing it rebuilds them (a smaller gain, a shorter step)."""
+    """The paper law's gain is in the core's settings: replacing it rebuilds them (a smaller gain, a shorter step)."""
     truth = camera.project(printer.marker_positions(paper_test_view(printer)))
     moved = []
     for gain in (vt.AdaptiveGain(), vt.AdaptiveGain(lambda_max=1.0, lambda_min=0.5)):

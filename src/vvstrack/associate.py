@@ -51,6 +51,7 @@ from .geometry import ExpectedMarkers
 from .model import ArticulatedModel
 from .rotations import matrix_from_quaternion_xyzw, matrix_from_rotation_vector
 from .status import Status
+from .threads import single_blas_thread
 
 #: Largest homography score of a plausible quadruple of coplanar base markers (orthogonality + log norm ratio).
 _HOMOGRAPHY_TOLERANCE = 0.2
@@ -390,6 +391,7 @@ class Associator:
 
     # -- start-up search ----------------------------------------------------------------------------
 
+    @single_blas_thread
     def search(self, detections: Detections, budget_s: float | None = None) -> Association:
         """Name detections with no prior: base poses, growth along the kinematic tree, ranking.
 

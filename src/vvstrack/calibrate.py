@@ -34,6 +34,7 @@ from .estimate import Estimator
 from .exceptions import InputError
 from .markers_file import read_markers_file, write_markers_file
 from .model import ArticulatedModel
+from .threads import single_blas_thread
 
 __all__ = ["CalibrationResult", "calibrate", "run_calibrate"]
 
@@ -523,6 +524,7 @@ def _undetermined(
 # -- the command -----------------------------------------------------------------------------------
 
 
+@single_blas_thread
 def run_calibrate(
     markers: Path,
     camera: Camera,

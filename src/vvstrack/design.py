@@ -32,6 +32,7 @@ from .geometry import View, Visibility, checked_view, circle_points, grid_views,
 from .markers_file import Marker, marker_entry, read_markers_file, write_markers_file
 from .model import ArticulatedModel
 from .rotations import matrix_from_quaternion_xyzw
+from .threads import single_blas_thread
 
 __all__ = [
     "View",
@@ -573,6 +574,7 @@ def _criterion_text(model: ArticulatedModel, value: float, row: int, parameter: 
     return f"{value:.3g} ({name} in view {information.rows[row][0]})" if math.isfinite(value) else "inf (unobservable)"
 
 
+@single_blas_thread
 def run_design(
     markers: Path,
     camera: Camera,

@@ -37,6 +37,7 @@ from ..camera import Camera
 from ..exceptions import InputError
 from ..model import ArticulatedModel
 from ..status import Status
+from ..threads import single_blas_thread
 from .bounds import camera_frame_pose_covariance
 from .checks import chi_square_quantile, mahalanobis_squared, residuals_consistent
 from .gain import AdaptiveGain
@@ -495,6 +496,19 @@ class Estimator:
                 (cost, dof),
             )
             return _new_tuple(_Fit, fields)  # positional, without NamedTuple's keyword handling
+        return self._robust_fit(measured, visible, start, robust_start, iterations)
+
+    @single_blas_thread
+    def _robust_fit(
+        self,
+        measured: np.ndarray,
+        visible: np.ndarray,
+        start: np.ndarray,
+        robust_start: Solution | None,
+        iterations: int,
+    ) -> _Fit:
+        """The markers a robust fit from ``start`` disowns rejected, the rest refitted and tested (see :meth:`_fit`)."""
+        noise = self.noise.value
         problem = self._problem(measured, visible)
         robust = robust_start or self._solve(problem, start, robust=True)
         iterations += 0 if robust_start is not None else robust.iterations
@@ -570,6 +584,7 @@ class Estimator:
         limit = 4.0 * chi_square_quantile(problem.dof, self.false_alarm) * self.noise.value**2
         return float(predicted @ predicted) <= limit
 
+    @single_blas_thread
     def _start(self, measured: np.ndarray, visible: np.ndarray) -> _Fit | None:
         """Robust solves from the initial guess, the last estimate and PnP poses; the best one is fitted."""
         problem = self._problem(measured, visible)
@@ -743,6 +758,7 @@ class Estimator:
                   tuple(reasons), fit.iterations, velocity, model.joint_names, chi2, dof, noise)  # fmt: skip
         return _new_tuple(State, fields)  # State's fields in order
 
+    @single_blas_thread
     def _innovation(self, previous: np.ndarray, current: np.ndarray, covariance: np.ndarray, Ts: float) -> float | None:
         """Sigma of the change from the last estimate (constant-velocity prediction) if it is a jump, else None."""
         predicted = self.model.integrate_pinocchio(previous, self._velocity_prior * Ts)
