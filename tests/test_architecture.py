@@ -10,7 +10,7 @@ import pytest
 PACKAGE = Path(__file__).parent.parent / "src" / "vvstrack"
 CORE = ["model", "markers_file", "urdf", "geometry", "camera", "rotations", "status", "exceptions", "_fields",
         "threads", "detect", "associate", "estimate", "track"]  # fmt: skip
-APPLICATIONS = {"cli", "demo", "report", "ros_node", "design", "calibrate"}
+APPLICATIONS = {"cli", "demo", "arm_demo", "report", "ros_node", "design", "calibrate"}
 
 
 def imported(path: Path) -> set[str]:

@@ -61,9 +61,12 @@ def _build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"vvstrack {__version__}")
     commands = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
-    demo = commands.add_parser("demo", help="the paper's drawer experiment, simulated")
-    demo.add_argument("--out", type=Path, default=Path("vvstrack-demo"), help="output folder")
-    demo.add_argument("--seconds", type=_number(1 / 30, 3600, "s"), default=15.0, help="length of the run [s]")
+    demo = commands.add_parser("demo", help="the paper's drawer experiment (or a robot arm), simulated")
+    demo.add_argument("--scene", choices=("printer", "arm"), default="printer",
+                      help="printer: the paper's closed-loop drawer; arm: a robot arm, identical rings")  # fmt: skip
+    demo.add_argument("--out", type=Path, default=None, help="output folder (default: vvstrack-demo[-arm])")
+    demo.add_argument("--seconds", type=_number(1 / 30, 3600, "s"), default=None,
+                      help="length of the run [s] (default: 15 for the printer, 10 for the arm)")  # fmt: skip
     demo.add_argument("--no-render", action="store_true", help="projected centres with noise, no OpenGL")
 
     track = commands.add_parser("track", help="estimate the configuration frame by frame")
@@ -560,10 +563,17 @@ def _calibrate(args: argparse.Namespace) -> int:
 def _run(args: argparse.Namespace) -> int:
     _require_extra(args.command)
     if args.command == "demo":
+        if args.scene == "arm":
+            from .arm_demo import run_arm_demo
+
+            out = _output_folder(args.out or Path("vvstrack-demo-arm"))
+            run_arm_demo(out, seconds=args.seconds or 10.0, render=not args.no_render, stream=sys.stdout,
+                         progress=sys.stderr)  # fmt: skip
+            return 0
         from .demo import run_demo
 
-        run_demo(_output_folder(args.out), seconds=args.seconds, render=not args.no_render, stream=sys.stdout,
-                 progress=sys.stderr)  # fmt: skip
+        run_demo(_output_folder(args.out or Path("vvstrack-demo")), seconds=args.seconds or 15.0,
+                 render=not args.no_render, stream=sys.stdout, progress=sys.stderr)  # fmt: skip
         return 0
     if args.command == "track":
         if len(args.markers) > 1:

@@ -1,7 +1,8 @@
-"""The files shipped with the package: the reference paper's printer (URDF, meshes, markers) and camera.
+"""The files shipped with the package: the paper's printer and camera, the robot demo scene's arm.
 
 The printer model is from mc_rtc_ros_data (BSD-2, its LICENSE is kept beside it); the camera file has
-the Asus Xtion intrinsics of the paper (640 x 480, fx = fy = 570.3422).
+the Asus Xtion intrinsics of the paper (640 x 480, fx = fy = 570.3422). The arm (boxes, four joints)
+was written for this package.
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ if TYPE_CHECKING:
     from ..camera import Camera
     from ..model import ArticulatedModel
 
-__all__ = ["load_printer", "printer_markers_path", "xtion_camera_path"]
+__all__ = ["arm_markers_path", "load_arm", "load_printer", "printer_markers_path", "xtion_camera_path"]
 
 
 def _folder() -> Path:
@@ -24,6 +25,11 @@ def _folder() -> Path:
 def printer_markers_path() -> Path:
     """The markers file of the paper's printer: six rings, the drawer joint, the virtual distance joint."""
     return _folder() / "objects" / "printer.markers.yaml"
+
+
+def arm_markers_path() -> Path:
+    """The markers file of the robot demo scene's arm: four joints, 19 identical rings (boxes, ours)."""
+    return _folder() / "objects" / "arm" / "arm.markers.yaml"
 
 
 def xtion_camera_path() -> Path:
@@ -37,3 +43,11 @@ def load_printer() -> tuple[ArticulatedModel, Camera]:
     from ..model import ArticulatedModel
 
     return ArticulatedModel.from_markers_file(printer_markers_path()), Camera.from_file(xtion_camera_path())
+
+
+def load_arm() -> tuple[ArticulatedModel, Camera]:
+    """The robot demo scene's arm and the paper's camera, read from the shipped files."""
+    from ..camera import Camera
+    from ..model import ArticulatedModel
+
+    return ArticulatedModel.from_markers_file(arm_markers_path()), Camera.from_file(xtion_camera_path())

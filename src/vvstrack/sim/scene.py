@@ -22,6 +22,7 @@ import tempfile
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 import pinocchio as pin
@@ -102,6 +103,97 @@ def camera_attributes(camera: Camera) -> dict[str, str]:
 _OPTICAL_FROM_MUJOCO = np.diag([1.0, -1.0, -1.0])
 
 
+def _urdf_as_mjcf(model: ArticulatedModel) -> str:
+    """The object's URDF with absolute mesh paths and MuJoCo's compiler options, compiled and saved as MJCF."""
+    import mujoco
+
+    tree = ET.parse(model.urdf_path)
+    root = tree.getroot()
+    for mesh in root.iter("mesh"):
+        path = model.resolve_uri(str(mesh.get("filename")))
+        if not path.is_absolute():
+            path = model.urdf_path.parent / path
+        mesh.set("filename", str(path.resolve()))
+    extension = ET.SubElement(root, "mujoco")
+    ET.SubElement(extension, "compiler", discardvisual="false", fusestatic="false", strippath="false")
+    compiled = mujoco.MjModel.from_xml_string(ET.tostring(root, encoding="unicode"))
+    with tempfile.TemporaryDirectory() as folder:
+        path = Path(folder) / "object.xml"
+        mujoco.mj_saveLastXML(str(path), compiled)
+        return path.read_text()
+
+
+def _add_look(root: ET.Element, camera: Camera) -> None:
+    """Render options for the camera's image size, a headlight, and the scene's materials."""
+    visual = ET.SubElement(root, "visual")
+    ET.SubElement(visual, "global", offwidth=str(camera.width), offheight=str(camera.height))
+    ET.SubElement(visual, "quality", offsamples="8", numslices="96")
+    ET.SubElement(visual, "headlight", ambient="0.45 0.45 0.45", diffuse="0.35 0.35 0.35", specular="0 0 0")
+    ET.SubElement(visual, "map", znear="0.01", zfar="20")
+    asset = root.find("asset")
+    if asset is None:
+        asset = ET.SubElement(root, "asset")
+    ET.SubElement(asset, "texture", name="floor", type="2d", builtin="checker", rgb1="0.35 0.33 0.3",
+                  rgb2="0.45 0.43 0.4", width="256", height="256")  # fmt: skip
+    ET.SubElement(asset, "material", name="floor", texture="floor", texrepeat="8 8")
+    ET.SubElement(asset, "material", name="white", rgba="0.93 0.93 0.93 1", specular="0", shininess="0")
+    ET.SubElement(asset, "material", name="black", rgba="0.04 0.04 0.04 1", specular="0", shininess="0")
+    ET.SubElement(asset, "material", name="skin", rgba="0.25 0.27 0.3 1", specular="0.1")
+
+
+def _add_rings(bodies: dict[str | None, ET.Element], model: ArticulatedModel, placement: Callable) -> None:
+    """Each marker as a real ring on its link: a white pad, the black ring, the white centre (thin discs).
+
+    ``placement(link, position, normal)`` gives the URDF link and the centre and normal there (a marker
+    on a virtual link is placed on its physical parent).
+    """
+    for marker in model.markers:
+        link, position, normal = placement(marker.link, marker.position, marker.normal)
+        body = bodies[link]
+        normal = normal / np.linalg.norm(normal)
+        radius = 0.5 * marker.outer_diameter
+        # three discs 50 um apart, the top face of the white centre exactly at the marker's point
+        for k, (size, material) in enumerate(
+            ((1.5 * radius, "white"), (radius, "black"), (0.5 * marker.inner_diameter, "white"))
+        ):
+            ET.SubElement(
+                body,
+                "geom",
+                name=f"vvstrack_{marker.name}_{k}",
+                type="cylinder",
+                size=f"{size!r} 0.00002",
+                pos=_vector(position - normal * (0.00002 + 0.00005 * (2 - k))),
+                zaxis=_vector(normal),
+                material=material,
+                contype="0",
+                conaffinity="0",
+            )
+
+
+def _add_head(world: ET.Element, T_w_c: pin.SE3, camera: Camera) -> None:
+    """The camera on a mocap body (its optical frame at ``T_w_c``) and a light above it."""
+    R_mj = T_w_c.rotation @ _OPTICAL_FROM_MUJOCO
+    head = ET.SubElement(world, "body", name="vvstrack_head", mocap="true",
+                         pos=_vector(T_w_c.translation), quat=_quaternion_wxyz(R_mj))  # fmt: skip
+    ET.SubElement(head, "camera", name="vvstrack_camera", **camera_attributes(camera))
+    ET.SubElement(world, "light", pos=_vector(T_w_c.translation + [0.0, 0.0, 1.0]), dir="0 0 -1",
+                  diffuse="0.5 0.5 0.5", specular="0 0 0", castshadow="false")  # fmt: skip
+
+
+def _renderer(mj: object, camera: Camera) -> object:
+    """MuJoCo's offscreen renderer at the camera's size, or one line saying why OpenGL is missing."""
+    import mujoco
+
+    try:
+        return mujoco.Renderer(mj, camera.height, camera.width)
+    except Exception as error:  # no usable OpenGL context (driver, display, library)
+        backend = os.environ.get("MUJOCO_GL", "default")
+        raise VvstrackError(
+            f"MuJoCo cannot render with MUJOCO_GL={backend} ({error}); try MUJOCO_GL=osmesa "
+            "with libosmesa6, or 'vvstrack demo --no-render'"
+        ) from None
+
+
 class DrawerScene:
     """Physics and rendering of the drawer experiment.
 
@@ -164,36 +256,9 @@ class DrawerScene:
         )
         self.time = 0.0
         self.hand_offset = 0.0  # along the drawer axis from the rest position [m]
-        self.renderer = None
-        if render:
-            try:
-                self.renderer = mujoco.Renderer(self.mj, camera.height, camera.width)
-            except Exception as error:  # no usable OpenGL context (driver, display, library)
-                backend = os.environ.get("MUJOCO_GL", "default")
-                raise VvstrackError(
-                    f"MuJoCo cannot render with MUJOCO_GL={backend} ({error}); try MUJOCO_GL=osmesa "
-                    "with libosmesa6, or 'vvstrack demo --no-render'"
-                ) from None
+        self.renderer = _renderer(self.mj, camera) if render else None
 
     # -- building -----------------------------------------------------------------------------------
-
-    def _urdf_xml(self) -> str:
-        """The object's URDF with absolute mesh paths and MuJoCo's compiler options, compiled and saved."""
-        mujoco = self._mujoco
-        tree = ET.parse(self.model.urdf_path)
-        root = tree.getroot()
-        for mesh in root.iter("mesh"):
-            path = self.model.resolve_uri(str(mesh.get("filename")))
-            if not path.is_absolute():
-                path = self.model.urdf_path.parent / path
-            mesh.set("filename", str(path.resolve()))
-        extension = ET.SubElement(root, "mujoco")
-        ET.SubElement(extension, "compiler", discardvisual="false", fusestatic="false", strippath="false")
-        compiled = mujoco.MjModel.from_xml_string(ET.tostring(root, encoding="unicode"))
-        with tempfile.TemporaryDirectory() as folder:
-            path = Path(folder) / "object.xml"
-            mujoco.mj_saveLastXML(str(path), compiled)
-            return path.read_text()
 
     def _marker_placement(
         self, link: str, position: np.ndarray, normal: np.ndarray
@@ -213,51 +278,17 @@ class DrawerScene:
         return link, position, normal
 
     def _build_xml(self, damping: float, friction: float) -> str:
-        object_xml = self._urdf_xml()
+        object_xml = _urdf_as_mjcf(self.model)
         root = ET.fromstring(object_xml)
         model, camera, hand = self.model, self.camera, self.hand
         ET.SubElement(root, "option", timestep=repr(self.timestep), integrator="implicitfast")
-        visual = ET.SubElement(root, "visual")
-        ET.SubElement(visual, "global", offwidth=str(camera.width), offheight=str(camera.height))
-        ET.SubElement(visual, "quality", offsamples="8", numslices="96")
-        ET.SubElement(visual, "headlight", ambient="0.45 0.45 0.45", diffuse="0.35 0.35 0.35", specular="0 0 0")
-        ET.SubElement(visual, "map", znear="0.01", zfar="20")
-        asset = root.find("asset")
-        if asset is None:
-            asset = ET.SubElement(root, "asset")
-        ET.SubElement(asset, "texture", name="floor", type="2d", builtin="checker", rgb1="0.35 0.33 0.3",
-                      rgb2="0.45 0.43 0.4", width="256", height="256")  # fmt: skip
-        ET.SubElement(asset, "material", name="floor", texture="floor", texrepeat="8 8")
-        ET.SubElement(asset, "material", name="white", rgba="0.93 0.93 0.93 1", specular="0", shininess="0")
-        ET.SubElement(asset, "material", name="black", rgba="0.04 0.04 0.04 1", specular="0", shininess="0")
-        ET.SubElement(asset, "material", name="skin", rgba="0.25 0.27 0.3 1", specular="0.1")
+        _add_look(root, camera)
         for joint in root.iter("joint"):
             joint.set("damping", repr(damping))
             joint.set("frictionloss", repr(friction))
             joint.set("armature", "0.05")
         bodies = {body.get("name"): body for body in root.iter("body")}
-        # rings
-        for marker in model.markers:
-            link, position, normal = self._marker_placement(marker.link, marker.position, marker.normal)
-            body = bodies[link]
-            normal = normal / np.linalg.norm(normal)
-            radius = 0.5 * marker.outer_diameter
-            # three discs 50 um apart, the top face of the white centre exactly at the marker's point
-            for k, (size, material) in enumerate(
-                ((1.5 * radius, "white"), (radius, "black"), (0.5 * marker.inner_diameter, "white"))
-            ):
-                ET.SubElement(
-                    body,
-                    "geom",
-                    name=f"vvstrack_{marker.name}_{k}",
-                    type="cylinder",
-                    size=f"{size!r} 0.00002",
-                    pos=_vector(position - normal * (0.00002 + 0.00005 * (2 - k))),
-                    zaxis=_vector(normal),
-                    material=material,
-                    contype="0",
-                    conaffinity="0",
-                )
+        _add_rings(bodies, model, self._marker_placement)
         # handle on the drawer: a bar across the axis on two standoffs
         drawer = bodies[hand.link]
         axis = np.asarray(hand.axis, float) / np.linalg.norm(hand.axis)
@@ -301,13 +332,7 @@ class DrawerScene:
                             quat=_quaternion_wxyz(R_world))  # fmt: skip
         ET.SubElement(arm, "geom", name="vvstrack_forearm", type="capsule", size="0.02",
                       fromto="0.0 0.0 0.035 0.22 0.0 0.13", material="skin", contype="0", conaffinity="0")  # fmt: skip
-        # the head and its camera
-        R_mj = self.T_w_c_rest.rotation @ _OPTICAL_FROM_MUJOCO
-        head = ET.SubElement(world, "body", name="vvstrack_head", mocap="true",
-                             pos=_vector(self.T_w_c_rest.translation), quat=_quaternion_wxyz(R_mj))  # fmt: skip
-        ET.SubElement(head, "camera", name="vvstrack_camera", **camera_attributes(camera))
-        ET.SubElement(world, "light", pos=_vector(self.T_w_c_rest.translation + [0.0, 0.0, 1.0]), dir="0 0 -1",
-                      diffuse="0.5 0.5 0.5", specular="0 0 0", castshadow="false")  # fmt: skip
+        _add_head(world, self.T_w_c_rest, camera)
         return ET.tostring(root, encoding="unicode")
 
     def _add_surroundings(self, world: ET.Element, object_xml: str) -> None:
@@ -410,6 +435,74 @@ class DrawerScene:
             else:
                 q[7 + i] = self.virtual_values.get(name, 0.0)
         return q
+
+    def close(self) -> None:
+        """Free the renderer's OpenGL context."""
+        if self.renderer is not None:
+            self.renderer.close()
+            self.renderer = None
+
+
+class RobotScene:
+    """A robot on the floor seen by a still camera, moved kinematically (joint values set, no physics).
+
+    The robot is read from its URDF as for :class:`DrawerScene`, with its rings; its root link stands in
+    the world and its joints take the values :meth:`set_joints` gives (a recorded or commanded motion),
+    so the truth is exact. For the robot demo scene (``vvstrack demo --scene arm``).
+
+    Args:
+        model: the robot (URDF and markers; no virtual joints).
+        camera: intrinsics and image size.
+        view: (7,) the pose of F_o in the camera frame (x, y, z, qx, qy, qz, qw).
+        render: build the renderer (False: configurations and ray casts only).
+    """
+
+    def __init__(self, model: ArticulatedModel, camera: Camera, view: np.ndarray, *, render: bool = True) -> None:
+        import mujoco
+
+        if model.virtual_joints:
+            raise VvstrackError(f"{model.robot_name}: the robot scene places rings on physical links only")
+        self._mujoco = mujoco
+        self.model = model
+        self.camera = camera
+        self._view = np.asarray(view, dtype=float)[:7].copy()
+        T_w_c = model.base_in_root * pin.XYZQUATToSE3(self._view).inverse()
+        root = ET.fromstring(_urdf_as_mjcf(model))
+        _add_look(root, camera)
+        bodies = {body.get("name"): body for body in root.iter("body")}
+        bodies[model.root_link] = bodies.get(model.root_link, root.find("worldbody"))
+        _add_rings(bodies, model, lambda link, position, normal: (link, position, normal))
+        world = root.find("worldbody")
+        assert world is not None
+        ET.SubElement(world, "geom", name="vvstrack_floor", type="plane", size="4 4 0.1", pos="0 0 -0.001",
+                      material="floor", contype="0", conaffinity="0")  # fmt: skip
+        ET.SubElement(world, "geom", name="vvstrack_wall", type="box", size="0.02 3 1.5", pos="-1.5 0 1.0",
+                      rgba="0.7 0.72 0.74 1", contype="0", conaffinity="0")  # fmt: skip
+        _add_head(world, T_w_c, camera)
+        self.mj = mujoco.MjModel.from_xml_string(ET.tostring(root, encoding="unicode"))
+        self.data = mujoco.MjData(self.mj)
+        self._addresses = {name: int(self.mj.joint(name).qposadr[0]) for name in model.joint_names}
+        self._camera_id = int(self.mj.camera("vvstrack_camera").id)
+        self.renderer = _renderer(self.mj, camera) if render else None
+        self.set_joints(dict(zip(model.joint_names, model.initial_guess[7:])))
+
+    def set_joints(self, values: dict[str, float]) -> None:
+        """Put the joints at ``values`` (name -> rad or m) and update the placements."""
+        for name, value in values.items():
+            self.data.qpos[self._addresses[name]] = value
+        self._mujoco.mj_forward(self.mj, self.data)
+
+    def truth(self) -> np.ndarray:
+        """(7 + n,) the configuration the camera sees: F_o in the camera frame, the joints."""
+        joints = [float(self.data.qpos[self._addresses[name]]) for name in self.model.joint_names]
+        return np.concatenate([self._view, joints])
+
+    def render(self) -> np.ndarray:
+        """The camera image (H, W, 3), BGR uint8 as OpenCV expects."""
+        if self.renderer is None:
+            raise VvstrackError("this scene was built without a renderer")
+        self.renderer.update_scene(self.data, camera=self._camera_id)
+        return np.ascontiguousarray(self.renderer.render()[:, :, ::-1])
 
     def close(self) -> None:
         """Free the renderer's OpenGL context."""
