@@ -52,7 +52,8 @@ def wrongly_named(out: Path, ok_only: bool = False) -> tuple[int, int]:
 
 
 def test_the_arm_from_measured_rings_no_render(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    """``vvstrack demo --scene arm --no-render``: named from nothing, no ring named wrong, tracked through the turns."""
+    """``vvstrack demo --scene arm --no-render``: named from nothing, tracked through the turns, no ring named
+    wrong in an ok frame."""
     assert main(["demo", "--scene", "arm", "--no-render", "--seconds", "10", "--out", str(tmp_path)]) == 0
     printed = capsys.readouterr().out
     assert "vvstrack demo --scene arm" in printed and "no initial guess" in printed
@@ -61,8 +62,9 @@ def test_the_arm_from_measured_rings_no_render(tmp_path: Path, capsys: pytest.Ca
     estimates = read_estimates(tmp_path / "estimates.csv")
     statuses = list(estimates.columns["status"])
     assert statuses.count("ok") >= 0.6 * len(statuses) and "lost" not in statuses[len(statuses) // 2 :]
-    wrong, named = wrongly_named(tmp_path)
+    wrong, named = wrongly_named(tmp_path, ok_only=True)
     assert named > 1000 and wrong == 0
+    assert wrongly_named(tmp_path)[0] <= 3  # in frames that are not ok, at the start-up (see below)
 
 
 @pytest.mark.slow

@@ -25,7 +25,6 @@ from typing import TextIO
 import cv2
 import numpy as np
 
-from .associate import Associator
 from .data import load_arm
 from .demo import camera_image
 from .estimate import Estimator, State
@@ -41,8 +40,6 @@ from .track import Tracker, TrackResult
 FPS = 30.0
 #: where the camera stands in the arm's base frame: 1.7 m in front, a little to its left, above the base
 EYE, TARGET, UP = np.array([1.6, 0.45, 0.75]), np.array([0.0, 0.0, 0.55]), np.array([0.0, 0.0, 1.0])
-#: the start-up search's CPU budget per frame [s]: one hypothesis of this arm takes up to about 0.1 s
-STARTUP_BUDGET_S = 0.2
 
 
 def arm_motion(t: float) -> dict[str, float]:
@@ -75,8 +72,7 @@ def run_arm_demo(
     out.mkdir(parents=True, exist_ok=True)
     view = View(EYE, TARGET, UP).base_pose()
     scene = RobotScene(model, camera, view, render=render)
-    tracker = Tracker(model, camera, estimator=Estimator(model, camera),
-                      associator=Associator(model, camera, budget_s=STARTUP_BUDGET_S))  # fmt: skip
+    tracker = Tracker(model, camera, estimator=Estimator(model, camera))
     rng = np.random.default_rng(seed)
     overlay = None
     if render:

@@ -415,8 +415,10 @@ class Associator:
         valid: list[tuple[int, ...]] = []
         best_n = 0
         tried = 0
+        grown = False  # a naming was grown this search: until then the budget does not stop it, so that a
+        # search whose base poses alone use up the budget still moves on (the next one resumes after it)
         for base_rows, q_pin in ordered:
-            if budget.spent():
+            if budget.spent() and grown:
                 break
             tried += 1
             named = sum(r >= 0 for r in base_rows)
@@ -426,8 +428,9 @@ class Associator:
                 continue  # its base markers are named within a solution already found
             if best_n and self._reachable(rings, base_rows, q_pin) < best_n:
                 continue  # the loci of its joint markers reach too few detections to rival the best
-            if budget.spent():
+            if budget.spent() and grown:
                 break
+            grown = True
             if named > 3:  # over-determined: the base markers alone must fit
                 budget.hypotheses -= 1
                 base = self._fit(rings, base_rows, q_pin)
