@@ -3,9 +3,13 @@ views, efficiency against the Cramer-Rao bound, virtual joints, unobserved and l
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pinocchio as pin
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import vvstrack as vt
 from vvstrack.exceptions import InputError
@@ -402,3 +406,18 @@ def test_a_jump_with_a_marginal_fit_is_flagged(printer: vt.ArticulatedModel, cam
     state = estimator.update(pixels, 20 / 30)
     assert state.rejected == ("m2",)
     assert state.status == "degraded" and any("jump" in r or "precise" in r for r in state.reasons), state.reasons
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.floats(0.01, 5.0), min_size=1, max_size=200), st.integers(1, 40))
+def test_the_running_noise_is_the_median_of_the_window(costs: list[float], window: int) -> None:
+    """The noise scale's running median (kept sorted as frames come) equals numpy's over the last frames."""
+    from vvstrack.estimate.checks import chi_square_quantile
+    from vvstrack.estimate.noise import NoiseScale
+
+    noise = NoiseScale(window=window, min_frames=1, floor=1e-9)
+    dof = 4
+    for k, cost in enumerate(costs):
+        noise.observe(cost, dof)
+        recent = np.array(costs[max(0, k + 1 - window) : k + 1]) / dof / (chi_square_quantile(dof, 0.5) / dof)
+        assert noise.value == pytest.approx(math.sqrt(float(np.median(recent))), rel=1e-12)

@@ -216,6 +216,7 @@ class Associator:
         self._plane_coordinates = self._in_plane(self._anchor_points)
         self._resume = 0
         self._expected = ExpectedMarkers(model)
+        self._last_prediction: tuple[np.ndarray, np.ndarray] | None = None  # (a read-only q, its pixels)
 
     # -- construction -------------------------------------------------------------------------------
 
@@ -313,10 +314,15 @@ class Associator:
         NaN for a marker the camera cannot see there: behind it, turned away, or hidden by the object's
         own links (:class:`~vvstrack.geometry.ExpectedMarkers`), so that no ring is named after it.
         """
+        last = self._last_prediction
+        if last is not None and last[0] is q:  # the tracker predicts at one state's q twice a frame
+            return last[1].copy()
         q_pin = self.model.pinocchio_from_configuration(q)
         positions = self.model.core.marker_positions(q_pin)
         pixels = self.camera.project(positions)
         pixels[~self._expected(q_pin, positions)] = np.nan
+        if not q.flags.writeable:  # a State's q never changes: its prediction can be kept
+            self._last_prediction = (q, pixels.copy())
         return pixels
 
     def track(self, centres: np.ndarray, q: np.ndarray) -> Naming:

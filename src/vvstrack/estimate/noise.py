@@ -11,10 +11,9 @@ never goes below a floor. Until enough frames are seen the prior is used.
 
 from __future__ import annotations
 
+import bisect
 import math
 from collections import deque
-
-import numpy as np
 
 from ..exceptions import InputError
 from .checks import chi_square_quantile
@@ -50,7 +49,8 @@ class NoiseScale:
         self.prior = float(prior)
         self.floor = float(floor)
         self.min_frames = int(min_frames)
-        self._samples: deque[float] = deque(maxlen=int(window))
+        self._samples: deque[float] = deque(maxlen=int(window))  # in arrival order
+        self._sorted: list[float] = []  # the same, sorted: the median each frame without sorting again
         self._value = self.known if self.known is not None else self.prior
 
     @property
@@ -64,6 +64,11 @@ class NoiseScale:
             return
         variance = cost / dof / (chi_square_quantile(dof, 0.5) / dof)
         if math.isfinite(variance):
+            if len(self._samples) == self._samples.maxlen:
+                del self._sorted[bisect.bisect_left(self._sorted, self._samples[0])]
             self._samples.append(variance)
-            if len(self._samples) >= self.min_frames:
-                self._value = max(self.floor, math.sqrt(float(np.median(self._samples))))
+            bisect.insort(self._sorted, variance)
+            n = len(self._sorted)
+            if n >= self.min_frames:
+                median = self._sorted[n // 2] if n % 2 else 0.5 * (self._sorted[n // 2 - 1] + self._sorted[n // 2])
+                self._value = max(self.floor, math.sqrt(median))
