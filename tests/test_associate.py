@@ -188,3 +188,35 @@ def test_start_up_search_in_clutter_is_bounded_and_right(printer: vt.Articulated
         # the budget is checked between hypotheses: a search ends within it plus the hypothesis under way
         assert np.median(times) < associator.budget_s and max(times) < 2 * associator.budget_s
         assert right >= 17
+
+
+def test_the_reach_bound_equals_the_groups_and_prunes_only_what_they_would(tmp_path) -> None:  # noqa: ANN001
+    """The search's pruning bound (cheap sphere counts, tightened group by group) against every group's loci."""
+    from vvstrack.associate import _Budget, _Rings
+    from vvstrack.sim.synthetic import measure_rings
+
+    from .humanoid import boxman_configuration, write_boxman
+
+    model = vt.ArticulatedModel.from_markers_file(write_boxman(tmp_path))
+    camera = vt.Camera(900.0, 900.0, 639.5, 359.5, 1280, 720)
+    associator = Associator(model, camera)
+    rng = np.random.default_rng(4)
+    checked = pruned = 0
+    for _ in range(2):
+        q = boxman_configuration(model, rng)
+        detections, _ = measure_rings(model, camera, q, rng)
+        rings = _Rings(detections.centres, detections.positions)
+        R, t = associator._base_hypotheses(detections, _Budget(10**6, 1e6))
+        for base_rows, q_pin in list(associator._base_namings(rings, R, t).items())[:40]:
+            q_user = model.configuration_from_pinocchio(q_pin)
+            exact = sum(r >= 0 for r in base_rows) + sum(
+                associator._group_options(rings, base_rows, q_user, group, most_only=True)[1]
+                for group in associator._groups
+            )
+            assert associator._reachable(rings, base_rows, q_pin) == exact
+            for enough in (exact - 3, exact, exact + 1, exact + 6):
+                bound = associator._reachable(rings, base_rows, q_pin, enough=enough)
+                assert (bound < enough) == (exact < enough) and bound >= exact
+                pruned += bound < enough
+            checked += 1
+    assert checked >= 40 and pruned > 0

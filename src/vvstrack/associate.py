@@ -122,6 +122,17 @@ class _Candidate:
     ambiguous: tuple[str, ...] = ()
 
 
+class _Pose(NamedTuple):
+    """A base pose's share of every group's options: the free detections, their 3D, the pose, the gate."""
+
+    free: np.ndarray  # (F,) detection rows not named
+    points: np.ndarray | None  # (F, 3) their rings' own 3D in F_c [m]
+    tolerance: np.ndarray | None  # (F,) how far a ring's 3D may be from a locus point [m]
+    R: np.ndarray  # (3, 3) the base's rotation in F_c
+    t: np.ndarray  # (3,) its position [m]
+    gate: float  # largest distance of a detection to a marker's locus point [px]
+
+
 @dataclass(frozen=True)
 class _Group:
     """Joint-dependent markers moved by the same chain of joints, with their loci in F_o."""
@@ -212,6 +223,9 @@ class Associator:
         self._anchor_distances = np.linalg.norm(self._anchor_points[:, None] - self._anchor_points[None], axis=2)
         self._anchor_triples = self._conditioned_triples()
         self._groups = self._marker_groups(at_origin)
+        self._group_centres = np.array([group.centre for group in self._groups]).reshape(-1, 3)
+        self._group_radii = np.array([group.radius for group in self._groups])
+        self._widest_first = np.argsort(-self._group_radii, kind="stable").tolist()
         self._affine = self._affine_frame()
         self._plane_coordinates = self._in_plane(self._anchor_points)
         self._resume = 0
@@ -432,7 +446,7 @@ class Associator:
                 continue  # cannot name as many markers as a solution already found
             if any(_sub_naming(base_rows, bigger) for bigger in valid):
                 continue  # its base markers are named within a solution already found
-            if best_n and self._reachable(rings, base_rows, q_pin) < best_n:
+            if best_n and self._reachable(rings, base_rows, q_pin, enough=best_n) < best_n:
                 continue  # the loci of its joint markers reach too few detections to rival the best
             if budget.spent() and grown:
                 break
@@ -724,41 +738,76 @@ class Associator:
             namings[tuple(rows)] = self._q_pin(R[h], t[h])
         return namings
 
+    def _at_pose(self, rings: _Rings, rows: list[int] | tuple[int, ...], q: np.ndarray) -> _Pose:
+        """What every group's options at base pose q with ``rows`` named share (computed once for all groups)."""
+        taken = set(rows)
+        free = np.array([d for d in range(len(rings.centres)) if d not in taken], dtype=np.intp)
+        points = tolerance = None
+        if rings.positions is not None and len(free):
+            points = rings.positions[free, 0]  # (F, 3)
+            tolerance = 0.01 + 2 * self.depth_tolerance * np.abs(points[:, 2])
+        R = matrix_from_quaternion_xyzw(q[3:7])
+        gate = 2 * self.inlier_px + 0.1 * _scale_px(self.camera.project(self.model.marker_positions(q)))
+        return _Pose(free, points, tolerance, R, np.asarray(q[:3], dtype=float), gate)
+
     def _group_options(
-        self, rings: _Rings, rows: list[int] | tuple[int, ...], q: np.ndarray, group: _Group, most_only: bool = False
+        self,
+        rings: _Rings,
+        rows: list[int] | tuple[int, ...],
+        q: np.ndarray,
+        group: _Group,
+        most_only: bool = False,
+        pose: _Pose | None = None,
     ) -> tuple[np.ndarray, Any]:
         """The free detections, and the group's assignments to them that explain most markers at base pose q.
 
         With the rings' own 3D, a detection whose 3D is outside the sphere bounding the group's loci is not
         free for it (a distractor ring at another depth). With ``most_only``, only how many markers the
         best assignment explains (an int: what :meth:`_reachable` needs, without listing assignments).
+        ``pose``: :meth:`_at_pose` of the same rows and q, if the caller has it.
         """
-        taken = set(rows)
-        free = np.array([d for d in range(len(rings.centres)) if d not in taken], dtype=np.intp)
+        pose = pose or self._at_pose(rings, rows, q)
+        free = pose.free
         if not len(free):
             return free, 0 if most_only else []
-        R = matrix_from_quaternion_xyzw(q[3:7])
         allowed = None
-        in_camera = group.loci @ R.T + q[:3]  # (S, g, 3)
-        if rings.positions is not None:  # a ring's own 3D must be near the locus point it would be
-            points = rings.positions[free, 0]  # (F, 3)
-            tolerance = 0.01 + 2 * self.depth_tolerance * np.abs(points[:, 2])
-            near = np.linalg.norm(points - (R @ group.centre + q[:3]), axis=1) <= group.radius + tolerance
-            free, points, tolerance = free[near], points[near], tolerance[near]
-            if not len(free):
-                return free, 0 if most_only else []
-            allowed = np.linalg.norm(in_camera[:, :, None, :] - points[None, None], axis=3) <= tolerance  # (S, g, F)
+        in_camera = group.loci @ pose.R.T + pose.t  # (S, g, 3)
+        if pose.points is not None and pose.tolerance is not None:  # a ring's 3D must be near its locus point
+            offset = pose.points - (pose.R @ group.centre + pose.t)
+            near = np.einsum("fk,fk->f", offset, offset) <= (group.radius + pose.tolerance) ** 2
+            if not near.any():
+                return free[near], 0 if most_only else []
+            free, points, tolerance = free[near], pose.points[near], pose.tolerance[near]
+            gap = in_camera[:, :, None, :] - points  # (S, g, F, 3)
+            allowed = np.einsum("sgfk,sgfk->sgf", gap, gap) <= tolerance**2
         loci = self.camera.project(in_camera.reshape(-1, 3)).reshape(len(group.samples), -1, 2)
-        gate = 2 * self.inlier_px + 0.1 * _scale_px(self.camera.project(self.model.marker_positions(q)))
-        return free, _assignments(loci, rings.centres[free], gate, allowed, most_only)
+        return free, _assignments(loci, rings.centres[free], pose.gate, allowed, most_only)
 
-    def _reachable(self, rings: _Rings, base_rows: tuple[int, ...], q_pin: np.ndarray) -> int:
-        """An upper bound of the markers a base naming can grow to: its own and what the loci can reach."""
+    def _reachable(self, rings: _Rings, base_rows: tuple[int, ...], q_pin: np.ndarray, enough: int = 0) -> int:
+        """An upper bound of the markers a base naming can grow to: its own and what the loci can reach.
+
+        Each group's bound is first the cheap one, its marker count or the free rings whose own 3D lies
+        in the sphere bounding its loci if fewer, then, group by group, what its loci can reach; as soon as
+        the bound falls below ``enough`` (the best naming found so far) it is returned: the naming cannot
+        rival the best, and the rest need not be computed.
+        """
         q = self.model.configuration_from_pinocchio(q_pin)
         reach = sum(r >= 0 for r in base_rows)
-        for group in self._groups:
-            reach += self._group_options(rings, base_rows, q, group, most_only=True)[1]
-        return reach
+        pose = self._at_pose(rings, base_rows, q)
+        cheap = np.array([len(group.markers) for group in self._groups])
+        if pose.points is not None and pose.tolerance is not None and len(self._groups):
+            centres = self._group_centres @ pose.R.T + pose.t  # (G, 3)
+            offset = pose.points[None, :, :] - centres[:, None, :]  # (G, F, 3)
+            inside = np.einsum("gfk,gfk->gf", offset, offset) <= (self._group_radii[:, None] + pose.tolerance) ** 2
+            cheap = np.minimum(cheap, inside.sum(axis=1))
+        bound = reach + int(cheap.sum())
+        for g in self._widest_first:  # the loosest cheap bounds are tightened first
+            if bound < enough:
+                break
+            if cheap[g]:
+                exact = self._group_options(rings, base_rows, q, self._groups[g], most_only=True, pose=pose)[1]
+                bound -= int(cheap[g]) - exact
+        return bound
 
     def _grown_candidate(
         self, rings: _Rings, base_rows: tuple[int, ...], q_pin: np.ndarray, groups: Sequence[_Group], budget: _Budget
@@ -887,7 +936,8 @@ def _assignments(
         (markers matched, their total distance, the best sample, detection index per marker or -1),
         most matched first, each assignment once.
     """
-    distance = np.linalg.norm(loci[:, :, None, :] - free[None, None, :, :], axis=3)  # (S, g, F)
+    offset = loci[:, :, None, :] - free[None, None, :, :]
+    distance = np.sqrt(np.einsum("sgfk,sgfk->sgf", offset, offset))  # (S, g, F)
     distance = np.where(np.isfinite(distance), distance, np.inf)
     if allowed is not None:
         distance = np.where(allowed, distance, np.inf)
