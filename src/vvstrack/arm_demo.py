@@ -22,7 +22,6 @@ import time
 from pathlib import Path
 from typing import TextIO
 
-import cv2
 import numpy as np
 
 from .data import load_arm
@@ -74,14 +73,12 @@ def run_arm_demo(
     scene = RobotScene(model, camera, view, render=render)
     tracker = Tracker(model, camera, estimator=Estimator(model, camera))
     rng = np.random.default_rng(seed)
-    overlay = None
-    if render:
-        from .io.overlay import Overlay
-
-        overlay = Overlay(model, camera)
     frames = int(round(seconds * FPS))
-    strip_at = set(np.linspace(0, frames - 1, 6).round().astype(int).tolist())
-    strip: list[np.ndarray] = []
+    strip = None
+    if render:
+        from .io.overlay import Overlay, OverlayStrip
+
+        strip = OverlayStrip(Overlay(model, camera), frames)
     states: list[State] = []
     truths: list[np.ndarray] = []
     counts: list[tuple[int, int, int]] = []  # rings the camera can see, detected, named
@@ -117,12 +114,12 @@ def run_arm_demo(
             states.append(state)
             truths.append(q_true)
             counts.append((int(seen.sum()), len(result.detections), sum(n is not None for n in result.names)))
-            if overlay is not None and k in strip_at:
-                strip.append(overlay.draw(image, state, result.detections, result.names))
+            if strip is not None:
+                strip.add(k, image, state, result.detections, result.names)
             bar.update(k + 1, f"t={t:5.2f}s {state.status}")
     scene.close()
-    if strip:
-        cv2.imwrite(str(out / "overlay.png"), np.vstack([np.hstack(strip[:3]), np.hstack(strip[3:6])]))
+    if strip is not None:
+        strip.write(out / "overlay.png")
     summary = arm_summary(states, truths, model)
     first = int(summary["startup_frames"])
     summary["startup_ms"] = 1e3 * sum(frame_times[: first + 1])

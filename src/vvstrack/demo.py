@@ -159,14 +159,12 @@ def run_demo(
     baseline = RigidBaseline(model)
     controller = DrawerController()
     rng = np.random.default_rng(seed)
-    overlay = None
-    if render:
-        from .io.overlay import Overlay
-
-        overlay = Overlay(model, camera)
     frames = int(round(seconds * FPS))
-    strip_at = set(np.linspace(0, frames - 1, 6).round().astype(int).tolist())
-    strip: list[np.ndarray] = []
+    strip = None
+    if render:
+        from .io.overlay import Overlay, OverlayStrip
+
+        strip = OverlayStrip(Overlay(model, camera), frames)
     timing = {"render": 0.0, "paper": 0.0, "svd": 0.0, "physics": 0.0}
     states: dict[str, list[State]] = {"converge": [], "paper": [], "svd": []}
     truths: list[np.ndarray] = []
@@ -227,12 +225,12 @@ def run_demo(
             truth_csv.writerow([repr(t), *(repr(float(x)) for x in q_true), repr(target), repr(scene.hand_offset)])
             truths.append(q_true)
             commands.append(target)
-            if overlay is not None and k in strip_at:
-                strip.append(overlay.draw(image, state, rings, names))
+            if strip is not None:
+                strip.add(k, image, state, rings, names)
             bar.update(k + 1, f"t={t:5.2f}s {state.status}")
     scene.close()
-    if strip:
-        cv2.imwrite(str(out / "overlay.png"), np.vstack([np.hstack(strip[:3]), np.hstack(strip[3:6])]))
+    if strip is not None:
+        strip.write(out / "overlay.png")
     summary = _summary(states, truths, commands, schedule, control_from, timing, tracker, frames, model)
     from .report import write_figures
 

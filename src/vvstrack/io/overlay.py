@@ -95,6 +95,32 @@ class Overlay:
         return canvas
 
 
+class OverlayStrip:
+    """Six frames of a run, evenly spaced, drawn with the model reprojected and written as one picture.
+
+    Args:
+        overlay: how a frame is drawn.
+        frames: the run's length (frames 0 .. frames - 1).
+    """
+
+    def __init__(self, overlay: Overlay, frames: int) -> None:
+        self.overlay = overlay
+        self._at = set(np.linspace(0, max(frames - 1, 0), 6).round().astype(int).tolist())
+        self._drawn: list[np.ndarray] = []
+
+    def add(self, k: int, image: np.ndarray, state: State | None, detections: Detections | None, names: tuple) -> None:
+        """Draw frame ``k`` if it is one of the six."""
+        if k in self._at:
+            self._drawn.append(self.overlay.draw(image, state, detections, names))
+
+    def write(self, path: Path) -> None:
+        """The drawn frames in two rows of three (nothing if none was drawn)."""
+        if len(self._drawn) >= 6:
+            cv2.imwrite(str(path), np.vstack([np.hstack(self._drawn[:3]), np.hstack(self._drawn[3:6])]))
+        elif self._drawn:
+            cv2.imwrite(str(path), np.hstack(self._drawn))
+
+
 class OverlayVideo:
     """An overlay video (MPEG-4) of the model reprojected on each input frame; closed however the run ends.
 

@@ -22,7 +22,7 @@ import tempfile
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
+from typing import Any, Callable
 
 import numpy as np
 import pinocchio as pin
@@ -194,7 +194,29 @@ def _renderer(mj: object, camera: Camera) -> object:
         ) from None
 
 
-class DrawerScene:
+class _RenderedScene:
+    """What both scenes share: MuJoCo's model and data, the camera, its offscreen renderer."""
+
+    mj: Any
+    data: Any
+    renderer: Any
+    _camera_id: int
+
+    def render(self) -> np.ndarray:
+        """The camera image (H, W, 3), BGR uint8 as OpenCV expects."""
+        if self.renderer is None:
+            raise VvstrackError("this scene was built without a renderer")
+        self.renderer.update_scene(self.data, camera=self._camera_id)
+        return np.ascontiguousarray(self.renderer.render()[:, :, ::-1])
+
+    def close(self) -> None:
+        """Free the renderer's OpenGL context."""
+        if self.renderer is not None:
+            self.renderer.close()
+            self.renderer = None
+
+
+class DrawerScene(_RenderedScene):
     """Physics and rendering of the drawer experiment.
 
     Args:
@@ -394,13 +416,6 @@ class DrawerScene:
             return 0.3
         return 0.45 + 0.28 * np.sin(2 * np.pi * (t - 4.0) / 6.0 - 0.565)
 
-    def render(self) -> np.ndarray:
-        """The camera image (H, W, 3), BGR uint8 as OpenCV expects."""
-        if self.renderer is None:
-            raise VvstrackError("this scene was built without a renderer")
-        self.renderer.update_scene(self.data, camera=self._camera_id)
-        return np.ascontiguousarray(self.renderer.render()[:, :, ::-1])
-
     def forward(self) -> None:
         """Update MuJoCo's derived quantities (placements) after the head or the hand moved."""
         self._mujoco.mj_forward(self.mj, self.data)
@@ -436,14 +451,8 @@ class DrawerScene:
                 q[7 + i] = self.virtual_values.get(name, 0.0)
         return q
 
-    def close(self) -> None:
-        """Free the renderer's OpenGL context."""
-        if self.renderer is not None:
-            self.renderer.close()
-            self.renderer = None
 
-
-class RobotScene:
+class RobotScene(_RenderedScene):
     """A robot on the floor seen by a still camera, moved kinematically (joint values set, no physics).
 
     The robot is read from its URDF as for :class:`DrawerScene`, with its rings; its root link stands in
@@ -496,16 +505,3 @@ class RobotScene:
         """(7 + n,) the configuration the camera sees: F_o in the camera frame, the joints."""
         joints = [float(self.data.qpos[self._addresses[name]]) for name in self.model.joint_names]
         return np.concatenate([self._view, joints])
-
-    def render(self) -> np.ndarray:
-        """The camera image (H, W, 3), BGR uint8 as OpenCV expects."""
-        if self.renderer is None:
-            raise VvstrackError("this scene was built without a renderer")
-        self.renderer.update_scene(self.data, camera=self._camera_id)
-        return np.ascontiguousarray(self.renderer.render()[:, :, ::-1])
-
-    def close(self) -> None:
-        """Free the renderer's OpenGL context."""
-        if self.renderer is not None:
-            self.renderer.close()
-            self.renderer = None
