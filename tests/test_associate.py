@@ -220,3 +220,44 @@ def test_the_reach_bound_equals_the_groups_and_prunes_only_what_they_would(tmp_p
                 pruned += bound < enough
             checked += 1
     assert checked >= 40 and pruned > 0
+
+
+def test_a_link_that_came_back_is_grown_from_the_estimate_and_a_lone_ring_is_not_guessed() -> None:
+    """Associator.extend names the rings of a link none of whose rings was named (its joint moved while
+    they were hidden), from the tracked naming, and leaves a ring that any name would fit unnamed."""
+    from vvstrack.data import load_arm
+    from vvstrack.geometry import View
+    from vvstrack.sim.synthetic import measure_rings
+
+    model, camera = load_arm()
+    associator = Associator(model, camera)
+    rng = np.random.default_rng(8)
+    grown = 0
+    for _ in range(6):
+        q = model.initial_guess.copy()
+        q[:7] = View(np.array([1.6, 0.45, 0.75]), np.array([0.0, 0.0, 0.55]), np.array([0.0, 0.0, 1.0])).base_pose()
+        q[7:] = (rng.uniform(-0.6, 0.6), rng.uniform(0.0, 0.5), rng.uniform(-0.2, 0.8), rng.uniform(-0.5, 0.5))
+        detections, truth = measure_rings(model, camera, q, rng)
+        later = {n for n in truth if n[0] in "fh"}  # the forearm and hand: hidden, then back elsewhere
+        if not any(n.startswith("f") for n in later):
+            continue
+        names = tuple(None if n in later else n for n in truth)
+        estimate = q.copy()
+        estimate[7 + model.joint_names.index("elbow")] += 0.35  # where the forearm was when last seen
+        estimate[7 + model.joint_names.index("wrist")] -= 0.3
+        extended = associator.extend(detections, names, estimate)
+        if extended is not None:  # None: the link's assignments fit alike, nothing is guessed
+            assert extended.status == "ok"
+            for name, right in zip(extended.names, truth):
+                assert name is None or name == right  # never a wrong name
+            assert sum(n is not None for n in extended.names) > sum(n is not None for n in names)
+            grown += 1
+        # the hand's ring alone, the forearm out of view: elbow and wrist both unobserved, any name fits
+        keep = [k for k, n in enumerate(truth) if not n.startswith("f")]
+        hand = [k for k in keep if truth[k].startswith("h")][:1]
+        rest = [k for k in keep if not truth[k].startswith("h")]
+        lone = detections.subset(rest + hand)
+        names = tuple(truth[k] for k in rest) + (None,) * len(hand)
+        if hand:
+            assert associator.extend(lone, names, estimate) is None
+    assert grown >= 3

@@ -517,6 +517,54 @@ class Associator:
         error_px = math.sqrt(best.cost / best.n)
         return Association(tuple(names), status, q, error_px, gap, solved, best.ambiguous + unsure, complete)
 
+    @single_blas_thread
+    def extend(self, detections: Detections, names: Sequence[str | None], q: np.ndarray) -> Association | None:
+        """Name rings left unnamed while tracking: grow from the estimate q the links with no ring named.
+
+        Such a link's rings all left the view and came back with its joint moved. This is the growth of
+        the start-up search started from the tracked naming instead of base poses: each link's
+        assignments to the unnamed rings are solved with everything named, and a link is named only if
+        one assignment fits clearly better than the others and its rings over-determine the joints they
+        newly observe (one ring on a link whose two joints are both unobserved fits under any name).
+        Returns the extended naming (``ok``), or None if no ring more was named.
+        """
+        p = len(self.model.marker_names)
+        rows = [-1] * p
+        for row, name in enumerate(names):
+            if name is not None:
+                rows[self.model.marker_index[name]] = row
+        unnamed = sum(name is None for name in names)
+        groups = [group for group in self._groups if all(rows[m] < 0 for m in group.markers)]
+        if not unnamed or not groups or sum(r >= 0 for r in rows) < 3:
+            return None
+        rings = _Rings(detections.centres, detections.positions if detections.has_3d else None)
+        q_pin = self.model.pinocchio_from_configuration(q)
+        support = self.model.marker_support
+        observed = support[[m for m in range(p) if rows[m] >= 0]].any(axis=0)
+        named_before = sum(r >= 0 for r in rows)
+        ambiguous: tuple[str, ...] = ()
+        for group in groups:  # the tree's order: a link's parents are named before it
+            grown, q_start, unsure, _, last = self._grow(rings, tuple(rows), q_pin, [group])
+            ambiguous += unsure
+            added = [m for m in group.markers if grown[m] >= 0]
+            newly = support[added].any(axis=0) & ~observed if added else observed & False
+            if not added or 2 * len(added) <= int(newly.sum()):
+                continue  # nothing, or rings that any naming would fit (no redundancy for their new joints)
+            rows, observed = list(grown), observed | newly
+            q_pin = last.q_pin if last is not None else q_start
+        if sum(r >= 0 for r in rows) <= named_before:
+            return None
+        candidate = self._fit(rings, tuple(rows), q_pin)
+        if candidate is None or not self._seen_where_named(candidate):
+            return None
+        extended: list[str | None] = [None] * len(names)
+        for marker, row in enumerate(candidate.rows):
+            if row >= 0:
+                extended[row] = self.model.marker_names[marker]
+        q_user = self.model.configuration_from_pinocchio(candidate.q_pin)
+        error_px = math.sqrt(candidate.cost / candidate.n)
+        return Association(tuple(extended), Status.OK, q_user, error_px, ambiguous_markers=ambiguous)
+
     def _symmetric_rival(self, centres: np.ndarray, best: _Candidate) -> float:
         """Chi-square gap to the best other naming of the same rings among the base markers (inf if none).
 

@@ -173,8 +173,9 @@ class Tracker:
 
         A marker may have come back far from its prediction (its joint moved while it was hidden). On
         the first such frame, whenever a ring more is left unnamed, and every ``reacquire_frames``
-        frames, the start-up search runs on the frame; a consistent naming that explains more markers
-        replaces the tracked one.
+        frames, the links none of whose rings is named are grown from the estimate
+        (:meth:`Associator.extend`), or when that names nothing the start-up search runs on the frame;
+        a consistent naming that explains more markers replaces the tracked one.
         """
         assert self.last is not None
         names = self.last.names
@@ -190,7 +191,10 @@ class Tracker:
         self._since_search = 0
         self._unnamed_at_search = unnamed
         start = time.perf_counter()
-        association = self.associator.search(detections)
+        # first the links none of whose rings is named, grown from the estimate; else the whole search
+        association = self.associator.extend(detections, names, self.last.state.q)
+        if association is None:
+            association = self.associator.search(detections)
         self.timing["name"] += time.perf_counter() - start
         better = sum(n is not None for n in association.names) > sum(n is not None for n in names)
         if association.status is Status.OK and association.q is not None and better:
