@@ -24,6 +24,7 @@ from typing import TextIO
 
 import numpy as np
 
+from .associate import Associator
 from .data import load_arm
 from .demo import camera_image
 from .estimate import Estimator, State
@@ -37,6 +38,10 @@ from .sim.synthetic import measure_rings
 from .track import Tracker, TrackResult
 
 FPS = 30.0
+#: the naming search's CPU budget per frame [s]. This arm's whole search takes 70-90 ms here; a search
+#: cut short names nothing unless it names every ring in view, and at the start-up some ring in view
+#: usually cannot be named, so with the default 20 ms the start-up would depend on the machine's speed
+SEARCH_BUDGET_S = 0.25
 #: where the camera stands in the arm's base frame: 1.7 m in front, a little to its left, above the base
 EYE, TARGET, UP = np.array([1.6, 0.45, 0.75]), np.array([0.0, 0.0, 0.55]), np.array([0.0, 0.0, 1.0])
 
@@ -71,7 +76,8 @@ def run_arm_demo(
     out.mkdir(parents=True, exist_ok=True)
     view = View(EYE, TARGET, UP).base_pose()
     scene = RobotScene(model, camera, view, render=render)
-    tracker = Tracker(model, camera, estimator=Estimator(model, camera))
+    associator = Associator(model, camera, budget_s=SEARCH_BUDGET_S)
+    tracker = Tracker(model, camera, estimator=Estimator(model, camera), associator=associator)
     rng = np.random.default_rng(seed)
     frames = int(round(seconds * FPS))
     strip = None
