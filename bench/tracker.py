@@ -42,8 +42,9 @@ def demo_frames(model: vt.ArticulatedModel, camera: vt.Camera) -> tuple[list[np.
     """The demo's scene rendered by MuJoCo (or exact ring renders of the same motion without OpenGL)."""
     rng = np.random.default_rng(0)
     try:
-        from vvstrack.demo import camera_image, head_sway, printer_hand
+        from vvstrack.demo import head_sway, printer_hand
         from vvstrack.sim.scene import DrawerScene, ensure_gl
+        from vvstrack.sim.synthetic import camera_image
 
         ensure_gl()
         scene = DrawerScene(model, camera, oblique_view(model), printer_hand(), render=True)

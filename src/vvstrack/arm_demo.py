@@ -26,7 +26,6 @@ import numpy as np
 
 from .associate import Associator
 from .data import load_arm
-from .demo import camera_image
 from .estimate import Estimator, State
 from .geometry import View, marker_visibility
 from .io.csv_files import DetectionsWriter, EstimatesWriter
@@ -34,7 +33,7 @@ from .io.progress import Progress
 from .model import ArticulatedModel
 from .rotations import angle_between, matrix_from_quaternion_xyzw
 from .sim.scene import RobotScene, ensure_gl
-from .sim.synthetic import measure_rings
+from .sim.synthetic import camera_image, measure_rings
 from .track import Tracker, TrackResult
 
 FPS = 30.0

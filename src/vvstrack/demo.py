@@ -21,7 +21,6 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING, TextIO
 
-import cv2
 import numpy as np
 
 from .camera import Camera
@@ -35,7 +34,7 @@ from .rotations import angle_between, matrix_from_quaternion_xyzw
 from .sim.controller import DrawerController
 from .sim.scenario import DEFAULT_SCHEDULE, command_at, head_sway, oblique_view
 from .sim.scene import DrawerScene, Hand, ensure_gl
-from .sim.synthetic import measure_rings
+from .sim.synthetic import camera_image, measure_rings
 from .status import Status
 from .track import Tracker, TrackResult
 
@@ -52,13 +51,6 @@ DISTANCE_JOINT = "drawer_marker_distance"
 def printer_hand() -> Hand:
     """The grasp of the printer's drawer: the handle bar on the ``rack`` link, 2 mm of play each side."""
     return Hand(link=DRAWER_JOINT, handle_xyz=(0.1905, 0.0, 0.0), axis=(1.0, 0.0, 0.0), backlash=0.002)
-
-
-def camera_image(image: np.ndarray, rng: np.random.Generator, blur_px: float = 0.6, noise: float = 2.0) -> np.ndarray:
-    """A rendered frame as a camera gives it: optics blur and sensor noise [grey levels]."""
-    blurred = cv2.GaussianBlur(image.astype(np.float32), (0, 0), blur_px)
-    noisy = blurred + rng.normal(0.0, noise, blurred.shape).astype(np.float32)
-    return np.clip(noisy, 0, 255).round().astype(np.uint8)
 
 
 def _svd_state(t: float, fit: RigidEstimate | None, used: list[str], baseline: RigidBaseline) -> State:

@@ -225,6 +225,9 @@ class Estimator:
         precision_loss: a frame whose rejected markers leave a parameter's standard deviation more than
             this many times its recent level (median over the last ok frames) is not ``ok``.
 
+    The settings are read at construction (the compiled core keeps them for every frame); only
+    :attr:`gain` may be replaced afterwards.
+
     Raises:
         InputError: unknown mode, joint name, or a bad initial guess or setting.
     """

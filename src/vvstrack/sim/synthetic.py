@@ -243,3 +243,10 @@ def model_rings(model: ArticulatedModel, q: np.ndarray) -> list[RingPose]:
         RingPose(p, n, marker.outer_diameter, marker.inner_diameter / marker.outer_diameter)
         for p, n, marker in zip(positions, normals, model.markers)
     ]
+
+
+def camera_image(image: np.ndarray, rng: np.random.Generator, blur_px: float = 0.6, noise: float = 2.0) -> np.ndarray:
+    """A rendered frame as a camera gives it: optics blur and sensor noise [grey levels]."""
+    blurred = cv2.GaussianBlur(image.astype(np.float32), (0, 0), blur_px)
+    noisy = blurred + rng.normal(0.0, noise, blurred.shape).astype(np.float32)
+    return np.clip(noisy, 0, 255).round().astype(np.uint8)
