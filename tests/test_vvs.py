@@ -147,9 +147,8 @@ def test_core_step_equals_the_numpy_law(model_name: str, request: pytest.Fixture
             max_iterations=1,
             tolerance_px=1e-2,
             min_depth=0.01,
-            gain=(gain.lambda_max, gain.lambda_min, gain.slope),
-            loss=loss.name,
-            loss_parameter=loss.parameter,
+            gain=gain,
+            loss=loss,
             outlier_threshold=threshold,
         )
         solver = core_solver(model, camera)

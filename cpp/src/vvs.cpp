@@ -38,14 +38,14 @@ void Solver::minimum_norm_solve(const RowMatrix& A, const Eigen::VectorXd& b, Ei
     scale_ = scale_.cwiseInverse();
     gram(A, normal_);
     normal_ = scale_.asDiagonal() * normal_ * scale_.asDiagonal();
-    llt_.compute(normal_);
-    const auto d = llt_.matrixLLT().diagonal();
-    scaled = llt_.info() == Eigen::Success && d.minCoeff() > 1e-3 * d.maxCoeff();
+    normal_llt_.compute(normal_);
+    const auto d = normal_llt_.matrixLLT().diagonal();
+    scaled = normal_llt_.info() == Eigen::Success && d.minCoeff() > 1e-3 * d.maxCoeff();
   }
   if (scaled) {
     x.noalias() = A.transpose() * b;
     x = scale_.cwiseProduct(x);
-    llt_.solveInPlace(x);
+    normal_llt_.solveInPlace(x);
     x = scale_.cwiseProduct(x);
     return;
   }

@@ -352,11 +352,7 @@ class Associator:
             rows = self._resolve(centres, rows, marker, candidates, q)
             if rows[marker] < 0:
                 withheld.append(self.model.marker_names[marker])
-        names: list[str | None] = [None] * len(centres)
-        for marker, row in enumerate(rows):
-            if row >= 0:
-                names[row] = self.model.marker_names[marker]
-        return Naming(tuple(names), tuple(withheld))
+        return Naming(self._names_of(rows, len(centres)), tuple(withheld))
 
     def _gate(self, predicted: np.ndarray) -> float:
         finite = predicted[np.all(np.isfinite(predicted), axis=1)]
@@ -509,13 +505,10 @@ class Associator:
         gap = min(gap, self._symmetric_rival(centres, best))
         q = self.model.configuration_from_pinocchio(best.q_pin)
         rows, unsure = self._verify(centres, best.rows, q)
-        names: list[str | None] = [None] * k
-        for marker, row in enumerate(rows):
-            if row >= 0:
-                names[row] = self.model.marker_names[marker]
+        names = self._names_of(rows, k)
         status = Status.AMBIGUOUS if gap < self.ambiguity_chi2 else Status.OK
         error_px = math.sqrt(best.cost / best.n)
-        return Association(tuple(names), status, q, error_px, gap, solved, best.ambiguous + unsure, complete)
+        return Association(names, status, q, error_px, gap, solved, best.ambiguous + unsure, complete)
 
     @single_blas_thread
     def extend(self, detections: Detections, names: Sequence[str | None], q: np.ndarray) -> Association | None:
@@ -529,10 +522,7 @@ class Associator:
         Returns the extended naming (``ok``), or None if no ring more was named.
         """
         p = len(self.model.marker_names)
-        rows = [-1] * p
-        for row, name in enumerate(names):
-            if name is not None:
-                rows[self.model.marker_index[name]] = row
+        rows = self._rows_of(names)
         unnamed = sum(name is None for name in names)
         groups = [group for group in self._groups if all(rows[m] < 0 for m in group.markers)]
         if not unnamed or not groups or sum(r >= 0 for r in rows) < 3:
@@ -547,9 +537,11 @@ class Associator:
             grown, q_start, unsure, _, last = self._grow(rings, tuple(rows), q_pin, [group])
             ambiguous += unsure
             added = [m for m in group.markers if grown[m] >= 0]
-            newly = support[added].any(axis=0) & ~observed if added else observed & False
-            if not added or 2 * len(added) <= int(newly.sum()):
-                continue  # nothing, or rings that any naming would fit (no redundancy for their new joints)
+            if not added:
+                continue
+            newly = support[added].any(axis=0) & ~observed
+            if 2 * len(added) <= int(newly.sum()):
+                continue  # rings that any naming would fit: no redundancy for the joints they newly observe
             rows, observed = list(grown), observed | newly
             q_pin = last.q_pin if last is not None else q_start
         if sum(r >= 0 for r in rows) <= named_before:
@@ -557,13 +549,26 @@ class Associator:
         candidate = self._fit(rings, tuple(rows), q_pin)
         if candidate is None or not self._seen_where_named(candidate):
             return None
-        extended: list[str | None] = [None] * len(names)
-        for marker, row in enumerate(candidate.rows):
-            if row >= 0:
-                extended[row] = self.model.marker_names[marker]
         q_user = self.model.configuration_from_pinocchio(candidate.q_pin)
         error_px = math.sqrt(candidate.cost / candidate.n)
-        return Association(tuple(extended), Status.OK, q_user, error_px, ambiguous_markers=ambiguous)
+        extended = self._names_of(candidate.rows, len(names))
+        return Association(extended, Status.OK, q_user, error_px, ambiguous_markers=ambiguous)
+
+    def _rows_of(self, names: Sequence[str | None]) -> list[int]:
+        """Detection row per model marker (-1: not named) of per-detection names."""
+        rows = [-1] * len(self.model.marker_names)
+        for row, name in enumerate(names):
+            if name is not None:
+                rows[self.model.marker_index[name]] = row
+        return rows
+
+    def _names_of(self, rows: Sequence[int], k: int) -> tuple[str | None, ...]:
+        """Per-detection names (None: unnamed) of ``k`` detections from a row per model marker."""
+        names: list[str | None] = [None] * k
+        for marker, row in enumerate(rows):
+            if row >= 0:
+                names[row] = self.model.marker_names[marker]
+        return tuple(names)
 
     def _symmetric_rival(self, centres: np.ndarray, best: _Candidate) -> float:
         """Chi-square gap to the best other naming of the same rings among the base markers (inf if none).

@@ -278,6 +278,7 @@ class Solver {
   RowMatrix vvs_A_;
   Eigen::VectorXd vvs_target_, vvs_velocity_, vvs_v_, vvs_joints_, vvs_solution_, scale_;
   Eigen::MatrixXd normal_;
+  Eigen::LLT<Eigen::MatrixXd> normal_llt_;  // the VVS law's, apart from the Levenberg-Marquardt solve's llt_
   Eigen::CompleteOrthogonalDecomposition<Eigen::MatrixXd> cod_;
   Mask blocked_, limits_;
   std::vector<int> free_;

@@ -43,7 +43,7 @@ from .checks import chi_square_quantile, mahalanobis_squared, residuals_consiste
 from .gain import AdaptiveGain
 from .noise import NoiseScale
 from .pnp import pnp_poses
-from .problem import Problem, Reprojection, Summary, compute_reprojection, core_solver, frame_settings
+from .problem import Problem, Reprojection, Summary, compute_reprojection, core_solver, frame_settings, new_tuple
 from .robust import CauchyLoss, RobustLoss
 from .solve import CORE_LOSSES, CORE_STATUSES, Solution, SolverStatus, in_front, solve_least_squares
 from .vvs import vvs_step
@@ -169,9 +169,6 @@ class State(NamedTuple):
 #: Iterations a least-squares solve gets when its result is only tested (a consistent one needs 2-4).
 _TEST_BUDGET = 8
 _TOO_FEW = "fewer than 3 markers"
-#: a named tuple from its fields in order: ``tuple.__new__`` skips the keyword handling of ``State(...)``,
-#: about 0.8 us of a frame that builds one per control cycle
-_new_tuple = tuple.__new__
 
 
 class _Fit(NamedTuple):
@@ -417,12 +414,11 @@ class Estimator:
                 return self._lost(t, _TOO_FEW)
             velocity = self._velocity  # a fresh array each step, never written to
         self._q = fit.q_pin
-        implausible = "" if fit.summary.max_ring_px >= self.min_ring_px else self._implausible(fit.summary.max_ring_px)
+        implausible = self._implausible(fit.summary.max_ring_px)
         if implausible:
             self._needs_start = True
             return self._lost(t, implausible)
-        withheld = withheld if type(withheld) is tuple else tuple(withheld)
-        state = self._make_state(t, fit, velocity, previous_q if continuing else None, Ts, withheld)
+        state = self._make_state(t, fit, velocity, previous_q if continuing else None, Ts, tuple(withheld))
         self._needs_start = False
         self._has_estimate = True
         self._last_measured = measured
@@ -475,8 +471,7 @@ class Estimator:
         block = np.empty(nq + nv + Summary.size(nv, p))  # the core writes q | step | summary into it
         fitted = self._core.fit(start, measured, self._settings, noise, block)
         cost, iterations, status, worst, n_visible, n_active, dof, full_rank, max_ring_px, precision_finite = fitted
-        if visible is None:  # the core counted the measured rows
-            visible = self._all_markers if n_visible == p else self._seen(measured)[0]
+        visible = self._counted(measured, visible, n_visible)
         if n_visible < 3:
             return None
         ran_out = CORE_STATUSES[status] is SolverStatus.MAX_ITERATIONS
@@ -498,7 +493,7 @@ class Estimator:
                 summary,
                 (cost, dof),
             )
-            return _new_tuple(_Fit, fields)  # positional, without NamedTuple's keyword handling
+            return new_tuple(_Fit, fields)  # positional, without NamedTuple's keyword handling
         return self._robust_fit(measured, visible, start, robust_start, iterations)
 
     @single_blas_thread
@@ -617,16 +612,14 @@ class Estimator:
 
     def _frame_settings(self) -> _core.FrameSettings:
         """What the core's frame calls keep from frame to frame (rebuilt when the gain is replaced)."""
-        gain = self._gain
         return frame_settings(
             self._estimated,
             self._ring_diameters,
             max_iterations=_TEST_BUDGET,
             tolerance_px=self.tolerance_px,
             min_depth=self.min_depth,
-            gain=(gain.lambda_max, gain.lambda_min, gain.slope),
-            loss=self.loss.name,
-            loss_parameter=self.loss.parameter,
+            gain=self._gain,
+            loss=self.loss,
             outlier_threshold=self._outlier_threshold,
         )
 
@@ -641,8 +634,7 @@ class Estimator:
             feedforward,
         )  # fmt: skip
         n_visible = step.n_visible
-        if visible is None:  # the core counted the measured rows
-            visible = self._all_markers if n_visible == len(measured) else self._seen(measured)[0]
+        visible = self._counted(measured, visible, n_visible)
         if n_visible < 3:
             return None
         if step.moved:
@@ -656,7 +648,7 @@ class Estimator:
             cost = step.cost_after
             fields = (step.q_pin, None, cost, visible, n_visible, step.n_active, dof, None, True, (), 1, step.summary,
                       (cost, dof))  # fmt: skip
-            return _new_tuple(_Fit, fields)
+            return new_tuple(_Fit, fields)
         rejected = np.zeros(len(self.model.markers), dtype=bool)
         rejected[np.flatnonzero(visible)[step.norms > threshold * step.scale]] = True
         subset = self._problem(measured, visible).restricted(
@@ -759,7 +751,7 @@ class Estimator:
         q = self._user(fit.q_pin)
         fields = (t, status, q, error_px, math.sqrt(squared_norm), covariance, residuals, rejected, unobserved,
                   tuple(reasons), fit.iterations, velocity, model.joint_names, chi2, dof, noise)  # fmt: skip
-        return _new_tuple(State, fields)  # State's fields in order
+        return new_tuple(State, fields)  # State's fields in order
 
     @single_blas_thread
     def _innovation(self, previous: np.ndarray, current: np.ndarray, covariance: np.ndarray, Ts: float) -> float | None:
@@ -884,6 +876,12 @@ class Estimator:
             if measured.shape != (p, 2):
                 raise InputError("argument", "detections", f"expected shape ({p}, 2), got {measured.shape}")
         return (measured, *self._seen(measured))
+
+    def _counted(self, measured: np.ndarray, visible: np.ndarray | None, n_visible: int) -> np.ndarray:
+        """The seen mask once the core has counted the measured rows (``visible`` None: not known before)."""
+        if visible is not None:
+            return visible
+        return self._all_markers if n_visible == len(measured) else self._seen(measured)[0]
 
     def _seen(self, measured: np.ndarray) -> tuple[np.ndarray, int]:
         """The (p,) mask of the markers measured (finite rows; the others become NaN rows, in place) and its count."""

@@ -17,6 +17,8 @@ import numpy as np
 from .. import _core
 from ..camera import Camera
 from ..model import ArticulatedModel
+from .gain import AdaptiveGain
+from .robust import CauchyLoss, RobustLoss
 
 
 class Reprojection(NamedTuple):
@@ -75,7 +77,7 @@ class Summary(NamedTuple):
         end = middle + 2 * p
         covariance = block[start:middle].reshape(nv, nv)
         fields = (covariance, full_rank, block[middle:end].reshape(p, 2), max_ring_px, block[end : end + nv])
-        return tuple.__new__(cls, (*fields, precision_finite))  # the fields in order (once a frame: no keywords)
+        return new_tuple(cls, (*fields, precision_finite))
 
 
 def frame_settings(
@@ -85,9 +87,8 @@ def frame_settings(
     max_iterations: int,
     tolerance_px: float,
     min_depth: float,
-    gain: tuple[float, float, float] = (5.0, 2.0, 0.1),
-    loss: str = "cauchy",
-    loss_parameter: float = 2.385,
+    gain: AdaptiveGain | None = None,
+    loss: RobustLoss | None = None,
     outlier_threshold: float = 4.3,
 ) -> _core.FrameSettings:
     """An estimator's per-frame constants for the core's frame calls (``fit``, ``vvs_frame``), built once.
@@ -98,23 +99,28 @@ def frame_settings(
         max_iterations: the least-squares fit's budget.
         tolerance_px: the fit stops when a step moves no marker by more than this [px].
         min_depth: markers stay this far in front of the camera [m].
-        gain: the VVS law's (lambda_max, lambda_min, slope).
-        loss: the VVS law's robust loss by name.
-        loss_parameter: the loss's constant.
+        gain: the VVS law's adaptive gain (default: the paper's).
+        loss: the robust loss that weights the VVS law (default Cauchy).
         outlier_threshold: the VVS law is weighted when a marker is this many robust scales off.
     """
+    gain = gain or AdaptiveGain()
+    loss = loss or CauchyLoss()
     return _core.FrameSettings(
         np.asarray(estimated, dtype=bool),
         np.asarray(ring_diameters, dtype=float),
         int(max_iterations),
         float(tolerance_px),
         float(min_depth),
-        tuple(float(g) for g in gain),
-        loss,
-        float(loss_parameter),
+        (float(gain.lambda_max), float(gain.lambda_min), float(gain.slope)),
+        loss.name,
+        float(loss.parameter),
         float(outlier_threshold),
     )
 
+
+#: a named tuple built from its fields in order: ``tuple.__new__`` skips the keyword handling of
+#: ``Summary(...)``, ``State(...)`` and the like (about 0.8 us for a State, built every control cycle)
+new_tuple = tuple.__new__
 
 _solvers: WeakKeyDictionary[ArticulatedModel, dict[Camera, _core.Solver]] = WeakKeyDictionary()
 

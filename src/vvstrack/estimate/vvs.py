@@ -20,10 +20,9 @@ from typing import NamedTuple
 import numpy as np
 
 from .. import _core
-from .problem import Summary
+from .problem import Summary, new_tuple
 
 _NO_FEEDFORWARD = np.zeros((0, 2))
-_new_tuple = tuple.__new__
 
 
 class VvsStep(NamedTuple):
@@ -124,4 +123,4 @@ def vvs_step(
     b, c = nq + nv, nq + nv + 3
     summary = Summary.from_core(block, c + 3 * p, nv, p, full_rank, max_ring_px, precision_finite)
     fields = (block[:nq], block[nq:b], block[b:c], moved, weighted, scale, cost, m, n_active, summary, block)
-    return _new_tuple(VvsStep, fields)  # VvsStep's fields in order, without the keyword handling (a frame's call)
+    return new_tuple(VvsStep, fields)  # VvsStep's fields in order, without the keyword handling (a frame's call)
