@@ -1,9 +1,16 @@
-"""The start-up naming search on many identical rings: a humanoid of boxes with 34 rings (``tests/humanoid.py``).
+"""The start-up naming search on many identical rings: two humanoids of boxes (``tests/humanoid.py``).
 
-For a few random poses (rendered, detected with 3D), thread CPU time of ``Associator.search`` with its
-default budget (20 ms) and with none (hypotheses, rings named, rings named wrongly), then the outcomes
-of 100 more poses with a 160 ms budget; the printer's six rings in the same run as the peer (its search
-on the demo's view). A baseline for the robots-and-humans issue. Run: ``python bench/naming.py``.
+- The boxman, 34 rings and 14 joints: for a few random poses (rendered, detected with 3D), thread CPU time
+  of ``Associator.search`` with its default budget (20 ms) and with none, then the outcomes of 100 more
+  poses with a 160 ms budget.
+- The humanoid, 61 rings and 32 joints (4 of them ring-less fingers), turned by up to 0.5 rad so that the
+  far arm goes behind the chest, its joints uniform in +-0.5 rad: for ``--frames`` random poses (measured
+  without rendering, only the rings the model's own geometry leaves in view), the search with a 1 s budget:
+  named right (``ok``, no ring named wrongly), ``ok`` with a wrong name, ``lost``; the share of the rings in
+  view named; CPU time and peak memory (``tracemalloc``) per search.
+
+The printer's six rings are the peer in the same run (its search on the demo's view). Run:
+``python bench/naming.py [--frames N]``.
 """
 
 from __future__ import annotations
@@ -13,10 +20,12 @@ import os
 for variable in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ[variable] = "1"
 
+import argparse  # noqa: E402
 import math  # noqa: E402
 import sys  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
+import tracemalloc  # noqa: E402
 from collections import Counter  # noqa: E402
 from pathlib import Path  # noqa: E402
 
@@ -27,14 +36,20 @@ from vvstrack.associate import Associator  # noqa: E402
 from vvstrack.data import load_printer  # noqa: E402
 from vvstrack.geometry import marker_visibility  # noqa: E402
 from vvstrack.sim.scenario import oblique_view  # noqa: E402
-from vvstrack.sim.synthetic import model_rings, render_rings  # noqa: E402
+from vvstrack.sim.synthetic import measure_rings, model_rings, render_rings  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).parent.parent))
-from tests.humanoid import boxman_configuration, write_boxman  # noqa: E402
+from tests.humanoid import (  # noqa: E402
+    boxman_configuration,
+    humanoid_configuration,
+    write_boxman,
+    write_humanoid,
+)
 
 POSES = 5
 STATISTICS = 100
 LARGER = 0.16  # s: the budget that finds a humanoid's first full naming here
+HUMANOID_BUDGET = 1.0  # s: the larger humanoid's budget per search
 
 
 def search(model: vt.ArticulatedModel, camera: vt.Camera, q: np.ndarray, budget: float | None) -> tuple:
@@ -60,7 +75,43 @@ def search(model: vt.ArticulatedModel, camera: vt.Camera, q: np.ndarray, budget:
     return elapsed, association, wrong, len(detections)
 
 
+def humanoid(frames: int, peer: float) -> None:
+    """The 61-ring humanoid's start-up naming over ``frames`` random poses (see the module's docstring)."""
+    model = vt.ArticulatedModel.from_markers_file(write_humanoid(Path(tempfile.mkdtemp(prefix="vvstrack-humanoid-"))))
+    camera = vt.Camera(900.0, 900.0, 639.5, 479.5, 1280, 960)
+    associator = Associator(model, camera, budget_s=HUMANOID_BUDGET, max_hypotheses=10**6)
+    rng = np.random.default_rng(2)
+    outcomes: Counter[str] = Counter()
+    times, peaks, shares = [], [], []
+    for _ in range(frames):
+        q = humanoid_configuration(model, rng)
+        seen = marker_visibility(model, camera, q).visible
+        detections, truth = measure_rings(model, camera, q, rng, hidden=lambda i, seen=seen: not seen[i])
+        associator._resume = 0  # independent poses: no search resumes where the last one stopped
+        tracemalloc.start()
+        start = time.thread_time()
+        found = associator.search(detections)
+        times.append(time.thread_time() - start)
+        peaks.append(tracemalloc.get_traced_memory()[1])
+        tracemalloc.stop()
+        wrong = sum(1 for name, right in zip(found.names, truth) if name is not None and name != right)
+        named = sum(name is not None for name in found.names)
+        outcomes["ok, a ring named wrongly" if wrong else "right" if found.status == "ok" else str(found.status)] += 1
+        if found.status == "ok" and not wrong:
+            shares.append(named / len(truth))
+    print(f"humanoid (61 rings, 32 joints), {frames} random poses, {1e3 * HUMANOID_BUDGET:.0f} ms budget: "
+          f"{dict(outcomes)}")  # fmt: skip
+    if shares:
+        print(f"  rings in view named when right: median {100 * np.median(shares):.0f} %, "
+              f"least {100 * min(shares):.0f} %")  # fmt: skip
+    print(f"  CPU per search: median {1e3 * np.median(times):.0f} ms ({np.median(times) / peer:.0f} x the printer's), "
+          f"most {1e3 * max(times):.0f} ms; peak memory {max(peaks) / 2**20:.1f} MB")  # fmt: skip
+
+
 def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--frames", type=int, default=50, help="random poses of the 61-ring humanoid")
+    frames = parser.parse_args().frames
     printer, xtion = load_printer()
     peer = search(printer, xtion, oblique_view(printer), None)[0]
     camera = vt.Camera(900.0, 900.0, 639.5, 359.5, 1280, 720)
@@ -87,6 +138,7 @@ def main() -> None:
         named = sum(n is not None for n in found.names)
         outcomes["wrong" if wrong else "right" if found.status == "ok" and named == seen else str(found.status)] += 1
     print(f"{STATISTICS} more poses with a {1e3 * LARGER:.0f} ms budget: {dict(outcomes)}")
+    humanoid(frames, peer)
 
 
 if __name__ == "__main__":

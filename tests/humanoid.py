@@ -68,3 +68,103 @@ def boxman_configuration(model: vt.ArticulatedModel, rng: np.random.Generator, s
     q[3:7] = quaternion_xyzw_from_matrix(facing)
     q[7:] = rng.uniform(-spread, spread, model.nq - 7)
     return q
+
+
+# -- a larger humanoid: 32 joints (4 of them fingers without rings), 61 rings, side faces ------------------
+
+#: Rings on the front face (normal +x) or on the outer side face (+y for the left, -y for the right). A limb's
+#: side rings are spaced differently from its front rings, and the pelvis's are not in a line: a pattern that
+#: the limb's own rotation maps onto another (front onto side by the hip's yaw) could be named either way.
+_FRONT, _LEFT, _RIGHT = (1, 0, 0), (0, 1, 0), (0, -1, 0)
+
+
+def _humanoid_links() -> list[tuple]:
+    """(name, parent, [(axis, origin), ...], size, centre, [(xyz, normal), ...]) of the larger humanoid."""
+    chest = (0.2, 0.34, 0.42)
+    links: list[tuple] = [
+        ("chest", None, [], chest, (0.0, 0.0, 0.0),
+         [((0.1005, y, z), _FRONT) for y in (-0.09, 0.09) for z in (-0.14, 0.0, 0.14)]
+         + [((0.0, 0.1705, 0.05), _LEFT), ((0.0, -0.1705, 0.05), _RIGHT)]),
+        ("pelvis", "chest", [((0, 0, 1), (0.0, 0.0, -0.23)), ((0, 1, 0), (0.0, 0.0, 0.0))], (0.18, 0.3, 0.16),
+         (0.0, 0.0, -0.1), [((0.0905, y, z), _FRONT) for y, z in ((-0.1, -0.06), (-0.03, -0.13), (0.05, -0.06), (0.1, -0.13))]),
+        ("head", "chest", [((0, 0, 1), (0.0, 0.0, 0.23)), ((0, 1, 0), (0.0, 0.0, 0.03))], (0.18, 0.16, 0.22),
+         (0.0, 0.0, 0.12), [((0.0905, y, 0.17), _FRONT) for y in (-0.045, 0.045)] + [((0.0905, 0.0, 0.08), _FRONT)]
+         + [((0.0, 0.0805, 0.12), _LEFT), ((0.0, -0.0805, 0.12), _RIGHT)]),
+    ]  # fmt: skip
+    for side, sign, outward in (("l", 1.0, _LEFT), ("r", -1.0, _RIGHT)):
+        o = 0.0455 * sign  # the outer face of a 9 cm limb, half a millimetre out
+        links += [
+            (f"{side}upperarm", "chest",
+             [((0, 1, 0), (0.0, 0.22 * sign, 0.16)), ((1, 0, 0), (0.0, 0.0, 0.0)), ((0, 0, 1), (0.0, 0.0, 0.0))],
+             (0.09, 0.09, 0.28), (0.0, 0.0, -0.14),
+             [((0.0455, 0.0, z), _FRONT) for z in (-0.06, -0.2)] + [((0.0, o, z), outward) for z in (-0.08, -0.15)]),
+            (f"{side}forearm", f"{side}upperarm", [((0, 1, 0), (0.0, 0.0, -0.28))], (0.09, 0.09, 0.26),
+             (0.0, 0.0, -0.13),
+             [((0.0455, 0.0, z), _FRONT) for z in (-0.05, -0.19)] + [((0.0, o, z), outward) for z in (-0.09, -0.16)]),
+            (f"{side}hand", f"{side}forearm", [((0, 0, 1), (0.0, 0.0, -0.26)), ((0, 1, 0), (0.0, 0.0, 0.0))],
+             (0.04, 0.11, 0.14), (0.0, 0.0, -0.07),
+             [((0.0205, -0.027, -0.035), _FRONT), ((0.0205, 0.027, -0.035), _FRONT), ((0.0205, 0.0, -0.105), _FRONT)]),
+            (f"{side}finger", f"{side}hand", [((0, 1, 0), (0.0, 0.03, -0.14))], (0.02, 0.02, 0.05), (0.0, 0.0, -0.025), []),
+            (f"{side}thumb", f"{side}hand", [((0, 1, 0), (0.0, -0.03, -0.14))], (0.02, 0.02, 0.05), (0.0, 0.0, -0.025), []),
+            (f"{side}thigh", "pelvis",
+             [((0, 0, 1), (0.0, 0.09 * sign, -0.18)), ((1, 0, 0), (0.0, 0.0, 0.0)), ((0, 1, 0), (0.0, 0.0, 0.0))],
+             (0.12, 0.12, 0.4), (0.0, 0.0, -0.2),
+             [((0.0605, 0.0, z), _FRONT) for z in (-0.09, -0.3)] + [((0.0, 0.0605 * sign, z), outward) for z in (-0.15, -0.25)]),
+            (f"{side}shin", f"{side}thigh", [((0, 1, 0), (0.0, 0.0, -0.4))], (0.1, 0.1, 0.4), (0.0, 0.0, -0.2),
+             [((0.0505, 0.0, z), _FRONT) for z in (-0.09, -0.3)] + [((0.0, 0.0505 * sign, z), outward) for z in (-0.15, -0.25)]),
+            (f"{side}foot", f"{side}shin", [((0, 1, 0), (0.0, 0.0, -0.4)), ((1, 0, 0), (0.0, 0.0, 0.0))],
+             (0.22, 0.1, 0.08), (0.05, 0.0, -0.04),
+             [((0.1605, y, -0.04), _FRONT) for y in (-0.026, 0.026)] + [((0.06, 0.0505 * sign, -0.04), outward)]),
+        ]  # fmt: skip
+    return links
+
+
+#: The fingers carry no ring: declared ignored, they keep the frame's status ``ok``.
+HUMANOID_IGNORED = ("lfinger_joint", "lthumb_joint", "rfinger_joint", "rthumb_joint")
+
+
+def write_humanoid(folder: Path, ring_diameter: float = 0.04) -> Path:
+    """Write ``humanoid.urdf`` and ``humanoid.markers.yaml`` (32 joints, 61 rings) into ``folder``.
+
+    The chest is the floating base; waist, neck, shoulders, hips, wrists and ankles are joints of two or
+    three axes (chains of massless links); the fingers are ignored joints.
+    """
+    text, markers = ['<robot name="humanoid">'], []
+    for name, parent, joints, size, centre, rings in _humanoid_links():
+        text.append(f'<link name="{name}"><visual><origin xyz="{centre[0]} {centre[1]} {centre[2]}"/><geometry>'
+                    f'<box size="{size[0]} {size[1]} {size[2]}"/></geometry></visual></link>')  # fmt: skip
+        for k, (axis, origin) in enumerate(joints):
+            child = name if k == len(joints) - 1 else f"{name}_{k}"
+            joint = f"{name}_joint" if len(joints) == 1 else f"{name}_{'xyz'[axis.index(1)]}"
+            if child != name:
+                text.append(f'<link name="{child}"/>')
+            text.append(f'<joint name="{joint}" type="revolute"><parent link="{parent}"/><child link="{child}"/>'
+                        f'<origin xyz="{origin[0]} {origin[1]} {origin[2]}"/><axis xyz="{axis[0]} {axis[1]} {axis[2]}"/>'
+                        '<limit lower="-1.2" upper="1.2" effort="1" velocity="1"/></joint>')  # fmt: skip
+            parent = child
+        for k, (xyz, normal) in enumerate(rings):
+            markers.append({"name": f"{name}_{k}", "link": name, "xyz": [round(float(v), 4) for v in xyz],
+                            "normal": list(normal)})  # fmt: skip
+    (folder / "humanoid.urdf").write_text("\n".join([*text, "</robot>"]))
+    path = folder / "humanoid.markers.yaml"
+    data = {"urdf": "humanoid.urdf", "defaults": {"outer_diameter": ring_diameter, "inner_diameter": 0.4 * ring_diameter},
+            "ignored_joints": list(HUMANOID_IGNORED), "markers": markers}  # fmt: skip
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return path
+
+
+def humanoid_configuration(
+    model: vt.ArticulatedModel, rng: np.random.Generator, spread: float = 0.5, turn: float = 0.5
+) -> np.ndarray:
+    """The humanoid 2.8 m ahead of the camera, turned by up to ``turn`` rad about its vertical (so the far
+    arm goes behind the chest), its estimated joints uniform in +-``spread`` rad (the fingers at zero)."""
+    yaw = rng.uniform(-turn, turn)
+    c, s = np.cos(yaw), np.sin(yaw)
+    turned = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    facing = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, -1.0], [-1.0, 0.0, 0.0]]) @ turned
+    q = model.initial_guess.copy()
+    q[:3] = (0.0, -0.3, 2.8)
+    q[3:7] = quaternion_xyzw_from_matrix(facing)
+    for k, name in enumerate(model.joint_names):
+        q[7 + k] = 0.0 if name in HUMANOID_IGNORED else rng.uniform(-spread, spread)
+    return q

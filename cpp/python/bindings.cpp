@@ -244,6 +244,18 @@ NB_MODULE(_core, m) {
             return out;
           },
           "q"_a, "Marker centres (p, 3) in F_c at q (Pinocchio's layout) [m].")
+      .def(
+          "marker_loci",
+          [](const vvstrack::Model& model, const Eigen::VectorXd& q, const Eigen::VectorXi& columns,
+             const Array& samples, const Eigen::VectorXi& markers, const Array& directions) {
+            if (q.size() != model.nq()) throw std::invalid_argument("marker_loci: q has the wrong size");
+            RowMatrix positions, turned;
+            vvstrack::marker_loci(model, q, columns, samples, markers, directions, positions, turned);
+            return nb::make_tuple(positions, turned);
+          },
+          "q"_a, "columns"_a, "samples"_a, "markers"_a, "directions"_a,
+          "Centres and turned directions (S * g, 3) in F_c of ``markers`` at q with its ``columns`` set to each "
+          "row of ``samples``; ``directions`` (g, 3) in each marker's joint frame.")
       .def("clip", [](const vvstrack::Model& model, Eigen::VectorXd q) {
         model.clip(q);
         return q;

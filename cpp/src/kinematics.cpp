@@ -250,6 +250,31 @@ void marker_positions(const Model& model, const Eigen::VectorXd& q, RowMatrix& o
   for (int m = 0; m < model.n_markers(); ++m) out.row(m) = marker_position(model, f, m).transpose();
 }
 
+void marker_loci(const Model& model, const Eigen::VectorXd& q, const Eigen::VectorXi& columns, const RowMatrix& samples,
+                 const Eigen::VectorXi& markers, const RowMatrix& directions, RowMatrix& positions, RowMatrix& turned) {
+  const Eigen::Index S = samples.rows(), g = markers.size();
+  if (samples.cols() != columns.size() || directions.rows() != g || directions.cols() != 3)
+    throw std::invalid_argument("marker_loci: samples must have one column per column, directions one row per marker");
+  for (Eigen::Index c = 0; c < columns.size(); ++c)
+    if (columns[c] < 0 || columns[c] >= model.nq()) throw std::invalid_argument("marker_loci: column out of range");
+  for (Eigen::Index k = 0; k < g; ++k)
+    if (markers[k] < 0 || markers[k] >= model.n_markers()) throw std::invalid_argument("marker_loci: bad marker");
+  positions.resize(S * g, 3);
+  turned.resize(S * g, 3);
+  Eigen::VectorXd qs = q;
+  for (Eigen::Index s = 0; s < S; ++s) {
+    for (Eigen::Index c = 0; c < columns.size(); ++c) qs[columns[c]] = samples(s, c);
+    const Frames& f = joint_frames(model, qs);
+    for (Eigen::Index k = 0; k < g; ++k) {
+      const int m = markers[k];
+      const int joint = model.markers()[m].joint;
+      const Mat3& R = joint < 0 ? f.R0 : f.rotations[joint];
+      positions.row(s * g + k) = marker_position(model, f, m).transpose();
+      turned.row(s * g + k) = (R * directions.row(k).transpose()).transpose();
+    }
+  }
+}
+
 void reproject(const Model& model, const Camera& camera, const Eigen::VectorXd& q, Reprojection& out) {
   const int p = model.n_markers(), nv = model.nv();
   out.q = q;

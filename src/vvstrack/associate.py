@@ -45,9 +45,10 @@ from .estimate.checks import chi_square_quantile
 from .estimate.pnp import is_planar, pnp_poses
 from .estimate.problem import Problem, compute_reprojection
 from .estimate.rigid import kabsch_batch
+from .estimate.robust import CauchyLoss, RobustLoss
 from .estimate.solve import in_front, solve_least_squares
 from .exceptions import InputError
-from .geometry import ExpectedMarkers
+from .geometry import ExpectedMarkers, facing_camera, hidden_from_camera
 from .model import ArticulatedModel
 from .rotations import matrix_from_quaternion_xyzw, matrix_from_rotation_vector
 from .status import Status
@@ -55,6 +56,40 @@ from .threads import single_blas_thread
 
 #: Largest homography score of a plausible quadruple of coplanar base markers (orthogonality + log norm ratio).
 _HOMOGRAPHY_TOLERANCE = 0.2
+
+#: About how many samples of a link's unobserved joints its loci are drawn at while growing a naming.
+_SUFFIX_SAMPLES = 1728
+
+#: A joint is known while growing a naming when the named rings give it a standard deviation below this
+#: [rad, m]; the loci are drawn over the others.
+_KNOWN_SIGMA = 0.02
+
+#: ... when the joints the named rings move leave a link's markers uncertain by more than this [px].
+_KNOWN_PX = 2.0
+
+#: A link's best assignments solved while growing a naming.
+_LINK_OPTIONS = 8
+
+#: A link whose rings over-determine its new joints by fewer coordinates than this is named only if no
+#: other link not yet named can reach its rings.
+_STRONG_REDUNDANCY = 4
+
+#: A marker more than acos(this) from face-on (85 degrees) is not expected to be detected.
+_FACING_COSINE = math.cos(math.radians(85.0))
+
+#: The loss of a link's unchecked solve, whose residuals tell which of its rings were taken from another link.
+_LINK_LOSS = CauchyLoss()
+
+#: With the rings' 3D, a naming of this share of the rings in view, and at least this many, is decisive.
+_DECISIVE_SHARE = 0.6
+_DECISIVE_RINGS = 8
+
+#: The search's pruning bound draws the loci of links this many joints from the base at most (deeper
+#: chains' loci over all their joints cost more than they prune).
+_TIGHTENED_CHAIN = 3
+
+#: Base poses still grown once a decisive naming is found (a rival must name as many rings).
+_RIVAL_TRIES = 3
 
 #: Redundant coordinates a naming from centres alone needs to be trusted when the search was cut short.
 _TRUSTED_DOF = 6
@@ -122,6 +157,15 @@ class _Candidate:
     ambiguous: tuple[str, ...] = ()
 
 
+class _Knowledge(NamedTuple):
+    """What a partial naming tells of the unknowns (for drawing the next link's loci)."""
+
+    support: np.ndarray  # (nv,) the unknowns some named ring moves
+    columns: np.ndarray  # their indices
+    covariance: np.ndarray  # (c, c) their covariance from the named rings, at the detector's noise
+    A: np.ndarray  # (p, 2, nv) every marker's d pixel / d v at the solved configuration
+
+
 class _Pose(NamedTuple):
     """A base pose's share of every group's options: the free detections, their 3D, the pose, the gate."""
 
@@ -143,6 +187,11 @@ class _Group:
     loci: np.ndarray  # (S, g, 3) marker positions in F_o at each sample
     centre: np.ndarray  # (3,) centre of the loci's bounding sphere in F_o
     radius: float  # its radius [m]
+    columns: tuple[int, ...]  # the chain's columns in the user configuration
+    velocity: tuple[int, ...]  # and in the velocity (the columns of ``marker_support``)
+    suffixes: tuple[tuple[np.ndarray, float], ...]  # per u: samples (S, u) of the chain's last u joints, and
+    # the largest distance a marker moves between neighbouring samples [m] (the same at any configuration
+    # of the joints before them, which move the whole subtree rigidly)
 
 
 @dataclass
@@ -229,13 +278,19 @@ class Associator:
         self._affine = self._affine_frame()
         self._plane_coordinates = self._in_plane(self._anchor_points)
         self._resume = 0
+        self._all_markers = np.arange(len(model.markers))
         self._expected = ExpectedMarkers(model)
+        self._link_chains = {link: model.link_chain(link) for link in model.surfaces.links}
         self._last_prediction: tuple[np.ndarray, np.ndarray] | None = None  # (a read-only q, its pixels)
 
     # -- construction -------------------------------------------------------------------------------
 
-    def _conditioned_triples(self, most: int = 10) -> np.ndarray:
-        """Triples of base markers (T, 3), largest triangles first (the best conditioned fits)."""
+    def _conditioned_triples(self, most: int = 60, smallest: float = 0.2) -> np.ndarray:
+        """Triples of base markers (T, 3), largest triangles first (the best conditioned fits).
+
+        Every triple of at least ``smallest`` times the largest area, so that the base is found with any
+        three of its markers hidden but a thin triangle's (up to ``most``).
+        """
         if len(self._anchors) < 3:
             return np.zeros((0, 3), dtype=np.intp)
         triples = np.array(list(itertools.combinations(range(len(self._anchors)), 3)), dtype=np.intp)
@@ -243,8 +298,10 @@ class Associator:
         area = np.linalg.norm(
             np.cross(P[triples[:, 1]] - P[triples[:, 0]], P[triples[:, 2]] - P[triples[:, 0]]), axis=1
         )
-        keep = area > 1e-6 * max(float(area.max(initial=0.0)), 1e-12)
-        return triples[keep][np.argsort(-area[keep])][:most]
+        largest = max(float(area.max(initial=0.0)), 1e-12)
+        keep = area > 1e-6 * largest
+        order = np.argsort(-area[keep])
+        return triples[keep][order][: max(10, min(most, int(np.count_nonzero(area >= smallest * largest))))]
 
     def _marker_groups(self, at_origin: np.ndarray, samples_per_group: int = 256) -> list[_Group]:
         """The joint-dependent markers grouped by their chain of joints, shortest chain first."""
@@ -255,26 +312,45 @@ class Associator:
                 chains.setdefault(chain, []).append(i)
         groups = []
         for chain, markers in sorted(chains.items(), key=lambda item: (len(item[0]), item[0])):
-            per_joint = max(4, int(round(samples_per_group ** (1.0 / len(chain)))))
-            axes = []
-            for name in chain:
-                lower, upper = model.joint_limits[name]
-                if math.isinf(lower) or math.isinf(upper):  # continuous: a full turn
-                    axes.append(np.linspace(-math.pi, math.pi, per_joint, endpoint=False))
-                else:
-                    axes.append(np.linspace(lower, upper, per_joint))
-            samples = np.array(list(itertools.product(*axes)))
-            loci = np.empty((len(samples), len(markers), 3))
             columns = [7 + model.joint_names.index(name) for name in chain]
-            for s, values in enumerate(samples):
-                q = at_origin.copy()
-                q[columns] = values
-                loci[s] = model.marker_positions(q)[markers]
+            samples = _grid(self._joint_axes(chain, samples_per_group, least=4))
+            loci = self._loci(at_origin, columns, samples, markers)[0]
             points = loci.reshape(-1, 3)
             centre = 0.5 * (points.min(axis=0) + points.max(axis=0))
             radius = float(np.linalg.norm(points - centre, axis=1).max())
-            groups.append(_Group(chain, np.array(markers, dtype=np.intp), samples, loci, centre, radius))
+            suffixes = []
+            for u in range(len(chain) + 1):
+                axes = self._joint_axes(chain[len(chain) - u :], _SUFFIX_SAMPLES, least=2)
+                grid = _grid(axes)
+                moved = self._loci(at_origin, columns[len(columns) - u :], grid, markers)[0]
+                shape = (*(len(axis) for axis in axes), len(markers), 3)
+                step = 0.0
+                for axis in range(u):  # neighbours along each joint of the grid
+                    step = max(step, float(np.linalg.norm(np.diff(moved.reshape(shape), axis=axis), axis=-1).max()))
+                suffixes.append((grid, step))
+            groups.append(
+                _Group(chain, np.array(markers, dtype=np.intp), samples, loci, centre, radius, tuple(columns),
+                       tuple(model.velocity_index[name] for name in chain), tuple(suffixes))
+            )  # fmt: skip
         return groups
+
+    def _joint_axes(self, chain: Sequence[str], total: int, least: int) -> list[np.ndarray]:
+        """Values of each joint of ``chain`` for a grid of about ``total`` samples (at least ``least`` each)."""
+        per_joint = max(least, int(round(total ** (1.0 / len(chain))))) if chain else 1
+        axes = []
+        for name in chain:
+            lower, upper = self.model.joint_limits[name]
+            if math.isinf(lower) or math.isinf(upper):  # continuous: a full turn
+                axes.append(np.linspace(-math.pi, math.pi, per_joint, endpoint=False))
+            else:
+                axes.append(np.linspace(lower, upper, per_joint))
+        return axes
+
+    def _loci(
+        self, q: np.ndarray, columns: Sequence[int], samples: np.ndarray, markers: Sequence[int]
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(S, g, 3) positions and normals in F_c of ``markers`` at q with its ``columns`` set to each sample."""
+        return self.model.marker_loci(self.model.pinocchio_from_configuration(q), columns, samples, markers)
 
     @staticmethod
     def _in_plane(points: np.ndarray) -> np.ndarray:
@@ -421,51 +497,49 @@ class Associator:
         budget = _Budget(self.max_hypotheses, self.budget_s if budget_s is None else float(budget_s))
         if k < 3 or len(self._anchors) < 3:
             return Association((None,) * k, Status.LOST)
-        # base namings implied by the pose hypotheses, most base markers first, each once
+        # base namings implied by the pose hypotheses, the best first, each once
         R, t = self._base_hypotheses(detections, budget)
-        namings = self._base_namings(rings, R, t)
-        ordered = sorted(namings.items(), key=lambda item: -sum(r >= 0 for r in item[0]))
+        ordered = list(self._base_namings(rings, R, t).items())
         if self._resume and self._resume < len(ordered):  # the last search ran out: begin where it stopped
             ordered = ordered[self._resume :] + ordered[: self._resume]
         candidates: dict[tuple[int, ...], _Candidate] = {}
         valid: list[tuple[int, ...]] = []
+        consistent: list[tuple[int, ...]] = []  # those of them whose residual fits the detector's noise
+        grown_bases: set[tuple[int, ...]] = set()
         best_n = 0
         tried = 0
         grown = False  # a naming was grown this search: until then the budget does not stop it, so that a
         # search whose base poses alone use up the budget still moves on (the next one resumes after it)
+        rivals_left = _RIVAL_TRIES  # growths still tried once a decisive naming is found
         for base_rows, q_pin in ordered:
             if budget.spent() and grown:
+                break
+            if rivals_left <= 0:
+                budget.truncated = True  # the rest is not tried: the best is trusted only if decisive
                 break
             tried += 1
             named = sum(r >= 0 for r in base_rows)
             if named + min(k - named, len(self.model.markers) - len(self._anchors)) < best_n:
                 continue  # cannot name as many markers as a solution already found
-            if any(_sub_naming(base_rows, bigger) for bigger in valid):
-                continue  # its base markers are named within a solution already found
+            if any(_sub_naming(base_rows, bigger) for bigger in consistent):
+                continue  # its base markers are named within a solution already found that fits the noise
             if best_n and self._reachable(rings, base_rows, q_pin, enough=best_n) < best_n:
                 continue  # the loci of its joint markers reach too few detections to rival the best
             if budget.spent() and grown:
                 break
             grown = True
-            if named > 3:  # over-determined: the base markers alone must fit
-                budget.hypotheses -= 1
-                base = self._fit(rings, base_rows, q_pin)
+            if any(self._decisive(c, rings) for c in candidates.values()):
+                rivals_left -= 1
+            if named > 3:  # over-determined: the base markers alone must fit the noise
+                base, spent = self._fit_base(rings, base_rows, q_pin)
+                budget.hypotheses -= spent
                 if base is None:
                     continue
-                q_pin = base.q_pin
-            candidate = None
-            # links grown in the tree's order, then (when that left rings unnamed) in the reverse order: a
-            # link grown first can take rings of a link grown later (a hand hanging by the hip)
-            for groups in (self._groups, self._groups[::-1]):
-                grown_candidate = self._grown_candidate(rings, base_rows, q_pin, groups, budget)
-                if grown_candidate is not None and (
-                    candidate is None or (grown_candidate.n, -grown_candidate.cost) > (candidate.n, -candidate.cost)
-                ):
-                    candidate = grown_candidate
-                if candidate is not None and candidate.n == min(k, len(self.model.markers)):
-                    break
-                if len(self._groups) <= 2 or budget.spent():  # two links: one order is as good as the other
-                    break
+                base_rows, q_pin = base.rows, base.q_pin
+            if base_rows in grown_bases:
+                continue  # the same base naming as one grown already, once its worst ring was dropped
+            grown_bases.add(base_rows)
+            candidate = self._grown_candidate(rings, base_rows, q_pin, self._groups, budget)
             if candidate is None:
                 continue
             rows = candidate.rows
@@ -473,6 +547,8 @@ class Associator:
                 continue
             candidates[rows] = candidate
             valid.append(rows)
+            if self._consistent(candidate):
+                consistent.append(rows)
             best_n = max(best_n, candidate.n)
         solved = self.max_hypotheses - budget.hypotheses
         complete = not budget.truncated
@@ -487,10 +563,8 @@ class Associator:
         if not ranked:
             return Association((None,) * k, Status.LOST, hypotheses=solved, complete=complete)
         best = ranked[0]
-        full = best.n == min(k, len(self.model.markers))
-        if not complete and not (full and (rings.positions is not None or best.dof >= _TRUSTED_DOF)):
-            # the budget ran out before a rival could be ruled out: only a full naming checked by the
-            # rings' 3D, or by enough redundant coordinates, is trusted; otherwise no guess
+        if not complete and not self._decisive(best, rings):
+            # the budget ran out before a rival could be ruled out: only a decisive naming is trusted
             self._resume = (self._resume + tried) % max(len(ordered), 1)
             return Association((None,) * k, Status.LOST, hypotheses=solved, complete=False)
         self._resume = 0
@@ -521,29 +595,16 @@ class Associator:
         newly observe (one ring on a link whose two joints are both unobserved fits under any name).
         Returns the extended naming (``ok``), or None if no ring more was named.
         """
-        p = len(self.model.marker_names)
         rows = self._rows_of(names)
         unnamed = sum(name is None for name in names)
         groups = [group for group in self._groups if all(rows[m] < 0 for m in group.markers)]
         if not unnamed or not groups or sum(r >= 0 for r in rows) < 3:
             return None
         rings = _Rings(detections.centres, detections.positions if detections.has_3d else None)
-        q_pin = self.model.pinocchio_from_configuration(q)
-        support = self.model.marker_support
-        observed = support[[m for m in range(p) if rows[m] >= 0]].any(axis=0)
         named_before = sum(r >= 0 for r in rows)
-        ambiguous: tuple[str, ...] = ()
-        for group in groups:  # the tree's order: a link's parents are named before it
-            grown, q_start, unsure, _, last = self._grow(rings, tuple(rows), q_pin, [group])
-            ambiguous += unsure
-            added = [m for m in group.markers if grown[m] >= 0]
-            if not added:
-                continue
-            newly = support[added].any(axis=0) & ~observed
-            if 2 * len(added) <= int(newly.sum()):
-                continue  # rings that any naming would fit: no redundancy for the joints they newly observe
-            rows, observed = list(grown), observed | newly
-            q_pin = last.q_pin if last is not None else q_start
+        q_pin = self.model.pinocchio_from_configuration(q)
+        grown, q_pin, ambiguous, _, _ = self._grow(rings, tuple(rows), q_pin, groups)
+        rows = list(grown)
         if sum(r >= 0 for r in rows) <= named_before:
             return None
         candidate = self._fit(rings, tuple(rows), q_pin)
@@ -569,6 +630,24 @@ class Associator:
             if row >= 0:
                 names[row] = self.model.marker_names[marker]
         return tuple(names)
+
+    def _decisive(self, candidate: _Candidate, rings: _Rings) -> bool:
+        """A naming that no rival is searched beyond (a few more base poses, :data:`_RIVAL_TRIES`).
+
+        Every ring in view named, checked by the rings' 3D or by enough redundant coordinates; or, with the
+        rings' 3D, most of them (:data:`_DECISIVE_SHARE`, and at least :data:`_DECISIVE_RINGS`) with a residual
+        that fits the detector's noise: a humanoid
+        always shows rings that cannot be named (one ring on a shoulder's three joints), and a rival base pose
+        would have to explain as many rings, each where its own 3D puts it.
+        """
+        k = len(rings.centres)
+        if candidate.n == min(k, len(self.model.markers)):
+            return rings.positions is not None or candidate.dof >= _TRUSTED_DOF
+        return (
+            rings.positions is not None
+            and candidate.n >= max(_DECISIVE_RINGS, _DECISIVE_SHARE * k)
+            and self._consistent(candidate)  # a ring of another link forced in within the inlier distance shows
+        )
 
     def _symmetric_rival(self, centres: np.ndarray, best: _Candidate) -> float:
         """Chi-square gap to the best other naming of the same rings among the base markers (inf if none).
@@ -629,7 +708,13 @@ class Associator:
         positions = detections.positions[:, 0]
         depth = np.abs(positions[:, 2])
         distances = np.linalg.norm(positions[:, None] - positions[None], axis=2)
-        tolerance = 0.005 + self.depth_tolerance * np.maximum(depth[:, None], depth[None, :])
+        # a ring's 3D is off along its line of sight (its depth, from its size), hardly across it: the error of
+        # a distance is each depth's error times how much the pair's direction runs along that line of sight
+        rays = positions / np.maximum(np.linalg.norm(positions, axis=1, keepdims=True), 1e-12)
+        pair = positions[None, :, :] - positions[:, None, :]
+        pair /= np.maximum(np.linalg.norm(pair, axis=2, keepdims=True), 1e-12)
+        along = np.abs(np.einsum("abk,ak->ab", pair, rays)) * depth[:, None]
+        tolerance = 0.005 + self.depth_tolerance * (along + along.T)
         np.fill_diagonal(distances, np.inf)
         model_sets, detected_sets, triple_of = [], [], []
         for t, (a, b, c) in enumerate(self._anchor_triples):
@@ -752,7 +837,7 @@ class Associator:
 
         Each pose names a base marker after the nearest detection inside a gate around its predicted
         pixel (and, with the rings' own 3D, near its predicted 3D), every detection once. Returns naming ->
-        the Pinocchio configuration of its first (best) pose.
+        the Pinocchio configuration of its best pose, the best first.
         """
         model = self.model
         namings: dict[tuple[int, ...], np.ndarray] = {}
@@ -766,7 +851,7 @@ class Associator:
         inside = distance <= (3 * self.inlier_px + 0.05 * spread)[:, None, None]
         if rings.positions is not None:
             own = rings.positions[:, 0]  # (k, 3)
-            gap = np.linalg.norm(own[None, :, None, :] - points[:, None, :, :], axis=3)
+            gap = _along_sight(own[None, :, None, :] - points[:, None, :, :], own[None, :, None, :])
             inside &= gap <= (0.01 + 2 * self.depth_tolerance * np.abs(own[:, 2]))[None, :, None]
         cost = np.where(inside, distance, np.inf)
         nearest = np.argmin(cost, axis=1)  # (H, a)
@@ -782,8 +867,15 @@ class Associator:
         valid = np.flatnonzero((chosen >= 0).sum(axis=1) >= 3)
         if not len(valid):
             return namings
-        _, first = np.unique(chosen[valid], axis=0, return_index=True)
-        for h in valid[np.sort(first)]:  # each naming once, from its best pose
+        # each naming once, from its best pose, the best first: by its markers' distances to their rings plus
+        # twice the inlier distance per base marker it leaves unnamed (a base ring hidden behind an arm is not
+        # outranked by a naming that gives its marker the arm's ring next to it)
+        count = (chosen[valid] >= 0).sum(axis=1)
+        near = np.take_along_axis(distance[valid], np.maximum(chosen[valid], 0)[:, None, :], axis=1)[:, 0, :]
+        score = np.where(chosen[valid] >= 0, near, 0.0).sum(axis=1) + 2 * self.inlier_px * (chosen.shape[1] - count)
+        order = np.argsort(score, kind="stable")
+        _, first = np.unique(chosen[valid][order], axis=0, return_index=True)
+        for h in valid[order[np.sort(first)]]:
             rows = [-1] * len(model.marker_names)
             for a, d in enumerate(chosen[h]):
                 if d >= 0:
@@ -857,7 +949,7 @@ class Associator:
         for g in self._widest_first:  # the loosest cheap bounds are tightened first
             if bound < enough:
                 break
-            if cheap[g]:
+            if cheap[g] and len(self._groups[g].chain) <= _TIGHTENED_CHAIN:
                 exact = self._group_options(rings, base_rows, q, self._groups[g], most_only=True, pose=pose)[1]
                 bound -= int(cheap[g]) - exact
         return bound
@@ -881,14 +973,34 @@ class Associator:
         return candidate
 
     def _seen_where_named(self, candidate: _Candidate) -> bool:
-        """Every named marker is one the camera can see at the candidate's configuration."""
-        expected = self._expected(candidate.q_pin)
-        return all(expected[marker] for marker, row in enumerate(candidate.rows) if row >= 0)
+        """Every named marker is one the camera can see at the candidate's configuration.
+
+        It faces the camera, and no link the named rings place (every joint of its chain moves a named ring)
+        hides it: a link whose joints no ring observes is anywhere, and where it is solved says nothing.
+        """
+        model = self.model
+        named = [marker for marker, row in enumerate(candidate.rows) if row >= 0]
+        positions, normals = model.marker_loci(candidate.q_pin, [], np.zeros((1, 0)), named)
+        if not facing_camera(positions[0], normals[0], self._expected.max_view_angle_deg).all():
+            return False
+        observed = {joint for marker in named for joint in model.marker_chains[marker]}
+        placed = [link for link, chain in self._link_chains.items() if set(chain) <= observed]
+        triangles = model.surfaces.placed(model, candidate.q_pin, placed)
+        return not len(triangles) or not hidden_from_camera(positions[0], triangles).any()
 
     def _grow(
         self, rings: _Rings, base_rows: tuple[int, ...], q_pin: np.ndarray, groups: Sequence[_Group] | None = None
     ) -> tuple[tuple[int, ...], np.ndarray, tuple[str, ...], int, _Candidate | None]:
-        """Add the joint-dependent markers a link at a time (along ``groups``, default the tree's order).
+        """Add the joint-dependent markers a link at a time, the link with the fewest unobserved joints first.
+
+        A link's loci are drawn over its joints that no named ring observes yet, the others at the
+        configuration solved so far, so a limb's segment is found along its own joint alone once its
+        parent is named, however deep in the tree it is. Each of the link's distinct assignments that
+        explain most of its markers is solved with everything named; the link is named only if one fits
+        clearly better than the others and its rings over-determine the joints they newly observe (one ring
+        on two unobserved joints fits under any name). A link left unnamed is tried again when a joint of its
+        chain becomes observed. ``groups``: the links to grow, in the order that breaks ties (default: the
+        tree's).
 
         Returns:
             The naming, the configuration to solve it from, the markers left unnamed as ambiguous, the
@@ -896,44 +1008,257 @@ class Associator:
         """
         model = self.model
         rows = list(base_rows)
-        ambiguous: list[str] = []
+        unsure: dict[int, list[str]] = {}
         solves = 0
         last: _Candidate | None = None
         q = model.configuration_from_pinocchio(q_pin)
-        for group in self._groups if groups is None else groups:
-            free, options = self._group_options(rings, rows, q, group)
-            if not options:
-                continue
+        pending = list(self._groups if groups is None else groups)
+        knowledge = self._knowledge(rows, q_pin)
+        # link -> (joints its loci were drawn over, named rings moved by its joints) when last tried; None: named
+        tried: dict[int, tuple[int, int] | None] = {}
+        while True:
+            choice = None
+            for i, group in enumerate(pending):
+                if i in tried and tried[i] is None:
+                    continue
+                sampled = self._sampled(group, knowledge)
+                state = (len(sampled), -self._witnesses(rows, group))
+                if (i not in tried or state < tried[i]) and (choice is None or len(sampled) < len(choice[1])):
+                    choice = (i, sampled, state)  # not tried yet, or tried before with less known
+            if choice is None:
+                break
+            i, sampled, tried[i] = choice
+            group = pending[i]
+            columns, samples, free, options = self._link_options(rings, rows, q, group, sampled)
             fits = []
-            for _, _, sample, chosen in options[:8]:  # the distinct assignments that explain most markers
+            for _, _, sample, chosen in options[:_LINK_OPTIONS]:  # the best distinct assignments
                 trial = list(rows)
                 for marker, index in zip(group.markers, chosen):
                     trial[marker] = int(free[index]) if index >= 0 else -1
                 start = q.copy()
-                start[[7 + model.joint_names.index(name) for name in group.chain]] = group.samples[sample]
-                solves += 1
-                fitted = self._fit(rings, tuple(trial), model.pinocchio_from_configuration(start))
+                start[columns] = samples[sample]
+                fitted, spent = self._fit_link(rings, trial, model.pinocchio_from_configuration(start), group.markers)
+                solves += spent
                 if fitted is not None:
                     fits.append(fitted)
             if not fits:
                 continue
-            fits.sort(key=lambda c: c.cost)
+            fits.sort(key=lambda c: (-c.n, c.cost))  # most markers first: a link's rings dropped fit better
             best = fits[0]
             rivals = [f for f in fits[1:] if f.n == best.n and not _same_naming(best.rows, f.rows)]
             if rivals and (rivals[0].cost - best.cost) / self.pixel_sigma**2 < self.ambiguity_chi2:
-                ambiguous += [
-                    model.marker_names[m] for m in group.markers if best.rows[m] >= 0 or rivals[0].rows[m] >= 0
-                ]
+                either = [m for m in group.markers if best.rows[m] >= 0 or rivals[0].rows[m] >= 0]
+                unsure[i] = [model.marker_names[m] for m in either]
                 continue  # two namings of this link fit as well: leave its rings unnamed
+            added = [m for m in group.markers if best.rows[m] >= 0]
+            redundancy = 2 * len(added) - sum(not knowledge.support[group.velocity[k]] for k in sampled)
+            if redundancy <= 0:
+                continue  # rings that any naming would fit: no redundancy for the joints they newly observe
+            taken = [best.rows[m] for m in added]
+            if redundancy < _STRONG_REDUNDANCY and self._contested(
+                rings, rows, q, pending, tried, i, sampled, knowledge, taken
+            ):
+                unsure[i] = [model.marker_names[m] for m in added]
+                continue  # another link as loose, not named yet, could have these rings (a leg crossing the other)
+            unsure.pop(i, None)
+            tried[i] = None
             rows = list(best.rows)
             q = model.configuration_from_pinocchio(best.q_pin)
+            knowledge = self._knowledge(rows, best.q_pin)
             last = best
-        return tuple(rows), model.pinocchio_from_configuration(q), tuple(ambiguous), solves, last
+        ambiguous = tuple(name for names in unsure.values() for name in names)
+        return tuple(rows), model.pinocchio_from_configuration(q), ambiguous, solves, last
+
+    def _knowledge(self, rows: Sequence[int], q_pin: np.ndarray) -> _Knowledge:
+        """What the named rings tell of the unknowns at q_pin: which they move, and the covariance of those."""
+        model = self.model
+        named = [m for m, row in enumerate(rows) if row >= 0]
+        support = model.marker_support[named].any(axis=0) if named else np.zeros(model.nv, dtype=bool)
+        A = compute_reprojection(model, self.camera, q_pin).A  # (p, 2, nv)
+        columns = np.flatnonzero(support)
+        rows_A = A[named].reshape(-1, model.nv)[:, columns]
+        information = rows_A.T @ rows_A / self.pixel_sigma**2
+        scale = np.sqrt(np.maximum(np.diag(information), 1e-300))
+        try:  # Jacobi-scaled, so that metres and radians compare
+            covariance = np.linalg.inv(information / np.outer(scale, scale)) / np.outer(scale, scale)
+        except np.linalg.LinAlgError:
+            covariance = np.full((len(columns), len(columns)), np.inf)
+        return _Knowledge(support, columns, covariance, A)
+
+    def _witnesses(self, rows: Sequence[int], group: _Group) -> int:
+        """How many named rings move with a joint of the group's chain (they pin its loci)."""
+        named = [m for m, row in enumerate(rows) if row >= 0]
+        return int(np.count_nonzero(self.model.marker_support[np.ix_(named, list(group.velocity))].any(axis=1)))
+
+    def _sampled(self, group: _Group, knowledge: _Knowledge) -> list[int]:
+        """Indices in ``group.chain`` of the joints its loci are drawn over.
+
+        The joints no named ring moves; and, when those the named rings do move leave the link's markers
+        uncertain by more than :data:`_KNOWN_PX` in the image, also the ones among them known to no better
+        than :data:`_KNOWN_SIGMA` (a thigh's four rings alone leave the waist's and the hip's vertical axes
+        nearly aligned: fixing the waist's angle there would put the pelvis's loci off its rings).
+        """
+        unobserved = [k for k, column in enumerate(group.velocity) if not knowledge.support[column]]
+        observed = [k for k, column in enumerate(group.velocity) if knowledge.support[column]]
+        if not observed:
+            return unobserved
+        # the base and the observed joints together: their errors are correlated (the rings fix the link's image)
+        moved = self.model.marker_support[group.markers].any(axis=0) & knowledge.support
+        where = np.searchsorted(knowledge.columns, np.flatnonzero(moved))
+        covariance = knowledge.covariance[np.ix_(where, where)]
+        if not np.all(np.isfinite(covariance)):
+            return sorted(unobserved + observed)
+        J = knowledge.A[group.markers][:, :, moved].reshape(-1, len(where))
+        spread = np.einsum("ij,jk,ik->i", J, covariance, J)  # variance of each pixel coordinate [px^2]
+        if float(spread.max(initial=0.0)) <= _KNOWN_PX**2:
+            return unobserved
+        sigma = np.sqrt(np.diag(knowledge.covariance))
+        loose = [k for k in observed if sigma[np.searchsorted(knowledge.columns, group.velocity[k])] > _KNOWN_SIGMA]
+        return sorted(unobserved + loose)
+
+    def _fit_base(
+        self, rings: _Rings, rows: tuple[int, ...], start_pin: np.ndarray
+    ) -> tuple[_Candidate | None, int]:
+        """Solve an over-determined base naming, dropping its worst ring until it fits the noise.
+
+        A base ring hidden behind an arm has the arm's ring next to where it would be named after it. Down to
+        three rings. Returns the candidate (None if none fits) and the number of solves spent.
+        """
+        rows = list(rows)
+        solves = 0
+        while True:
+            solves += 1
+            fitted = self._fit(rings, tuple(rows), start_pin)
+            own = [m for m in self._anchors if rows[m] >= 0]
+            if (fitted is not None and self._consistent(fitted)) or len(own) <= 3:
+                return fitted, solves
+            solves += 1
+            loose = self._fit(rings, tuple(rows), start_pin, check=False, loss=_LINK_LOSS)
+            if loose is None:
+                return None, solves
+            predicted = self.camera.project(self.model.core.marker_positions(loose.q_pin)[own])
+            errors = np.linalg.norm(predicted - rings.centres[[rows[m] for m in own]], axis=1)
+            rows[own[int(np.argmax(errors))]] = -1
+
+    def _fit_link(
+        self, rings: _Rings, rows: list[int], start_pin: np.ndarray, markers: np.ndarray
+    ) -> tuple[_Candidate | None, int]:
+        """Solve a naming whose link ``markers`` were just assigned, dropping the worst of them until it fits.
+
+        A link's loci also pass near rings of other links (a hand in front of a hidden hip ring): the
+        assignment that explains most markers can take one of those. Each solve that does not fit drops the
+        link's marker farthest from its ring at the unchecked solution. Returns the candidate (None if none
+        fits) and the number of solves spent.
+        """
+        rows = list(rows)
+        solves = 0
+        while True:
+            solves += 1
+            fitted = self._fit(rings, tuple(rows), start_pin)
+            own = [m for m in markers if rows[m] >= 0]
+            if fitted is not None or len(own) <= 1:
+                return fitted, solves
+            solves += 1
+            loose = self._fit(rings, tuple(rows), start_pin, check=False, loss=_LINK_LOSS)
+            if loose is None:
+                return None, solves
+            predicted = self.camera.project(self.model.core.marker_positions(loose.q_pin)[own])
+            errors = np.linalg.norm(predicted - rings.centres[[rows[m] for m in own]], axis=1)
+            outliers = [m for m, error in zip(own, errors) if error > self.inlier_px]
+            for m in outliers or [own[int(np.argmax(errors))]]:
+                rows[m] = -1
+
+    def _contested(
+        self,
+        rings: _Rings,
+        rows: list[int],
+        q: np.ndarray,
+        pending: list[_Group],
+        tried: dict,
+        i: int,
+        sampled: list[int],
+        knowledge: _Knowledge,
+        taken: list[int],
+    ) -> bool:
+        """Whether another link not named yet, drawn over no more joints than link ``i``, fits ``taken``.
+
+        Fitting: one of its assignments that takes one of those rings solves with everything named.
+        """
+        model = self.model
+        for h, other in enumerate(pending):
+            if h == i or (h in tried and tried[h] is None):
+                continue
+            loose = self._sampled(other, knowledge)
+            if len(loose) > len(sampled):
+                continue
+            columns, samples, free, options = self._link_options(rings, rows, q, other, loose)
+            solved = 0
+            for _, _, sample, chosen in options:
+                trial = list(rows)
+                for marker, index in zip(other.markers, chosen):
+                    trial[marker] = int(free[index]) if index >= 0 else -1
+                if not any(trial[marker] in taken for marker in other.markers):
+                    continue
+                start = q.copy()
+                start[columns] = samples[sample]
+                if self._fit(rings, tuple(trial), model.pinocchio_from_configuration(start)) is not None:
+                    return True
+                solved += 1
+                if solved >= _LINK_OPTIONS:
+                    break
+        return False
+
+    def _link_options(
+        self, rings: _Rings, rows: list[int], q: np.ndarray, group: _Group, unobserved: list[int]
+    ) -> tuple[list[int], np.ndarray, np.ndarray, list]:
+        """A link's loci over its chain's joints ``unobserved`` (the rest at q) matched to the free detections.
+
+        Returns the configuration columns sampled, their samples (S, u), the free detection rows, and the
+        distinct assignments, best first (as :func:`_assignments`).
+        """
+        u = len(unobserved)
+        samples, step = group.suffixes[u]
+        if unobserved != list(range(len(group.chain) - u, len(group.chain))):  # not the chain's last joints
+            samples = _grid(self._joint_axes([group.chain[k] for k in unobserved], _SUFFIX_SAMPLES, least=2))
+        columns = [group.columns[k] for k in unobserved]
+        pose = self._at_pose(rings, rows, q)
+        if not len(pose.free):
+            return columns, samples, pose.free, []
+        in_camera, normals = self._loci(q, columns, samples, group.markers)  # (S, g, 3) in F_c
+        # a marker turned away from the camera at a sample takes no ring there
+        facing = np.einsum("sgk,sgk->sg", normals, in_camera) < -_FACING_COSINE * np.linalg.norm(in_camera, axis=2)
+        keep = facing.any(axis=1)
+        if not keep.any():
+            return columns, samples, pose.free, []
+        samples, in_camera, facing = samples[keep], in_camera[keep], facing[keep]
+        depth = max(float(in_camera[..., 2].min()), 1e-3)
+        # half a step between samples, and the error of the joints solved so far
+        gate = 3 * self.inlier_px + 0.5 * step * max(self.camera.fx, self.camera.fy) / depth
+        loci = self.camera.project(in_camera.reshape(-1, 3)).reshape(len(samples), -1, 2)
+        loci[~facing] = np.nan
+        # only the detections inside the loci's box (widened by the gate) can be assigned
+        finite = loci[np.all(np.isfinite(loci), axis=2)]
+        centres = rings.centres[pose.free]
+        inside = np.all((centres >= finite.min(axis=0) - gate) & (centres <= finite.max(axis=0) + gate), axis=1)
+        if not inside.any():
+            return columns, samples, pose.free, []
+        allowed = None
+        if pose.points is not None and pose.tolerance is not None:  # a ring's depth must be its locus point's
+            points = pose.points[inside]
+            rays = points / np.linalg.norm(points, axis=1, keepdims=True)
+            along = in_camera.reshape(-1, 3) @ rays.T - np.einsum("fk,fk->f", points, rays)  # (S g, F)
+            allowed = (np.abs(along) <= pose.tolerance[inside]).reshape(len(samples), len(group.markers), -1)
+        return columns, samples, pose.free[inside], _assignments(loci, centres[inside], gate, allowed)
 
     def _fit(
-        self, rings: _Rings, rows: tuple[int, ...], start_pin: np.ndarray, check: bool = True
+        self,
+        rings: _Rings,
+        rows: tuple[int, ...],
+        start_pin: np.ndarray,
+        check: bool = True,
+        loss: RobustLoss | None = None,
     ) -> _Candidate | None:
-        """Solve a naming; with ``check``, None unless every named ring fits.
+        """Solve a naming (robustly with ``loss``); with ``check``, None unless every named ring fits.
 
         Fitting means: within ``inlier_px``, facing the camera and, with the rings' own 3D, where its
         marker is (either circle-pose solution).
@@ -952,22 +1277,25 @@ class Associator:
         problem = Problem(measured, visible, active)
         if not in_front(compute_reprojection(model, self.camera, start_pin), 0.01):
             return None
-        solution = solve_least_squares(model, self.camera, problem, start_pin, max_iterations=40, tolerance_px=1e-2)
+        solution = solve_least_squares(
+            model, self.camera, problem, start_pin, loss=loss, noise_px=0.5 * self.inlier_px, max_iterations=40,
+            tolerance_px=1e-2,
+        )  # fmt: skip
         norms = problem.marker_errors(solution.reprojection)
         if not np.all(np.isfinite(norms)):
             return None
         if check:
             if float(norms.max()) > self.inlier_px:
                 return None
-            q = model.configuration_from_pinocchio(solution.reprojection.q_pin)
-            positions = model.marker_positions(q)
-            facing = np.einsum("ij,ij->i", model.marker_normals(q), positions)
+            positions, normals = model.marker_loci(solution.reprojection.q_pin, [], np.zeros((1, 0)), self._all_markers)
+            positions, normals = positions[0], normals[0]
+            facing = np.einsum("ij,ij->i", normals, positions)
             if np.any(facing[visible] >= 0.0):
                 return None  # a ring seen from behind: printed on a surface, it would be hidden
             if rings.positions is not None:
                 named = np.flatnonzero(visible)
                 own = rings.positions[[rows[m] for m in named]]  # (m, 2, 3)
-                gap = np.linalg.norm(own - positions[named, None, :], axis=2).min(axis=1)
+                gap = _along_sight(own - positions[named, None, :], own).min(axis=1)
                 if np.any(gap > 0.01 + 2 * self.depth_tolerance * np.abs(own[:, 0, 2])):
                     return None  # a ring whose own 3D is elsewhere: another ring in the line of sight
         return _Candidate(rows, solution.reprojection.q_pin, solution.cost, int(visible.sum()), problem.dof)
@@ -978,6 +1306,10 @@ def _assignments(
 ) -> Any:
     """Distinct assignments of a group's markers to free detections over the joint samples, best first.
 
+    At each sample every marker takes its nearest detection inside the gate (the nearer of two markers
+    keeps a detection both want), and, one marker at a time, its second nearest: between coarse samples the
+    nearest detection of a marker can be a ring of another link passing close to the right one.
+
     Args:
         loci: (S, g, 2) the group's markers in the image at each joint sample [px].
         free: (F, 2) the free detections [px].
@@ -986,19 +1318,40 @@ def _assignments(
         most_only: return only the largest number of markers matched (an int).
 
     Returns:
-        (markers matched, their total distance, the best sample, detection index per marker or -1),
-        most matched first, each assignment once.
+        (markers matched, their total distance, the best sample, detection index per marker or -1), each
+        assignment once, best first: by total distance plus the gate for each marker left unmatched.
     """
+    S, g = loci.shape[:2]
     offset = loci[:, :, None, :] - free[None, None, :, :]
     distance = np.sqrt(np.einsum("sgfk,sgfk->sgf", offset, offset))  # (S, g, F)
     distance = np.where(np.isfinite(distance), distance, np.inf)
     if allowed is not None:
         distance = np.where(allowed, distance, np.inf)
-    nearest = np.argmin(distance, axis=2)  # (S, g)
-    gap = np.take_along_axis(distance, nearest[..., None], axis=2)[..., 0]
-    chosen = np.where(gap <= gate, nearest, -1)
+    distance = np.where(distance <= gate, distance, np.inf)
+    if distance.shape[2] > 1:
+        two = np.argpartition(distance, 1, axis=2)[..., :2]  # (S, g, 2) the two nearest, unordered
+        near = np.take_along_axis(distance, two, axis=2)
+        swap = near[..., 1] < near[..., 0]
+        two[swap] = two[swap][:, ::-1]
+        near[swap] = near[swap][:, ::-1]
+    else:
+        two = np.zeros((S, g, 1), dtype=np.intp)
+        near = distance[..., :1]
+    chosen = np.where(np.isfinite(near[..., 0]), two[..., 0], -1)
+    gap = near[..., 0]
+    variants = [(np.arange(S), chosen, gap)]
+    if not most_only and near.shape[2] > 1:
+        for m in range(g):  # marker m on its second nearest
+            second = np.flatnonzero(np.isfinite(near[:, m, 1]))
+            if len(second):
+                other, other_gap = chosen[second].copy(), gap[second].copy()
+                other[:, m], other_gap[:, m] = two[second, m, 1], near[second, m, 1]
+                variants.append((second, other, other_gap))
+    samples = np.concatenate([v[0] for v in variants])
+    chosen = np.concatenate([v[1] for v in variants])
+    gap = np.concatenate([v[2] for v in variants])
     # two markers of the group on one detection: the nearer keeps it
-    for a, b in itertools.combinations(range(chosen.shape[1]), 2):
+    for a, b in itertools.combinations(range(g), 2):
         clash = (chosen[:, a] >= 0) & (chosen[:, a] == chosen[:, b])
         loser = np.where(gap[:, a] <= gap[:, b], b, a)
         chosen[clash, loser[clash]] = -1
@@ -1006,18 +1359,31 @@ def _assignments(
     if most_only:
         return int(count.max(initial=0))
     total = np.where(chosen >= 0, gap, 0.0).sum(axis=1)
-    best: dict[tuple[int, ...], tuple[int, float, int]] = {}
-    for s in np.flatnonzero(count > 0):
-        key = tuple(int(x) for x in chosen[s])
-        entry = (int(count[s]), float(total[s]), int(s))
-        if key not in best or (entry[0], -entry[1]) > (best[key][0], -best[key][1]):
-            best[key] = entry
-    options = [(c, d, s, key) for key, (c, d, s) in best.items()]
-    options.sort(key=lambda o: (-o[0], o[1]))
-    if options:
-        top = options[0][0]
-        options = [o for o in options if o[0] == top]
-    return options
+    # a marker left without a ring costs as much as one at the gate's edge (a gated assignment's miss cost):
+    # a link half hidden behind another is not outranked by an assignment that gives its hidden markers the
+    # other link's rings
+    score = total + gate * (g - count)
+    best = np.flatnonzero(count > 0)
+    best = best[np.argsort(score[best], kind="stable")]
+    _, first = np.unique(chosen[best], axis=0, return_index=True)
+    return [(int(count[r]), float(total[r]), int(samples[r]), tuple(int(x) for x in chosen[r]))
+            for r in best[np.sort(first)]]  # fmt: skip
+
+
+def _along_sight(gap: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """|component of ``gap`` (..., 3) along the line of sight of ``points`` (broadcast, ..., 3)| [m].
+
+    A ring's own 3D is off along that line (its depth comes from its size) and hardly across it, where the
+    reprojection already checks it.
+    """
+    return np.abs(np.einsum("...k,...k->...", gap, points)) / np.maximum(np.linalg.norm(points, axis=-1), 1e-12)
+
+
+def _grid(axes: Sequence[np.ndarray]) -> np.ndarray:
+    """(S, len(axes)) every combination of the axes' values (one empty sample for no axis)."""
+    if not axes:
+        return np.zeros((1, 0))
+    return np.array(list(itertools.product(*axes)), dtype=float)
 
 
 def _sub_naming(rows: tuple[int, ...], bigger: tuple[int, ...]) -> bool:

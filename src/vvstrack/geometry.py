@@ -188,14 +188,16 @@ class Surfaces:
         links = tuple(link for link, parts in per_link.items() if parts)
         return cls(links, tuple(np.concatenate(per_link[link]) for link in links), tuple(skipped))
 
-    def placed(self, model: ArticulatedModel, q_pin: np.ndarray) -> np.ndarray:
-        """Every triangle (T, 3, 3) in the camera frame at Pinocchio configuration ``q_pin``."""
-        if not self.links:
+    def placed(self, model: ArticulatedModel, q_pin: np.ndarray, links: Sequence[str] | None = None) -> np.ndarray:
+        """Every triangle (T, 3, 3) in the camera frame at Pinocchio configuration ``q_pin`` (of ``links`` only)."""
+        if not self.links or (links is not None and not set(links) & set(self.links)):
             return np.zeros((0, 3, 3))
         data = model.model.createData()
         pin.framesForwardKinematics(model.model, data, model.pinocchio_full(q_pin))
         placed = []
         for link, triangles in zip(self.links, self.triangles):
+            if links is not None and link not in links:
+                continue
             placement = data.oMf[model.model.getFrameId(link, pin.FrameType.BODY)]
             placed.append(triangles @ placement.rotation.T + placement.translation)
         return np.concatenate(placed)

@@ -135,6 +135,7 @@ class ArticulatedModel:
         #: The joint tree handed to the compiled core (:mod:`vvstrack._core`), checked against
         #: Pinocchio by the tests.
         self.core = self._core_model()
+        self._normals_in_joints: np.ndarray | None = None  # (p, 3) marker normals in their joints' frames
         if isinstance(initial_guess, InitialGuess):
             self.initial_guess = self._configuration_from_guess(initial_guess)
         elif initial_guess is None:
@@ -403,6 +404,11 @@ class ArticulatedModel:
             for joint in joint_ids
         )
 
+    def link_chain(self, link: str) -> tuple[str, ...]:
+        """The joints that move a link, root first (as :attr:`marker_chains` for a marker on it)."""
+        joint = self.model.frames[self.model.getBodyId(link)].parentJoint
+        return tuple(dict.fromkeys(self._free(self.model.names[j]) for j in self.model.supports[joint] if j >= 2))
+
     def _free(self, name: str) -> str:
         """The free joint that moves a joint: itself, or the one a mimic joint follows."""
         return self.mimic_joints[name][0] if name in self.mimic_joints else name
@@ -531,6 +537,46 @@ class ArticulatedModel:
             else:
                 q_pin[idx] = value
         return q_pin
+
+    def marker_loci(
+        self, q_pin: np.ndarray, columns: Sequence[int], samples: np.ndarray, markers: Sequence[int]
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Centres and unit normals (S, g, 3) in F_c of ``markers`` at q_pin with joints set to samples.
+
+        ``columns`` are joints' columns of the user configuration, ``samples`` (S, c) their values; one call
+        to the compiled core for all samples.
+        """
+        if self._normals_in_joints is None:
+            self._normals_in_joints = np.array(
+                [frame.placement.rotation @ marker.normal for frame, marker in zip(self._marker_frames, self.markers)]
+            ).reshape(-1, 3)
+        samples = np.asarray(samples, dtype=float).reshape(len(samples), -1)
+        pin_columns, values = self.pinocchio_samples(columns, samples)
+        rows = np.asarray(markers, dtype=np.int32)
+        positions, normals = self.core.marker_loci(
+            np.asarray(q_pin, dtype=float), pin_columns, values, rows, self._normals_in_joints[rows]
+        )
+        return positions.reshape(len(samples), len(rows), 3), normals.reshape(len(samples), len(rows), 3)
+
+    def pinocchio_samples(self, columns: Sequence[int], samples: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The Pinocchio columns and values (S, c') of user joint ``columns`` set to ``samples`` (S, c).
+
+        A continuous joint's value becomes its (cos, sin).
+        """
+        pin_columns, values = [], []
+        for k, column in enumerate(columns):
+            joint = column - 7
+            if joint < 0:
+                raise ValueError("pinocchio_samples: columns must be joints (7 and beyond)")
+            idx = int(self._idx_q[joint])
+            if self._continuous[joint]:
+                pin_columns += [idx, idx + 1]
+                values += [np.cos(samples[:, k]), np.sin(samples[:, k])]
+            else:
+                pin_columns.append(idx)
+                values.append(samples[:, k])
+        stacked = np.column_stack(values) if values else np.zeros((len(samples), 0))
+        return np.array(pin_columns, dtype=np.int32), stacked
 
     def configuration_from_pinocchio(self, q_pin: npt.ArrayLike) -> np.ndarray:
         """User configuration (7 + n,) from a Pinocchio configuration ``q_pin`` (:attr:`nq_pin`,)."""

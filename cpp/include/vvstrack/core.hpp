@@ -130,6 +130,13 @@ struct Reprojection {
 /// Marker centres (p, 3) in F_c at q [m].
 void marker_positions(const Model& model, const Eigen::VectorXd& q, RowMatrix& out);
 
+/// Some markers' centres and directions at many configurations that differ from q in a few coordinates:
+/// q with ``columns`` set to each row of ``samples`` (S, c); ``directions`` (g, 3) are in each marker's
+/// joint frame. Fills ``positions`` and ``turned`` (S * g, 3) in F_c, sample-major. Used to draw a link's
+/// loci over its unobserved joints without S calls from Python.
+void marker_loci(const Model& model, const Eigen::VectorXd& q, const Eigen::VectorXi& columns, const RowMatrix& samples,
+                 const Eigen::VectorXi& markers, const RowMatrix& directions, RowMatrix& positions, RowMatrix& turned);
+
 /// Projection and the articulation matrix A = (d proj / d P) (d P / d v) of every marker.
 void reproject(const Model& model, const Camera& camera, const Eigen::VectorXd& q, Reprojection& out);
 
