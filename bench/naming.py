@@ -78,7 +78,7 @@ def search(model: vt.ArticulatedModel, camera: vt.Camera, q: np.ndarray, budget:
 def humanoid(frames: int, peer: float) -> None:
     """The 61-ring humanoid's start-up naming over ``frames`` random poses (see the module's docstring)."""
     model = vt.ArticulatedModel.from_markers_file(write_humanoid(Path(tempfile.mkdtemp(prefix="vvstrack-humanoid-"))))
-    camera = vt.Camera(900.0, 900.0, 639.5, 479.5, 1280, 960)
+    camera = vt.Camera(1300.0, 1300.0, 639.5, 479.5, 1280, 960)
     associator = Associator(model, camera, budget_s=HUMANOID_BUDGET, max_hypotheses=10**6)
     rng = np.random.default_rng(2)
     outcomes: Counter[str] = Counter()

@@ -78,6 +78,18 @@ def boxman_configuration(model: vt.ArticulatedModel, rng: np.random.Generator, s
 _FRONT, _LEFT, _RIGHT = (1, 0, 0), (0, 1, 0), (0, -1, 0)
 
 
+#: The pelvis's four rings (y, z) on its front face, not in a line.
+_PELVIS_RINGS = ((-0.1, -0.06), (-0.03, -0.13), (0.05, -0.06), (0.1, -0.13))
+#: A finger: box size, box centre, no ring.
+_FINGER = ((0.02, 0.02, 0.05), (0.0, 0.0, -0.025), [])
+
+
+def _leg_rings(half: float, sign: float, outward: tuple) -> list[tuple]:
+    """A thigh's or shin's rings: two on the front face, two on the outer side spaced differently."""
+    front = [((half, 0.0, z), _FRONT) for z in (-0.09, -0.3)]
+    return front + [((0.0, half * sign, z), outward) for z in (-0.15, -0.25)]
+
+
 def _humanoid_links() -> list[tuple]:
     """(name, parent, [(axis, origin), ...], size, centre, [(xyz, normal), ...]) of the larger humanoid."""
     chest = (0.2, 0.34, 0.42)
@@ -86,7 +98,7 @@ def _humanoid_links() -> list[tuple]:
          [((0.1005, y, z), _FRONT) for y in (-0.09, 0.09) for z in (-0.14, 0.0, 0.14)]
          + [((0.0, 0.1705, 0.05), _LEFT), ((0.0, -0.1705, 0.05), _RIGHT)]),
         ("pelvis", "chest", [((0, 0, 1), (0.0, 0.0, -0.23)), ((0, 1, 0), (0.0, 0.0, 0.0))], (0.18, 0.3, 0.16),
-         (0.0, 0.0, -0.1), [((0.0905, y, z), _FRONT) for y, z in ((-0.1, -0.06), (-0.03, -0.13), (0.05, -0.06), (0.1, -0.13))]),
+         (0.0, 0.0, -0.1), [((0.0905, y, z), _FRONT) for y, z in _PELVIS_RINGS]),
         ("head", "chest", [((0, 0, 1), (0.0, 0.0, 0.23)), ((0, 1, 0), (0.0, 0.0, 0.03))], (0.18, 0.16, 0.22),
          (0.0, 0.0, 0.12), [((0.0905, y, 0.17), _FRONT) for y in (-0.045, 0.045)] + [((0.0905, 0.0, 0.08), _FRONT)]
          + [((0.0, 0.0805, 0.12), _LEFT), ((0.0, -0.0805, 0.12), _RIGHT)]),
@@ -104,14 +116,14 @@ def _humanoid_links() -> list[tuple]:
             (f"{side}hand", f"{side}forearm", [((0, 0, 1), (0.0, 0.0, -0.26)), ((0, 1, 0), (0.0, 0.0, 0.0))],
              (0.04, 0.11, 0.14), (0.0, 0.0, -0.07),
              [((0.0205, -0.027, -0.035), _FRONT), ((0.0205, 0.027, -0.035), _FRONT), ((0.0205, 0.0, -0.105), _FRONT)]),
-            (f"{side}finger", f"{side}hand", [((0, 1, 0), (0.0, 0.03, -0.14))], (0.02, 0.02, 0.05), (0.0, 0.0, -0.025), []),
-            (f"{side}thumb", f"{side}hand", [((0, 1, 0), (0.0, -0.03, -0.14))], (0.02, 0.02, 0.05), (0.0, 0.0, -0.025), []),
+            (f"{side}finger", f"{side}hand", [((0, 1, 0), (0.0, 0.03, -0.14))], *_FINGER),
+            (f"{side}thumb", f"{side}hand", [((0, 1, 0), (0.0, -0.03, -0.14))], *_FINGER),
             (f"{side}thigh", "pelvis",
              [((0, 0, 1), (0.0, 0.09 * sign, -0.18)), ((1, 0, 0), (0.0, 0.0, 0.0)), ((0, 1, 0), (0.0, 0.0, 0.0))],
              (0.12, 0.12, 0.4), (0.0, 0.0, -0.2),
-             [((0.0605, 0.0, z), _FRONT) for z in (-0.09, -0.3)] + [((0.0, 0.0605 * sign, z), outward) for z in (-0.15, -0.25)]),
+             _leg_rings(0.0605, sign, outward)),
             (f"{side}shin", f"{side}thigh", [((0, 1, 0), (0.0, 0.0, -0.4))], (0.1, 0.1, 0.4), (0.0, 0.0, -0.2),
-             [((0.0505, 0.0, z), _FRONT) for z in (-0.09, -0.3)] + [((0.0, 0.0505 * sign, z), outward) for z in (-0.15, -0.25)]),
+             _leg_rings(0.0505, sign, outward)),
             (f"{side}foot", f"{side}shin", [((0, 1, 0), (0.0, 0.0, -0.4)), ((1, 0, 0), (0.0, 0.0, 0.0))],
              (0.22, 0.1, 0.08), (0.05, 0.0, -0.04),
              [((0.1605, y, -0.04), _FRONT) for y in (-0.026, 0.026)] + [((0.06, 0.0505 * sign, -0.04), outward)]),
@@ -138,8 +150,9 @@ def write_humanoid(folder: Path, ring_diameter: float = 0.04) -> Path:
             joint = f"{name}_joint" if len(joints) == 1 else f"{name}_{'xyz'[axis.index(1)]}"
             if child != name:
                 text.append(f'<link name="{child}"/>')
+            xyz, direction = " ".join(map(str, origin)), " ".join(map(str, axis))
             text.append(f'<joint name="{joint}" type="revolute"><parent link="{parent}"/><child link="{child}"/>'
-                        f'<origin xyz="{origin[0]} {origin[1]} {origin[2]}"/><axis xyz="{axis[0]} {axis[1]} {axis[2]}"/>'
+                        f'<origin xyz="{xyz}"/><axis xyz="{direction}"/>'
                         '<limit lower="-1.2" upper="1.2" effort="1" velocity="1"/></joint>')  # fmt: skip
             parent = child
         for k, (xyz, normal) in enumerate(rings):
@@ -147,8 +160,8 @@ def write_humanoid(folder: Path, ring_diameter: float = 0.04) -> Path:
                             "normal": list(normal)})  # fmt: skip
     (folder / "humanoid.urdf").write_text("\n".join([*text, "</robot>"]))
     path = folder / "humanoid.markers.yaml"
-    data = {"urdf": "humanoid.urdf", "defaults": {"outer_diameter": ring_diameter, "inner_diameter": 0.4 * ring_diameter},
-            "ignored_joints": list(HUMANOID_IGNORED), "markers": markers}  # fmt: skip
+    defaults = {"outer_diameter": ring_diameter, "inner_diameter": 0.4 * ring_diameter}
+    data = {"urdf": "humanoid.urdf", "defaults": defaults, "ignored_joints": list(HUMANOID_IGNORED), "markers": markers}
     path.write_text(yaml.safe_dump(data, sort_keys=False))
     return path
 

@@ -12,20 +12,29 @@
   1. *base poses*: from the rings' own 3D, ordered triples of detections whose pairwise distances
      match those of a triple of base markers (tolerance from the rings' depth) are fitted rigidly
      (Kabsch); from centres alone (no 3D), quadruples whose fourth point sits where the affine
-     coordinates of coplanar base markers put it, solved by PnP. Best fits first.
+     coordinates of coplanar base markers put it, solved by PnP. The base namings they imply are tried
+     best first (their markers' distances to their rings, a marker left out costing twice the inlier
+     distance), an over-determined one dropping its worst ring until it fits the noise (a base ring
+     hidden behind an arm, with the arm's ring where it would be).
   2. *growth along the kinematic tree*: from each base pose, the joint-dependent markers are added a
-     link at a time (shortest chain first): the link's possible image positions over its joints'
-     range are matched to the free detections, the distinct assignments that explain most markers are
-     each solved with everything named so far (Levenberg-Marquardt), and the link is named only if one
-     assignment fits clearly better than the others. A link whose rings could be named in two ways
-     (a missing ring next to another) is left unnamed: its joints are then unobserved, not guessed.
+     link at a time, the link with the fewest unknown joints first: its loci are drawn (in the compiled
+     core) over the joints no named ring observes, and over those the named rings leave loose (their
+     covariance spreads the link's markers by more than 2 px), the others at the solution so far, so a
+     limb's segment is found along its own joint once its parent is named. The link's assignments to
+     the free rings (facing the camera, at their own depth, a missing marker costing the gate) are each
+     solved with everything named (Levenberg-Marquardt), dropping the link's rings a robust solve puts
+     off; the link is named only if one assignment fits clearly better than the others, its rings
+     over-determine the joints they newly observe, and, when they do so barely, no other link not named
+     yet and as loose fits them (a leg crossing the other). A link left unnamed is tried again when more
+     is known of its chain.
   3. *ranking*: the naming that explains most markers with the lowest residual, every named ring
      facing the camera, wins; if another naming explains as many markers within the ambiguity margin
      the answer is ``ambiguous``.
 
-  The search stops at a budget of solved hypotheses and of CPU time per frame; a frame whose budget
-  ran out before any naming was found is ``lost``, and the next search resumes with the hypotheses
-  that were not tried.
+  The search stops at a budget of solved hypotheses and of CPU time per frame, or a few base poses after
+  a decisive naming (every ring in view named, or with the rings' 3D half of them at least, fitting the
+  noise); a frame whose budget ran out before a decisive naming was found is ``lost``, and the next
+  search resumes with the hypotheses that were not tried.
 """
 
 from __future__ import annotations
@@ -80,8 +89,9 @@ _FACING_COSINE = math.cos(math.radians(85.0))
 #: The loss of a link's unchecked solve, whose residuals tell which of its rings were taken from another link.
 _LINK_LOSS = CauchyLoss()
 
-#: With the rings' 3D, a naming of this share of the rings in view, and at least this many, is decisive.
-_DECISIVE_SHARE = 0.6
+#: With the rings' 3D, a naming of this share of the rings in view, and at least this many, is decisive
+#: (when its residual fits the noise).
+_DECISIVE_SHARE = 0.5
 _DECISIVE_RINGS = 8
 
 #: The search's pruning bound draws the loci of links this many joints from the base at most (deeper
@@ -285,7 +295,7 @@ class Associator:
 
     # -- construction -------------------------------------------------------------------------------
 
-    def _conditioned_triples(self, most: int = 60, smallest: float = 0.2) -> np.ndarray:
+    def _conditioned_triples(self, most: int = 60, smallest: float = 0.05) -> np.ndarray:
         """Triples of base markers (T, 3), largest triangles first (the best conditioned fits).
 
         Every triple of at least ``smallest`` times the largest area, so that the base is found with any
@@ -303,36 +313,38 @@ class Associator:
         order = np.argsort(-area[keep])
         return triples[keep][order][: max(10, min(most, int(np.count_nonzero(area >= smallest * largest))))]
 
-    def _marker_groups(self, at_origin: np.ndarray, samples_per_group: int = 256) -> list[_Group]:
+    def _marker_groups(self, at_origin: np.ndarray) -> list[_Group]:
         """The joint-dependent markers grouped by their chain of joints, shortest chain first."""
-        model = self.model
         chains: dict[tuple[str, ...], list[int]] = {}
-        for i, chain in enumerate(model.marker_chains):
+        for i, chain in enumerate(self.model.marker_chains):
             if chain:
                 chains.setdefault(chain, []).append(i)
-        groups = []
-        for chain, markers in sorted(chains.items(), key=lambda item: (len(item[0]), item[0])):
-            columns = [7 + model.joint_names.index(name) for name in chain]
-            samples = _grid(self._joint_axes(chain, samples_per_group, least=4))
-            loci = self._loci(at_origin, columns, samples, markers)[0]
-            points = loci.reshape(-1, 3)
-            centre = 0.5 * (points.min(axis=0) + points.max(axis=0))
-            radius = float(np.linalg.norm(points - centre, axis=1).max())
-            suffixes = []
-            for u in range(len(chain) + 1):
-                axes = self._joint_axes(chain[len(chain) - u :], _SUFFIX_SAMPLES, least=2)
-                grid = _grid(axes)
-                moved = self._loci(at_origin, columns[len(columns) - u :], grid, markers)[0]
-                shape = (*(len(axis) for axis in axes), len(markers), 3)
-                step = 0.0
-                for axis in range(u):  # neighbours along each joint of the grid
-                    step = max(step, float(np.linalg.norm(np.diff(moved.reshape(shape), axis=axis), axis=-1).max()))
-                suffixes.append((grid, step))
-            groups.append(
-                _Group(chain, np.array(markers, dtype=np.intp), samples, loci, centre, radius, tuple(columns),
-                       tuple(model.velocity_index[name] for name in chain), tuple(suffixes))
-            )  # fmt: skip
-        return groups
+        ordered = sorted(chains.items(), key=lambda item: (len(item[0]), item[0]))
+        return [self._group(chain, markers, at_origin) for chain, markers in ordered]
+
+    def _group(
+        self, chain: tuple[str, ...], markers: Sequence[int], at_origin: np.ndarray, samples_per_group: int = 256
+    ) -> _Group:
+        """Markers moved by ``chain``, with their loci over it and over each of its suffixes."""
+        model = self.model
+        columns = [7 + model.joint_names.index(name) for name in chain]
+        samples = _grid(self._joint_axes(chain, samples_per_group, least=4))
+        loci = self._loci(at_origin, columns, samples, markers)[0]
+        points = loci.reshape(-1, 3)
+        centre = 0.5 * (points.min(axis=0) + points.max(axis=0))
+        radius = float(np.linalg.norm(points - centre, axis=1).max())
+        suffixes = []
+        for u in range(len(chain) + 1):
+            axes = self._joint_axes(chain[len(chain) - u :], _SUFFIX_SAMPLES, least=2)
+            grid = _grid(axes)
+            moved = self._loci(at_origin, columns[len(columns) - u :], grid, markers)[0]
+            shape = (*(len(axis) for axis in axes), len(markers), 3)
+            step = 0.0
+            for axis in range(u):  # neighbours along each joint of the grid
+                step = max(step, float(np.linalg.norm(np.diff(moved.reshape(shape), axis=axis), axis=-1).max()))
+            suffixes.append((grid, step))
+        return _Group(chain, np.array(markers, dtype=np.intp), samples, loci, centre, radius, tuple(columns),
+                      tuple(model.velocity_index[name] for name in chain), tuple(suffixes))  # fmt: skip
 
     def _joint_axes(self, chain: Sequence[str], total: int, least: int) -> list[np.ndarray]:
         """Values of each joint of ``chain`` for a grid of about ``total`` samples (at least ``least`` each)."""
@@ -564,8 +576,10 @@ class Associator:
             return Association((None,) * k, Status.LOST, hypotheses=solved, complete=complete)
         best = ranked[0]
         if not complete and not self._decisive(best, rings):
-            # the budget ran out before a rival could be ruled out: only a decisive naming is trusted
-            self._resume = (self._resume + tried) % max(len(ordered), 1)
+            # the budget ran out before a rival could be ruled out: only a decisive naming is trusted. The next
+            # search begins from the best base poses again (a naming was found there: the next frame may show
+            # enough of its rings), unless this one resumed and found nothing better than rings of the base
+            self._resume = 0 if best.n > len(self._anchors) else (self._resume + tried) % max(len(ordered), 1)
             return Association((None,) * k, Status.LOST, hypotheses=solved, complete=False)
         self._resume = 0
         gap = math.inf
@@ -635,7 +649,7 @@ class Associator:
         """A naming that no rival is searched beyond (a few more base poses, :data:`_RIVAL_TRIES`).
 
         Every ring in view named, checked by the rings' 3D or by enough redundant coordinates; or, with the
-        rings' 3D, most of them (:data:`_DECISIVE_SHARE`, and at least :data:`_DECISIVE_RINGS`) with a residual
+        rings' 3D, half of them (:data:`_DECISIVE_SHARE`, and at least :data:`_DECISIVE_RINGS`) with a residual
         that fits the detector's noise: a humanoid
         always shows rings that cannot be named (one ring on a shoulder's three joints), and a rival base pose
         would have to explain as many rings, each where its own 3D puts it.
@@ -890,7 +904,7 @@ class Associator:
         points = tolerance = None
         if rings.positions is not None and len(free):
             points = rings.positions[free, 0]  # (F, 3)
-            tolerance = 0.01 + 2 * self.depth_tolerance * np.abs(points[:, 2])
+            tolerance = 0.01 + self.depth_tolerance * np.abs(points[:, 2])
         R = matrix_from_quaternion_xyzw(q[3:7])
         gate = 2 * self.inlier_px + 0.1 * _scale_px(self.camera.project(self.model.marker_positions(q)))
         return _Pose(free, points, tolerance, R, np.asarray(q[:3], dtype=float), gate)
@@ -1116,21 +1130,22 @@ class Associator:
         loose = [k for k in observed if sigma[np.searchsorted(knowledge.columns, group.velocity[k])] > _KNOWN_SIGMA]
         return sorted(unobserved + loose)
 
-    def _fit_base(
-        self, rings: _Rings, rows: tuple[int, ...], start_pin: np.ndarray
-    ) -> tuple[_Candidate | None, int]:
+    def _fit_base(self, rings: _Rings, rows: tuple[int, ...], start_pin: np.ndarray) -> tuple[_Candidate | None, int]:
         """Solve an over-determined base naming, dropping its worst ring until it fits the noise.
 
         A base ring hidden behind an arm has the arm's ring next to where it would be named after it. Down to
-        three rings. Returns the candidate (None if none fits) and the number of solves spent.
+        three rings, returned unchecked with the starting pose. Returns the candidate (None if none fits) and
+        the number of solves spent.
         """
         rows = list(rows)
         solves = 0
         while True:
             solves += 1
-            fitted = self._fit(rings, tuple(rows), start_pin)
             own = [m for m in self._anchors if rows[m] >= 0]
-            if (fitted is not None and self._consistent(fitted)) or len(own) <= 3:
+            if len(own) <= 3:  # as a naming of three base rings: its pose, unchecked (the growth checks it)
+                return _Candidate(tuple(rows), start_pin, math.inf, len(own)), solves
+            fitted = self._fit(rings, tuple(rows), start_pin)
+            if fitted is not None and self._consistent(fitted):
                 return fitted, solves
             solves += 1
             loose = self._fit(rings, tuple(rows), start_pin, check=False, loss=_LINK_LOSS)
@@ -1138,7 +1153,11 @@ class Associator:
                 return None, solves
             predicted = self.camera.project(self.model.core.marker_positions(loose.q_pin)[own])
             errors = np.linalg.norm(predicted - rings.centres[[rows[m] for m in own]], axis=1)
-            rows[own[int(np.argmax(errors))]] = -1
+            outliers = [m for m, error in zip(own, errors) if error > self.inlier_px]
+            if len(own) - len(outliers) < 3:
+                outliers = [own[int(np.argmax(errors))]]
+            for m in outliers or [own[int(np.argmax(errors))]]:
+                rows[m] = -1
 
     def _fit_link(
         self, rings: _Rings, rows: list[int], start_pin: np.ndarray, markers: np.ndarray
@@ -1296,7 +1315,7 @@ class Associator:
                 named = np.flatnonzero(visible)
                 own = rings.positions[[rows[m] for m in named]]  # (m, 2, 3)
                 gap = _along_sight(own - positions[named, None, :], own).min(axis=1)
-                if np.any(gap > 0.01 + 2 * self.depth_tolerance * np.abs(own[:, 0, 2])):
+                if np.any(gap > 0.01 + self.depth_tolerance * np.abs(own[:, 0, 2])):
                     return None  # a ring whose own 3D is elsewhere: another ring in the line of sight
         return _Candidate(rows, solution.reprojection.q_pin, solution.cost, int(visible.sum()), problem.dof)
 

@@ -1,0 +1,127 @@
+"""A humanoid of our own with 61 identical rings and 32 joints (``tests/humanoid.py``): named from nothing,
+then tracked at the Cramer-Rao bound.
+
+Truth: the simulated configurations; the rings the model's own geometry leaves in view
+(:func:`~vvstrack.geometry.marker_visibility`, self-occlusion included); the bound at the detector's noise
+measured in the same run.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import vvstrack as vt
+from vvstrack.associate import Associator
+from vvstrack.estimate.bounds import cramer_rao_bound
+from vvstrack.geometry import marker_visibility
+from vvstrack.sim.synthetic import measure_rings
+
+from .humanoid import HUMANOID_IGNORED, humanoid_configuration, write_humanoid
+
+CAMERA = vt.Camera(1300.0, 1300.0, 639.5, 479.5, 1280, 960)
+BUDGET_S = 1.0  # the naming search's CPU budget per frame for this many rings (bench/naming.py)
+NOISE_PX = 0.3  # the detector's centre noise in the tracking test [px]
+
+
+@pytest.fixture(scope="module")
+def humanoid(tmp_path_factory: pytest.TempPathFactory) -> vt.ArticulatedModel:
+    return vt.ArticulatedModel.from_markers_file(write_humanoid(Path(tmp_path_factory.mktemp("humanoid"))))
+
+
+def test_the_humanoid_has_its_size(humanoid: vt.ArticulatedModel) -> None:
+    assert len(humanoid.joint_names) >= 30 and len(humanoid.markers) >= 60
+    assert set(HUMANOID_IGNORED) <= set(humanoid.joint_names)
+
+
+@pytest.mark.slow
+def test_random_poses_are_named_from_nothing_and_never_wrongly(humanoid: vt.ArticulatedModel) -> None:
+    """Random poses, far arm behind the chest, legs crossing: ``ok`` namings are never wrong, most are ``ok``."""
+    associator = Associator(humanoid, CAMERA, budget_s=BUDGET_S, max_hypotheses=10**6)
+    rng = np.random.default_rng(11)
+    right = 0
+    poses = 24
+    for _ in range(poses):
+        q = humanoid_configuration(humanoid, rng)
+        seen = marker_visibility(humanoid, CAMERA, q).visible
+        detections, truth = measure_rings(humanoid, CAMERA, q, rng, hidden=lambda i, seen=seen: not seen[i])
+        associator._resume = 0  # independent poses
+        found = associator.search(detections)
+        if found.status == "ok":
+            wrong = [(name, true) for name, true in zip(found.names, truth) if name is not None and name != true]
+            assert not wrong
+            assert sum(name is not None for name in found.names) >= 0.5 * len(truth)  # decisive
+            right += 1
+        else:
+            assert found.status == "lost" and not found.complete  # the budget, never a guess
+    print(f"{right} of {poses} poses named right")
+    assert right >= 0.7 * poses  # 87 % over 200 poses in bench/naming.py, none wrong among 60
+
+
+def _motion(humanoid: vt.ArticulatedModel, frames: int) -> list[np.ndarray]:
+    """A humanoid swaying slowly, its joints each on its own slow sine (the fingers still).
+
+    It starts from a pose the search names (seed 0; ten of twelve seeds are named on a rendered first frame,
+    the other two need the next frames: random poses are the other test's).
+    """
+    rng = np.random.default_rng(0)
+    start = humanoid_configuration(humanoid, rng, spread=0.3, turn=0.2)
+    phases = rng.uniform(0, 2 * np.pi, humanoid.nq - 7)
+    path = []
+    for k in range(frames):
+        q = start.copy()
+        t = k / 30
+        for j, name in enumerate(humanoid.joint_names):
+            if name not in HUMANOID_IGNORED:
+                q[7 + j] += 0.15 * np.sin(0.8 * t + phases[j])
+        q[0] += 0.03 * np.sin(0.5 * t)
+        path.append(q)
+    return path
+
+
+@pytest.mark.slow
+def test_the_humanoid_is_tracked_at_its_bound(humanoid: vt.ArticulatedModel) -> None:
+    """From the naming of the first frame: base and observed joints at their bound, frames ``ok`` once every
+    estimated joint is seen (the ring-less fingers are declared ignored).
+
+    The rings are measured with independent centre noise (``measure_rings``) rather than rendered: the
+    renderer's errors are below 0.03 px and repeat from frame to frame, which no bound describes.
+    """
+    path = _motion(humanoid, 120)
+    associator = Associator(humanoid, CAMERA, budget_s=BUDGET_S, max_hypotheses=10**6)
+    tracker = vt.Tracker(humanoid, CAMERA, associator=associator)
+    results = []
+    rng = np.random.default_rng(6)
+    for k, q in enumerate(path):
+        seen = marker_visibility(humanoid, CAMERA, q).visible
+        detections, _ = measure_rings(humanoid, CAMERA, q, rng, centre_noise_px=NOISE_PX,
+                                      hidden=lambda i, seen=seen: not seen[i])  # fmt: skip
+        results.append(tracker.process_detections(detections, k / 30))
+    assert all(result.state.status.has_estimate for result in results[5:])
+    for result in results:
+        assert not any(name in reason for reason in result.state.reasons for name in HUMANOID_IGNORED)
+    residuals = []
+    for result, q in zip(results, path):
+        truth = CAMERA.project(humanoid.marker_positions(q))
+        for marker, (u, v) in result.named().items():
+            residuals.append(np.array([u, v]) - truth[humanoid.marker_index[marker]])
+        assert max((np.linalg.norm(r) for r in residuals[-len(result.named()) :]), default=0.0) < 2.0  # never wrong
+    sigma = float(np.sqrt(np.mean(np.square(residuals))))
+    errors, variances = [], []
+    ok = [result.status == "ok" for result in results]
+    for result, q, good in zip(results[10:], path[10:], ok[10:]):
+        if good:
+            errors.append(humanoid.difference(q, result.state.q))
+            bound = cramer_rao_bound(humanoid, CAMERA, q, sigma, visible=result.named(), locked=HUMANOID_IGNORED)
+            variances.append(np.diag(bound))
+    print(f"{sum(ok)} of {len(ok)} frames ok, detector noise {sigma:.3f} px")
+    assert len(errors) >= 40
+    estimated = [k for k, name in enumerate(humanoid.joint_names) if name not in HUMANOID_IGNORED]
+    columns = list(range(6)) + [6 + k for k in estimated]
+    ratio = np.sqrt(np.mean(np.square(errors), axis=0)[columns] / np.mean(variances, axis=0)[columns])
+    print("RMS / bound:", np.round(ratio, 2))
+    # 34 ratios over some 70 frames each: about 8 % of sampling spread on each (0.80-1.13 measured)
+    assert np.all((ratio > 0.75) & (ratio < 1.25)), np.round(ratio, 3)
+    assert 0.92 < np.median(ratio) < 1.08
