@@ -7,7 +7,7 @@
   far arm goes behind the chest, its joints uniform in +-0.5 rad: for ``--frames`` random poses (measured
   without rendering, only the rings the model's own geometry leaves in view), the search with a 1 s budget:
   named right (``ok``, no ring named wrongly), ``ok`` with a wrong name, ``lost``; the share of the rings in
-  view named; CPU time and peak memory (``tracemalloc``) per search.
+  view named; CPU time per search; the process's peak resident memory.
 
 The printer's six rings are the peer in the same run (its search on the demo's view). Run:
 ``python bench/naming.py [--frames N]``.
@@ -22,10 +22,10 @@ for variable in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import argparse  # noqa: E402
 import math  # noqa: E402
+import resource  # noqa: E402
 import sys  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
-import tracemalloc  # noqa: E402
 from collections import Counter  # noqa: E402
 from pathlib import Path  # noqa: E402
 
@@ -49,7 +49,7 @@ from tests.humanoid import (  # noqa: E402
 POSES = 5
 STATISTICS = 100
 LARGER = 0.16  # s: the budget that finds a humanoid's first full naming here
-HUMANOID_BUDGET = 1.0  # s: the larger humanoid's budget per search
+HUMANOID_BUDGET = 0.8  # s: the larger humanoid's budget per search (checked between links: within 1 s)
 
 
 def search(model: vt.ArticulatedModel, camera: vt.Camera, q: np.ndarray, budget: float | None) -> tuple:
@@ -82,18 +82,15 @@ def humanoid(frames: int, peer: float) -> None:
     associator = Associator(model, camera, budget_s=HUMANOID_BUDGET, max_hypotheses=10**6)
     rng = np.random.default_rng(2)
     outcomes: Counter[str] = Counter()
-    times, peaks, shares = [], [], []
+    times, shares = [], []
     for _ in range(frames):
         q = humanoid_configuration(model, rng)
         seen = marker_visibility(model, camera, q).visible
         detections, truth = measure_rings(model, camera, q, rng, hidden=lambda i, seen=seen: not seen[i])
         associator._resume = 0  # independent poses: no search resumes where the last one stopped
-        tracemalloc.start()
         start = time.thread_time()
         found = associator.search(detections)
         times.append(time.thread_time() - start)
-        peaks.append(tracemalloc.get_traced_memory()[1])
-        tracemalloc.stop()
         wrong = sum(1 for name, right in zip(found.names, truth) if name is not None and name != right)
         named = sum(name is not None for name in found.names)
         outcomes["ok, a ring named wrongly" if wrong else "right" if found.status == "ok" else str(found.status)] += 1
@@ -105,7 +102,9 @@ def humanoid(frames: int, peer: float) -> None:
         print(f"  rings in view named when right: median {100 * np.median(shares):.0f} %, "
               f"least {100 * min(shares):.0f} %")  # fmt: skip
     print(f"  CPU per search: median {1e3 * np.median(times):.0f} ms ({np.median(times) / peer:.0f} x the printer's), "
-          f"most {1e3 * max(times):.0f} ms; peak memory {max(peaks) / 2**20:.1f} MB")  # fmt: skip
+          f"most {1e3 * max(times):.0f} ms, {np.mean(np.array(times) <= 1.0):.0%} within 1 s")  # fmt: skip
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KiB on Linux
+    print(f"  peak resident memory of this whole process: {peak:.0f} MB")
 
 
 def main() -> None:

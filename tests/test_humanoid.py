@@ -22,7 +22,7 @@ from vvstrack.sim.synthetic import measure_rings
 from .humanoid import HUMANOID_IGNORED, humanoid_configuration, write_humanoid
 
 CAMERA = vt.Camera(1300.0, 1300.0, 639.5, 479.5, 1280, 960)
-BUDGET_S = 1.0  # the naming search's CPU budget per frame for this many rings (bench/naming.py)
+BUDGET_S = 0.8  # the naming search's CPU budget per frame for this many rings: within 1 s (bench/naming.py)
 NOISE_PX = 0.3  # the detector's centre noise in the tracking test [px]
 
 

@@ -551,7 +551,9 @@ class Associator:
             if base_rows in grown_bases:
                 continue  # the same base naming as one grown already, once its worst ring was dropped
             grown_bases.add(base_rows)
-            candidate = self._grown_candidate(rings, base_rows, q_pin, self._groups, budget)
+            # the first growth runs whole; the others stop where the budget runs out (a part of a naming is
+            # not a rival of a decisive one)
+            candidate = self._grown_candidate(rings, base_rows, q_pin, self._groups, budget, stop=bool(candidates))
             if candidate is None:
                 continue
             rows = candidate.rows
@@ -568,10 +570,9 @@ class Associator:
             self._resume = (self._resume + tried) % max(len(ordered), 1) if not complete else 0
             return Association((None,) * k, Status.LOST, hypotheses=solved, complete=complete)
         ranked = sorted(candidates.values(), key=lambda c: (-c.n, c.cost))
-        best = ranked[0]
-        # a naming that gives a ring to a marker the camera could not see there (turned away, or inside
-        # another link: a left shin where the right one is) is no naming
-        ranked = [candidate for candidate in ranked if self._seen_where_named(candidate)]
+        # a naming that gives a ring to a marker the camera could not see there (turned away, or behind a
+        # link the naming places: a hand before a hip) is no naming
+        ranked = [candidate for candidate in ranked if not self._unseen(candidate)]
         if not ranked:
             return Association((None,) * k, Status.LOST, hypotheses=solved, complete=complete)
         best = ranked[0]
@@ -622,7 +623,7 @@ class Associator:
         if sum(r >= 0 for r in rows) <= named_before:
             return None
         candidate = self._fit(rings, tuple(rows), q_pin)
-        if candidate is None or not self._seen_where_named(candidate):
+        if candidate is None or self._unseen(candidate):
             return None
         q_user = self.model.configuration_from_pinocchio(candidate.q_pin)
         error_px = math.sqrt(candidate.cost / candidate.n)
@@ -969,10 +970,19 @@ class Associator:
         return bound
 
     def _grown_candidate(
-        self, rings: _Rings, base_rows: tuple[int, ...], q_pin: np.ndarray, groups: Sequence[_Group], budget: _Budget
+        self,
+        rings: _Rings,
+        base_rows: tuple[int, ...],
+        q_pin: np.ndarray,
+        groups: Sequence[_Group],
+        budget: _Budget,
+        stop: bool = False,
     ) -> _Candidate | None:
-        """A base naming grown along ``groups`` and solved (None if it does not fit)."""
-        rows, q_start, ambiguous, spent, grown = self._grow(rings, base_rows, q_pin, groups)
+        """A base naming grown along ``groups`` and solved (None if it does not fit).
+
+        With ``stop``, the growth ends where the budget runs out.
+        """
+        rows, q_start, ambiguous, spent, grown = self._grow(rings, base_rows, q_pin, groups, budget if stop else None)
         budget.hypotheses -= spent
         if grown is not None and grown.rows == rows:
             candidate = grown  # the last link's solve was of the whole naming
@@ -986,24 +996,30 @@ class Associator:
         candidate.ambiguous = ambiguous
         return candidate
 
-    def _seen_where_named(self, candidate: _Candidate) -> bool:
-        """Every named marker is one the camera can see at the candidate's configuration.
+    def _unseen(self, candidate: _Candidate) -> list[int]:
+        """The named markers the camera cannot see at the candidate's configuration.
 
-        It faces the camera, and no link the named rings place (every joint of its chain moves a named ring)
-        hides it: a link whose joints no ring observes is anywhere, and where it is solved says nothing.
+        Turned away from it, or hidden by a link the named rings place (every joint of its chain moves a
+        named ring): a link whose joints no ring observes is anywhere, and where it is solved says nothing.
         """
         model = self.model
         named = [marker for marker, row in enumerate(candidate.rows) if row >= 0]
         positions, normals = model.marker_loci(candidate.q_pin, [], np.zeros((1, 0)), named)
-        if not facing_camera(positions[0], normals[0], self._expected.max_view_angle_deg).all():
-            return False
+        unseen = ~facing_camera(positions[0], normals[0], self._expected.max_view_angle_deg)
         observed = {joint for marker in named for joint in model.marker_chains[marker]}
         placed = [link for link, chain in self._link_chains.items() if set(chain) <= observed]
         triangles = model.surfaces.placed(model, candidate.q_pin, placed)
-        return not len(triangles) or not hidden_from_camera(positions[0], triangles).any()
+        if len(triangles):
+            unseen |= hidden_from_camera(positions[0], triangles)
+        return [marker for marker, hidden in zip(named, unseen) if hidden]
 
     def _grow(
-        self, rings: _Rings, base_rows: tuple[int, ...], q_pin: np.ndarray, groups: Sequence[_Group] | None = None
+        self,
+        rings: _Rings,
+        base_rows: tuple[int, ...],
+        q_pin: np.ndarray,
+        groups: Sequence[_Group] | None = None,
+        budget: _Budget | None = None,
     ) -> tuple[tuple[int, ...], np.ndarray, tuple[str, ...], int, _Candidate | None]:
         """Add the joint-dependent markers a link at a time, the link with the fewest unobserved joints first.
 
@@ -1014,7 +1030,7 @@ class Associator:
         clearly better than the others and its rings over-determine the joints they newly observe (one ring
         on two unobserved joints fits under any name). A link left unnamed is tried again when a joint of its
         chain becomes observed. ``groups``: the links to grow, in the order that breaks ties (default: the
-        tree's).
+        tree's); ``budget``: stop when it is spent.
 
         Returns:
             The naming, the configuration to solve it from, the markers left unnamed as ambiguous, the
@@ -1032,6 +1048,8 @@ class Associator:
         tried: dict[int, tuple[int, int] | None] = {}
         while True:
             choice = None
+            if budget is not None and budget.spent():
+                break  # what is named so far
             for i, group in enumerate(pending):
                 if i in tried and tried[i] is None:
                     continue
@@ -1131,33 +1149,30 @@ class Associator:
         return sorted(unobserved + loose)
 
     def _fit_base(self, rings: _Rings, rows: tuple[int, ...], start_pin: np.ndarray) -> tuple[_Candidate | None, int]:
-        """Solve an over-determined base naming, dropping its worst ring until it fits the noise.
+        """Solve an over-determined base naming, or the best of it with one ring left out, or two.
 
-        A base ring hidden behind an arm has the arm's ring next to where it would be named after it. Down to
-        three rings, returned unchecked with the starting pose. Returns the candidate (None if none fits) and
-        the number of solves spent.
+        The first that fits the noise, down to four rings: a base ring hidden behind an arm has the arm's ring
+        next to where it would be named after it. Returns the candidate (None if none fits) and the number of
+        solves spent.
         """
-        rows = list(rows)
-        solves = 0
-        while True:
-            solves += 1
-            own = [m for m in self._anchors if rows[m] >= 0]
-            if len(own) <= 3:  # as a naming of three base rings: its pose, unchecked (the growth checks it)
-                return _Candidate(tuple(rows), start_pin, math.inf, len(own)), solves
-            fitted = self._fit(rings, tuple(rows), start_pin)
-            if fitted is not None and self._consistent(fitted):
-                return fitted, solves
-            solves += 1
-            loose = self._fit(rings, tuple(rows), start_pin, check=False, loss=_LINK_LOSS)
-            if loose is None:
-                return None, solves
-            predicted = self.camera.project(self.model.core.marker_positions(loose.q_pin)[own])
-            errors = np.linalg.norm(predicted - rings.centres[[rows[m] for m in own]], axis=1)
-            outliers = [m for m, error in zip(own, errors) if error > self.inlier_px]
-            if len(own) - len(outliers) < 3:
-                outliers = [own[int(np.argmax(errors))]]
-            for m in outliers or [own[int(np.argmax(errors))]]:
-                rows[m] = -1
+        own = [m for m in self._anchors if rows[m] >= 0]
+        solves = 1
+        fitted = self._fit(rings, rows, start_pin)
+        if fitted is not None and self._consistent(fitted):
+            return fitted, solves
+        for left_out in (1, 2):
+            if len(own) - left_out < 4:  # three rings would fit any naming: nothing checks them
+                break
+            best = None
+            for dropped in itertools.combinations(own, left_out):
+                trial = tuple(-1 if m in dropped else row for m, row in enumerate(rows))
+                solves += 1
+                fitted = self._fit(rings, trial, start_pin)
+                if fitted is not None and self._consistent(fitted) and (best is None or fitted.cost < best.cost):
+                    best = fitted
+            if best is not None:
+                return best, solves
+        return None, solves
 
     def _fit_link(
         self, rings: _Rings, rows: list[int], start_pin: np.ndarray, markers: np.ndarray
