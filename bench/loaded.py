@@ -1,10 +1,11 @@
 """Per-frame time of tracking a humanoid and the printer, on an idle machine and with every core busy.
 
-Two objects in the same run: the printer (6 rings, 8 DoF) and the humanoid of boxes of
-``tests/humanoid.py`` (34 identical rings, 14 joints), each moving smoothly for 200 frames seen from a
-fixed camera, rendered with the rings the model's own geometry lets the camera see. ``Tracker.process``
-detects, names the rings by prediction and estimates (the rings are named at start-up with the default
-budget when it suffices, else with a larger one: the start-up time is printed). Each object is timed idle, then
+Two objects in the same run: the printer (6 rings, 8 DoF) and the humanoid of ``tests/humanoid.py`` (61
+identical rings, 32 joints of which 4 ring-less fingers declared ignored), each moving smoothly for 200
+frames seen from a fixed camera, rendered with the rings the model's own geometry lets the camera see.
+``Tracker.process`` detects, names the rings by prediction and estimates; the rings are named at
+start-up with no initial guess (the humanoid's search with 0.8 s per frame; the start-up time, until the
+first estimate, is printed). Each object is timed idle, then
 with one busy process per core (a pure-Python loop, as another program on the robot's computer), then
 idle again; the ratio loaded / idle of the median wall time per frame is what a control loop feels.
 
@@ -30,7 +31,9 @@ from vvstrack.sim.scenario import oblique_view
 from vvstrack.sim.synthetic import model_rings, render_rings
 
 sys.path.insert(0, str(Path(__file__).parent.parent))
-from tests.humanoid import boxman_configuration, write_boxman  # noqa: E402
+from tests.humanoid import humanoid_configuration, write_humanoid  # noqa: E402
+
+from vvstrack.associate import Associator  # noqa: E402
 
 FRAMES = 200
 
@@ -61,47 +64,40 @@ def images(model: vt.ArticulatedModel, camera: vt.Camera, frames: list[np.ndarra
     return out
 
 
-def run(model: vt.ArticulatedModel, camera: vt.Camera, frames: list) -> tuple[np.ndarray, float, int]:
-    """Per-frame wall times [s] of a tracker over the frames after its start-up, the start-up's time, frames tracked.
-
-    Tracked: an estimate (ok, or degraded: the humanoid's lower legs carry rings the camera rarely sees).
-    """
-    tracker = vt.Tracker(model, camera)
+def run(model: vt.ArticulatedModel, camera: vt.Camera, frames: list, budget_s: float | None) -> tuple:
+    """Per-frame wall times [s] of a tracker over the frames after its start-up, the start-up's time (until the
+    first estimate), frames tracked (ok or degraded: a joint whose rings are all hidden is unobserved)."""
+    associator = None if budget_s is None else Associator(model, camera, budget_s=budget_s, max_hypotheses=10**6)
+    tracker = vt.Tracker(model, camera, associator=associator)
     start = time.perf_counter()
-    first = tracker.process(frames[0], 0.0)
-    if first.state.status != "ok":  # the default naming budget did not suffice: a larger one
-        tracker = vt.Tracker(model, camera, associator=_patient(model, camera))
-        first = tracker.process(frames[0], 0.0)
+    first = 0
+    while first < len(frames) and not tracker.process(frames[first], first / 30.0).state.status.has_estimate:
+        first += 1
     startup = time.perf_counter() - start
     times, ok = [], 0
-    for k, image in enumerate(frames[1:], start=1):
+    for k, image in enumerate(frames[first + 1 :], start=first + 1):
         tick = time.perf_counter()
         result = tracker.process(image, k / 30.0)
         times.append(time.perf_counter() - tick)
-        ok += result.state.status in ("ok", "degraded")
+        ok += result.state.status.has_estimate
     return np.array(times), startup, ok
-
-
-def _patient(model: vt.ArticulatedModel, camera: vt.Camera):  # noqa: ANN202
-    from vvstrack.associate import Associator
-
-    return Associator(model, camera, budget_s=30.0, max_hypotheses=10**6)
 
 
 def main() -> None:
     rng = np.random.default_rng(3)
     printer, xtion = load_printer()
-    humanoid = vt.ArticulatedModel.from_markers_file(write_boxman(Path(tempfile.mkdtemp(prefix="vvstrack-boxman-"))))
-    camera = vt.Camera(900.0, 900.0, 639.5, 359.5, 1280, 720)
-    standing = boxman_configuration(humanoid, rng, 0.3)
+    folder = Path(tempfile.mkdtemp(prefix="vvstrack-humanoid-"))
+    humanoid = vt.ArticulatedModel.from_markers_file(write_humanoid(folder))
+    camera = vt.Camera(1300.0, 1300.0, 639.5, 479.5, 1280, 960)
+    standing = humanoid_configuration(humanoid, np.random.default_rng(0), spread=0.3, turn=0.2)
     scenes = {
-        "printer (6 rings, 8 DoF)": (printer, xtion, motion(printer, oblique_view(printer), 0.05, rng)),
-        "humanoid (34 rings, 20 DoF)": (humanoid, camera, motion(humanoid, standing, 0.3, rng)),
+        "printer (6 rings, 8 DoF)": (printer, xtion, motion(printer, oblique_view(printer), 0.05, rng), None),
+        "humanoid (61 rings, 34 DoF)": (humanoid, camera, motion(humanoid, standing, 0.15, rng), 0.8),
     }
-    inputs = {name: (m, c, images(m, c, frames, rng)) for name, (m, c, frames) in scenes.items()}
+    inputs = {name: (m, c, images(m, c, frames, rng), b) for name, (m, c, frames, b) in scenes.items()}
     cores = os.cpu_count() or 1
     print(f"per-frame wall time of Tracker.process, median (95 %), {FRAMES} frames; {cores} cores")
-    for name, (model, cam, detections) in inputs.items():
+    for name, (model, cam, detections, budget_s) in inputs.items():
         rows = {}
         for label in ("idle", "loaded", "idle again"):
             busy = []
@@ -111,7 +107,7 @@ def main() -> None:
                     process.start()
                 time.sleep(0.5)
             try:
-                times, startup, ok = run(model, cam, detections)
+                times, startup, ok = run(model, cam, detections, budget_s)
             finally:
                 for process in busy:
                     process.terminate()

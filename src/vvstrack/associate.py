@@ -496,12 +496,15 @@ class Associator:
     # -- start-up search ----------------------------------------------------------------------------
 
     @single_blas_thread
-    def search(self, detections: Detections, budget_s: float | None = None) -> Association:
+    def search(self, detections: Detections, budget_s: float | None = None, *, strict: bool = False) -> Association:
         """Name detections with no prior: base poses, growth along the kinematic tree, ranking.
 
         Args:
             detections: the frame's rings (with 3D when the detector had a camera and the ring size).
             budget_s: CPU time allowed [s] (default: :attr:`budget_s`; ``math.inf`` for no limit).
+            strict: the budget stops even the first growth (a tracked frame's search for missing rings);
+                otherwise a search grows one naming at least, so that one whose base poses alone use up
+                the budget still progresses.
         """
         k = len(detections)
         centres = detections.centres
@@ -520,7 +523,7 @@ class Associator:
         grown_bases: set[tuple[int, ...]] = set()
         best_n = 0
         tried = 0
-        grown = False  # a naming was grown this search: until then the budget does not stop it, so that a
+        grown = strict  # a naming was grown this search: until then the budget does not stop it, so that a
         # search whose base poses alone use up the budget still moves on (the next one resumes after it)
         rivals_left = _RIVAL_TRIES  # growths still tried once a decisive naming is found
         for base_rows, q_pin in ordered:
@@ -553,7 +556,9 @@ class Associator:
             grown_bases.add(base_rows)
             # the first growth runs whole; the others stop where the budget runs out (a part of a naming is
             # not a rival of a decisive one)
-            candidate = self._grown_candidate(rings, base_rows, q_pin, self._groups, budget, stop=bool(candidates))
+            candidate = self._grown_candidate(
+                rings, base_rows, q_pin, self._groups, budget, stop=strict or bool(candidates)
+            )
             if candidate is None:
                 continue
             rows = candidate.rows

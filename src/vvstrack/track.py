@@ -106,6 +106,9 @@ class Tracker:
         self.reacquire_frames = 15
         #: while tracking, the whole image is searched for missing rings every this many frames
         self.search_every = 3
+        #: the CPU time [s] a tracked frame's start-up search for missing rings may take (a large model's
+        #: whole search takes far longer: it is cut short, and the frame keeps its tracked naming)
+        self.reacquire_budget_s = 0.05
         self._frame = 0
         self._since_search = 0
         self._was_missing = False
@@ -193,8 +196,8 @@ class Tracker:
         start = time.perf_counter()
         # first the links none of whose rings is named, grown from the estimate; else the whole search
         association = self.associator.extend(detections, names, self.last.state.q)
-        if association is None:
-            association = self.associator.search(detections)
+        if association is None:  # within its own budget: the frame is tracked already
+            association = self.associator.search(detections, self.reacquire_budget_s, strict=True)
         self.timing["name"] += time.perf_counter() - start
         better = sum(n is not None for n in association.names) > sum(n is not None for n in names)
         if association.status is Status.OK and association.q is not None and better:
