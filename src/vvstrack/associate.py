@@ -19,7 +19,7 @@
   2. *growth along the kinematic tree*: from each base pose, the joint-dependent markers are added a
      link at a time, the link with the fewest unknown joints first: its loci are drawn (in the compiled
      core) over the joints no named ring observes, and over those the named rings leave loose (their
-     covariance spreads the link's markers by more than 2 px), the others at the solution so far, so a
+     covariance spreads the link's markers by more than 6 px), the others at the solution so far, so a
      limb's segment is found along its own joint once its parent is named. The link's assignments to
      the free rings (facing the camera, at their own depth, a missing marker costing the gate) are each
      solved with everything named (Levenberg-Marquardt), dropping the link's rings a robust solve puts
@@ -67,21 +67,28 @@ from .threads import single_blas_thread
 _HOMOGRAPHY_TOLERANCE = 0.2
 
 #: About how many samples of a link's unobserved joints its loci are drawn at while growing a naming.
-_SUFFIX_SAMPLES = 1728
+_SUFFIX_SAMPLES = 1000
 
 #: A joint is known while growing a naming when the named rings give it a standard deviation below this
 #: [rad, m]; the loci are drawn over the others.
 _KNOWN_SIGMA = 0.02
 
-#: ... when the joints the named rings move leave a link's markers uncertain by more than this [px].
-_KNOWN_PX = 2.0
+#: ... when the joints the named rings move leave a link's markers uncertain by more than this [px] (half
+#: the gate a link's loci get for the error of what is solved so far).
+_KNOWN_PX = 6.0
 
 #: A link's best assignments solved while growing a naming.
 _LINK_OPTIONS = 8
 
+#: Each link's best assignments solved in pairs when two links could each have the other's rings.
+_PAIRED_OPTIONS = 4
+
 #: A link whose rings over-determine its new joints by fewer coordinates than this is named only if no
 #: other link not yet named can reach its rings.
 _STRONG_REDUNDANCY = 4
+
+#: At most this many samples of one joint in a link's loci (a 2.4 rad range in steps of 0.05 rad).
+_MOST_PER_JOINT = 48
 
 #: A marker more than acos(this) from face-on (85 degrees) is not expected to be detected.
 _FACING_COSINE = math.cos(math.radians(85.0))
@@ -347,8 +354,8 @@ class Associator:
                       tuple(model.velocity_index[name] for name in chain), tuple(suffixes))  # fmt: skip
 
     def _joint_axes(self, chain: Sequence[str], total: int, least: int) -> list[np.ndarray]:
-        """Values of each joint of ``chain`` for a grid of about ``total`` samples (at least ``least`` each)."""
-        per_joint = max(least, int(round(total ** (1.0 / len(chain))))) if chain else 1
+        """Values of each joint of ``chain`` for a grid of about ``total`` samples (``least`` to 48 each)."""
+        per_joint = min(_MOST_PER_JOINT, max(least, int(round(total ** (1.0 / len(chain)))))) if chain else 1
         axes = []
         for name in chain:
             lower, upper = self.model.joint_limits[name]
@@ -1051,6 +1058,8 @@ class Associator:
         knowledge = self._knowledge(rows, q_pin)
         # link -> (joints its loci were drawn over, named rings moved by its joints) when last tried; None: named
         tried: dict[int, tuple[int, int] | None] = {}
+        contested: dict[int, list[int]] = {}  # links left unnamed because another link could have their rings
+        paired: set[tuple[int, int, int]] = set()  # pairs of them solved together, with so many rings named
         while True:
             choice = None
             if budget is not None and budget.spent():
@@ -1063,7 +1072,20 @@ class Associator:
                 if (i not in tried or state < tried[i]) and (choice is None or len(sampled) < len(choice[1])):
                     choice = (i, sampled, state)  # not tried yet, or tried before with less known
             if choice is None:
-                break
+                pair = self._contested_pair(rings, rows, q, pending, contested, paired, knowledge)
+                if pair is None:
+                    break
+                best, spent, members = pair
+                solves += spent
+                for i in members:
+                    tried[i] = None
+                    unsure.pop(i, None)
+                    contested.pop(i, None)
+                rows = list(best.rows)
+                q = model.configuration_from_pinocchio(best.q_pin)
+                knowledge = self._knowledge(rows, best.q_pin)
+                last = best
+                continue
             i, sampled, tried[i] = choice
             group = pending[i]
             columns, samples, free, options = self._link_options(rings, rows, q, group, sampled)
@@ -1096,8 +1118,10 @@ class Associator:
                 rings, rows, q, pending, tried, i, sampled, knowledge, taken
             ):
                 unsure[i] = [model.marker_names[m] for m in added]
+                contested[i] = sampled
                 continue  # another link as loose, not named yet, could have these rings (a leg crossing the other)
             unsure.pop(i, None)
+            contested.pop(i, None)
             tried[i] = None
             rows = list(best.rows)
             q = model.configuration_from_pinocchio(best.q_pin)
@@ -1206,6 +1230,63 @@ class Associator:
             outliers = [m for m, error in zip(own, errors) if error > self.inlier_px]
             for m in outliers or [own[int(np.argmax(errors))]]:
                 rows[m] = -1
+
+    def _contested_pair(
+        self,
+        rings: _Rings,
+        rows: list[int],
+        q: np.ndarray,
+        pending: list[_Group],
+        contested: dict[int, list[int]],
+        paired: set[tuple[int, int, int]],
+        knowledge: _Knowledge,
+    ) -> tuple[_Candidate, int, tuple[int, int]] | None:
+        """Two links that could each have the other's rings (two thighs), named together if clearly best.
+
+        Their best assignments are solved in pairs that share no ring; the pair is named only if no other
+        pairing with as many rings fits as well and the rings of both over-determine the joints they newly
+        observe. Returns (the solved naming, solves spent, the two links), or None.
+        """
+        model = self.model
+        named = sum(r >= 0 for r in rows)
+        solves = 0
+        for i, j in itertools.combinations(sorted(contested), 2):
+            if (i, j, named) in paired or len(pending[i].chain) != len(pending[j].chain):
+                continue  # tried already, or not two limbs' corresponding segments
+            paired.add((i, j, named))
+            links = []
+            for h in (i, j):
+                group = pending[h]
+                columns, samples, free, options = self._link_options(rings, rows, q, group, contested[h])
+                links.append((group, columns, samples, free, options[:_PAIRED_OPTIONS]))
+            fits = []
+            for first, second in itertools.product(links[0][4], links[1][4]):
+                trial, start = list(rows), q.copy()
+                for (group, columns, samples, free, _), (_, _, sample, chosen) in zip(links, (first, second)):
+                    for marker, index in zip(group.markers, chosen):
+                        trial[marker] = int(free[index]) if index >= 0 else -1
+                    start[columns] = samples[sample]
+                taken = [trial[m] for g in (links[0][0], links[1][0]) for m in g.markers if trial[m] >= 0]
+                if len(taken) != len(set(taken)):
+                    continue  # the same ring for both links
+                markers = np.concatenate([links[0][0].markers, links[1][0].markers])
+                fitted, spent = self._fit_link(rings, trial, model.pinocchio_from_configuration(start), markers)
+                solves += spent
+                if fitted is not None:
+                    fits.append(fitted)
+            if not fits:
+                continue
+            fits.sort(key=lambda c: (-c.n, c.cost))
+            best = fits[0]
+            rivals = [f for f in fits[1:] if f.n == best.n and not _same_naming(best.rows, f.rows)]
+            if rivals and (rivals[0].cost - best.cost) / self.pixel_sigma**2 < self.ambiguity_chi2:
+                continue
+            added = [m for g in (links[0][0], links[1][0]) for m in g.markers if best.rows[m] >= 0]
+            columns = {g.velocity[k] for h, (g, *_) in zip((i, j), links) for k in contested[h]}
+            if 2 * len(added) <= sum(not knowledge.support[c] for c in columns):
+                continue
+            return best, solves, (i, j)
+        return None
 
     def _contested(
         self,
