@@ -1180,17 +1180,20 @@ class Associator:
     def _fit_base(self, rings: _Rings, rows: tuple[int, ...], start_pin: np.ndarray) -> tuple[_Candidate | None, int]:
         """Solve an over-determined base naming, or the best of it with one ring left out, or two.
 
-        The first that fits the noise, down to four rings: a base ring hidden behind an arm has the arm's ring
-        next to where it would be named after it. Returns the candidate (None if none fits) and the number of
-        solves spent.
+        The first that fits the noise, down to four rings (a base ring hidden behind an arm has the arm's ring
+        next to where it would be named after it), else the whole naming if it fits within the inlier
+        distance (a marker a little off its model, before calibration). Returns the candidate (None if none
+        fits) and the number of solves spent.
         """
         own = [m for m in self._anchors if rows[m] >= 0]
         solves = 1
-        fitted = self._fit(rings, rows, start_pin)
-        if fitted is not None and self._consistent(fitted):
-            return fitted, solves
+        whole = self._fit(rings, rows, start_pin)
+        if whole is not None and self._consistent(whole):
+            return whole, solves
         for left_out in (1, 2):
             if len(own) - left_out < 4:  # three rings would fit any naming: nothing checks them
+                if left_out == 1 and whole is None:  # four: leave out the one a robust solve puts farthest
+                    return self._three_of_four(rings, rows, start_pin, own), solves + 1
                 break
             best = None
             for dropped in itertools.combinations(own, left_out):
@@ -1201,7 +1204,24 @@ class Associator:
                     best = fitted
             if best is not None:
                 return best, solves
-        return None, solves
+        return whole, solves  # within the inlier distance, if not the noise (a marker a little off its model)
+
+    def _three_of_four(
+        self, rings: _Rings, rows: tuple[int, ...], start_pin: np.ndarray, own: list[int]
+    ) -> _Candidate | None:
+        """Of four base rings that do not fit together, the three left without the worst of a robust solve.
+
+        Unchecked, as a naming of three base rings is (the growth checks it): a marker a little off its
+        model, before calibration, or a stand-in for a hidden one.
+        """
+        loose = self._fit(rings, rows, start_pin, check=False, loss=_LINK_LOSS)
+        if loose is None:
+            return None
+        predicted = self.camera.project(self.model.core.marker_positions(loose.q_pin)[own])
+        errors = np.linalg.norm(predicted - rings.centres[[rows[m] for m in own]], axis=1)
+        worst = own[int(np.argmax(errors))]
+        three = tuple(-1 if m == worst else row for m, row in enumerate(rows))
+        return _Candidate(three, loose.q_pin, math.inf, 3)
 
     def _fit_link(
         self, rings: _Rings, rows: list[int], start_pin: np.ndarray, markers: np.ndarray
