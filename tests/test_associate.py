@@ -210,8 +210,7 @@ def test_the_reach_bound_equals_the_groups_and_prunes_only_what_they_would(tmp_p
         for base_rows, q_pin in list(associator._base_namings(rings, R, t).items())[:40]:
             q_user = model.configuration_from_pinocchio(q_pin)
             exact = sum(r >= 0 for r in base_rows) + sum(
-                associator._group_options(rings, base_rows, q_user, group, most_only=True)[1]
-                for group in associator._groups
+                associator._group_reach(rings, base_rows, q_user, group) for group in associator._groups
             )
             assert associator._reachable(rings, base_rows, q_pin) == exact
             for enough in (exact - 3, exact, exact + 1, exact + 6):

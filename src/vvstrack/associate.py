@@ -922,38 +922,31 @@ class Associator:
         gate = 2 * self.inlier_px + 0.1 * _scale_px(self.camera.project(self.model.marker_positions(q)))
         return _Pose(free, points, tolerance, R, np.asarray(q[:3], dtype=float), gate)
 
-    def _group_options(
-        self,
-        rings: _Rings,
-        rows: list[int] | tuple[int, ...],
-        q: np.ndarray,
-        group: _Group,
-        most_only: bool = False,
-        pose: _Pose | None = None,
-    ) -> tuple[np.ndarray, Any]:
-        """The free detections, and the group's assignments to them that explain most markers at base pose q.
+    def _group_reach(
+        self, rings: _Rings, rows: list[int] | tuple[int, ...], q: np.ndarray, group: _Group, pose: _Pose | None = None
+    ) -> int:
+        """How many of the group's markers its loci over its whole chain can give free rings at base pose q.
 
         With the rings' own 3D, a detection whose 3D is outside the sphere bounding the group's loci is not
-        free for it (a distractor ring at another depth). With ``most_only``, only how many markers the
-        best assignment explains (an int: what :meth:`_reachable` needs, without listing assignments).
-        ``pose``: :meth:`_at_pose` of the same rows and q, if the caller has it.
+        free for it (a distractor ring at another depth). ``pose``: :meth:`_at_pose` of the same rows and q,
+        if the caller has it.
         """
         pose = pose or self._at_pose(rings, rows, q)
         free = pose.free
         if not len(free):
-            return free, 0 if most_only else []
+            return 0
         allowed = None
         in_camera = group.loci @ pose.R.T + pose.t  # (S, g, 3)
         if pose.points is not None and pose.tolerance is not None:  # a ring's 3D must be near its locus point
             offset = pose.points - (pose.R @ group.centre + pose.t)
             near = np.einsum("fk,fk->f", offset, offset) <= (group.radius + pose.tolerance) ** 2
             if not near.any():
-                return free[near], 0 if most_only else []
+                return 0
             free, points, tolerance = free[near], pose.points[near], pose.tolerance[near]
             gap = in_camera[:, :, None, :] - points  # (S, g, F, 3)
             allowed = np.einsum("sgfk,sgfk->sgf", gap, gap) <= tolerance**2
         loci = self.camera.project(in_camera.reshape(-1, 3)).reshape(len(group.samples), -1, 2)
-        return free, _assignments(loci, rings.centres[free], pose.gate, allowed, most_only)
+        return _assignments(loci, rings.centres[free], pose.gate, allowed, most_only=True)
 
     def _reachable(self, rings: _Rings, base_rows: tuple[int, ...], q_pin: np.ndarray, enough: int = 0) -> int:
         """An upper bound of the markers a base naming can grow to: its own and what the loci can reach.
@@ -977,7 +970,7 @@ class Associator:
             if bound < enough:
                 break
             if cheap[g] and len(self._groups[g].chain) <= _TIGHTENED_CHAIN:
-                exact = self._group_options(rings, base_rows, q, self._groups[g], most_only=True, pose=pose)[1]
+                exact = self._group_reach(rings, base_rows, q, self._groups[g], pose=pose)
                 bound -= int(cheap[g]) - exact
         return bound
 
@@ -1090,12 +1083,9 @@ class Associator:
             group = pending[i]
             columns, samples, free, options = self._link_options(rings, rows, q, group, sampled)
             fits = []
-            for _, _, sample, chosen in options[:_LINK_OPTIONS]:  # the best distinct assignments
-                trial = list(rows)
-                for marker, index in zip(group.markers, chosen):
-                    trial[marker] = int(free[index]) if index >= 0 else -1
-                start = q.copy()
-                start[columns] = samples[sample]
+            for option in options[:_LINK_OPTIONS]:  # the best distinct assignments
+                trial, start = list(rows), q.copy()
+                _apply(option, group, columns, samples, free, trial, start)
                 fitted, spent = self._fit_link(rings, trial, model.pinocchio_from_configuration(start), group.markers)
                 solves += spent
                 if fitted is not None:
@@ -1282,10 +1272,8 @@ class Associator:
             fits = []
             for first, second in itertools.product(links[0][4], links[1][4]):
                 trial, start = list(rows), q.copy()
-                for (group, columns, samples, free, _), (_, _, sample, chosen) in zip(links, (first, second)):
-                    for marker, index in zip(group.markers, chosen):
-                        trial[marker] = int(free[index]) if index >= 0 else -1
-                    start[columns] = samples[sample]
+                for (group, columns, samples, free, _), option in zip(links, (first, second)):
+                    _apply(option, group, columns, samples, free, trial, start)
                 taken = [trial[m] for g in (links[0][0], links[1][0]) for m in g.markers if trial[m] >= 0]
                 if len(taken) != len(set(taken)):
                     continue  # the same ring for both links
@@ -1333,14 +1321,11 @@ class Associator:
                 continue
             columns, samples, free, options = self._link_options(rings, rows, q, other, loose)
             solved = 0
-            for _, _, sample, chosen in options:
-                trial = list(rows)
-                for marker, index in zip(other.markers, chosen):
-                    trial[marker] = int(free[index]) if index >= 0 else -1
+            for option in options:
+                trial, start = list(rows), q.copy()
+                _apply(option, other, columns, samples, free, trial, start)
                 if not any(trial[marker] in taken for marker in other.markers):
                     continue
-                start = q.copy()
-                start[columns] = samples[sample]
                 if self._fit(rings, tuple(trial), model.pinocchio_from_configuration(start)) is not None:
                     return True
                 solved += 1
@@ -1508,6 +1493,22 @@ def _assignments(
     _, first = np.unique(chosen[best], axis=0, return_index=True)
     return [(int(count[r]), float(total[r]), int(samples[r]), tuple(int(x) for x in chosen[r]))
             for r in best[np.sort(first)]]  # fmt: skip
+
+
+def _apply(
+    option: tuple,
+    group: _Group,
+    columns: list[int],
+    samples: np.ndarray,
+    free: np.ndarray,
+    rows: list[int],
+    start: np.ndarray,
+) -> None:
+    """Write a link's assignment (an :func:`_assignments` entry) into ``rows``, its sample into ``start``."""
+    _, _, sample, chosen = option
+    for marker, index in zip(group.markers, chosen):
+        rows[marker] = int(free[index]) if index >= 0 else -1
+    start[columns] = samples[sample]
 
 
 def _along_sight(gap: np.ndarray, points: np.ndarray) -> np.ndarray:
