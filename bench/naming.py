@@ -87,7 +87,7 @@ def humanoid(frames: int, peer: float) -> None:
         q = humanoid_configuration(model, rng)
         seen = marker_visibility(model, camera, q).visible
         detections, truth = measure_rings(model, camera, q, rng, hidden=lambda i, seen=seen: not seen[i])
-        associator._resume = 0  # independent poses: no search resumes where the last one stopped
+        associator.restart()  # independent poses: no search resumes where the last one stopped
         start = time.thread_time()
         found = associator.search(detections)
         times.append(time.thread_time() - start)

@@ -47,7 +47,7 @@ def test_random_poses_are_named_from_nothing_and_never_wrongly(humanoid: vt.Arti
         q = humanoid_configuration(humanoid, rng)
         seen = marker_visibility(humanoid, CAMERA, q).visible
         detections, truth = measure_rings(humanoid, CAMERA, q, rng, hidden=lambda i, seen=seen: not seen[i])
-        associator._resume = 0  # independent poses
+        associator.restart()  # independent poses
         found = associator.search(detections)
         if found.status == "ok":
             wrong = [(name, true) for name, true in zip(found.names, truth) if name is not None and name != true]

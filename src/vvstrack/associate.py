@@ -295,7 +295,6 @@ class Associator:
         self._affine = self._affine_frame()
         self._plane_coordinates = self._in_plane(self._anchor_points)
         self._resume = 0
-        self._all_markers = np.arange(len(model.markers))
         self._expected = ExpectedMarkers(model)
         self._link_chains = {link: model.link_chain(link) for link in model.surfaces.links}
         self._last_prediction: tuple[np.ndarray, np.ndarray] | None = None  # (a read-only q, its pixels)
@@ -414,6 +413,13 @@ class Associator:
         uv = seen[:, :2] / seen[:, 2:]
         orientation = float(np.sign(_cross2(uv[b] - uv[a], uv[c] - uv[a])))
         return np.array([a, b, c, *others], dtype=np.intp), coordinates, orientation
+
+    def restart(self) -> None:
+        """The next start-up search begins from the best base poses, for an unrelated frame.
+
+        A search cut short by its budget otherwise resumes where it stopped (the next frame of a scene).
+        """
+        self._resume = 0
 
     # -- tracking -----------------------------------------------------------------------------------
 
@@ -1009,13 +1015,13 @@ class Associator:
         """
         model = self.model
         named = [marker for marker, row in enumerate(candidate.rows) if row >= 0]
-        positions, normals = model.marker_loci(candidate.q_pin, [], np.zeros((1, 0)), named)
-        unseen = ~facing_camera(positions[0], normals[0], self._expected.max_view_angle_deg)
+        positions, normals = model.marker_poses(candidate.q_pin, named)
+        unseen = ~facing_camera(positions, normals, self._expected.max_view_angle_deg)
         observed = {joint for marker in named for joint in model.marker_chains[marker]}
         placed = [link for link, chain in self._link_chains.items() if set(chain) <= observed]
         triangles = model.surfaces.placed(model, candidate.q_pin, placed)
         if len(triangles):
-            unseen |= hidden_from_camera(positions[0], triangles)
+            unseen |= hidden_from_camera(positions, triangles)
         return [marker for marker, hidden in zip(named, unseen) if hidden]
 
     def _grow(
@@ -1204,14 +1210,25 @@ class Associator:
         Unchecked, as a naming of three base rings is (the growth checks it): a marker a little off its
         model, before calibration, or a stand-in for a hidden one.
         """
-        loose = self._fit(rings, rows, start_pin, check=False, loss=_LINK_LOSS)
+        loose, errors = self._robust_errors(rings, rows, start_pin, own)
         if loose is None:
             return None
-        predicted = self.camera.project(self.model.core.marker_positions(loose.q_pin)[own])
-        errors = np.linalg.norm(predicted - rings.centres[[rows[m] for m in own]], axis=1)
         worst = own[int(np.argmax(errors))]
         three = tuple(-1 if m == worst else row for m, row in enumerate(rows))
         return _Candidate(three, loose.q_pin, math.inf, 3)
+
+    def _robust_errors(
+        self, rings: _Rings, rows: Sequence[int], start_pin: np.ndarray, own: list[int]
+    ) -> tuple[_Candidate | None, np.ndarray]:
+        """A robust, unchecked solve of a naming, and each marker of ``own``'s distance to its ring there [px].
+
+        The rings another link lent the naming stand out of it.
+        """
+        loose = self._fit(rings, tuple(rows), start_pin, check=False, loss=_LINK_LOSS)
+        if loose is None:
+            return None, np.zeros(0)
+        predicted = self.camera.project(self.model.core.marker_positions(loose.q_pin)[own])
+        return loose, np.linalg.norm(predicted - rings.centres[[rows[m] for m in own]], axis=1)
 
     def _fit_link(
         self, rings: _Rings, rows: list[int], start_pin: np.ndarray, markers: np.ndarray
@@ -1232,11 +1249,9 @@ class Associator:
             if fitted is not None or len(own) <= 1:
                 return fitted, solves
             solves += 1
-            loose = self._fit(rings, tuple(rows), start_pin, check=False, loss=_LINK_LOSS)
+            loose, errors = self._robust_errors(rings, rows, start_pin, own)
             if loose is None:
                 return None, solves
-            predicted = self.camera.project(self.model.core.marker_positions(loose.q_pin)[own])
-            errors = np.linalg.norm(predicted - rings.centres[[rows[m] for m in own]], axis=1)
             outliers = [m for m, error in zip(own, errors) if error > self.inlier_px]
             for m in outliers or [own[int(np.argmax(errors))]]:
                 rows[m] = -1
@@ -1412,8 +1427,7 @@ class Associator:
         if check:
             if float(norms.max()) > self.inlier_px:
                 return None
-            positions, normals = model.marker_loci(solution.reprojection.q_pin, [], np.zeros((1, 0)), self._all_markers)
-            positions, normals = positions[0], normals[0]
+            positions, normals = model.marker_poses(solution.reprojection.q_pin)
             facing = np.einsum("ij,ij->i", normals, positions)
             if np.any(facing[visible] >= 0.0):
                 return None  # a ring seen from behind: printed on a surface, it would be hidden

@@ -376,7 +376,7 @@ class ExpectedMarkers:
             and np.abs(q_pin[3:] - self._q_pin[3:]).max() <= self.tolerance
         ):
             return self._expected
-        normals = model.marker_normals(model.configuration_from_pinocchio(q_pin))
+        normals = model.marker_poses(q_pin)[1]
         expected = facing_camera(positions, normals, self.max_view_angle_deg) & (positions[:, 2] > 1e-3)
         if self._occluders and expected.any():
             rows = np.flatnonzero(expected)

@@ -681,8 +681,13 @@ class ArticulatedModel:
 
     def marker_normals(self, q: npt.ArrayLike) -> np.ndarray:
         """Marker unit normals in the camera frame F_c, shape (p, 3)."""
-        normals = np.array([marker.normal for marker in self.markers])
-        return np.einsum("pij,pj->pi", self.marker_link_rotations(q), normals)
+        return self.marker_poses(self.pinocchio_from_configuration(q))[1]
+
+    def marker_poses(self, q_pin: np.ndarray, markers: Sequence[int] | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Centres and unit normals (g, 3) in F_c of ``markers`` (default: all) at Pinocchio configuration q_pin."""
+        rows = np.arange(len(self.markers)) if markers is None else markers
+        positions, normals = self.marker_loci(q_pin, [], np.zeros((1, 0)), rows)
+        return positions[0], normals[0]
 
     def marker_link_rotations(self, q: npt.ArrayLike) -> np.ndarray:
         """(p, 3, 3) rotation of each marker's link frame in the camera frame F_c at user configuration q."""
