@@ -24,6 +24,7 @@ from .humanoid import HUMANOID_IGNORED, humanoid_configuration, write_humanoid
 CAMERA = vt.Camera(1300.0, 1300.0, 639.5, 479.5, 1280, 960)
 BUDGET_S = 0.8  # the naming search's CPU budget per frame for this many rings: within 1 s (bench/naming.py)
 NOISE_PX = 0.3  # the detector's centre noise in the tracking test [px]
+FRAMES = 1500  # tracked: some 570 are ok, 3 % of sampling spread on each ratio to the bound
 
 
 @pytest.fixture(scope="module")
@@ -34,6 +35,45 @@ def humanoid(tmp_path_factory: pytest.TempPathFactory) -> vt.ArticulatedModel:
 def test_the_humanoid_has_its_size(humanoid: vt.ArticulatedModel) -> None:
     assert len(humanoid.joint_names) >= 30 and len(humanoid.markers) >= 60
     assert set(HUMANOID_IGNORED) <= set(humanoid.joint_names)
+
+
+def test_a_wrist_seen_through_one_ring_is_not_checked(humanoid: vt.ArticulatedModel) -> None:
+    """A two-axis wrist seen through one ring has two solutions: both fit every ring exactly, so the frame
+    is not ``ok`` and the reason names the wrist's joints; a second ring on the hand checks them.
+
+    Truth: the second solution, found by a least-squares solve of the ring's projection over the two wrist
+    joints alone (scipy) from the first solution mirrored.
+    """
+    from scipy.optimize import least_squares
+
+    q = humanoid_configuration(humanoid, np.random.default_rng(0), spread=0.3, turn=0.2)
+    wrist = [7 + humanoid.joint_names.index(name) for name in ("rhand_z", "rhand_y")]
+    ring = humanoid.marker_index["rhand_0"]
+    pixels = CAMERA.project(humanoid.marker_positions(q))
+
+    def ring_error(angles: np.ndarray) -> np.ndarray:
+        other = q.copy()
+        other[wrist] = angles
+        return CAMERA.project(humanoid.marker_positions(other))[ring] - pixels[ring]
+
+    twins = [least_squares(ring_error, q[wrist] + offset).x for offset in ((1.0, 1.0), (-1.0, -1.0), (1.0, -1.0))]
+    twin = max(twins, key=lambda angles: float(np.abs(angles - q[wrist]).max()))
+    assert np.abs(ring_error(twin)).max() < 1e-6 and np.abs(twin - q[wrist]).max() > 0.3  # another solution
+    for seen, checked in ((("rhand_0",), False), (("rhand_0", "rhand_1"), True)):
+        measured = pixels.copy()
+        hidden = [n for n in humanoid.marker_names if n.startswith("rhand") and n not in seen]
+        measured[[humanoid.marker_index[n] for n in hidden]] = np.nan
+        estimator = vt.Estimator(humanoid, CAMERA, pixel_sigma=0.3)
+        estimator.reset(q)
+        state = estimator.update(measured, 0.0)
+        assert np.abs(humanoid.difference(q, state.q)).max() < 1e-6
+        unchecked = [reason for reason in state.reasons if reason.startswith("nothing checks")]
+        if checked:
+            assert state.status == "ok", state.reasons
+        else:
+            assert state.status == "degraded" and unchecked == [
+                "nothing checks rhand_z, rhand_y: the rings that fix them fix nothing else"
+            ], state.reasons
 
 
 @pytest.mark.slow
@@ -89,7 +129,7 @@ def test_the_humanoid_is_tracked_at_its_bound(humanoid: vt.ArticulatedModel) -> 
     The rings are measured with independent centre noise (``measure_rings``) rather than rendered: the
     renderer's errors are below 0.03 px and repeat from frame to frame, which no bound describes.
     """
-    path = _motion(humanoid, 120)
+    path = _motion(humanoid, FRAMES)
     associator = Associator(humanoid, CAMERA, budget_s=BUDGET_S, max_hypotheses=10**6)
     tracker = vt.Tracker(humanoid, CAMERA, associator=associator)
     results = []
@@ -117,11 +157,10 @@ def test_the_humanoid_is_tracked_at_its_bound(humanoid: vt.ArticulatedModel) -> 
             bound = cramer_rao_bound(humanoid, CAMERA, q, sigma, visible=result.named(), locked=HUMANOID_IGNORED)
             variances.append(np.diag(bound))
     print(f"{sum(ok)} of {len(ok)} frames ok, detector noise {sigma:.3f} px")
-    assert len(errors) >= 40
+    assert len(errors) >= 400
     estimated = [k for k, name in enumerate(humanoid.joint_names) if name not in HUMANOID_IGNORED]
     columns = list(range(6)) + [6 + k for k in estimated]
     ratio = np.sqrt(np.mean(np.square(errors), axis=0)[columns] / np.mean(variances, axis=0)[columns])
     print("RMS / bound:", np.round(ratio, 2))
-    # 34 ratios over some 70 frames each: about 8 % of sampling spread on each (0.80-1.13 measured)
-    assert np.all((ratio > 0.75) & (ratio < 1.25)), np.round(ratio, 3)
-    assert 0.92 < np.median(ratio) < 1.08
+    assert np.all((ratio > 0.9) & (ratio < 1.15)), np.round(ratio, 3)  # 0.93-1.09 measured
+    assert 0.95 < np.median(ratio) < 1.05

@@ -147,15 +147,15 @@ class Packer {
   double* at_;
 };
 
-/// The size of a summary in a buffer: covariance (nv * nv) | residuals (2p) | precision (nv).
-Eigen::Index summary_size(const vvstrack::Model& model) { return model.nv() * (model.nv() + 1) + 2 * model.n_markers(); }
+/// The size of a summary in a buffer: covariance (nv * nv) | residuals (2p) | precision (nv) | checks (nv).
+Eigen::Index summary_size(const vvstrack::Model& model) { return model.nv() * (model.nv() + 2) + 2 * model.n_markers(); }
 
 void put_summary(Packer& packer, const vvstrack::Summary& summary) {
-  packer.put(summary.covariance).put(summary.residuals).put(summary.precision);
+  packer.put(summary.covariance).put(summary.residuals).put(summary.precision).put(summary.checks);
 }
 
 /// A summary as Python unpacks it: the block's tail is covariance (nv * nv) | residuals (2p) | precision
-/// (nv); the tuple's is (full rank, largest ring [px], precision finite).
+/// (nv) | checks (nv); the tuple's is (full rank, largest ring [px], precision finite).
 nb::tuple summary_flags(const vvstrack::Summary& summary) {
   return nb::make_tuple(summary.full_rank, summary.max_ring_px, summary.precision.allFinite());
 }
@@ -341,7 +341,7 @@ NB_MODULE(_core, m) {
           "A frame's least-squares fit from q and its summary in one call (markers: the finite rows of measured; "
           "the settings' estimated columns, iteration budget, tolerance and depth): (cost, iterations, status, worst "
           "marker norm, n visible, n active, dof, full rank, largest ring [px], precision finite); out receives q "
-          "(nq) | step from q (nv) | covariance (nv * nv) | residuals (2p) | precision (nv).")
+          "(nq) | step from q (nv) | covariance (nv * nv) | residuals (2p) | precision (nv) | checks (nv).")
       .def(
           "summarize",
           [](vvstrack::Solver& solver, const Vector& q, const Array& measured,
@@ -361,7 +361,7 @@ NB_MODULE(_core, m) {
           },
           "q"_a, "measured"_a, "visible"_a, "active"_a, "estimated"_a, "sigma"_a, "ring_diameters"_a, "out"_a,
           "(full rank, largest ring [px], precision finite) of the visible markers at q; out receives covariance "
-          "(nv * nv) | residuals (2p) | precision (nv).")
+          "(nv * nv) | residuals (2p) | precision (nv) | checks (nv).")
       .def(
           "vvs_frame",
           [](vvstrack::Solver& solver, const Vector& q, const Array& measured, const Array& feedforward,
@@ -393,7 +393,7 @@ NB_MODULE(_core, m) {
           "weighted, scale, cost after, m visible, n active, full rank, largest ring [px], precision finite); out "
           "receives q (nq) | velocity (nv) | base velocity (3) | weights, norms, norms after (each p slots, the m "
           "visible first, NaN-padded) | the summary of every visible marker after the step: covariance (nv * nv) | "
-          "residuals (2p) | precision (nv).");
+          "residuals (2p) | precision (nv) | checks (nv).");
 
   nb::class_<FrameSettings>(m, "FrameSettings", "An estimator's per-frame constants: columns, rings, options.")
       .def(

@@ -290,6 +290,35 @@ bool covariance(const RowMatrix& A, const Mask& active, double sigma, Eigen::Mat
   return full_rank;
 }
 
+namespace {
+
+/// Each active column's sum of the redundancy numbers of the rows of A (the active columns of the visible
+/// rows) that move it, from the covariance sigma^2 (A^T A)^-1 on the active columns.
+void checks(const RowMatrix& A, const Mask& active, double sigma, const Eigen::MatrixXd& covariance,
+            Eigen::VectorXd& out) {
+  thread_local std::vector<int> columns;
+  thread_local Eigen::MatrixXd inverse;
+  thread_local RowMatrix spread;
+  const int nv = static_cast<int>(active.size()), k = static_cast<int>(A.cols());
+  columns.clear();
+  for (int j = 0; j < nv; ++j)
+    if (active[j]) columns.push_back(j);
+  inverse.resize(k, k);
+  const double variance = sigma * sigma;
+  for (int a = 0; a < k; ++a)
+    for (int b = 0; b < k; ++b) inverse(a, b) = covariance(columns[a], columns[b]) / variance;
+  out.setZero(nv);
+  if (!inverse.allFinite()) return;
+  spread.noalias() = A * inverse;
+  for (Eigen::Index row = 0; row < A.rows(); ++row) {
+    const double redundancy = std::max(0.0, 1.0 - spread.row(row).dot(A.row(row)));
+    for (int c = 0; c < k; ++c)
+      if (A(row, c) != 0.0) out[columns[c]] += redundancy;
+  }
+}
+
+}  // namespace
+
 void summarize(const Reprojection& r, const RowMatrix& measured, const Mask& visible, const Mask& active,
                const Mask& estimated, double sigma, const Eigen::VectorXd& ring_diameters, double fx, Summary& out) {
   const int p = static_cast<int>(r.pixels.rows());
@@ -320,6 +349,7 @@ void summarize(const Reprojection& r, const RowMatrix& measured, const Mask& vis
   out.max_ring_px = finite ? max_ring : std::numeric_limits<double>::quiet_NaN();
   out.full_rank = covariance(A, active, sigma, out.covariance);
   out.precision = out.covariance.diagonal().cwiseAbs().cwiseSqrt() / sigma;
+  checks(A, active, sigma, out.covariance, out.checks);
   for (int j = 0; j < active.size(); ++j)
     if (estimated[j] && !active[j]) out.covariance(j, j) = std::numeric_limits<double>::infinity();
 }

@@ -77,6 +77,11 @@ _KNOWN_SIGMA = 0.02
 #: the gate a link's loci get for the error of what is solved so far).
 _KNOWN_PX = 6.0
 
+#: A link is named only if each joint of its chain is then checked: the redundancy numbers of the named
+#: rows that move it sum to at least this (the estimator's rule for ``ok``; two rings fixing a wrist's two
+#: axes and a shoulder left loose sum to 0: any naming would fit them).
+_CHECKED = 1e-3
+
 #: A link's best assignments solved while growing a naming.
 _LINK_OPTIONS = 8
 
@@ -181,6 +186,7 @@ class _Knowledge(NamedTuple):
     columns: np.ndarray  # their indices
     covariance: np.ndarray  # (c, c) their covariance from the named rings, at the detector's noise
     A: np.ndarray  # (p, 2, nv) every marker's d pixel / d v at the solved configuration
+    checks: np.ndarray  # (nv,) each unknown's sum of the redundancy numbers of the named rows moving it
 
 
 class _Pose(NamedTuple):
@@ -440,14 +446,18 @@ class Associator:
             self._last_prediction = (q, pixels.copy())
         return pixels
 
-    def track(self, centres: np.ndarray, q: np.ndarray) -> Naming:
+    def track(self, centres: np.ndarray, q: np.ndarray, unsure: Sequence[int] = ()) -> Naming:
         """Names of detections (k, 2) [px] by optimal assignment to the markers predicted at q.
 
         A marker with more than one detection inside its gate is named by the fit of the whole
         configuration, or left unnamed (and listed in ``withheld``) when its candidates fit as well.
+        The ``unsure`` markers (indices), whose prediction q does not fix (a joint unobserved), are left
+        unnamed: the growth of :meth:`extend` names them when their rings over-determine their joints.
         """
         centres = np.asarray(centres, float).reshape(-1, 2)
-        rows, contested = self._assign(centres, self.predict(q))
+        predicted = self.predict(q)
+        predicted[list(unsure)] = np.nan
+        rows, contested = self._assign(centres, predicted)
         withheld = []
         for marker, candidates in contested.items():
             rows = self._resolve(centres, rows, marker, candidates, q)
@@ -1116,12 +1126,15 @@ class Associator:
                 unsure[i] = [model.marker_names[m] for m in added]
                 contested[i] = sampled
                 continue  # another link as loose, not named yet, could have these rings (a leg crossing the other)
+            grown = self._knowledge(best.rows, best.q_pin)
+            if np.any(grown.checks[list(group.velocity)] < _CHECKED):
+                continue  # a joint of its chain fixed exactly by these rings: any naming would fit it
             unsure.pop(i, None)
             contested.pop(i, None)
             tried[i] = None
             rows = list(best.rows)
             q = model.configuration_from_pinocchio(best.q_pin)
-            knowledge = self._knowledge(rows, best.q_pin)
+            knowledge = grown
             last = best
         ambiguous = tuple(name for names in unsure.values() for name in names)
         return tuple(rows), model.pinocchio_from_configuration(q), ambiguous, solves, last
@@ -1140,7 +1153,12 @@ class Associator:
             covariance = np.linalg.inv(information / np.outer(scale, scale)) / np.outer(scale, scale)
         except np.linalg.LinAlgError:
             covariance = np.full((len(columns), len(columns)), np.inf)
-        return _Knowledge(support, columns, covariance, A)
+        checks = np.zeros(model.nv)
+        if len(rows_A):  # Baarda's redundancy numbers: 1 - the hat matrix's diagonal (as the estimator's)
+            U, singular, _ = np.linalg.svd(rows_A * (self.pixel_sigma / scale), full_matrices=False)
+            leverage = np.square(U[:, singular > 1e-9 * singular[0]]).sum(axis=1)
+            checks[columns] = ((1.0 - leverage)[:, None] * (rows_A != 0.0)).sum(axis=0)
+        return _Knowledge(support, columns, covariance, A, checks)
 
     def _witnesses(self, rows: Sequence[int], group: _Group) -> int:
         """How many named rings move with a joint of the group's chain (they pin its loci)."""

@@ -111,13 +111,12 @@ def _check_gauge(model: ArticulatedModel, layout: _Layout, source: Path) -> None
     columns = [j for j in range(model.nv) if j not in locked]
     block = stacked[:, columns]
     scale = np.linalg.norm(block, axis=0)
-    names = ["x", "y", "z", "rx", "ry", "rz", *model.joint_names]
-    unseen = [names[columns[j]] for j in np.flatnonzero(scale < 1e-12)]
+    unseen = [model.parameter_names[columns[j]] for j in np.flatnonzero(scale < 1e-12)]
     if not unseen:
         _, singular, vt = np.linalg.svd(block / scale, full_matrices=False)
         null = vt[singular < 1e-8 * singular[0]]
         if len(null):
-            unseen = [names[columns[j]] for j in np.flatnonzero(np.abs(null).max(axis=0) > 0.1)]
+            unseen = [model.parameter_names[columns[j]] for j in np.flatnonzero(np.abs(null).max(axis=0) > 0.1)]
     if unseen:
         fixed_names = ", ".join(model.marker_names[i] for i in fixed)
         raise InputError(

@@ -45,8 +45,6 @@ __all__ = [
     "run_design",
 ]
 
-#: The base parameters, as the estimates file names them.
-BASE_PARAMETERS = ("x", "y", "z", "rx", "ry", "rz")
 #: Default targets: base position [m], base rotation [rad], prismatic joint [m], revolute joint [rad].
 DEFAULT_TARGETS = (1e-3, math.radians(0.1), 1e-3, math.radians(0.2))
 #: Weight of the search's prior, relative to the targets' information (one-sigma of 1000 targets).
@@ -197,11 +195,6 @@ def configuration(model: ArticulatedModel, view: View, joints: Mapping[str, floa
     return q
 
 
-def parameter_names(model: ArticulatedModel) -> tuple[str, ...]:
-    """The parameters of a layout: the base's six, then every joint."""
-    return (*BASE_PARAMETERS, *model.joint_names)
-
-
 def parameter_targets(model: ArticulatedModel, targets: Sequence[float] = DEFAULT_TARGETS) -> np.ndarray:
     """(6 + n,) target one-sigma of each parameter [m or rad] from (position, rotation, prismatic, revolute)."""
     position, rotation, prismatic, revolute = targets
@@ -304,7 +297,7 @@ def write_design_table(
     path: Path, model: ArticulatedModel, viewset: ViewSet, information: Information, deviations: np.ndarray
 ) -> None:
     """``design.csv``: view, joint values, n_visible, std_<parameter>... (empty where unobservable)."""
-    names = parameter_names(model)
+    names = model.parameter_names
     header = ["view", *model.joint_names, "n_visible", *(f"std_{name}" for name in names)]
     if viewset.is_grid:
         header += ["distance", "azimuth_deg", "elevation_deg"]
@@ -330,7 +323,7 @@ def _unit(model: ArticulatedModel, name: str) -> tuple[str, float]:
 def summary_lines(model: ArticulatedModel, deviations: np.ndarray) -> list[str]:
     """The stdout table: median and worst sigma per parameter, and how often it is unobservable."""
     lines = [f"{'parameter':<24} {'unit':<4} {'median':>9} {'worst':>9} {'unobservable':>13}"]
-    for j, name in enumerate(parameter_names(model)):
+    for j, name in enumerate(model.parameter_names):
         unit, factor = _unit(model, name)
         values = deviations[:, j]
         finite = values[np.isfinite(values)]
@@ -434,7 +427,7 @@ def draw_grid_figures(
     grids = np.array([viewset.views[index].grid for index, _ in information.rows])
     azimuths, elevations = np.unique(grids[:, 1]), np.unique(grids[:, 2])
     written = []
-    for j, name in enumerate(parameter_names(model)):
+    for j, name in enumerate(model.parameter_names):
         unit, factor = _unit(model, name)
         worst = np.full((len(elevations), len(azimuths)), -1.0)
         for r in range(len(information.rows)):
@@ -570,7 +563,7 @@ class DesignResult:
 
 
 def _criterion_text(model: ArticulatedModel, value: float, row: int, parameter: int, information: Information) -> str:
-    name = parameter_names(model)[parameter]
+    name = model.parameter_names[parameter]
     return f"{value:.3g} ({name} in view {information.rows[row][0]})" if math.isfinite(value) else "inf (unobservable)"
 
 
@@ -731,7 +724,7 @@ def _design(
     designed_criterion, row, parameter = worst_normalised(designed, goal, feasible)
     # the given layout on the same footing: its own parameters where some layout could see them, and
     # both layouts on the rows where the given one sees everything
-    common = [parameter_names(model).index(name) for name in parameter_names(layout) if name in parameter_names(model)]
+    common = [model.parameter_names.index(name) for name in layout.parameter_names if name in model.parameter_names]
     given = deviations[:, common]
     criterion = worst_normalised(given, goal, feasible)[0]
     sees_all = np.all(np.isfinite(deviations), axis=1)

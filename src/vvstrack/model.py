@@ -42,6 +42,9 @@ RESERVED_NAMES = frozenset(
     ("t", "status", "x", "y", "z", "qx", "qy", "qz", "qw", "rx", "ry", "rz", "error_px", "n_markers", "n_rejected")
 )
 
+#: The floating base's six tangent parameters in the outputs' names (translation, then rotation vector).
+BASE_PARAMETERS = ("x", "y", "z", "rx", "ry", "rz")
+
 _PRISMATIC = {"JointModelPX", "JointModelPY", "JointModelPZ", "JointModelPrismaticUnaligned"}
 _REVOLUTE = {"JointModelRX", "JointModelRY", "JointModelRZ", "JointModelRevoluteUnaligned"}
 _CONTINUOUS = {
@@ -322,6 +325,8 @@ class ArticulatedModel:
                 upper.append(float(model.upperPositionLimit[joint.idx_q]))
         #: Joint names in the model's order (the order of q[7:] and v[6:]); mimic joints are not among them.
         self.joint_names: tuple[str, ...] = tuple(names)
+        #: The name of each tangent column (v): the base's six (:data:`BASE_PARAMETERS`), then the joints.
+        self.parameter_names: tuple[str, ...] = (*BASE_PARAMETERS, *names)
         #: ``prismatic``, ``revolute`` or ``continuous`` for each joint.
         self.joint_types: dict[str, str] = dict(zip(names, kinds))
         #: (lower, upper) of each joint [m] or [rad]; infinite for continuous joints.

@@ -157,7 +157,7 @@ class Tracker:
         if self._tracking():
             assert self.last is not None
             start = time.perf_counter()
-            names, withheld = self.associator.track(detections.centres, self.last.state.q)
+            names, withheld = self.associator.track(detections.centres, self.last.state.q, self._unsure())
             named = {n: c for n, c in zip(names, detections.centres) if n is not None}
             self.timing["name"] += time.perf_counter() - start
             if len(named) >= 3:
@@ -170,6 +170,25 @@ class Tracker:
                     return self.last
                 self.estimator.reset()  # a tracked naming that no longer fits: search this very frame
         return self._search(detections, t)
+
+    def _unsure(self) -> list[int]:
+        """Markers whose prediction the last estimate does not fix, unless named in the last frame.
+
+        They move with a joint no ring observed (where it went while hidden is unknown) or one that no
+        residual checked (a wrist seen through one ring may be in its other solution): a ring coming
+        into view near such a prediction may be another marker's, so the tracker's prediction does not
+        name it (the growth of :meth:`Associator.extend` does, over-determined). A ring named in the
+        last frame is followed.
+        """
+        assert self.last is not None
+        state = self.last.state
+        if not state.unobserved and not state.unchecked:
+            return []
+        model = self.model
+        columns = [model.parameter_names.index(name) for name in state.unobserved + state.unchecked]
+        named = {model.marker_index[name] for name in self.last.names if name is not None}
+        moved = np.flatnonzero(model.marker_support[:, columns].any(axis=1))
+        return [int(m) for m in moved if m not in named]
 
     def _reacquire(self, detections: Detections, t: float) -> None:
         """Search again when rings are left unnamed while markers are missing.

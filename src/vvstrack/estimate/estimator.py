@@ -35,7 +35,7 @@ import numpy.typing as npt
 from .. import _core
 from ..camera import Camera
 from ..exceptions import InputError
-from ..model import ArticulatedModel
+from ..model import BASE_PARAMETERS, ArticulatedModel
 from ..status import Status
 from ..threads import single_blas_thread
 from .bounds import camera_frame_pose_covariance
@@ -99,6 +99,9 @@ class State(NamedTuple):
             ones included).
         rejected: names of the markers left out as inconsistent with the others.
         unobserved: joints no inlier marker depends on (kept at their last value).
+        unchecked: parameters (``x``, ..., ``rz`` of the base, joints) that the rings fixing them fix
+            exactly, so no residual would show them wrong (a two-axis wrist seen through one ring has two
+            solutions); the status is ``degraded``.
         reasons: why the status is not ``ok`` (empty when it is).
         iterations: linear solves done this frame.
         velocity: (6 + n,) tangent velocity estimate [m/s, rad/s] (paper mode: v_k of eq. 5).
@@ -117,6 +120,7 @@ class State(NamedTuple):
     residuals: Mapping[str, tuple[float, float]] = MappingProxyType({})
     rejected: tuple[str, ...] = ()
     unobserved: tuple[str, ...] = ()
+    unchecked: tuple[str, ...] = ()
     reasons: tuple[str, ...] = ()
     iterations: int = 0
     velocity: np.ndarray | None = None
@@ -159,8 +163,7 @@ class State(NamedTuple):
     def standard_deviations(self) -> dict[str, float]:
         """One-sigma of x, y, z, rx, ry, rz in F_c [m, rad] and of each joint."""
         pose = np.sqrt(np.maximum(np.diag(self.pose_covariance_camera), 0.0))
-        names = ("x", "y", "z", "rx", "ry", "rz")
-        deviations = {name: float(value) for name, value in zip(names, pose)}
+        deviations = {name: float(value) for name, value in zip(BASE_PARAMETERS, pose)}
         joints = np.sqrt(np.maximum(np.diag(self.covariance)[6:], 0.0))
         deviations.update({name: float(value) for name, value in zip(self.joint_names, joints)})
         return deviations
@@ -169,6 +172,11 @@ class State(NamedTuple):
 #: Iterations a least-squares solve gets when its result is only tested (a consistent one needs 2-4).
 _TEST_BUDGET = 8
 _TOO_FEW = "fewer than 3 markers"
+
+#: A parameter is unchecked when the redundancy numbers of the rows that move it sum to less than this:
+#: those rings fix it exactly, and nothing would show them wrong (a two-axis wrist seen through one ring sums
+#: to 0 and has two solutions; one ring on a hinge, 0.03 to 1: an error shows, if weakly).
+_CHECKED = 1e-3
 
 
 class _Fit(NamedTuple):
@@ -310,7 +318,6 @@ class Estimator:
         self._ring_diameters = np.array([m.outer_diameter for m in model.markers])
         self._core = core_solver(model, camera)
         self._settings = self._frame_settings()
-        self._parameter_names = ("x", "y", "z", "rx", "ry", "rz", *model.joint_names)
         self._motion_variance = self._motion_allowance()
         self._precision: deque[np.ndarray] = deque(maxlen=60)  # recent ok frames' sigma / noise per parameter
         self.reset()
@@ -708,6 +715,7 @@ class Estimator:
         covariance = summary.covariance
         reasons: list[str] = []
         unobserved: tuple[str, ...] = ()
+        unchecked: tuple[str, ...] = ()
         if fit.n_active < self._n_estimated:
             unobserved_mask = self._estimated & ~model.marker_support[fit.visible].any(axis=0)
             unobserved = tuple(n for n in model.joint_names if unobserved_mask[model.velocity_index[n]])
@@ -723,8 +731,13 @@ class Estimator:
             reasons.append("rank-deficient: the markers seen do not fix every estimated parameter")
         if dof <= 0:
             reasons.append("no redundant measurement: nothing checks the fit")
-        elif not fit.consistent:
-            reasons.append(f"residuals inconsistent with {noise:.2g} px noise (chi2 {chi2:.1f}, dof {dof})")
+        else:
+            if not fit.consistent:
+                reasons.append(f"residuals inconsistent with {noise:.2g} px noise (chi2 {chi2:.1f}, dof {dof})")
+            columns = np.flatnonzero((summary.precision > 0.0) & (summary.checks < _CHECKED))
+            if len(columns):
+                unchecked = tuple(self.model.parameter_names[j] for j in columns)
+                reasons.append(f"nothing checks {', '.join(unchecked)}: the rings that fix them fix nothing else")
         if fit.ambiguous:
             reasons.append(f"which marker to reject is ambiguous ({', '.join(fit.ambiguous)})")
         if error_px > self.max_error_px:
@@ -736,9 +749,9 @@ class Estimator:
             ratio = np.where(usual > 0, precision / np.where(usual > 0, usual, 1.0), 0.0)
             worst = int(np.argmax(ratio))
             if ratio[worst] > self.precision_loss:
+                worse = self.model.parameter_names[worst]
                 reasons.append(
-                    f"leaving out {', '.join(left_out)} leaves {self._parameter_names[worst]} {ratio[worst]:.1f} x "
-                    "less precise than usual"
+                    f"leaving out {', '.join(left_out)} leaves {worse} {ratio[worst]:.1f} x less precise than usual"
                 )
         if previous is not None and self.mode == "converge" and self._last_covariance is not None:
             marginal = bool(rejected) or dof <= 0 or chi2 > chi_square_quantile(dof, 0.05)
@@ -750,7 +763,7 @@ class Estimator:
         status = Status.DEGRADED if reasons else Status.OK
         q = self._user(fit.q_pin)
         fields = (t, status, q, error_px, math.sqrt(squared_norm), covariance, residuals, rejected, unobserved,
-                  tuple(reasons), fit.iterations, velocity, model.joint_names, chi2, dof, noise)  # fmt: skip
+                  unchecked, tuple(reasons), fit.iterations, velocity, model.joint_names, chi2, dof, noise)  # fmt: skip
         return new_tuple(State, fields)  # State's fields in order
 
     @single_blas_thread

@@ -54,6 +54,9 @@ class Summary(NamedTuple):
         max_ring_px: the largest fitted ring's outer diameter in the image (NaN if not finite) [px].
         precision: (nv,) each estimated parameter's sigma per pixel of noise (0 for the others).
         precision_finite: every entry of ``precision`` is finite.
+        checks: (nv,) the redundancy numbers ``1 - a_i^T (A^T A)^-1 a_i`` (Baarda's) of the rows that move
+            each parameter, summed (0 for the others): near 0, the rows that fix a parameter fix nothing
+            else, no residual shows them wrong (a two-axis wrist seen through one ring has two solutions).
     """
 
     covariance: np.ndarray
@@ -62,11 +65,12 @@ class Summary(NamedTuple):
     max_ring_px: float
     precision: np.ndarray
     precision_finite: bool
+    checks: np.ndarray
 
     @staticmethod
     def size(nv: int, p: int) -> int:
-        """Elements of a summary in the core's output buffer: ``covariance | residuals | precision``."""
-        return nv * (nv + 1) + 2 * p
+        """Elements of a summary in the core's output buffer: ``covariance | residuals | precision | checks``."""
+        return nv * (nv + 2) + 2 * p
 
     @classmethod
     def from_core(
@@ -77,7 +81,7 @@ class Summary(NamedTuple):
         end = middle + 2 * p
         covariance = block[start:middle].reshape(nv, nv)
         fields = (covariance, full_rank, block[middle:end].reshape(p, 2), max_ring_px, block[end : end + nv])
-        return new_tuple(cls, (*fields, precision_finite))
+        return new_tuple(cls, (*fields, precision_finite, block[end + nv : end + 2 * nv]))
 
 
 def frame_settings(
