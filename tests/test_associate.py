@@ -207,7 +207,8 @@ def test_the_reach_bound_equals_the_groups_and_prunes_only_what_they_would(tmp_p
         detections, _ = measure_rings(model, camera, q, rng)
         rings = _Rings(detections.centres, detections.positions)
         R, t = associator._base_hypotheses(detections, _Budget(10**6, 1e6))
-        for base_rows, q_pin in list(associator._base_namings(rings, R, t).items())[:40]:
+        for base_rows, pose in list(associator._base_namings(rings, R, t).items())[:40]:
+            q_pin = associator._q_pin(R[pose], t[pose])
             q_user = model.configuration_from_pinocchio(q_pin)
             exact = sum(r >= 0 for r in base_rows) + sum(
                 associator._group_reach(rings, base_rows, q_user, group) for group in associator._groups

@@ -83,7 +83,7 @@ _KNOWN_PX = 6.0
 _CHECKED = 1e-3
 
 #: A link's best assignments solved while growing a naming.
-_LINK_OPTIONS = 8
+_LINK_OPTIONS = 16
 
 #: Each link's best assignments solved in pairs when two links could each have the other's rings.
 _PAIRED_OPTIONS = 4
@@ -537,7 +537,7 @@ class Associator:
             return Association((None,) * k, Status.LOST)
         # base namings implied by the pose hypotheses, the best first, each once
         R, t = self._base_hypotheses(detections, budget)
-        ordered = list(self._base_namings(rings, R, t).items())
+        ordered = list(self._base_namings(rings, R, t).items())  # naming -> its pose in (R, t)
         if self._resume and self._resume < len(ordered):  # the last search ran out: begin where it stopped
             ordered = ordered[self._resume :] + ordered[: self._resume]
         candidates: dict[tuple[int, ...], _Candidate] = {}
@@ -549,13 +549,14 @@ class Associator:
         grown = strict  # a naming was grown this search: until then the budget does not stop it, so that a
         # search whose base poses alone use up the budget still moves on (the next one resumes after it)
         rivals_left = _RIVAL_TRIES  # growths still tried once a decisive naming is found
-        for base_rows, q_pin in ordered:
+        for base_rows, pose in ordered:
             if budget.spent() and grown:
                 break
             if rivals_left <= 0:
                 budget.truncated = True  # the rest is not tried: the best is trusted only if decisive
                 break
             tried += 1
+            q_pin = self._q_pin(R[pose], t[pose])
             named = sum(r >= 0 for r in base_rows)
             if named + min(k - named, len(self.model.markers) - len(self._anchors)) < best_n:
                 continue  # cannot name as many markers as a solution already found
@@ -875,32 +876,39 @@ class Associator:
             score = np.abs(np.einsum("ti,ti->t", h1, h2)) / (n1 * n2) + np.abs(np.log(n1 / n2))
         return np.where(np.isfinite(score), score, np.inf)
 
-    def _base_namings(self, rings: _Rings, R: np.ndarray, t: np.ndarray) -> dict[tuple[int, ...], np.ndarray]:
+    def _base_namings(self, rings: _Rings, R: np.ndarray, t: np.ndarray) -> dict[tuple[int, ...], int]:
         """The distinct base namings the poses predict (detection per marker, -1: none; 3 named at least).
 
         Each pose names a base marker after the nearest detection inside a gate around its predicted
         pixel (and, with the rings' own 3D, near its predicted 3D), every detection once. Returns naming ->
-        the Pinocchio configuration of its best pose, the best first.
+        the index of its best pose in (R, t), the best first.
         """
-        model = self.model
-        namings: dict[tuple[int, ...], np.ndarray] = {}
+        namings: dict[tuple[int, ...], int] = {}
         if not len(R):
             return namings
+        H, a = len(R), len(self._anchors)
         points = np.einsum("nij,aj->nai", R, self._anchor_points) + t[:, None, :]  # (H, a, 3)
-        pixels = self.camera.project(points.reshape(-1, 3)).reshape(len(R), -1, 2)
-        distance = np.linalg.norm(rings.centres[None, :, None, :] - pixels[:, None, :, :], axis=3)  # (H, k, a)
-        distance = np.where(np.isfinite(distance), distance, np.inf)
+        pixels = self.camera.project(points.reshape(-1, 3)).reshape(H, a, 2)
+        dx = rings.centres[None, :, None, 0] - pixels[:, None, :, 0]  # (H, k, a)
+        dy = rings.centres[None, :, None, 1] - pixels[:, None, :, 1]
+        distance = np.sqrt(dx * dx + dy * dy)
+        distance[~np.isfinite(distance)] = np.inf
         spread = np.ptp(np.nan_to_num(pixels), axis=1).max(axis=1)  # (H,) the base's size in the image
         inside = distance <= (3 * self.inlier_px + 0.05 * spread)[:, None, None]
         if rings.positions is not None:
             own = rings.positions[:, 0]  # (k, 3)
-            gap = _along_sight(own[None, :, None, :] - points[:, None, :, :], own[None, :, None, :])
-            inside &= gap <= (0.01 + 2 * self.depth_tolerance * np.abs(own[:, 2]))[None, :, None]
+            reach = np.linalg.norm(own, axis=1)
+            sight = own / np.maximum(reach, 1e-12)[:, None]
+            along = (points.reshape(-1, 3) @ sight.T).reshape(H, a, -1).transpose(0, 2, 1)  # (H, k, a)
+            inside &= (
+                np.abs(reach[None, :, None] - along)
+                <= (0.01 + 2 * self.depth_tolerance * np.abs(own[:, 2]))[None, :, None]
+            )
         cost = np.where(inside, distance, np.inf)
         nearest = np.argmin(cost, axis=1)  # (H, a)
         found = np.isfinite(np.take_along_axis(cost, nearest[:, None, :], axis=1)[:, 0, :])
         chosen = np.where(found, nearest, -1)
-        ordered = np.sort(np.where(chosen >= 0, chosen, -1 - np.arange(chosen.shape[1])), axis=1)
+        ordered = np.sort(np.where(chosen >= 0, chosen, -1 - np.arange(a)), axis=1)
         for h in np.flatnonzero(np.any(ordered[:, 1:] == ordered[:, :-1], axis=1)):
             # two markers on one detection: the optimal assignment decides
             detection, anchor = linear_sum_assignment(np.where(inside[h], distance[h], 1e6))
@@ -915,15 +923,14 @@ class Associator:
         # outranked by a naming that gives its marker the arm's ring next to it)
         count = (chosen[valid] >= 0).sum(axis=1)
         near = np.take_along_axis(distance[valid], np.maximum(chosen[valid], 0)[:, None, :], axis=1)[:, 0, :]
-        score = np.where(chosen[valid] >= 0, near, 0.0).sum(axis=1) + 2 * self.inlier_px * (chosen.shape[1] - count)
+        score = np.where(chosen[valid] >= 0, near, 0.0).sum(axis=1) + 2 * self.inlier_px * (a - count)
         order = np.argsort(score, kind="stable")
         _, first = np.unique(chosen[valid][order], axis=0, return_index=True)
-        for h in valid[order[np.sort(first)]]:
-            rows = [-1] * len(model.marker_names)
-            for a, d in enumerate(chosen[h]):
-                if d >= 0:
-                    rows[self._anchors[a]] = int(d)
-            namings[tuple(rows)] = self._q_pin(R[h], t[h])
+        best = valid[order[np.sort(first)]]
+        table = np.full((len(best), len(self.model.marker_names)), -1)
+        table[:, self._anchors] = chosen[best]
+        for h, rows in zip(best.tolist(), table.tolist()):
+            namings[tuple(rows)] = h
         return namings
 
     def _at_pose(self, rings: _Rings, rows: list[int] | tuple[int, ...], q: np.ndarray) -> _Pose:
@@ -1017,6 +1024,17 @@ class Associator:
         candidate.ambiguous = ambiguous
         return candidate
 
+    def _hidden_by(self, rows: Sequence[int], q_pin: np.ndarray, group: _Group) -> list[int]:
+        """The named markers of other links that the group's own link hides at q_pin."""
+        own = set(group.markers.tolist())
+        named = [marker for marker, row in enumerate(rows) if row >= 0 and marker not in own]
+        links = [link for link, chain in self._link_chains.items() if tuple(chain) == group.chain]
+        triangles = self.model.surfaces.placed(self.model, q_pin, links)
+        if not named or not len(triangles):
+            return []
+        positions, _ = self.model.marker_poses(q_pin, named)
+        return [marker for marker, hidden in zip(named, hidden_from_camera(positions, triangles)) if hidden]
+
     def _unseen(self, candidate: _Candidate) -> list[int]:
         """The named markers the camera cannot see at the candidate's configuration.
 
@@ -1065,6 +1083,8 @@ class Associator:
         q = model.configuration_from_pinocchio(q_pin)
         pending = list(self._groups if groups is None else groups)
         knowledge = self._knowledge(rows, q_pin)
+        start = self._fit(rings, tuple(rows), q_pin, check=False) if sum(r >= 0 for r in rows) >= 3 else None
+        cost = start.cost if start is not None else 0.0  # of the naming so far [px^2]
         # link -> (joints its loci were drawn over, named rings moved by its joints) when last tried; None: named
         tried: dict[int, tuple[int, int] | None] = {}
         contested: dict[int, list[int]] = {}  # links left unnamed because another link could have their rings
@@ -1094,6 +1114,7 @@ class Associator:
                 q = model.configuration_from_pinocchio(best.q_pin)
                 knowledge = self._knowledge(rows, best.q_pin)
                 last = best
+                cost = best.cost
                 continue
             i, sampled, tried[i] = choice
             group = pending[i]
@@ -1116,9 +1137,11 @@ class Associator:
                 unsure[i] = [model.marker_names[m] for m in either]
                 continue  # two namings of this link fit as well: leave its rings unnamed
             added = [m for m in group.markers if best.rows[m] >= 0]
-            redundancy = 2 * len(added) - sum(not knowledge.support[group.velocity[k]] for k in sampled)
+            redundancy = 2 * len(added) - self._undetermined(group, sampled, knowledge)
             if redundancy <= 0:
                 continue  # rings that any naming would fit: no redundancy for the joints they newly observe
+            if (best.cost - cost) / self.pixel_sigma**2 > chi_square_quantile(redundancy, 1e-4):
+                continue  # the rings raise the residual beyond the noise: a stand-in (an arm's ring before a hip)
             taken = [best.rows[m] for m in added]
             if redundancy < _STRONG_REDUNDANCY and self._contested(
                 rings, rows, q, pending, tried, i, sampled, knowledge, taken
@@ -1136,6 +1159,20 @@ class Associator:
             q = model.configuration_from_pinocchio(best.q_pin)
             knowledge = grown
             last = best
+            cost = best.cost
+            hidden = self._hidden_by(rows, best.q_pin, group)
+            if hidden:  # named after another link's rings where they would be: the link now hides them
+                for marker in [*hidden, *group.markers]:
+                    rows[marker] = -1
+                refit = self._fit(rings, tuple(rows), best.q_pin)
+                solves += 1
+                if refit is None:
+                    break
+                tried.pop(i)  # the link again, the rings it stands before freed
+                cost = refit.cost
+                q = model.configuration_from_pinocchio(refit.q_pin)
+                knowledge = self._knowledge(rows, refit.q_pin)
+                last = None
         ambiguous = tuple(name for names in unsure.values() for name in names)
         return tuple(rows), model.pinocchio_from_configuration(q), ambiguous, solves, last
 
@@ -1190,6 +1227,28 @@ class Associator:
         sigma = np.sqrt(np.diag(knowledge.covariance))
         loose = [k for k in observed if sigma[np.searchsorted(knowledge.columns, group.velocity[k])] > _KNOWN_SIGMA]
         return sorted(unobserved + loose)
+
+    def _undetermined(self, group: _Group, sampled: list[int], knowledge: _Knowledge) -> int:
+        """How many directions of a link's sampled joints the named rings leave free.
+
+        The joints no named ring moves, and the directions of the others that the named rings fix to no
+        better than the joints' whole range (a waist seen only through a leg it turns with; one ring on a
+        shoulder's three joints leaves one): the link's rings must over-determine those.
+        """
+        observed = [k for k in sampled if knowledge.support[group.velocity[k]]]
+        free = len(sampled) - len(observed)
+        if observed:
+            where = np.searchsorted(knowledge.columns, [group.velocity[k] for k in observed])
+            spans = []
+            for k in observed:
+                lower, upper = self.model.joint_limits[group.chain[k]]
+                spans.append(upper - lower if math.isfinite(upper - lower) else 2 * math.pi)
+            scale = np.array(spans)
+            covariance = knowledge.covariance[np.ix_(where, where)] / np.outer(scale, scale)
+            if not np.all(np.isfinite(covariance)):
+                return len(sampled)
+            free += int(np.count_nonzero(np.linalg.eigvalsh(covariance) > 1.0))
+        return free
 
     def _fit_base(self, rings: _Rings, rows: tuple[int, ...], start_pin: np.ndarray) -> tuple[_Candidate | None, int]:
         """Solve an over-determined base naming, or the best of it with one ring left out, or two.
