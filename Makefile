@@ -48,6 +48,7 @@ bench: $(STAMP)
 	$(BIN)/python bench/ros_node.py
 	$(BIN)/python bench/design_calibrate.py
 	$(BIN)/python bench/naming.py
+	$(BIN)/python bench/occlusion.py
 	$(BIN)/python bench/loaded.py
 
 lint: $(STAMP)

@@ -38,7 +38,8 @@ foreach(_prefix IN LISTS CMAKE_PREFIX_PATH)
 endforeach()
 find_package(Eigen3 3.3 CONFIG REQUIRED HINTS ${_cmeel_prefixes})
 
-add_library(vvstrack_core STATIC src/kinematics.cpp src/camera.cpp src/solve.cpp src/vvs.cpp src/rings.cpp)
+add_library(vvstrack_core STATIC src/kinematics.cpp src/camera.cpp src/solve.cpp src/vvs.cpp src/rings.cpp
+            src/occlusion.cpp)
 add_library(vvstrack::core ALIAS vvstrack_core)
 target_include_directories(vvstrack_core PUBLIC $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>)
 target_link_libraries(vvstrack_core PUBLIC Eigen3::Eigen)

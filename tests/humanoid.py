@@ -135,16 +135,50 @@ def _humanoid_links() -> list[tuple]:
 HUMANOID_IGNORED = ("lfinger_joint", "lthumb_joint", "rfinger_joint", "rthumb_joint")
 
 
-def write_humanoid(folder: Path, ring_diameter: float = 0.04) -> Path:
+def box_mesh(size: tuple, cells: int) -> np.ndarray:
+    """Triangles (12 cells^2, 3, 3) of a box centred at the origin, each face a grid of cells x cells squares,
+    wound outwards (a mesh as dense as a scanned robot's, with the box's shape)."""
+    half = np.asarray(size, dtype=float) / 2
+    grid = np.linspace(-1.0, 1.0, cells + 1)
+    a, b = np.meshgrid(grid[:-1], grid[:-1], indexing="ij")
+    step = grid[1] - grid[0]
+    corners = np.stack([np.stack([a, b], -1), np.stack([a + step, b], -1), np.stack([a + step, b + step], -1),
+                        np.stack([a, b + step], -1)], axis=2).reshape(-1, 4, 2)  # fmt: skip
+    faces = []
+    for axis in range(3):
+        u, v = (axis + 1) % 3, (axis + 2) % 3
+        for sign in (-1.0, 1.0):
+            square = np.zeros((len(corners), 4, 3))
+            square[..., axis] = sign
+            square[..., u], square[..., v] = corners[..., 0], corners[..., 1]
+            order = [0, 1, 2, 0, 2, 3] if sign > 0 else [0, 2, 1, 0, 3, 2]
+            faces.append(square[:, order].reshape(-1, 3, 3))
+    return np.concatenate(faces) * half
+
+
+def _write_stl(path: Path, triangles: np.ndarray) -> None:
+    """A binary STL file of the triangles (T, 3, 3)."""
+    record = np.dtype([("n", "<f4", 3), ("v", "<f4", (3, 3)), ("a", "<u2")])
+    data = np.zeros(len(triangles), dtype=record)
+    data["v"] = triangles
+    path.write_bytes(b"\0" * 80 + np.uint32(len(triangles)).tobytes() + data.tobytes())
+
+
+def write_humanoid(folder: Path, ring_diameter: float = 0.04, mesh_cells: int = 0) -> Path:
     """Write ``humanoid.urdf`` and ``humanoid.markers.yaml`` (32 joints, 61 rings) into ``folder``.
 
     The chest is the floating base; waist, neck, shoulders, hips, wrists and ankles are joints of two or
-    three axes (chains of massless links); the fingers are ignored joints.
+    three axes (chains of massless links); the fingers are ignored joints. With ``mesh_cells``, each box
+    is an STL mesh of 12 ``mesh_cells``^2 triangles instead of a URDF box (the same surfaces).
     """
     text, markers = ['<robot name="humanoid">'], []
     for name, parent, joints, size, centre, rings in _humanoid_links():
+        geometry = f'<box size="{size[0]} {size[1]} {size[2]}"/>'
+        if mesh_cells:
+            _write_stl(folder / f"{name}.stl", box_mesh(size, mesh_cells))
+            geometry = f'<mesh filename="{name}.stl"/>'
         text.append(f'<link name="{name}"><visual><origin xyz="{centre[0]} {centre[1]} {centre[2]}"/><geometry>'
-                    f'<box size="{size[0]} {size[1]} {size[2]}"/></geometry></visual></link>')  # fmt: skip
+                    f"{geometry}</geometry></visual></link>")  # fmt: skip
         for k, (axis, origin) in enumerate(joints):
             child = name if k == len(joints) - 1 else f"{name}_{k}"
             joint = f"{name}_joint" if len(joints) == 1 else f"{name}_{'xyz'[axis.index(1)]}"

@@ -206,7 +206,7 @@ def test_a_whole_frame_fit_equals_the_reference(model_name: str, request: pytest
         assert summary.max_ring_px == pytest.approx((camera.fx * diameters / at.depths)[visible].max(), rel=1e-9)
         A = problem.jacobian(at)  # on the active columns; Baarda's redundancy numbers: 1 - the hat matrix's diagonal
         redundancy = 1.0 - np.einsum("ij,jk,ik->i", A, np.linalg.pinv(A.T @ A, hermitian=True), A)
-        checks = np.zeros(nv)
+        checks = np.full(nv, np.inf)
         checks[active] = (np.maximum(redundancy, 0.0)[:, None] * (A != 0.0)).sum(axis=0)
         np.testing.assert_allclose(summary.checks, checks, atol=1e-7)
 

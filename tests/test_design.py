@@ -70,6 +70,55 @@ def test_ray_cast_matches_the_slab_method_on_a_box(origin: list[float], directio
         assert got == math.inf
 
 
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 10_000), links=st.integers(1, 4), size=st.sampled_from([1, 3, 40, 400]))
+def test_the_cores_ray_cast_is_the_reference_one(seed: int, links: int, size: int) -> None:
+    """``Occluders.hidden`` (bounding-volume hierarchies in the link frames) against
+    ``hidden_from_camera`` over every placed triangle (numpy), on random triangle soups and placements."""
+    from vvstrack import _core
+    from vvstrack.geometry import _START_MARGIN, hidden_from_camera
+    from vvstrack.rotations import matrix_from_rotation_vector
+
+    rng = np.random.default_rng(seed)
+    # per link, triangles of some 5 cm about centres spread over 20 cm, in the link frame
+    local = [rng.normal(0.0, 0.2, (size, 1, 3)) + rng.normal(0.0, 0.05, (size, 3, 3)) for _ in range(links)]
+    placements = np.empty((links, 12))
+    placed = []
+    for row, triangles in zip(placements, local):
+        R, t = matrix_from_rotation_vector(rng.normal(0.0, 1.0, 3)), rng.normal([0.0, 0.0, 1.5], 0.3)
+        row[:9], row[9:] = R.reshape(-1), t
+        placed.append(triangles @ R.T + t)
+    used = rng.random(links) < 0.8
+    points = rng.normal([0.0, 0.0, 2.0], 0.4, (200, 3))
+    occluders = _core.Occluders([np.ascontiguousarray(triangles.reshape(-1, 9)) for triangles in local])
+    got = occluders.hidden(points, placements, used, _START_MARGIN)
+    chosen = [triangles for triangles, use in zip(placed, used) if use]
+    expected = hidden_from_camera(points, np.concatenate(chosen)) if chosen else np.zeros(len(points), dtype=bool)
+    assert np.array_equal(got, expected), np.flatnonzero(got != expected)
+
+
+def test_the_humanoids_visibility_is_the_reference_one(tmp_path: Path) -> None:
+    """The model's own cast (``Surfaces.hidden``) equals numpy's over every placed triangle, its links and
+    a subset of them, on the 61-ring humanoid in random poses (a third of its rings hidden by its limbs)."""
+    from vvstrack.geometry import hidden_from_camera
+
+    from .humanoid import humanoid_configuration, write_humanoid
+
+    model = vt.ArticulatedModel.from_markers_file(write_humanoid(tmp_path))
+    rng = np.random.default_rng(3)
+    limbs = [link for link in model.surfaces.links if "arm" in link or "hand" in link]
+    hidden_in_all = 0
+    for _ in range(10):
+        q_pin = model.pinocchio_from_configuration(humanoid_configuration(model, rng))
+        points = model.core.marker_positions(q_pin)
+        for links in (None, limbs):
+            got = model.surfaces.hidden(model, q_pin, points, links)
+            expected = hidden_from_camera(points, model.surfaces.placed(model, q_pin, links))
+            assert np.array_equal(got, expected)
+        hidden_in_all += int(got.sum())
+    assert hidden_in_all > 0
+
+
 def test_printer_surfaces_are_its_meshes(printer: vt.ArticulatedModel) -> None:
     surfaces = printer.surfaces
     assert surfaces.links == ("printer", "rack") and not surfaces.skipped

@@ -161,6 +161,6 @@ def test_the_humanoid_is_tracked_at_its_bound(humanoid: vt.ArticulatedModel) -> 
     estimated = [k for k, name in enumerate(humanoid.joint_names) if name not in HUMANOID_IGNORED]
     columns = list(range(6)) + [6 + k for k in estimated]
     ratio = np.sqrt(np.mean(np.square(errors), axis=0)[columns] / np.mean(variances, axis=0)[columns])
-    print("RMS / bound:", np.round(ratio, 2))
+    print("RMS / bound:", np.round(ratio, 2), f"median {np.median(ratio):.2f}")
     assert np.all((ratio > 0.9) & (ratio < 1.15)), np.round(ratio, 3)  # 0.93-1.09 measured
     assert 0.95 < np.median(ratio) < 1.05

@@ -10,6 +10,7 @@
 #include <stdexcept>
 
 #include "vvstrack/core.hpp"
+#include "vvstrack/occlusion.hpp"
 #include "vvstrack/rings.hpp"
 
 namespace nb = nanobind;
@@ -534,4 +535,24 @@ NB_MODULE(_core, m) {
       },
       "contours"_a, "hierarchy"_a, "scale"_a, "offset"_a, "min_diameter_px"_a, "max_diameter_px"_a, "ratio"_a,
       "Ring candidates among cv2.findContours' contours (RETR_CCOMP): centres (k, 2), outer and inner conics (3k, 3).");
+  nb::class_<vvstrack::Occluders>(m, "Occluders",
+                                  "The links' surfaces as bounding-volume hierarchies in their link frames.")
+      .def(nb::init<const std::vector<RowMatrix>&>(), "links"_a,
+           "Per link, its triangles (T, 9) in the link frame (the three vertices of each row).")
+      .def_prop_ro("n_links", &vvstrack::Occluders::n_links)
+      .def(
+          "hidden",
+          [](const vvstrack::Occluders& self, const RowMatrix& points, const RowMatrix& placements,
+             const Eigen::Matrix<bool, Eigen::Dynamic, 1>& used, double margin) {
+            vvstrack::Mask out;
+            {
+              nb::gil_scoped_release release;
+              self.hidden(points, placements, used, margin, out);
+            }
+            return out;
+          },
+          "points"_a, "placements"_a, "used"_a, "margin"_a,
+          "(m,) true where the segment from a point (m, 3) in the camera frame to the camera's centre crosses a "
+          "used link's surface farther than margin from the point; placements (L, 12): each link's rotation "
+          "(row-major) and translation in the camera frame.");
 }

@@ -293,7 +293,7 @@ bool covariance(const RowMatrix& A, const Mask& active, double sigma, Eigen::Mat
 namespace {
 
 /// Each active column's sum of the redundancy numbers of the rows of A (the active columns of the visible
-/// rows) that move it, from the covariance sigma^2 (A^T A)^-1 on the active columns.
+/// rows) that move it, from the covariance sigma^2 (A^T A)^-1 on the active columns; infinite elsewhere.
 void checks(const RowMatrix& A, const Mask& active, double sigma, const Eigen::MatrixXd& covariance,
             Eigen::VectorXd& out) {
   thread_local std::vector<int> columns;
@@ -307,7 +307,8 @@ void checks(const RowMatrix& A, const Mask& active, double sigma, const Eigen::M
   const double variance = sigma * sigma;
   for (int a = 0; a < k; ++a)
     for (int b = 0; b < k; ++b) inverse(a, b) = covariance(columns[a], columns[b]) / variance;
-  out.setZero(nv);
+  out.setConstant(nv, std::numeric_limits<double>::infinity());
+  for (int j : columns) out[j] = 0.0;
   if (!inverse.allFinite()) return;
   spread.noalias() = A * inverse;
   for (Eigen::Index row = 0; row < A.rows(); ++row) {

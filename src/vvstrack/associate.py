@@ -24,9 +24,14 @@
      the free rings (facing the camera, at their own depth, a missing marker costing the gate) are each
      solved with everything named (Levenberg-Marquardt), dropping the link's rings a robust solve puts
      off; the link is named only if one assignment fits clearly better than the others, its rings
-     over-determine the joints they newly observe, and, when they do so barely, no other link not named
-     yet and as loose fits them (a leg crossing the other). A link left unnamed is tried again when more
-     is known of its chain.
+     over-determine the joints they newly observe or that the named rings fix to no better than their
+     range (a waist seen only through a leg), they raise the residual by no more than the noise over
+     that redundancy (chi-square: an arm's ring before a hip does not stand in for a hidden pelvis
+     ring), every joint of its chain is then checked by a redundant ring, and, when they over-determine
+     it barely, no other link not named yet and as loose fits them (a leg crossing the other). A named
+     link unnames the other links' markers it hides and is tried again with their rings (the chest's
+     hidden marker named after the forearm's ring before it). A link left unnamed is tried again when
+     more is known of its chain.
   3. *ranking*: the naming that explains most markers with the lowest residual, every named ring
      facing the camera, wins; if another naming explains as many markers within the ambiguity margin
      the answer is ``ambiguous``.
@@ -57,7 +62,7 @@ from .estimate.rigid import kabsch_batch
 from .estimate.robust import CauchyLoss, RobustLoss
 from .estimate.solve import in_front, solve_least_squares
 from .exceptions import InputError
-from .geometry import ExpectedMarkers, facing_camera, hidden_from_camera
+from .geometry import ExpectedMarkers, facing_camera
 from .model import ArticulatedModel
 from .rotations import matrix_from_quaternion_xyzw, matrix_from_rotation_vector
 from .status import Status
@@ -1029,11 +1034,11 @@ class Associator:
         own = set(group.markers.tolist())
         named = [marker for marker, row in enumerate(rows) if row >= 0 and marker not in own]
         links = [link for link, chain in self._link_chains.items() if tuple(chain) == group.chain]
-        triangles = self.model.surfaces.placed(self.model, q_pin, links)
-        if not named or not len(triangles):
+        if not named or not links:
             return []
         positions, _ = self.model.marker_poses(q_pin, named)
-        return [marker for marker, hidden in zip(named, hidden_from_camera(positions, triangles)) if hidden]
+        hidden = self.model.surfaces.hidden(self.model, q_pin, positions, links)
+        return [marker for marker, behind in zip(named, hidden) if behind]
 
     def _unseen(self, candidate: _Candidate) -> list[int]:
         """The named markers the camera cannot see at the candidate's configuration.
@@ -1047,9 +1052,8 @@ class Associator:
         unseen = ~facing_camera(positions, normals, self._expected.max_view_angle_deg)
         observed = {joint for marker in named for joint in model.marker_chains[marker]}
         placed = [link for link, chain in self._link_chains.items() if set(chain) <= observed]
-        triangles = model.surfaces.placed(model, candidate.q_pin, placed)
-        if len(triangles):
-            unseen |= hidden_from_camera(positions, triangles)
+        if placed:
+            unseen |= model.surfaces.hidden(model, candidate.q_pin, positions, placed)
         return [marker for marker, hidden in zip(named, unseen) if hidden]
 
     def _grow(

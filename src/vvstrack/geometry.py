@@ -12,6 +12,11 @@ A ring is **visible** from the camera at a configuration when
 - it is not hidden: the segments from its centre and from 8 points of its outer circle to the camera's
   centre cross no link's surface, its own link's included (a ring partly covered counts as hidden).
 
+The segments are cast in the compiled core (:class:`vvstrack._core.Occluders`): each link's triangles
+are a bounding-volume hierarchy in its own frame, built once, and a query moves the segments into the
+links' frames, so a mesh of many triangles costs the logarithm of its size
+(:func:`hidden_from_camera` is the reference, over every triangle in numpy).
+
 What is approximated: a ring is a flat disc at its marker's place; occlusion is tested along 9 lines to
 the camera's centre (a pinhole), so a sliver of cover between them is missed; a mesh is taken as the
 surface it draws (a hole in it is seen through, a missing mesh hides nothing).
@@ -22,12 +27,14 @@ from __future__ import annotations
 import math
 import struct
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
-from typing import TYPE_CHECKING, Iterator, NamedTuple, Sequence
+from typing import TYPE_CHECKING, Callable, Iterator, NamedTuple, Sequence
 
 import numpy as np
 import pinocchio as pin
 
+from . import _core
 from .exceptions import InputError
 from .rotations import quaternion_xyzw_from_matrix
 
@@ -192,15 +199,49 @@ class Surfaces:
         """Every triangle (T, 3, 3) in the camera frame at Pinocchio configuration ``q_pin`` (of ``links`` only)."""
         if not self.links or (links is not None and not set(links) & set(self.links)):
             return np.zeros((0, 3, 3))
-        data = model.model.createData()
-        pin.framesForwardKinematics(model.model, data, model.pinocchio_full(q_pin))
-        placed = []
-        for link, triangles in zip(self.links, self.triangles):
-            if links is not None and link not in links:
-                continue
-            placement = data.oMf[model.model.getFrameId(link, pin.FrameType.BODY)]
-            placed.append(triangles @ placement.rotation.T + placement.translation)
+        placements = self._placements(model, q_pin)
+        placed = [
+            triangles @ placement[:9].reshape(3, 3).T + placement[9:]
+            for link, triangles, placement in zip(self.links, self.triangles, placements)
+            if links is None or link in links
+        ]
         return np.concatenate(placed)
+
+    def hidden(
+        self, model: ArticulatedModel, q_pin: np.ndarray, points: np.ndarray, links: Sequence[str] | None = None
+    ) -> np.ndarray:
+        """(m,) True where the segment from a point (camera frame) to the camera's centre crosses a surface.
+
+        The surfaces of ``links`` only (default: every link's) at Pinocchio configuration ``q_pin``, cast in
+        the compiled core through each link's bounding-volume hierarchy (as :func:`hidden_from_camera`
+        over :meth:`placed`, in a time that grows with the logarithm of the meshes' sizes).
+        """
+        points = np.ascontiguousarray(points, dtype=float).reshape(-1, 3)
+        if not self.links or not len(points) or (links is not None and not set(links) & set(self.links)):
+            return np.zeros(len(points), dtype=bool)
+        used = np.array([links is None or link in links for link in self.links])
+        return self._occluders.hidden(points, self._placements(model, q_pin), used, _START_MARGIN)
+
+    @cached_property
+    def _occluders(self) -> _core.Occluders:
+        """The links' triangles as the core's hierarchies (built on first use, then kept)."""
+        return _core.Occluders([np.ascontiguousarray(triangles.reshape(-1, 9)) for triangles in self.triangles])
+
+    def _placements(self, model: ArticulatedModel, q_pin: np.ndarray) -> np.ndarray:
+        """(L, 12) each link's rotation (row-major) and translation in the camera frame at ``q_pin``."""
+        data = model.data  # the model's own (a new one costs about a millisecond on a humanoid)
+        pin.framesForwardKinematics(model.model, data, model.pinocchio_full(q_pin))
+        frames = self._frame_ids(model)
+        homogeneous = np.array([data.oMf[frame].homogeneous for frame in frames]).reshape(len(frames), 16)
+        return np.ascontiguousarray(homogeneous[:, [0, 1, 2, 4, 5, 6, 8, 9, 10, 3, 7, 11]])
+
+    def _frame_ids(self, model: ArticulatedModel) -> list[int]:
+        """The links' frames in the model's Pinocchio model (looked up once per model)."""
+        known = self.__dict__.get("_frames")  # a frozen dataclass's cache, as cached_property's
+        if known is None or known[0] is not model.model:
+            known = (model.model, [model.model.getFrameId(link, pin.FrameType.BODY) for link in self.links])
+            self.__dict__["_frames"] = known
+        return known[1]
 
     def of_link(self, link: str) -> np.ndarray:
         """The triangles (T, 3, 3) of one link in its frame (empty if it has none)."""
@@ -298,10 +339,12 @@ def ring_visibility(
     diameters: np.ndarray,
     triangles: np.ndarray,
     max_view_angle_deg: float = 60.0,
+    hidden: Callable[[np.ndarray], np.ndarray] | None = None,
 ) -> Visibility:
     """Visibility of rings in front of surfaces, all in the camera frame.
 
-    Rings: centres (n, 3), unit normals (n, 3), outer diameters (n,); surfaces: ``triangles`` (T, 3, 3).
+    Rings: centres (n, 3), unit normals (n, 3), outer diameters (n,); surfaces: ``triangles`` (T, 3, 3),
+    or ``hidden``, which says of points (m, 3) which the surfaces hide (:meth:`Surfaces.hidden`).
     """
     centres = np.asarray(centres, dtype=float).reshape(-1, 3)
     normals = np.asarray(normals, dtype=float).reshape(-1, 3)
@@ -315,7 +358,9 @@ def ring_visibility(
     facing = facing_camera(centres, normals, max_view_angle_deg)
     unhidden = np.ones(n, dtype=bool)
     tested = np.flatnonzero(in_image & facing)
-    if len(tested) and len(triangles):
+    if hidden is None and len(triangles):
+        hidden = lambda points: hidden_from_camera(points, triangles)  # noqa: E731
+    if len(tested) and hidden is not None:
         starts = np.concatenate(
             [
                 centres[tested, None, :],
@@ -323,7 +368,7 @@ def ring_visibility(
             ],
             axis=1,
         ).reshape(-1, 3)
-        unhidden[tested] = ~hidden_from_camera(starts, triangles).reshape(len(tested), -1).any(axis=1)
+        unhidden[tested] = ~hidden(starts).reshape(len(tested), -1).any(axis=1)
     return Visibility(in_image, facing, unhidden, in_image & facing & unhidden)
 
 
@@ -338,8 +383,9 @@ def marker_visibility(
         model.marker_positions(q),
         model.marker_normals(q),
         diameters,
-        model.surfaces.placed(model, q_pin),
+        np.zeros((0, 3, 3)),
         max_view_angle_deg,
+        hidden=lambda points: model.surfaces.hidden(model, q_pin, points),
     )
 
 
@@ -380,7 +426,7 @@ class ExpectedMarkers:
         expected = facing_camera(positions, normals, self.max_view_angle_deg) & (positions[:, 2] > 1e-3)
         if self._occluders and expected.any():
             rows = np.flatnonzero(expected)
-            expected[rows[hidden_from_camera(positions[rows], model.surfaces.placed(model, q_pin))]] = False
+            expected[rows[model.surfaces.hidden(model, q_pin, positions[rows])]] = False
         expected.flags.writeable = False
         self._positions, self._q_pin, self._expected = positions, np.array(q_pin, dtype=float), expected
         return expected

@@ -189,9 +189,9 @@ struct Summary {
   RowMatrix residuals;         ///< (p, 2) projected - measured of every measured marker (finite row), else NaN [px]
   double max_ring_px = 0;      ///< largest visible ring's outer diameter in the image (NaN if not finite) [px]
   Eigen::VectorXd precision;   ///< (nv) each active parameter's sigma per pixel of noise (0 elsewhere)
-  Eigen::VectorXd checks;      ///< (nv) the redundancy numbers 1 - a_i^T (A^T A)^-1 a_i (Baarda) of the visible
-                               ///< rows that move each column, summed (0 for inactive columns): a parameter
-                               ///< whose rows sum to about 0 is fixed by them exactly, and nothing checks it
+  Eigen::VectorXd checks;      ///< (nv) the redundancy numbers 1 - a_i^T (A^T A)^-1 a_i (Baarda) of the
+                               ///< visible rows that move each column, summed (infinite for inactive columns):
+                               ///< a parameter whose rows sum to about 0 is fixed by them exactly, nothing checks it
 };
 
 /// One update of the paper's law (eq. 5) integrated with eq. 6, robustly weighted.

@@ -734,8 +734,8 @@ class Estimator:
         else:
             if not fit.consistent:
                 reasons.append(f"residuals inconsistent with {noise:.2g} px noise (chi2 {chi2:.1f}, dof {dof})")
-            columns = np.flatnonzero((summary.precision > 0.0) & (summary.checks < _CHECKED))
-            if len(columns):
+            if summary.checks.min() < _CHECKED:
+                columns = np.flatnonzero(summary.checks < _CHECKED)
                 unchecked = tuple(self.model.parameter_names[j] for j in columns)
                 reasons.append(f"nothing checks {', '.join(unchecked)}: the rings that fix them fix nothing else")
         if fit.ambiguous:

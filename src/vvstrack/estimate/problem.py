@@ -55,7 +55,7 @@ class Summary(NamedTuple):
         precision: (nv,) each estimated parameter's sigma per pixel of noise (0 for the others).
         precision_finite: every entry of ``precision`` is finite.
         checks: (nv,) the redundancy numbers ``1 - a_i^T (A^T A)^-1 a_i`` (Baarda's) of the rows that move
-            each parameter, summed (0 for the others): near 0, the rows that fix a parameter fix nothing
+            each parameter, summed (infinite for the others): near 0, the rows that fix a parameter fix nothing
             else, no residual shows them wrong (a two-axis wrist seen through one ring has two solutions).
     """
 
