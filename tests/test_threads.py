@@ -62,3 +62,33 @@ def test_naming_and_start_up_run_one_thread_and_leave_the_users_alone(
     assert set(blas_threads()) == {2}
     np.linalg.svd(np.ones((300, 300)))  # the user's own numpy: runs with its own setting
     assert set(blas_threads()) == {2}
+
+
+def test_the_detector_runs_one_opencv_thread_and_restores_the_callers(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Inside ``RingDetector.detect`` and ``track`` OpenCV runs one thread; the caller's setting comes back."""
+    import cv2
+
+    from vvstrack.data import load_printer
+    from vvstrack.sim.scenario import oblique_view
+    from vvstrack.sim.synthetic import model_rings, render_rings
+
+    printer, camera = load_printer()
+    image = render_rings(camera, model_rings(printer, oblique_view(printer)), rng=np.random.default_rng(0))
+    seen: list[int] = []
+    threshold = cv2.threshold
+
+    def recording(*args, **kwargs):  # noqa: ANN002, ANN003, ANN202
+        seen.append(cv2.getNumThreads())
+        return threshold(*args, **kwargs)
+
+    monkeypatch.setattr(cv2, "threshold", recording)
+    saved = cv2.getNumThreads()
+    cv2.setNumThreads(2)
+    try:
+        detector = vt.Tracker(printer, camera).detector
+        found = detector.detect(image, expected=6)
+        detector.track(image, found)
+        assert len(found) == 6 and seen and set(seen) == {1}
+        assert cv2.getNumThreads() == 2
+    finally:
+        cv2.setNumThreads(saved)

@@ -1,4 +1,6 @@
-"""One BLAS thread inside the package's own numpy and scipy solves; the caller's setting outside them.
+"""One BLAS thread in the package's numpy and scipy solves, one OpenCV thread in its detector.
+
+The caller's setting holds outside them.
 
 A frame's matrices are small (at most a few hundred rows): a multi-threaded BLAS gains nothing on
 them and wakes its threads for every call, and on a machine with other work running those wake-ups
@@ -13,6 +15,11 @@ caller, the ROS node's loop in the main thread). Overlapping limited calls resto
 setting when the last one ends. The BLAS libraries are found once, with ``threadpoolctl``, on first
 use (numpy and scipy are loaded by then); entering and leaving a limited call costs a few
 microseconds, which is why the per-frame hot paths that do no numpy linear algebra are not wrapped.
+
+OpenCV's own thread pool (:func:`single_opencv_thread`, around the ring detector's calls) is limited
+the same way: an image of a few rings gains nothing from it, and with every core busy its parallel
+loops wait for one (``bench/loaded.py``). ``cv2.setNumThreads`` is one process-wide setting, cheap to
+set and restore.
 """
 
 from __future__ import annotations
@@ -77,3 +84,31 @@ def single_blas_thread(function: F) -> F:
 def blas_threads() -> list[int]:
     """The thread count of each BLAS library numpy and scipy loaded (for tests and benchmarks)."""
     return [library.get_num_threads() for library in _blas_libraries()]
+
+
+_cv_depth = 0
+_cv_saved = 0
+
+
+def single_opencv_thread(function: F) -> F:
+    """Run ``function`` with one OpenCV thread, restoring the caller's setting after it (nesting is free)."""
+    import cv2
+
+    @functools.wraps(function)
+    def limited(*args: Any, **kwargs: Any) -> Any:
+        global _cv_depth, _cv_saved
+        with _lock:
+            if _cv_depth == 0:
+                _cv_saved = cv2.getNumThreads()
+                if _cv_saved != 1:
+                    cv2.setNumThreads(1)
+            _cv_depth += 1
+        try:
+            return function(*args, **kwargs)
+        finally:
+            with _lock:
+                _cv_depth -= 1
+                if _cv_depth == 0 and _cv_saved != 1:
+                    cv2.setNumThreads(_cv_saved)
+
+    return limited  # type: ignore[return-value]

@@ -31,6 +31,7 @@ import numpy.typing as npt
 from .. import _core
 from ..camera import Camera
 from ..exceptions import InputError
+from ..threads import single_opencv_thread
 from .detections import Detections
 
 #: Rays per ring of the measurement (the core's kRays).
@@ -164,8 +165,9 @@ class RingDetector:
 
     # -- public -------------------------------------------------------------------------------------
 
+    @single_opencv_thread
     def detect(self, image: npt.ArrayLike, expected: int | None = None) -> Detections:
-        """All rings in an image.
+        """All rings in an image (one OpenCV thread, :mod:`vvstrack.threads`).
 
         Args:
             image: grey, BGR or BGRA image, 8 or 16 bits.
@@ -174,6 +176,7 @@ class RingDetector:
         """
         return self._search(grey_image(image), self._empty(), expected)
 
+    @single_opencv_thread
     def track(
         self,
         image: npt.ArrayLike,
