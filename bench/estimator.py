@@ -23,7 +23,7 @@ import numpy as np  # noqa: E402
 
 import vvstrack as vt  # noqa: E402
 from vvstrack.data import load_printer  # noqa: E402
-from vvstrack.estimate.problem import core_solver, frame_settings  # noqa: E402
+from vvstrack.estimate.problem import Summary, core_solver, frame_settings  # noqa: E402
 from vvstrack.sim.scenario import oblique_view  # noqa: E402
 
 cv2.setNumThreads(1)
@@ -101,7 +101,7 @@ def main() -> None:
             solver.solve(start, frame, visible, active, "none", 1.0, NOISE_PX, 8, 1e-2, 0.01)
 
     nq, nv, p = len(start), model.nv, len(model.markers)
-    summary_size = nv * (nv + 1) + 2 * p
+    summary_size = Summary.size(nv, p)
 
     constants = frame_settings(estimated, diameters, max_iterations=8, tolerance_px=1e-2, min_depth=0.01)
 

@@ -174,7 +174,7 @@ def test_a_whole_frame_fit_equals_the_reference(model_name: str, request: pytest
         block = np.empty(nq + nv + Summary.size(nv, p))
         constants = frame_settings(estimated, diameters, max_iterations=20, tolerance_px=1e-3, min_depth=0.01)
         fitted = core_solver(model, camera).fit(start, measured, constants, 0.5, block)
-        cost, iterations, status, worst, n_visible, n_active, dof, *flags = fitted
+        cost, iterations, status, worst, n_visible, n_active, dof = fitted[:7]
         problem = Problem(np.where(visible[:, None], measured, np.nan), visible, active)
         theirs = reference.solve(
             model,
@@ -186,7 +186,7 @@ def test_a_whole_frame_fit_equals_the_reference(model_name: str, request: pytest
             tolerance_px=1e-3,
         )
         q_pin, step = block[:nq], block[nq : nq + nv]
-        summary = Summary.from_core(block, nq + nv, nv, p, *flags)
+        summary = Summary.from_core(block, nq + nv, nv, p, fitted[7:])
         assert (n_visible, n_active, dof) == (visible.sum(), active.sum(), 2 * visible.sum() - active.sum())
         assert (iterations, CORE_STATUSES[status]) == (theirs.iterations, theirs.status)
         assert np.abs(pin.difference(model.model, q_pin, theirs.reprojection.q_pin)).max() < 1e-9

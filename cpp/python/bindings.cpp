@@ -156,9 +156,9 @@ void put_summary(Packer& packer, const vvstrack::Summary& summary) {
 }
 
 /// A summary as Python unpacks it: the block's tail is covariance (nv * nv) | residuals (2p) | precision
-/// (nv) | checks (nv); the tuple's is (full rank, largest ring [px], precision finite).
+/// (nv) | checks (nv); the tuple's is (full rank, largest ring [px], precision finite, checked).
 nb::tuple summary_flags(const vvstrack::Summary& summary) {
-  return nb::make_tuple(summary.full_rank, summary.max_ring_px, summary.precision.allFinite());
+  return nb::make_tuple(summary.full_rank, summary.max_ring_px, summary.precision.allFinite(), summary.checked);
 }
 
 void check_diameters(const vvstrack::Model& model, const Vector& ring_diameters) {
@@ -198,6 +198,7 @@ RowMatrix stack_of(const std::vector<vvstrack::Conic>& conics) {
 
 NB_MODULE(_core, m) {
   m.doc() = "vvstrack's compiled core: kinematics, projection, the estimator's solver and covariance.";
+  m.attr("CHECKED_REDUNDANCY") = vvstrack::kCheckedRedundancy;
   nb::register_exception_translator([](const std::exception_ptr& p, void*) {
     try {
       std::rethrow_exception(p);
@@ -336,12 +337,12 @@ NB_MODULE(_core, m) {
             put_summary(packer.put(s.reprojection.q).put(f.step), summary);
             return nb::make_tuple(s.cost, s.iterations, static_cast<int>(s.status), f.worst_norm, f.n_visible,
                                   f.n_active, f.dof, summary.full_rank, summary.max_ring_px,
-                                  summary.precision.allFinite());
+                                  summary.precision.allFinite(), summary.checked);
           },
           "q"_a, "measured"_a, "settings"_a, "sigma"_a, "out"_a,
           "A frame's least-squares fit from q and its summary in one call (markers: the finite rows of measured; "
           "the settings' estimated columns, iteration budget, tolerance and depth): (cost, iterations, status, worst "
-          "marker norm, n visible, n active, dof, full rank, largest ring [px], precision finite); out receives q "
+          "marker norm, n visible, n active, dof, full rank, largest ring [px], precision finite, checked); out receives q "
           "(nq) | step from q (nv) | covariance (nv * nv) | residuals (2p) | precision (nv) | checks (nv).")
       .def(
           "summarize",
@@ -361,7 +362,7 @@ NB_MODULE(_core, m) {
             return summary_flags(summary);
           },
           "q"_a, "measured"_a, "visible"_a, "active"_a, "estimated"_a, "sigma"_a, "ring_diameters"_a, "out"_a,
-          "(full rank, largest ring [px], precision finite) of the visible markers at q; out receives covariance "
+          "(full rank, largest ring [px], precision finite, checked) of the visible markers at q; out receives covariance "
           "(nv * nv) | residuals (2p) | precision (nv) | checks (nv).")
       .def(
           "vvs_frame",
@@ -386,12 +387,12 @@ NB_MODULE(_core, m) {
             put_summary(packer.put(s.norms_after, p), s.summary);
             return nb::make_tuple(s.moved, s.weighted, s.scale, s.cost_after, static_cast<int>(s.norms.size()),
                                   static_cast<int>(s.active.count()), s.summary.full_rank, s.summary.max_ring_px,
-                                  s.summary.precision.allFinite());
+                                  s.summary.precision.allFinite(), s.summary.checked);
           },
           "q"_a, "measured"_a, "feedforward"_a, "previous_velocity"_a, "previous_base_velocity"_a, "period"_a,
           "sigma"_a, "settings"_a, "out"_a,
           "One VVS update from q on the finite rows of measured (feedforward: sdot* (p, 2) [px/s] or empty): (moved, "
-          "weighted, scale, cost after, m visible, n active, full rank, largest ring [px], precision finite); out "
+          "weighted, scale, cost after, m visible, n active, full rank, largest ring [px], precision finite, checked); out "
           "receives q (nq) | velocity (nv) | base velocity (3) | weights, norms, norms after (each p slots, the m "
           "visible first, NaN-padded) | the summary of every visible marker after the step: covariance (nv * nv) | "
           "residuals (2p) | precision (nv) | checks (nv).");

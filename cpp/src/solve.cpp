@@ -292,30 +292,41 @@ bool covariance(const RowMatrix& A, const Mask& active, double sigma, Eigen::Mat
 
 namespace {
 
-/// Each active column's sum of the redundancy numbers of the rows of A (the active columns of the visible
-/// rows) that move it, from the covariance sigma^2 (A^T A)^-1 on the active columns; infinite elsewhere.
-void checks(const RowMatrix& A, const Mask& active, double sigma, const Eigen::MatrixXd& covariance,
+/// Each active column's sum of the redundancy numbers 1 - a_i^T (A^T A)^-1 a_i of the rows of A (the active
+/// columns of the visible rows) that move it, from the covariance sigma^2 (A^T A)^-1; infinite for the
+/// other columns. The base's six are moved by every row: at full rank theirs is the trace identity,
+/// 2 m - k (the dof), and only the rows that move a joint need their own.
+void checks(const RowMatrix& A, const Mask& active, double sigma, const Eigen::MatrixXd& covariance, bool full_rank,
             Eigen::VectorXd& out) {
-  thread_local std::vector<int> columns;
-  thread_local Eigen::MatrixXd inverse;
-  thread_local RowMatrix spread;
   const int nv = static_cast<int>(active.size()), k = static_cast<int>(A.cols());
+  thread_local std::vector<int> columns;
   columns.clear();
+  out.setConstant(nv, std::numeric_limits<double>::infinity());
   for (int j = 0; j < nv; ++j)
     if (active[j]) columns.push_back(j);
-  inverse.resize(k, k);
-  const double variance = sigma * sigma;
-  for (int a = 0; a < k; ++a)
-    for (int b = 0; b < k; ++b) inverse(a, b) = covariance(columns[a], columns[b]) / variance;
-  out.setConstant(nv, std::numeric_limits<double>::infinity());
-  for (int j : columns) out[j] = 0.0;
-  if (!inverse.allFinite()) return;
-  spread.noalias() = A * inverse;
+  int base = 0;  // the leading active columns that are the base's (the trace holds at full rank only)
+  while (full_rank && A.rows() >= k && base < k && columns[base] < 6) ++base;
+  for (int c = 0; c < k; ++c) out[columns[c]] = c < base ? static_cast<double>(A.rows() - k) : 0.0;
+  if (base == k) return;
+  const double scale = 1.0 / (sigma * sigma);
   for (Eigen::Index row = 0; row < A.rows(); ++row) {
-    const double redundancy = std::max(0.0, 1.0 - spread.row(row).dot(A.row(row)));
-    for (int c = 0; c < k; ++c)
-      if (A(row, c) != 0.0) out[columns[c]] += redundancy;
+    const double* a = A.row(row).data();
+    bool joint = false;
+    for (int c = base; c < k && !joint; ++c) joint = a[c] != 0.0;
+    if (!joint) continue;
+    double leverage = 0.0;
+    for (int i = 0; i < k; ++i) {
+      if (a[i] == 0.0) continue;
+      double w = 0.0;
+      for (int j = 0; j < k; ++j) w += covariance(columns[j], columns[i]) * a[j];
+      leverage += a[i] * w;
+    }
+    const double redundancy = std::max(0.0, 1.0 - leverage * scale);
+    for (int c = base; c < k; ++c)
+      if (a[c] != 0.0) out[columns[c]] += redundancy;
   }
+  for (int c = 0; c < k; ++c)
+    if (!std::isfinite(out[columns[c]])) out[columns[c]] = 0.0;
 }
 
 }  // namespace
@@ -350,7 +361,8 @@ void summarize(const Reprojection& r, const RowMatrix& measured, const Mask& vis
   out.max_ring_px = finite ? max_ring : std::numeric_limits<double>::quiet_NaN();
   out.full_rank = covariance(A, active, sigma, out.covariance);
   out.precision = out.covariance.diagonal().cwiseAbs().cwiseSqrt() / sigma;
-  checks(A, active, sigma, out.covariance, out.checks);
+  checks(A, active, sigma, out.covariance, out.full_rank, out.checks);
+  out.checked = out.checks.minCoeff() >= kCheckedRedundancy;
   for (int j = 0; j < active.size(); ++j)
     if (estimated[j] && !active[j]) out.covariance(j, j) = std::numeric_limits<double>::infinity();
 }

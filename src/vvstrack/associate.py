@@ -53,6 +53,7 @@ from typing import Any, NamedTuple, Sequence
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
+from . import _core
 from .camera import Camera
 from .detect.detections import Detections
 from .estimate.checks import chi_square_quantile
@@ -83,9 +84,9 @@ _KNOWN_SIGMA = 0.02
 _KNOWN_PX = 6.0
 
 #: A link is named only if each joint of its chain is then checked: the redundancy numbers of the named
-#: rows that move it sum to at least this (the estimator's rule for ``ok``; two rings fixing a wrist's two
-#: axes and a shoulder left loose sum to 0: any naming would fit them).
-_CHECKED = 1e-3
+#: rows that move it reach the core's threshold (the estimator's rule for ``ok``; two rings fixing a wrist's
+#: two axes and a shoulder left loose sum to 0: any naming would fit them).
+_CHECKED = _core.CHECKED_REDUNDANCY
 
 #: A link's best assignments solved while growing a naming.
 _LINK_OPTIONS = 16

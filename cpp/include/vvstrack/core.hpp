@@ -181,6 +181,10 @@ struct VvsOptions {
   double min_depth = 0.01;
 };
 
+/// Below this sum of redundancy numbers a parameter is unchecked: the rings that fix it fix it exactly (a
+/// two-axis wrist seen through one ring sums to 0 and has two solutions; one ring on a hinge, 0.03 to 1).
+constexpr double kCheckedRedundancy = 1e-3;
+
 /// What a frame's state reports about a solution, beyond the configuration.
 struct Summary {
   Eigen::MatrixXd covariance;  ///< (nv, nv) sigma^2 (A^T A)^-1 of the visible rows on the active columns,
@@ -192,6 +196,7 @@ struct Summary {
   Eigen::VectorXd checks;      ///< (nv) the redundancy numbers 1 - a_i^T (A^T A)^-1 a_i (Baarda) of the
                                ///< visible rows that move each column, summed (infinite for inactive columns):
                                ///< a parameter whose rows sum to about 0 is fixed by them exactly, nothing checks it
+  bool checked = true;         ///< every active column's checks reach kCheckedRedundancy
 };
 
 /// One update of the paper's law (eq. 5) integrated with eq. 6, robustly weighted.

@@ -173,11 +173,6 @@ class State(NamedTuple):
 _TEST_BUDGET = 8
 _TOO_FEW = "fewer than 3 markers"
 
-#: A parameter is unchecked when the redundancy numbers of the rows that move it sum to less than this:
-#: those rings fix it exactly, and nothing would show them wrong (a two-axis wrist seen through one ring sums
-#: to 0 and has two solutions; one ring on a hinge, 0.03 to 1: an error shows, if weakly).
-_CHECKED = 1e-3
-
 
 class _Fit(NamedTuple):
     """A frame's fit: the solution on the inlier set and what its state reports."""
@@ -477,13 +472,13 @@ class Estimator:
         noise, nq, nv, p = self.noise.value, len(start), self.model.nv, len(measured)
         block = np.empty(nq + nv + Summary.size(nv, p))  # the core writes q | step | summary into it
         fitted = self._core.fit(start, measured, self._settings, noise, block)
-        cost, iterations, status, worst, n_visible, n_active, dof, full_rank, max_ring_px, precision_finite = fitted
+        cost, iterations, status, worst, n_visible, n_active, dof = fitted[:7]
         visible = self._counted(measured, visible, n_visible)
         if n_visible < 3:
             return None
         ran_out = CORE_STATUSES[status] is SolverStatus.MAX_ITERATIONS
         if not ran_out and residuals_consistent(cost, worst, dof, noise, self.false_alarm):
-            summary = Summary.from_core(block, nq + nv, nv, p, full_rank, max_ring_px, precision_finite)
+            summary = Summary.from_core(block, nq + nv, nv, p, fitted[7:])
             q_pin, step = block[:nq], block[nq : nq + nv]
             fields = (
                 q_pin,
@@ -698,7 +693,7 @@ class Estimator:
         flags = self._core.summarize(
             q_pin, measured, visible, active, self._estimated, self.noise.value, self._ring_diameters, block
         )
-        return Summary.from_core(block, 0, nv, p, *flags)
+        return Summary.from_core(block, 0, nv, p, flags)
 
     def _make_state(
         self,
@@ -734,8 +729,8 @@ class Estimator:
         else:
             if not fit.consistent:
                 reasons.append(f"residuals inconsistent with {noise:.2g} px noise (chi2 {chi2:.1f}, dof {dof})")
-            if summary.checks.min() < _CHECKED:
-                columns = np.flatnonzero(summary.checks < _CHECKED)
+            if not summary.checked:
+                columns = np.flatnonzero(summary.checks < _core.CHECKED_REDUNDANCY)
                 unchecked = tuple(self.model.parameter_names[j] for j in columns)
                 reasons.append(f"nothing checks {', '.join(unchecked)}: the rings that fix them fix nothing else")
         if fit.ambiguous:

@@ -57,6 +57,7 @@ class Summary(NamedTuple):
         checks: (nv,) the redundancy numbers ``1 - a_i^T (A^T A)^-1 a_i`` (Baarda's) of the rows that move
             each parameter, summed (infinite for the others): near 0, the rows that fix a parameter fix nothing
             else, no residual shows them wrong (a two-axis wrist seen through one ring has two solutions).
+        checked: every estimated parameter's checks reach ``_core.CHECKED_REDUNDANCY`` (the core's test).
     """
 
     covariance: np.ndarray
@@ -66,6 +67,7 @@ class Summary(NamedTuple):
     precision: np.ndarray
     precision_finite: bool
     checks: np.ndarray
+    checked: bool
 
     @staticmethod
     def size(nv: int, p: int) -> int:
@@ -73,15 +75,18 @@ class Summary(NamedTuple):
         return nv * (nv + 2) + 2 * p
 
     @classmethod
-    def from_core(
-        cls, block: np.ndarray, start: int, nv: int, p: int, full_rank: bool, max_ring_px: float, precision_finite: bool
-    ) -> Summary:
-        """Views of the summary the core wrote at ``block[start:]``, with the flags it returned."""
+    def from_core(cls, block: np.ndarray, start: int, nv: int, p: int, flags: tuple) -> Summary:
+        """Views of the summary the core wrote at ``block[start:]``, with the flags it returned.
+
+        ``flags``: (full rank, largest ring [px], precision finite, checked), as the core returns them.
+        """
         middle = start + nv * nv
         end = middle + 2 * p
-        covariance = block[start:middle].reshape(nv, nv)
-        fields = (covariance, full_rank, block[middle:end].reshape(p, 2), max_ring_px, block[end : end + nv])
-        return new_tuple(cls, (*fields, precision_finite, block[end + nv : end + 2 * nv]))
+        last = end + nv
+        full_rank, max_ring_px, precision_finite, checked = flags
+        fields = (block[start:middle].reshape(nv, nv), full_rank, block[middle:end].reshape(p, 2), max_ring_px,
+                  block[end:last], precision_finite, block[last : last + nv], checked)  # fmt: skip
+        return new_tuple(cls, fields)
 
 
 def frame_settings(

@@ -119,8 +119,7 @@ def vvs_step(
         settings,
         block,
     )
-    moved, weighted, scale, cost, m, n_active, full_rank, max_ring_px, precision_finite = flags
     b, c = nq + nv, nq + nv + 3
-    summary = Summary.from_core(block, c + 3 * p, nv, p, full_rank, max_ring_px, precision_finite)
-    fields = (block[:nq], block[nq:b], block[b:c], moved, weighted, scale, cost, m, n_active, summary, block)
+    summary = Summary.from_core(block, c + 3 * p, nv, p, flags[6:])
+    fields = (block[:nq], block[nq:b], block[b:c], *flags[:6], summary, block)
     return new_tuple(VvsStep, fields)  # VvsStep's fields in order, without the keyword handling (a frame's call)
