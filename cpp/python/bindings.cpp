@@ -430,9 +430,13 @@ NB_MODULE(_core, m) {
         if (A.cols() != active.count()) throw std::invalid_argument("covariance: A's columns and active disagree");
         Eigen::MatrixXd out;
         const bool full_rank = vvstrack::covariance(A, active, sigma, out);
-        return nb::make_tuple(owned(std::move(out)), full_rank);
+        Eigen::VectorXd checks;
+        vvstrack::redundancy_checks(A, active, sigma, out, full_rank, checks);
+        return nb::make_tuple(owned(std::move(out)), full_rank, owned(std::move(checks)));
       },
-      "A"_a, "active"_a, "sigma"_a, "(sigma^2 (A^T A)^-1 embedded in (nv, nv), full rank).");
+      "A"_a, "active"_a, "sigma"_a,
+      "(sigma^2 (A^T A)^-1 embedded in (nv, nv), full rank, each active column's sum of the redundancy numbers of "
+      "the rows that move it (infinite elsewhere)).");
   m.def(
       "fit_conics",
       [](const Array& x, const Array& y, const Eigen::Ref<const Eigen::Matrix<bool, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>>& use,

@@ -290,14 +290,11 @@ bool covariance(const RowMatrix& A, const Mask& active, double sigma, Eigen::Mat
   return full_rank;
 }
 
-namespace {
-
-/// Each active column's sum of the redundancy numbers 1 - a_i^T (A^T A)^-1 a_i of the rows of A (the active
-/// columns of the visible rows) that move it, from the covariance sigma^2 (A^T A)^-1; infinite for the
-/// other columns. The base's six are moved by every row: at full rank theirs is the trace identity,
-/// 2 m - k (the dof), and only the rows that move a joint need their own.
-void checks(const RowMatrix& A, const Mask& active, double sigma, const Eigen::MatrixXd& covariance, bool full_rank,
-            Eigen::VectorXd& out) {
+// The base's six columns are moved by every row: at full rank theirs is the trace identity, 2 m - k (the
+// dof), and only the rows that move a joint need their own sums. Plain loops: at a frame's sizes (12 x 8)
+// Eigen's general products cost more than the arithmetic.
+void redundancy_checks(const RowMatrix& A, const Mask& active, double sigma, const Eigen::MatrixXd& covariance,
+                       bool full_rank, Eigen::VectorXd& out) {
   const int nv = static_cast<int>(active.size()), k = static_cast<int>(A.cols());
   thread_local std::vector<int> columns;
   columns.clear();
@@ -329,8 +326,6 @@ void checks(const RowMatrix& A, const Mask& active, double sigma, const Eigen::M
     if (!std::isfinite(out[columns[c]])) out[columns[c]] = 0.0;
 }
 
-}  // namespace
-
 void summarize(const Reprojection& r, const RowMatrix& measured, const Mask& visible, const Mask& active,
                const Mask& estimated, double sigma, const Eigen::VectorXd& ring_diameters, double fx, Summary& out) {
   const int p = static_cast<int>(r.pixels.rows());
@@ -361,7 +356,7 @@ void summarize(const Reprojection& r, const RowMatrix& measured, const Mask& vis
   out.max_ring_px = finite ? max_ring : std::numeric_limits<double>::quiet_NaN();
   out.full_rank = covariance(A, active, sigma, out.covariance);
   out.precision = out.covariance.diagonal().cwiseAbs().cwiseSqrt() / sigma;
-  checks(A, active, sigma, out.covariance, out.full_rank, out.checks);
+  redundancy_checks(A, active, sigma, out.covariance, out.full_rank, out.checks);
   out.checked = out.checks.minCoeff() >= kCheckedRedundancy;
   for (int j = 0; j < active.size(); ++j)
     if (estimated[j] && !active[j]) out.covariance(j, j) = std::numeric_limits<double>::infinity();

@@ -1088,8 +1088,8 @@ class Associator:
         q = model.configuration_from_pinocchio(q_pin)
         pending = list(self._groups if groups is None else groups)
         knowledge = self._knowledge(rows, q_pin)
-        start = self._fit(rings, tuple(rows), q_pin, check=False) if sum(r >= 0 for r in rows) >= 3 else None
-        cost = start.cost if start is not None else 0.0  # of the naming so far [px^2]
+        initial = self._fit(rings, tuple(rows), q_pin, check=False) if sum(r >= 0 for r in rows) >= 3 else None
+        cost = initial.cost if initial is not None else 0.0  # of the naming so far [px^2]
         # link -> (joints its loci were drawn over, named rings moved by its joints) when last tried; None: named
         tried: dict[int, tuple[int, int] | None] = {}
         contested: dict[int, list[int]] = {}  # links left unnamed because another link could have their rings
@@ -1196,10 +1196,9 @@ class Associator:
         except np.linalg.LinAlgError:
             covariance = np.full((len(columns), len(columns)), np.inf)
         checks = np.zeros(model.nv)
-        if len(rows_A):  # Baarda's redundancy numbers: 1 - the hat matrix's diagonal (as the estimator's)
-            U, singular, _ = np.linalg.svd(rows_A * (self.pixel_sigma / scale), full_matrices=False)
-            leverage = np.square(U[:, singular > 1e-9 * singular[0]]).sum(axis=1)
-            checks[columns] = ((1.0 - leverage)[:, None] * (rows_A != 0.0)).sum(axis=0)
+        if len(rows_A):  # Baarda's redundancy numbers of the rows moving each unknown (the estimator's, the core's)
+            active = np.ones(len(columns), dtype=bool)
+            checks[columns] = _core.covariance(np.ascontiguousarray(rows_A), active, self.pixel_sigma)[2]
         return _Knowledge(support, columns, covariance, A, checks)
 
     def _witnesses(self, rows: Sequence[int], group: _Group) -> int:

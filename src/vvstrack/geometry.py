@@ -337,14 +337,13 @@ def ring_visibility(
     centres: np.ndarray,
     normals: np.ndarray,
     diameters: np.ndarray,
-    triangles: np.ndarray,
+    hidden: Callable[[np.ndarray], np.ndarray] | None,
     max_view_angle_deg: float = 60.0,
-    hidden: Callable[[np.ndarray], np.ndarray] | None = None,
 ) -> Visibility:
     """Visibility of rings in front of surfaces, all in the camera frame.
 
-    Rings: centres (n, 3), unit normals (n, 3), outer diameters (n,); surfaces: ``triangles`` (T, 3, 3),
-    or ``hidden``, which says of points (m, 3) which the surfaces hide (:meth:`Surfaces.hidden`).
+    Rings: centres (n, 3), unit normals (n, 3), outer diameters (n,); the surfaces: ``hidden`` says of
+    points (m, 3) which they hide from the camera (:meth:`Surfaces.hidden`; None: no surface).
     """
     centres = np.asarray(centres, dtype=float).reshape(-1, 3)
     normals = np.asarray(normals, dtype=float).reshape(-1, 3)
@@ -358,8 +357,6 @@ def ring_visibility(
     facing = facing_camera(centres, normals, max_view_angle_deg)
     unhidden = np.ones(n, dtype=bool)
     tested = np.flatnonzero(in_image & facing)
-    if hidden is None and len(triangles):
-        hidden = lambda points: hidden_from_camera(points, triangles)  # noqa: E731
     if len(tested) and hidden is not None:
         starts = np.concatenate(
             [
@@ -383,9 +380,8 @@ def marker_visibility(
         model.marker_positions(q),
         model.marker_normals(q),
         diameters,
-        np.zeros((0, 3, 3)),
+        lambda points: model.surfaces.hidden(model, q_pin, points),
         max_view_angle_deg,
-        hidden=lambda points: model.surfaces.hidden(model, q_pin, points),
     )
 
 

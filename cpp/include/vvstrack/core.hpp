@@ -305,4 +305,9 @@ class Solver {
 /// (Cholesky pivots within 1e-6 of the largest).
 bool covariance(const RowMatrix& A, const Mask& active, double sigma, Eigen::MatrixXd& out);
 
+/// Each active column's sum of the redundancy numbers 1 - a_i^T (A^T A)^-1 a_i (Baarda) of the rows of A that
+/// move it, from ``covariance`` (as :func:`covariance` returns it, with ``full_rank``); infinite elsewhere.
+void redundancy_checks(const RowMatrix& A, const Mask& active, double sigma, const Eigen::MatrixXd& covariance,
+                       bool full_rank, Eigen::VectorXd& out);
+
 }  // namespace vvstrack

@@ -35,7 +35,10 @@ def covariance_from_jacobian(A: np.ndarray, active: np.ndarray, pixel_sigma: flo
             variances where A is not finite.
         full_rank: A^T A is numerically positive definite (Cholesky pivots within 1e-6 of the largest).
     """
-    return _core.covariance(np.ascontiguousarray(A, dtype=float), np.asarray(active, dtype=bool), float(pixel_sigma))
+    covariance, full_rank, _ = _core.covariance(
+        np.ascontiguousarray(A, dtype=float), np.asarray(active, dtype=bool), float(pixel_sigma)
+    )
+    return covariance, full_rank
 
 
 def cramer_rao_bound(
