@@ -30,9 +30,6 @@ from typing import Any, Callable, TypeVar
 
 F = TypeVar("F", bound=Callable[..., Any])
 
-_lock = threading.Lock()
-_depth = 0  # limited calls running (in any thread): the setting is restored when the last one ends
-_saved: list[tuple[Any, int]] = []
 _libraries: list[Any] | None = None
 
 
@@ -45,70 +42,68 @@ def _blas_libraries() -> list[Any]:
     return _libraries
 
 
-def _enter() -> None:
-    global _depth
-    with _lock:
-        if _depth == 0:
-            _saved[:] = [(library, library.get_num_threads()) for library in _blas_libraries()]
-            for library, threads in _saved:
-                if threads != 1:
-                    library.set_num_threads(1)
-        _depth += 1
+class _OneThread:
+    """Thread pools held at one thread while limited calls run, in any thread, restored when the last ends.
+
+    ``pools`` lists, when first needed, each pool's (get the thread count, set it) pair.
+    """
+
+    def __init__(self, pools: Callable[[], list[tuple[Callable[[], int], Callable[[int], Any]]]]) -> None:
+        self._pools = pools
+        self._lock = threading.Lock()
+        self._depth = 0  # limited calls running: the setting is restored when the last one ends
+        self._saved: list[tuple[Callable[[int], Any], int]] = []
+
+    def enter(self) -> None:
+        with self._lock:
+            if self._depth == 0:
+                self._saved = [(set_threads, get()) for get, set_threads in self._pools()]
+                for set_threads, threads in self._saved:
+                    if threads != 1:
+                        set_threads(1)
+            self._depth += 1
+
+    def leave(self) -> None:
+        with self._lock:
+            self._depth -= 1
+            if self._depth == 0:
+                for set_threads, threads in self._saved:
+                    if threads != 1:
+                        set_threads(threads)
+                self._saved = []
+
+    def wrap(self, function: F) -> F:
+        @functools.wraps(function)
+        def limited(*args: Any, **kwargs: Any) -> Any:
+            self.enter()
+            try:
+                return function(*args, **kwargs)
+            finally:
+                self.leave()
+
+        return limited  # type: ignore[return-value]
 
 
-def _leave() -> None:
-    global _depth
-    with _lock:
-        _depth -= 1
-        if _depth == 0:
-            for library, threads in _saved:
-                if threads != 1:
-                    library.set_num_threads(threads)
-            _saved.clear()
+def _opencv_pool() -> list[tuple[Callable[[], int], Callable[[int], Any]]]:
+    import cv2
+
+    return [(cv2.getNumThreads, cv2.setNumThreads)]
+
+
+_blas = _OneThread(lambda: [(library.get_num_threads, library.set_num_threads) for library in _blas_libraries()])
+_opencv = _OneThread(_opencv_pool)
 
 
 def single_blas_thread(function: F) -> F:
     """Run ``function`` with one BLAS thread, restoring the caller's setting after it (nesting is free)."""
+    return _blas.wrap(function)
 
-    @functools.wraps(function)
-    def limited(*args: Any, **kwargs: Any) -> Any:
-        _enter()
-        try:
-            return function(*args, **kwargs)
-        finally:
-            _leave()
 
-    return limited  # type: ignore[return-value]
+def single_opencv_thread(function: F) -> F:
+    """Run ``function`` with one OpenCV thread, restoring the caller's setting after it (nesting is free)."""
+    return _opencv.wrap(function)
 
 
 def blas_threads() -> list[int]:
     """The thread count of each BLAS library numpy and scipy loaded (for tests and benchmarks)."""
     return [library.get_num_threads() for library in _blas_libraries()]
-
-
-_cv_depth = 0
-_cv_saved = 0
-
-
-def single_opencv_thread(function: F) -> F:
-    """Run ``function`` with one OpenCV thread, restoring the caller's setting after it (nesting is free)."""
-    import cv2
-
-    @functools.wraps(function)
-    def limited(*args: Any, **kwargs: Any) -> Any:
-        global _cv_depth, _cv_saved
-        with _lock:
-            if _cv_depth == 0:
-                _cv_saved = cv2.getNumThreads()
-                if _cv_saved != 1:
-                    cv2.setNumThreads(1)
-            _cv_depth += 1
-        try:
-            return function(*args, **kwargs)
-        finally:
-            with _lock:
-                _cv_depth -= 1
-                if _cv_depth == 0 and _cv_saved != 1:
-                    cv2.setNumThreads(_cv_saved)
-
-    return limited  # type: ignore[return-value]
