@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 import vvstrack as vt
@@ -63,6 +63,28 @@ def random_tree(tmp_path: Path, seed: int, n_joints: int) -> vt.ArticulatedModel
         for i, link in enumerate(links + links[1:])
     ]
     return vt.ArticulatedModel(urdf, markers)
+
+
+@settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(seed=st.integers(0, 10_000), n_joints=st.integers(1, 7))
+def test_marker_loci_equal_pinocchio_at_every_sample(tmp_path: Path, seed: int, n_joints: int) -> None:
+    """The core's loci (only the sampled markers' chains recomputed per sample) are Pinocchio's positions."""
+    model = random_tree(tmp_path, seed, n_joints)
+    assume(model.joint_names)  # fixed joints only: nothing to sample
+    rng = np.random.default_rng(seed)
+    q = random_configuration(model, rng)
+    joints = rng.choice(len(model.joint_names), size=int(rng.integers(1, len(model.joint_names) + 1)), replace=False)
+    columns = [7 + int(k) for k in joints]
+    samples = np.array([random_configuration(model, rng)[columns] for _ in range(5)])
+    markers = rng.choice(len(model.markers), size=int(rng.integers(1, len(model.markers) + 1)), replace=False)
+    positions, normals = model.marker_loci(model.pinocchio_from_configuration(q), columns, samples, markers)
+    for s, sample in enumerate(samples):
+        at = q.copy()
+        at[columns] = sample
+        at_pin = model.pinocchio_from_configuration(at)
+        expected = model._jacobians_pin(at_pin)[0][markers]
+        np.testing.assert_allclose(positions[s], expected, atol=1e-12)
+        np.testing.assert_allclose(normals[s], model.marker_poses(at_pin, list(markers))[1], atol=1e-12)
 
 
 @settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])

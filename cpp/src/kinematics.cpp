@@ -207,32 +207,39 @@ struct Frames {
   Vec3 p0;
 };
 
+/// Joint j's frame from its parent's (computed before it: the joints are in topological order).
+void update_joint(const Model& model, const Eigen::VectorXd& q, Frames& f, int j) {
+  const Joint& joint = model.joints()[j];
+  const Mat3& Rp = joint.parent < 0 ? f.R0 : f.rotations[joint.parent];
+  const Vec3& pp = joint.parent < 0 ? f.p0 : f.origins[joint.parent];
+  const int i = model.idx_q(j);
+  const Mat3 Rj = Rp * joint.rotation;
+  if (joint.type == JointType::Prismatic) {
+    f.rotations[j] = Rj;
+    f.origins[j] = pp + Rp * joint.translation + Rj * (joint.axis * model.value(j, q));
+  } else {
+    const double angle = joint.type == JointType::Continuous ? 0.0 : model.value(j, q);
+    const double c = joint.type == JointType::Continuous ? q[i] : std::cos(angle);
+    const double s = joint.type == JointType::Continuous ? q[i + 1] : std::sin(angle);
+    f.rotations[j] = Rj * axis_rotation(joint.axis, c, s);
+    f.origins[j] = pp + Rp * joint.translation;
+  }
+  f.axes[j] = Rj * joint.axis;
+}
+
+void update_base(const Eigen::VectorXd& q, Frames& f) {
+  f.R0 = Eigen::Quaterniond(q[6], q[3], q[4], q[5]).toRotationMatrix();
+  f.p0 = q.head<3>();
+}
+
 const Frames& joint_frames(const Model& model, const Eigen::VectorXd& q) {
   thread_local Frames f;
   const int n = static_cast<int>(model.joints().size());
   f.rotations.resize(n);
   f.origins.resize(n);
   f.axes.resize(n);
-  f.R0 = Eigen::Quaterniond(q[6], q[3], q[4], q[5]).toRotationMatrix();
-  f.p0 = q.head<3>();
-  for (int j = 0; j < n; ++j) {
-    const Joint& joint = model.joints()[j];
-    const Mat3& Rp = joint.parent < 0 ? f.R0 : f.rotations[joint.parent];
-    const Vec3& pp = joint.parent < 0 ? f.p0 : f.origins[joint.parent];
-    const int i = model.idx_q(j);
-    const Mat3 Rj = Rp * joint.rotation;
-    if (joint.type == JointType::Prismatic) {
-      f.rotations[j] = Rj;
-      f.origins[j] = pp + Rp * joint.translation + Rj * (joint.axis * model.value(j, q));
-    } else {
-      const double angle = joint.type == JointType::Continuous ? 0.0 : model.value(j, q);
-      const double c = joint.type == JointType::Continuous ? q[i] : std::cos(angle);
-      const double s = joint.type == JointType::Continuous ? q[i + 1] : std::sin(angle);
-      f.rotations[j] = Rj * axis_rotation(joint.axis, c, s);
-      f.origins[j] = pp + Rp * joint.translation;
-    }
-    f.axes[j] = Rj * joint.axis;
-  }
+  update_base(q, f);
+  for (int j = 0; j < n; ++j) update_joint(model, q, f, j);
   return f;
 }
 
@@ -261,10 +268,20 @@ void marker_loci(const Model& model, const Eigen::VectorXd& q, const Eigen::Vect
     if (markers[k] < 0 || markers[k] >= model.n_markers()) throw std::invalid_argument("marker_loci: bad marker");
   positions.resize(S * g, 3);
   turned.resize(S * g, 3);
+  // the frames at q once; per sample only the joints that move the markers (their chains, root first)
+  Frames f = joint_frames(model, q);
+  std::vector<bool> moves(model.joints().size(), false);
+  for (Eigen::Index k = 0; k < g; ++k)
+    for (int j : model.chain(markers[k])) moves[j] = true;
+  std::vector<int> needed;
+  for (int j = 0; j < static_cast<int>(moves.size()); ++j)
+    if (moves[j]) needed.push_back(j);
+  const bool base = (columns.array() < 7).any();
   Eigen::VectorXd qs = q;
   for (Eigen::Index s = 0; s < S; ++s) {
     for (Eigen::Index c = 0; c < columns.size(); ++c) qs[columns[c]] = samples(s, c);
-    const Frames& f = joint_frames(model, qs);
+    if (base) update_base(qs, f);
+    for (int j : needed) update_joint(model, qs, f, j);
     for (Eigen::Index k = 0; k < g; ++k) {
       const int m = markers[k];
       const int joint = model.markers()[m].joint;
