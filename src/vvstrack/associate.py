@@ -94,6 +94,14 @@ _LINK_OPTIONS = 16
 #: Each link's best assignments solved in pairs when two links could each have the other's rings.
 _PAIRED_OPTIONS = 4
 
+#: A parent's joint values on its rings that a link and its child are grown from together: at most this
+#: many in all, and so many for each way of putting its markers on rings.
+_CHAINED_POINTS = 64
+_POINTS_PER_WAY = 8
+
+#: The coordinates by which a link and its child named together must over-determine their joints at least.
+_CHAINED_REDUNDANCY = 2
+
 #: A link whose rings over-determine its new joints by fewer coordinates than this is named only if no
 #: other link not yet named can reach its rings.
 _STRONG_REDUNDANCY = 4
@@ -118,6 +126,9 @@ _TIGHTENED_CHAIN = 3
 
 #: Base poses still grown once a decisive naming is found (a rival must name as many rings).
 _RIVAL_TRIES = 3
+
+#: The share of the budget the search's first pass may use before the best namings are grown on in pairs.
+_GROWN_SHARE = 0.5
 
 #: Redundant coordinates a naming from centres alone needs to be trusted when the search was cut short.
 _TRUSTED_DOF = 6
@@ -204,6 +215,27 @@ class _Pose(NamedTuple):
     R: np.ndarray  # (3, 3) the base's rotation in F_c
     t: np.ndarray  # (3,) its position [m]
     gate: float  # largest distance of a detection to a marker's locus point [px]
+
+
+class _Match(NamedTuple):
+    """Markers' loci over joint samples, and the free detections that may take them."""
+
+    samples: np.ndarray  # (S, c) the samples at which a marker faces the camera
+    free: np.ndarray  # (F,) the detection rows that may be assigned
+    loci: np.ndarray  # (S, g, 2) the markers in the image [px], NaN where turned away
+    centres: np.ndarray  # (F, 2) those detections [px]
+    gate: float  # largest distance of a detection to a marker's locus point [px]
+    allowed: np.ndarray | None  # (S, g, F) with the rings' 3D: which detections may take each marker
+
+
+class _Curve(NamedTuple):
+    """A link's joint values that put its markers exactly on free rings (:meth:`Associator._on_rings`)."""
+
+    columns: list[int]  # the configuration columns of its joints drawn over
+    points: np.ndarray  # (M, u) their values, the best ways first
+    rows: np.ndarray  # (M, g) the detection row of each of the link's markers at each (-1: none)
+    spacing: np.ndarray  # (u,) the loci grid's step per joint
+    loose: np.ndarray  # (M,) the point lies on a curve of solutions (fewer coordinates than joints)
 
 
 @dataclass(frozen=True)
@@ -309,6 +341,19 @@ class Associator:
         self._resume = 0
         self._expected = ExpectedMarkers(model)
         self._link_chains = {link: model.link_chain(link) for link in model.surfaces.links}
+        # each group's chain -> the chain of the nearest group above it in the tree (None at the base)
+        self._parent_chain = {
+            group.chain: max(
+                (
+                    other.chain
+                    for other in self._groups
+                    if len(other.chain) < len(group.chain) and group.chain[: len(other.chain)] == other.chain
+                ),
+                key=len,
+                default=None,
+            )  # fmt: skip
+            for group in self._groups
+        }
         self._last_prediction: tuple[np.ndarray, np.ndarray] | None = None  # (a read-only q, its pixels)
 
     # -- construction -------------------------------------------------------------------------------
@@ -558,6 +603,9 @@ class Associator:
         for base_rows, pose in ordered:
             if budget.spent() and grown:
                 break
+            if candidates and not strict and time.thread_time() - budget.start > _GROWN_SHARE * budget.seconds:
+                budget.truncated = True  # the rest of the budget for growing the best namings on in pairs
+                break
             if rivals_left <= 0:
                 budget.truncated = True  # the rest is not tried: the best is trusted only if decisive
                 break
@@ -599,6 +647,8 @@ class Associator:
             if self._consistent(candidate):
                 consistent.append(rows)
             best_n = max(best_n, candidate.n)
+        if candidates and not strict:
+            self._grow_on_in_pairs(rings, candidates, budget)
         solved = self.max_hypotheses - budget.hypotheses
         complete = not budget.truncated
         if not candidates:
@@ -664,6 +714,32 @@ class Associator:
         error_px = math.sqrt(candidate.cost / candidate.n)
         extended = self._names_of(candidate.rows, len(names))
         return Association(extended, Status.OK, q_user, error_px, ambiguous_markers=ambiguous)
+
+    def _grow_on_in_pairs(self, rings: _Rings, candidates: dict[tuple[int, ...], _Candidate], budget: _Budget) -> None:
+        """The search's second pass: the namings found grown on with links named in pairs, the best first.
+
+        A link its own rings cannot fix (one ring on a shoulder's three joints) is named with its child's
+        rings (:meth:`_chained`), which costs more than the first pass's links: only the best namings, while
+        the budget lasts, and a few more once one is decisive (its rivals). A naming grown on replaces
+        the one it grew from in ``candidates``.
+        """
+        rivals_left = _RIVAL_TRIES
+        for candidate in sorted(candidates.values(), key=lambda c: (-c.n, c.cost)):
+            if budget.spent() or rivals_left <= 0:
+                budget.truncated = True
+                break
+            if any(self._decisive(c, rings) for c in candidates.values()):
+                rivals_left -= 1
+            groups = [group for group in self._groups if all(candidate.rows[m] < 0 for m in group.markers)]
+            if not groups:
+                continue
+            grown = self._grown_candidate(
+                rings, candidate.rows, candidate.q_pin, groups, budget, stop=True, in_pairs=True
+            )
+            if grown is not None and grown.n > candidate.n:
+                del candidates[candidate.rows]
+                grown.ambiguous = tuple(sorted(set(candidate.ambiguous) | set(grown.ambiguous)))
+                candidates[grown.rows] = grown
 
     def _rows_of(self, names: Sequence[str | None]) -> list[int]:
         """Detection row per model marker (-1: not named) of per-detection names."""
@@ -758,13 +834,7 @@ class Associator:
         positions = detections.positions[:, 0]
         depth = np.abs(positions[:, 2])
         distances = np.linalg.norm(positions[:, None] - positions[None], axis=2)
-        # a ring's 3D is off along its line of sight (its depth, from its size), hardly across it: the error of
-        # a distance is each depth's error times how much the pair's direction runs along that line of sight
-        rays = positions / np.maximum(np.linalg.norm(positions, axis=1, keepdims=True), 1e-12)
-        pair = positions[None, :, :] - positions[:, None, :]
-        pair /= np.maximum(np.linalg.norm(pair, axis=2, keepdims=True), 1e-12)
-        along = np.abs(np.einsum("abk,ak->ab", pair, rays)) * depth[:, None]
-        tolerance = 0.005 + self.depth_tolerance * (along + along.T)
+        tolerance = self._pair_tolerance(positions)
         np.fill_diagonal(distances, np.inf)
         model_sets, detected_sets, triple_of = [], [], []
         for t, (a, b, c) in enumerate(self._anchor_triples):
@@ -791,6 +861,19 @@ class Associator:
         good &= np.all(np.einsum("nmi,nmi->nm", normals, points) < 0, axis=1)
         order = np.flatnonzero(good)[np.argsort(rms[good])]
         return R[order], t[order]
+
+    def _pair_tolerance(self, points: np.ndarray) -> np.ndarray:
+        """How far (n, n) the distance between two rings' 3D points (n, 3) may be from their markers' [m].
+
+        A ring's 3D is off along its line of sight (its depth, from its size), hardly across it: the error of
+        a distance is each depth's error times how much the pair's direction runs along that line of sight.
+        """
+        depth = np.abs(points[:, 2])
+        rays = points / np.maximum(np.linalg.norm(points, axis=1, keepdims=True), 1e-12)
+        pair = points[None, :, :] - points[:, None, :]
+        pair /= np.maximum(np.linalg.norm(pair, axis=2, keepdims=True), 1e-12)
+        along = np.abs(np.einsum("abk,ak->ab", pair, rays)) * depth[:, None]
+        return 0.005 + self.depth_tolerance * (along + along.T)
 
     def _hypotheses_2d(self, centres: np.ndarray, budget: _Budget) -> tuple[np.ndarray, np.ndarray]:
         """PnP on base-marker quadruples: affine-predicted ones for coplanar markers, else enumerated."""
@@ -930,7 +1013,7 @@ class Associator:
         count = (chosen[valid] >= 0).sum(axis=1)
         near = np.take_along_axis(distance[valid], np.maximum(chosen[valid], 0)[:, None, :], axis=1)[:, 0, :]
         score = np.where(chosen[valid] >= 0, near, 0.0).sum(axis=1) + 2 * self.inlier_px * (a - count)
-        order = np.argsort(score, kind="stable")
+        order = np.lexsort((score, -count))
         _, first = np.unique(chosen[valid][order], axis=0, return_index=True)
         best = valid[order[np.sort(first)]]
         table = np.full((len(best), len(self.model.marker_names)), -1)
@@ -1011,12 +1094,16 @@ class Associator:
         groups: Sequence[_Group],
         budget: _Budget,
         stop: bool = False,
+        in_pairs: bool = False,
     ) -> _Candidate | None:
         """A base naming grown along ``groups`` and solved (None if it does not fit).
 
-        With ``stop``, the growth ends where the budget runs out.
+        With ``stop``, the growth ends where the budget runs out; with ``in_pairs``, the links are those tried
+        already, and the growth begins with links named together with a child (:meth:`_chained`).
         """
-        rows, q_start, ambiguous, spent, grown = self._grow(rings, base_rows, q_pin, groups, budget if stop else None)
+        rows, q_start, ambiguous, spent, grown = self._grow(
+            rings, base_rows, q_pin, groups, budget if stop else None, in_pairs=in_pairs
+        )
         budget.hypotheses -= spent
         if grown is not None and grown.rows == rows:
             candidate = grown  # the last link's solve was of the whole naming
@@ -1041,17 +1128,19 @@ class Associator:
         hidden = self.model.surfaces.hidden(self.model, q_pin, positions, links)
         return [marker for marker, behind in zip(named, hidden) if behind]
 
-    def _unseen(self, candidate: _Candidate) -> list[int]:
-        """The named markers the camera cannot see at the candidate's configuration.
+    def _unseen(self, candidate: _Candidate, among: Sequence[int] | None = None) -> list[int]:
+        """The named markers (of ``among``, default all) the camera cannot see at the candidate's configuration.
 
         Turned away from it, or hidden by a link the named rings place (every joint of its chain moves a
         named ring): a link whose joints no ring observes is anywhere, and where it is solved says nothing.
         """
         model = self.model
         named = [marker for marker, row in enumerate(candidate.rows) if row >= 0]
+        observed = {joint for marker in named for joint in model.marker_chains[marker]}
+        if among is not None:
+            named = [marker for marker in among if candidate.rows[marker] >= 0]
         positions, normals = model.marker_poses(candidate.q_pin, named)
         unseen = ~facing_camera(positions, normals, self._expected.max_view_angle_deg)
-        observed = {joint for marker in named for joint in model.marker_chains[marker]}
         placed = [link for link, chain in self._link_chains.items() if set(chain) <= observed]
         if placed:
             unseen |= model.surfaces.hidden(model, candidate.q_pin, positions, placed)
@@ -1064,6 +1153,7 @@ class Associator:
         q_pin: np.ndarray,
         groups: Sequence[_Group] | None = None,
         budget: _Budget | None = None,
+        in_pairs: bool = False,
     ) -> tuple[tuple[int, ...], np.ndarray, tuple[str, ...], int, _Candidate | None]:
         """Add the joint-dependent markers a link at a time, the link with the fewest unobserved joints first.
 
@@ -1074,7 +1164,9 @@ class Associator:
         clearly better than the others and its rings over-determine the joints they newly observe (one ring
         on two unobserved joints fits under any name). A link left unnamed is tried again when a joint of its
         chain becomes observed. ``groups``: the links to grow, in the order that breaks ties (default: the
-        tree's); ``budget``: stop when it is spent.
+        tree's); ``budget``: stop when it is spent. With ``in_pairs``, a link its own rings cannot fix is also
+        named together with a child link (:meth:`_chained`), and ``groups`` were each tried already at q_pin
+        (a naming grown on from the first pass of the search): they are tried again only once more is known.
 
         Returns:
             The naming, the configuration to solve it from, the markers left unnamed as ambiguous, the
@@ -1094,6 +1186,10 @@ class Associator:
         tried: dict[int, tuple[int, int] | None] = {}
         contested: dict[int, list[int]] = {}  # links left unnamed because another link could have their rings
         paired: set[tuple[int, int, int]] = set()  # pairs of them solved together, with so many rings named
+        chained: set[tuple[int, int, int]] = set()  # (parent, child, rings named) grown together already
+        if in_pairs:  # each link tried already with what is known now
+            for i, group in enumerate(pending):
+                tried[i] = (len(self._sampled(group, knowledge)), -self._witnesses(rows, group))
         while True:
             choice = None
             if budget is not None and budget.spent():
@@ -1107,9 +1203,11 @@ class Associator:
                     choice = (i, sampled, state)  # not tried yet, or tried before with less known
             if choice is None:
                 pair = self._contested_pair(rings, rows, q, pending, contested, paired, knowledge)
+                if pair is None and in_pairs:
+                    pair = self._chained(rings, rows, q, pending, tried, knowledge, cost, chained, budget)
                 if pair is None:
                     break
-                best, spent, members = pair
+                best, spent, members, knowledge = pair
                 solves += spent
                 for i in members:
                     tried[i] = None
@@ -1117,13 +1215,16 @@ class Associator:
                     contested.pop(i, None)
                 rows = list(best.rows)
                 q = model.configuration_from_pinocchio(best.q_pin)
-                knowledge = self._knowledge(rows, best.q_pin)
                 last = best
                 cost = best.cost
                 continue
             i, sampled, tried[i] = choice
             group = pending[i]
+            undetermined = self._undetermined(group, sampled, knowledge)
             columns, samples, free, options = self._link_options(rings, rows, q, group, sampled)
+            # an assignment of too few rings to over-determine what they newly observe is never named, nor a
+            # rival of one that is (a rival names as many): not solved
+            options = [option for option in options if 2 * option[0] > undetermined]
             fits = []
             for option in options[:_LINK_OPTIONS]:  # the best distinct assignments
                 trial, start = list(rows), q.copy()
@@ -1142,18 +1243,20 @@ class Associator:
                 unsure[i] = [model.marker_names[m] for m in either]
                 continue  # two namings of this link fit as well: leave its rings unnamed
             added = [m for m in group.markers if best.rows[m] >= 0]
-            redundancy = 2 * len(added) - self._undetermined(group, sampled, knowledge)
+            redundancy = 2 * len(added) - undetermined
             if redundancy <= 0:
                 continue  # rings that any naming would fit: no redundancy for the joints they newly observe
             if (best.cost - cost) / self.pixel_sigma**2 > chi_square_quantile(redundancy, 1e-4):
                 continue  # the rings raise the residual beyond the noise: a stand-in (an arm's ring before a hip)
             taken = [best.rows[m] for m in added]
             if redundancy < _STRONG_REDUNDANCY and self._contested(
-                rings, rows, q, pending, tried, i, sampled, knowledge, taken
+                rings, rows, q, pending, tried, (i,), len(sampled), knowledge, taken
             ):
                 unsure[i] = [model.marker_names[m] for m in added]
                 contested[i] = sampled
                 continue  # another link as loose, not named yet, could have these rings (a leg crossing the other)
+            if self._unseen(best, added):
+                continue  # a ring named where a link the naming places hides its marker (or turned away)
             grown = self._knowledge(best.rows, best.q_pin)
             if np.any(grown.checks[list(group.velocity)] < _CHECKED):
                 continue  # a joint of its chain fixed exactly by these rings: any naming would fit it
@@ -1259,22 +1362,28 @@ class Associator:
 
         The first that fits the noise, down to four rings (a base ring hidden behind an arm has the arm's ring
         next to where it would be named after it), else the whole naming if it fits within the inlier
-        distance (a marker a little off its model, before calibration). Returns the candidate (None if none
-        fits) and the number of solves spent.
+        distance (a marker a little off its model, before calibration). With the rings' own 3D, only the
+        subsets whose rings are as far apart as their markers are solved (most base namings are wrong, and
+        the distances rule out nearly all of their subsets without a solve). Returns the candidate (None if
+        none fits) and the number of solves spent.
         """
         own = [m for m in self._anchors if rows[m] >= 0]
         solves = 1
         whole = self._fit(rings, rows, start_pin)
         if whole is not None and self._consistent(whole):
             return whole, solves
+        agree = self._rigid_pairs(rings, rows, own)
         for left_out in (1, 2):
             if len(own) - left_out < 4:  # three rings would fit any naming: nothing checks them
                 if left_out == 1 and whole is None:  # four: leave out the one a robust solve puts farthest
                     return self._three_of_four(rings, rows, start_pin, own), solves + 1
                 break
             best = None
-            for dropped in itertools.combinations(own, left_out):
-                trial = tuple(-1 if m in dropped else row for m, row in enumerate(rows))
+            for dropped in itertools.combinations(range(len(own)), left_out):
+                kept = [k for k in range(len(own)) if k not in dropped]
+                if agree is not None and not agree[np.ix_(kept, kept)].all():
+                    continue  # two of its rings closer or farther apart than their markers
+                trial = tuple(-1 if m in [own[k] for k in dropped] else row for m, row in enumerate(rows))
                 solves += 1
                 fitted = self._fit(rings, trial, start_pin)
                 if fitted is not None and self._consistent(fitted) and (best is None or fitted.cost < best.cost):
@@ -1282,6 +1391,18 @@ class Associator:
             if best is not None:
                 return best, solves
         return whole, solves  # within the inlier distance, if not the noise (a marker a little off its model)
+
+    def _rigid_pairs(self, rings: _Rings, rows: Sequence[int], own: list[int]) -> np.ndarray | None:
+        """Which pairs of the base markers ``own`` have rings as far apart as they are (None without 3D).
+
+        The tolerance of :meth:`_hypotheses_3d`: a ring's 3D is off along its line of sight.
+        """
+        if rings.positions is None:
+            return None
+        points = rings.positions[[rows[m] for m in own], 0]  # (m, 3)
+        apart = np.linalg.norm(points[:, None] - points[None], axis=2)
+        index = [int(np.flatnonzero(self._anchors == m)[0]) for m in own]
+        return np.abs(apart - self._anchor_distances[np.ix_(index, index)]) <= self._pair_tolerance(points)
 
     def _three_of_four(
         self, rings: _Rings, rows: tuple[int, ...], start_pin: np.ndarray, own: list[int]
@@ -1346,12 +1467,12 @@ class Associator:
         contested: dict[int, list[int]],
         paired: set[tuple[int, int, int]],
         knowledge: _Knowledge,
-    ) -> tuple[_Candidate, int, tuple[int, int]] | None:
+    ) -> tuple[_Candidate, int, tuple[int, int], _Knowledge] | None:
         """Two links that could each have the other's rings (two thighs), named together if clearly best.
 
         Their best assignments are solved in pairs that share no ring; the pair is named only if no other
         pairing with as many rings fits as well and the rings of both over-determine the joints they newly
-        observe. Returns (the solved naming, solves spent, the two links), or None.
+        observe. Returns (the solved naming, solves spent, the two links, what it tells), or None.
         """
         model = self.model
         named = sum(r >= 0 for r in rows)
@@ -1389,8 +1510,227 @@ class Associator:
             columns = {g.velocity[k] for h, (g, *_) in zip((i, j), links) for k in contested[h]}
             if 2 * len(added) <= sum(not knowledge.support[c] for c in columns):
                 continue
-            return best, solves, (i, j)
+            return best, solves, (i, j), self._knowledge(best.rows, best.q_pin)
         return None
+
+    def _chained(
+        self,
+        rings: _Rings,
+        rows: list[int],
+        q: np.ndarray,
+        pending: list[_Group],
+        tried: dict,
+        knowledge: _Knowledge,
+        cost: float,
+        attempted: set[tuple[int, int, int]],
+        budget: _Budget | None = None,
+    ) -> tuple[_Candidate, int, tuple[int, int], _Knowledge] | None:
+        """A link its own rings cannot fix named together with a child link (an upper arm and its forearm).
+
+        One ring on a shoulder's three joints fits anywhere along a curve, one on a waist's two at a point or
+        two, so the link alone is never named; with the forearm's rings the two links' joints are
+        over-determined together. At each of the parent's joint values that put its markers exactly on free
+        rings (:meth:`_on_rings`), the child's loci over its own joints are matched to the rings left; the
+        pairs' best assignments are solved with everything named and accepted by the growth's rules over
+        the joints of both; ``budget``: stop when it is spent. Returns (the solved naming, solves spent, the
+        two links, what it tells), or None.
+        """
+        model = self.model
+        named = sum(r >= 0 for r in rows)
+        solves = 0
+        pairs = []  # (the child's grid size, parent, child, the parent's joints drawn over)
+        for i, parent in enumerate(pending):
+            if i in tried and tried[i] is None:
+                continue
+            sampled = self._sampled(parent, knowledge)
+            if not sampled:
+                continue
+            for j, child in enumerate(pending):
+                if j == i or (j in tried and tried[j] is None) or (i, j, named) in attempted:
+                    continue
+                if self._parent_chain[child.chain] != parent.chain:
+                    continue  # not the parent's own child (a hand below an upper arm: the forearm between)
+                extra = range(len(parent.chain), len(child.chain))
+                if any(knowledge.support[child.velocity[k]] for k in extra):
+                    continue  # a descendant already named observes the child's joints: the child grows alone
+                pairs.append((len(child.suffixes[len(extra)][0]), i, j, sampled))
+        curves: dict[int, _Curve] = {}
+        for _, i, j, sampled in sorted(pairs, key=lambda pair: pair[:3]):  # the cheapest first (an elbow's)
+            if budget is not None and budget.spent():
+                return None
+            parent, child = pending[i], pending[j]
+            attempted.add((i, j, named))
+            if i not in curves:
+                curves[i] = self._on_rings(rings, rows, q, parent, sampled)
+            curve = curves[i]
+            if not len(curve.points):
+                continue
+            extra = list(range(len(parent.chain), len(child.chain)))
+            grid, step = child.suffixes[len(extra)]  # the child's own joints, the last of its chain
+            child_columns = [child.columns[k] for k in extra]
+            along = self._curve_steps(q, curve, child.markers)
+            markers = np.concatenate([parent.markers, child.markers])
+            undetermined = self._undetermined(parent, sampled, knowledge) + len(extra)
+            options = []  # (score, the pair's naming, its start)
+            for point, on, moved in zip(curve.points, curve.rows, along):
+                trial, start = list(rows), q.copy()
+                for marker, row in zip(parent.markers.tolist(), on.tolist()):
+                    trial[marker] = row
+                start[curve.columns] = point
+                match = self._match(rings, trial, start, child_columns, grid, child.markers, step + moved)
+                if match is None:
+                    continue
+                named_parent = int(np.count_nonzero(on >= 0))
+                # too few rings to over-determine the two links' joints are not solved
+                least = math.ceil((undetermined + _CHAINED_REDUNDANCY) / 2) - named_parent
+                found = _assignments(
+                    match.loci, match.centres, match.gate, match.allowed, least=least, most=_PAIRED_OPTIONS
+                )
+                for count, total, sample, chosen in found:
+                    naming = list(trial)
+                    for marker, index in zip(child.markers, chosen):
+                        naming[marker] = int(match.free[index]) if index >= 0 else -1
+                    at = start.copy()
+                    at[child_columns] = match.samples[sample]
+                    options.append((total + match.gate * (len(child.markers) - count), tuple(naming), at))
+            options.sort(key=lambda option: option[0])
+            fits, seen = [], set()
+            for _, naming, at in options:
+                if naming in seen:
+                    continue
+                seen.add(naming)
+                fitted, spent = self._fit_link(rings, list(naming), model.pinocchio_from_configuration(at), markers)
+                solves += spent
+                if fitted is not None:
+                    fits.append(fitted)
+                if len(seen) >= _LINK_OPTIONS:
+                    break
+            if not fits:
+                continue
+            fits.sort(key=lambda c: (-c.n, c.cost))
+            best = fits[0]
+            rivals = [f for f in fits[1:] if f.n == best.n and not _same_naming(best.rows, f.rows)]
+            if rivals and (rivals[0].cost - best.cost) / self.pixel_sigma**2 < self.ambiguity_chi2:
+                continue  # two namings of the pair fit as well
+            if all(best.rows[m] < 0 for m in parent.markers) or all(best.rows[m] < 0 for m in child.markers):
+                continue  # one link's rings dropped: not a pair
+            added = [m for m in markers if best.rows[m] >= 0]
+            redundancy = 2 * len(added) - undetermined
+            if redundancy < _CHAINED_REDUNDANCY:
+                continue  # one coordinate to spare: a hand's ring before a hidden pelvis fits it as well
+            if (best.cost - cost) / self.pixel_sigma**2 > chi_square_quantile(redundancy, 1e-4):
+                continue  # the rings raise the residual beyond the noise
+            taken = [best.rows[m] for m in added]
+            if redundancy < _STRONG_REDUNDANCY and self._contested(
+                rings, rows, q, pending, tried, (i, j), len(sampled) + len(extra), knowledge, taken
+            ):
+                continue  # another link as loose could have these rings
+            if self._unseen(best):
+                continue  # a ring named where a link the naming places hides its marker, or the two hide one
+            grown = self._knowledge(best.rows, best.q_pin)
+            if np.any(grown.checks[list(child.velocity)] < _CHECKED):
+                continue  # a joint of the chain fixed exactly by these rings
+            return best, solves, (i, j), grown
+        return None
+
+    def _on_rings(self, rings: _Rings, rows: Sequence[int], q: np.ndarray, group: _Group, sampled: list[int]) -> _Curve:
+        """Values of a link's ``sampled`` joints that put its markers exactly on free rings.
+
+        Its loci samples are grouped by the way they put the link's markers on rings (each on its nearest
+        inside the gate); of each way, up to :data:`_POINTS_PER_WAY` samples spread over it (farthest
+        first, a grid step and a half apart at least) are moved onto their rings by solving those joints
+        alone on the link's markers: points along the curve of solutions (one ring on three joints), or
+        the isolated ones (one ring on two). At most :data:`_CHAINED_POINTS` in all, the ways whose best
+        sample is nearest to its rings first.
+        """
+        model = self.model
+        u = len(sampled)
+        samples, step = group.suffixes[u]
+        if sampled != list(range(len(group.chain) - u, len(group.chain))):
+            samples = _grid(self._joint_axes([group.chain[k] for k in sampled], _SUFFIX_SAMPLES, least=2))
+        columns = [group.columns[k] for k in sampled]
+        spacing = np.array([np.diff(np.unique(samples[:, c])).min(initial=1.0) for c in range(u)])
+        g = len(group.markers)
+        none = _Curve(columns, np.zeros((0, u)), np.zeros((0, g), dtype=np.intp), spacing, np.zeros(0, dtype=bool))
+        match = self._match(rings, rows, q, columns, samples, group.markers, step)
+        if match is None:
+            return none
+        offset = match.loci[:, :, None, :] - match.centres[None, None, :, :]
+        distance = np.sqrt(np.einsum("sgfk,sgfk->sgf", offset, offset))
+        distance = np.where(np.isfinite(distance) & (distance <= match.gate), distance, np.inf)
+        if match.allowed is not None:
+            distance = np.where(match.allowed, distance, np.inf)
+        nearest, gap = distance.argmin(axis=2), distance.min(axis=2)  # (S, g)
+        on = np.isfinite(gap)
+        for a, b in itertools.combinations(range(g), 2):  # two markers on one ring: the nearer keeps it
+            clash = on[:, a] & on[:, b] & (nearest[:, a] == nearest[:, b])
+            loser = np.where(gap[:, a] <= gap[:, b], b, a)
+            on[clash, loser[clash]] = False
+        usable = np.flatnonzero(on.any(axis=1))
+        if not len(usable):
+            return none
+        score = np.where(on, gap, match.gate).sum(axis=1)
+        assigned = np.where(on, match.free[nearest], -1)[usable]  # (U, g) detection rows
+        ways, which = np.unique(assigned, axis=0, return_inverse=True)
+        which = which.reshape(-1)
+        best = np.full(len(ways), np.inf)
+        np.minimum.at(best, which, score[usable])
+        active = np.zeros(model.nv, dtype=bool)
+        active[[group.velocity[k] for k in sampled]] = True
+        points: list[np.ndarray] = []
+        point_rows: list[np.ndarray] = []
+        for w in np.argsort(best, kind="stable"):
+            if len(points) >= _CHAINED_POINTS:
+                break
+            members = usable[which == w]
+            X = match.samples[members] / spacing
+            chosen = [int(np.argmin(score[members]))]
+            apart = np.max(np.abs(X - X[chosen[0]]), axis=1)
+            while len(chosen) < _POINTS_PER_WAY and apart.max(initial=0.0) >= 1.5:
+                chosen.append(int(np.argmax(apart)))
+                apart = np.minimum(apart, np.max(np.abs(X - X[chosen[-1]]), axis=1))
+            measured = np.full((len(rows), 2), np.nan)
+            for marker, row in zip(group.markers, ways[w]):
+                if row >= 0:
+                    measured[marker] = rings.centres[row]
+            problem = Problem(measured, np.all(np.isfinite(measured), axis=1), active)
+            found: list[np.ndarray] = []
+            for c in chosen:
+                start = q.copy()
+                start[columns] = match.samples[members[c]]
+                solution = solve_least_squares(
+                    model, self.camera, problem, model.pinocchio_from_configuration(start),
+                    noise_px=0.5 * self.inlier_px, max_iterations=20, tolerance_px=1e-2,
+                )  # fmt: skip
+                if float(problem.marker_errors(solution.reprojection).max()) > self.inlier_px:
+                    continue
+                point = model.configuration_from_pinocchio(solution.reprojection.q_pin)[columns]
+                if not any(np.max(np.abs(point - p) / spacing) < 0.5 for p in found):
+                    found.append(point)
+            points += found
+            point_rows += [ways[w]] * len(found)
+        loose = np.array([u > 2 * int(np.count_nonzero(r >= 0)) for r in point_rows], dtype=bool)
+        return _Curve(columns, np.array(points).reshape(-1, u), np.array(point_rows, dtype=np.intp).reshape(-1, g),
+                      spacing, loose)  # fmt: skip
+
+    def _curve_steps(self, q: np.ndarray, curve: _Curve, markers: np.ndarray) -> np.ndarray:
+        """Per point of a curve, how far ``markers`` move [m] to its nearest neighbour along the same way.
+
+        Zero for isolated solutions (a ring's two coordinates fixing the link's joints) and for a way with
+        one point; the child's loci from a point cover half of that on either side.
+        """
+        steps = np.zeros(len(curve.points))
+        if not curve.loose.any():
+            return steps
+        moved = self._loci(q, curve.columns, curve.points, markers)[0]  # (M, g, 3)
+        X = curve.points / curve.spacing
+        for m in np.flatnonzero(curve.loose):
+            same = np.flatnonzero(np.all(curve.rows == curve.rows[m], axis=1))
+            same = same[same != m]
+            if len(same):
+                n = same[int(np.argmin(np.max(np.abs(X[same] - X[m]), axis=1)))]
+                steps[m] = float(np.linalg.norm(moved[n] - moved[m], axis=1).max())
+        return steps
 
     def _contested(
         self,
@@ -1399,21 +1739,21 @@ class Associator:
         q: np.ndarray,
         pending: list[_Group],
         tried: dict,
-        i: int,
-        sampled: list[int],
+        links: Sequence[int],
+        most: int,
         knowledge: _Knowledge,
         taken: list[int],
     ) -> bool:
-        """Whether another link not named yet, drawn over no more joints than link ``i``, fits ``taken``.
+        """Whether a link not named yet other than ``links``, drawn over ``most`` joints at most, fits ``taken``.
 
         Fitting: one of its assignments that takes one of those rings solves with everything named.
         """
         model = self.model
         for h, other in enumerate(pending):
-            if h == i or (h in tried and tried[h] is None):
+            if h in links or (h in tried and tried[h] is None):
                 continue
             loose = self._sampled(other, knowledge)
-            if len(loose) > len(sampled):
+            if len(loose) > most:
                 continue
             columns, samples, free, options = self._link_options(rings, rows, q, other, loose)
             solved = 0
@@ -1442,18 +1782,39 @@ class Associator:
         if unobserved != list(range(len(group.chain) - u, len(group.chain))):  # not the chain's last joints
             samples = _grid(self._joint_axes([group.chain[k] for k in unobserved], _SUFFIX_SAMPLES, least=2))
         columns = [group.columns[k] for k in unobserved]
+        match = self._match(rings, rows, q, columns, samples, group.markers, step)
+        if match is None:
+            return columns, samples, self._at_pose(rings, rows, q).free, []
+        return columns, match.samples, match.free, _assignments(match.loci, match.centres, match.gate, match.allowed)
+
+    def _match(
+        self,
+        rings: _Rings,
+        rows: Sequence[int],
+        q: np.ndarray,
+        columns: list[int],
+        samples: np.ndarray,
+        markers: np.ndarray,
+        step: float,
+    ) -> _Match | None:
+        """Loci of ``markers`` over ``samples`` of the configuration's ``columns``, and the rings they can take.
+
+        The other columns stay at q; None when no free detection can take a marker. A marker turned away
+        from the camera at a sample takes no ring there (its locus point is NaN); the gate is half of
+        ``step`` [m], the largest move of a marker between neighbouring samples, in the image, plus the
+        error of the joints solved so far; with the rings' own 3D, a detection may take a marker only where
+        its depth along the line of sight is the locus point's.
+        """
         pose = self._at_pose(rings, rows, q)
         if not len(pose.free):
-            return columns, samples, pose.free, []
-        in_camera, normals = self._loci(q, columns, samples, group.markers)  # (S, g, 3) in F_c
-        # a marker turned away from the camera at a sample takes no ring there
+            return None
+        in_camera, normals = self._loci(q, columns, samples, markers)  # (S, g, 3) in F_c
         facing = np.einsum("sgk,sgk->sg", normals, in_camera) < -_FACING_COSINE * np.linalg.norm(in_camera, axis=2)
         keep = facing.any(axis=1)
         if not keep.any():
-            return columns, samples, pose.free, []
+            return None
         samples, in_camera, facing = samples[keep], in_camera[keep], facing[keep]
         depth = max(float(in_camera[..., 2].min()), 1e-3)
-        # half a step between samples, and the error of the joints solved so far
         gate = 3 * self.inlier_px + 0.5 * step * max(self.camera.fx, self.camera.fy) / depth
         loci = self.camera.project(in_camera.reshape(-1, 3)).reshape(len(samples), -1, 2)
         loci[~facing] = np.nan
@@ -1462,14 +1823,14 @@ class Associator:
         centres = rings.centres[pose.free]
         inside = np.all((centres >= finite.min(axis=0) - gate) & (centres <= finite.max(axis=0) + gate), axis=1)
         if not inside.any():
-            return columns, samples, pose.free, []
+            return None
         allowed = None
         if pose.points is not None and pose.tolerance is not None:  # a ring's depth must be its locus point's
             points = pose.points[inside]
             rays = points / np.linalg.norm(points, axis=1, keepdims=True)
             along = in_camera.reshape(-1, 3) @ rays.T - np.einsum("fk,fk->f", points, rays)  # (S g, F)
-            allowed = (np.abs(along) <= pose.tolerance[inside]).reshape(len(samples), len(group.markers), -1)
-        return columns, samples, pose.free[inside], _assignments(loci, centres[inside], gate, allowed)
+            allowed = (np.abs(along) <= pose.tolerance[inside]).reshape(len(samples), len(markers), -1)
+        return _Match(samples, pose.free[inside], loci, centres[inside], gate, allowed)
 
     def _fit(
         self,
@@ -1522,7 +1883,14 @@ class Associator:
 
 
 def _assignments(
-    loci: np.ndarray, free: np.ndarray, gate: float, allowed: np.ndarray | None = None, most_only: bool = False
+    loci: np.ndarray,
+    free: np.ndarray,
+    gate: float,
+    allowed: np.ndarray | None = None,
+    most_only: bool = False,
+    *,
+    least: int = 1,
+    most: int | None = None,
 ) -> Any:
     """Distinct assignments of a group's markers to free detections over the joint samples, best first.
 
@@ -1536,6 +1904,8 @@ def _assignments(
         gate: largest distance of a detection to a marker's locus point [px].
         allowed: (S, g, F) which detections may take each marker at each sample (their own 3D agrees).
         most_only: return only the largest number of markers matched (an int).
+        least: only assignments matching this many markers at least.
+        most: at most this many assignments (the best).
 
     Returns:
         (markers matched, their total distance, the best sample, detection index per marker or -1), each
@@ -1583,8 +1953,17 @@ def _assignments(
     # a link half hidden behind another is not outranked by an assignment that gives its hidden markers the
     # other link's rings
     score = total + gate * (g - count)
-    best = np.flatnonzero(count > 0)
+    best = np.flatnonzero(count >= max(least, 1))
     best = best[np.argsort(score[best], kind="stable")]
+    if most is not None:  # the first distinct ones in order: fewer than all of them, and no sort of the rows
+        found: dict[tuple[int, ...], tuple] = {}
+        for r in best:
+            key = tuple(int(x) for x in chosen[r])
+            if key not in found:
+                found[key] = (int(count[r]), float(total[r]), int(samples[r]), key)
+                if len(found) >= most:
+                    break
+        return list(found.values())
     _, first = np.unique(chosen[best], axis=0, return_index=True)
     return [(int(count[r]), float(total[r]), int(samples[r]), tuple(int(x) for x in chosen[r]))
             for r in best[np.sort(first)]]  # fmt: skip
