@@ -1202,7 +1202,7 @@ class Associator:
                 if (i not in tried or state < tried[i]) and (choice is None or len(sampled) < len(choice[1])):
                     choice = (i, sampled, state)  # not tried yet, or tried before with less known
             if choice is None:
-                pair = self._contested_pair(rings, rows, q, pending, contested, paired, knowledge)
+                pair = self._contested_pair(rings, rows, q, pending, contested, paired, knowledge, cost)
                 if pair is None and in_pairs:
                     pair = self._chained(rings, rows, q, pending, tried, knowledge, cost, chained, budget)
                 if pair is None:
@@ -1376,7 +1376,7 @@ class Associator:
         for left_out in (1, 2):
             if len(own) - left_out < 4:  # three rings would fit any naming: nothing checks them
                 if left_out == 1 and whole is None:  # four: leave out the one a robust solve puts farthest
-                    return self._three_of_four(rings, rows, start_pin, own), solves + 1
+                    return self._three_of_four(rings, rows, start_pin, own, agree), solves + 1
                 break
             best = None
             for dropped in itertools.combinations(range(len(own)), left_out):
@@ -1405,16 +1405,28 @@ class Associator:
         return np.abs(apart - self._anchor_distances[np.ix_(index, index)]) <= self._pair_tolerance(points)
 
     def _three_of_four(
-        self, rings: _Rings, rows: tuple[int, ...], start_pin: np.ndarray, own: list[int]
+        self, rings: _Rings, rows: tuple[int, ...], start_pin: np.ndarray, own: list[int], agree: np.ndarray | None
     ) -> _Candidate | None:
         """Of four base rings that do not fit together, the three left without the worst of a robust solve.
 
         Unchecked, as a naming of three base rings is (the growth checks it): a marker a little off its
-        model, before calibration, or a stand-in for a hidden one.
+        model, before calibration, or a stand-in for a hidden one. With the rings' 3D (``agree``, of
+        :meth:`_rigid_pairs`), only a ring whose three others are as far apart as their markers may be left
+        out (a stand-in on its marker's pixel, an arm's ring before the chest, is off in depth, not in the
+        image): None if no three are.
         """
         loose, errors = self._robust_errors(rings, rows, start_pin, own)
         if loose is None:
             return None
+        if agree is not None:
+            rigid = [
+                k
+                for k in range(4)
+                if agree[np.ix_([j for j in range(4) if j != k], [j for j in range(4) if j != k])].all()
+            ]
+            if not rigid:
+                return None
+            errors = np.where(np.isin(np.arange(4), rigid), errors, -np.inf)
         worst = own[int(np.argmax(errors))]
         three = tuple(-1 if m == worst else row for m, row in enumerate(rows))
         return _Candidate(three, loose.q_pin, math.inf, 3)
@@ -1467,6 +1479,7 @@ class Associator:
         contested: dict[int, list[int]],
         paired: set[tuple[int, int, int]],
         knowledge: _Knowledge,
+        cost: float,
     ) -> tuple[_Candidate, int, tuple[int, int], _Knowledge] | None:
         """Two links that could each have the other's rings (two thighs), named together if clearly best.
 
@@ -1508,9 +1521,11 @@ class Associator:
                 continue
             added = [m for g in (links[0][0], links[1][0]) for m in g.markers if best.rows[m] >= 0]
             columns = {g.velocity[k] for h, (g, *_) in zip((i, j), links) for k in contested[h]}
-            if 2 * len(added) <= sum(not knowledge.support[c] for c in columns):
+            redundancy = 2 * len(added) - sum(not knowledge.support[c] for c in columns)
+            grown = self._pair_checked(best, cost, redundancy, (*pending[i].velocity, *pending[j].velocity))
+            if grown is None:
                 continue
-            return best, solves, (i, j), self._knowledge(best.rows, best.q_pin)
+            return best, solves, (i, j), grown
         return None
 
     def _chained(
@@ -1618,20 +1633,34 @@ class Associator:
             redundancy = 2 * len(added) - undetermined
             if redundancy < _CHAINED_REDUNDANCY:
                 continue  # one coordinate to spare: a hand's ring before a hidden pelvis fits it as well
-            if (best.cost - cost) / self.pixel_sigma**2 > chi_square_quantile(redundancy, 1e-4):
-                continue  # the rings raise the residual beyond the noise
             taken = [best.rows[m] for m in added]
             if redundancy < _STRONG_REDUNDANCY and self._contested(
                 rings, rows, q, pending, tried, (i, j), len(sampled) + len(extra), knowledge, taken
             ):
                 continue  # another link as loose could have these rings
-            if self._unseen(best):
-                continue  # a ring named where a link the naming places hides its marker, or the two hide one
-            grown = self._knowledge(best.rows, best.q_pin)
-            if np.any(grown.checks[list(child.velocity)] < _CHECKED):
-                continue  # a joint of the chain fixed exactly by these rings
+            grown = self._pair_checked(best, cost, redundancy, child.velocity)
+            if grown is None:
+                continue
             return best, solves, (i, j), grown
         return None
+
+    def _pair_checked(
+        self, best: _Candidate, cost: float, redundancy: int, velocity: Sequence[int]
+    ) -> _Knowledge | None:
+        """What two links named together tell, if they pass the growth's rules for a link (None if not).
+
+        Their rings raise the residual from ``cost`` by no more than the noise over their ``redundancy``, no
+        named ring is hidden at the naming (nor turned away), and every joint of their chains (``velocity``)
+        is then checked by a redundant ring.
+        """
+        if redundancy <= 0 or (best.cost - cost) / self.pixel_sigma**2 > chi_square_quantile(redundancy, 1e-4):
+            return None  # rings any naming fits, or that raise the residual beyond the noise (stand-ins)
+        if self._unseen(best):
+            return None  # a ring named where a link the naming places hides its marker, or the two hide one
+        grown = self._knowledge(best.rows, best.q_pin)
+        if np.any(grown.checks[list(velocity)] < _CHECKED):
+            return None  # a joint fixed exactly by these rings: any naming would fit it
+        return grown
 
     def _on_rings(self, rings: _Rings, rows: Sequence[int], q: np.ndarray, group: _Group, sampled: list[int]) -> _Curve:
         """Values of a link's ``sampled`` joints that put its markers exactly on free rings.
