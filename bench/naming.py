@@ -10,7 +10,7 @@
   view named; CPU time per search; the process's peak resident memory.
 
 The printer's six rings are the peer in the same run (its search on the demo's view). Run:
-``python bench/naming.py [--frames N]``.
+``python bench/naming.py [--frames N] [--seed S]``.
 """
 
 from __future__ import annotations
@@ -75,12 +75,12 @@ def search(model: vt.ArticulatedModel, camera: vt.Camera, q: np.ndarray, budget:
     return elapsed, association, wrong, len(detections)
 
 
-def humanoid(frames: int, peer: float) -> None:
-    """The 61-ring humanoid's start-up naming over ``frames`` random poses (see the module's docstring)."""
+def humanoid(frames: int, peer: float, seed: int = 2) -> None:
+    """The 61-ring humanoid's start-up naming over ``frames`` random poses drawn with ``seed``."""
     model = vt.ArticulatedModel.from_markers_file(write_humanoid(Path(tempfile.mkdtemp(prefix="vvstrack-humanoid-"))))
     camera = vt.Camera(1300.0, 1300.0, 639.5, 479.5, 1280, 960)
     associator = Associator(model, camera, budget_s=HUMANOID_BUDGET, max_hypotheses=10**6)
-    rng = np.random.default_rng(2)
+    rng = np.random.default_rng(seed)
     outcomes: Counter[str] = Counter()
     times, shares = [], []
     for _ in range(frames):
@@ -96,8 +96,8 @@ def humanoid(frames: int, peer: float) -> None:
         outcomes["ok, a ring named wrongly" if wrong else "right" if found.status == "ok" else str(found.status)] += 1
         if found.status == "ok" and not wrong:
             shares.append(named / len(truth))
-    print(f"humanoid (61 rings, 32 joints), {frames} random poses, {1e3 * HUMANOID_BUDGET:.0f} ms budget: "
-          f"{dict(outcomes)}")  # fmt: skip
+    print(f"humanoid (61 rings, 32 joints), {frames} random poses (seed {seed}), "
+          f"{1e3 * HUMANOID_BUDGET:.0f} ms budget: {dict(outcomes)}")  # fmt: skip
     if shares:
         print(f"  rings in view named when right: median {100 * np.median(shares):.0f} %, "
               f"least {100 * min(shares):.0f} %")  # fmt: skip
@@ -110,7 +110,9 @@ def humanoid(frames: int, peer: float) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=50, help="random poses of the 61-ring humanoid")
-    frames = parser.parse_args().frames
+    parser.add_argument("--seed", type=int, default=2, help="the seed of the humanoid's random poses")
+    arguments = parser.parse_args()
+    frames = arguments.frames
     printer, xtion = load_printer()
     peer = search(printer, xtion, oblique_view(printer), None)[0]
     camera = vt.Camera(900.0, 900.0, 639.5, 359.5, 1280, 720)
@@ -137,7 +139,7 @@ def main() -> None:
         named = sum(n is not None for n in found.names)
         outcomes["wrong" if wrong else "right" if found.status == "ok" and named == seen else str(found.status)] += 1
     print(f"{STATISTICS} more poses with a {1e3 * LARGER:.0f} ms budget: {dict(outcomes)}")
-    humanoid(frames, peer)
+    humanoid(frames, peer, arguments.seed)
 
 
 if __name__ == "__main__":

@@ -13,9 +13,10 @@
      match those of a triple of base markers (tolerance from the rings' depth) are fitted rigidly
      (Kabsch); from centres alone (no 3D), quadruples whose fourth point sits where the affine
      coordinates of coplanar base markers put it, solved by PnP. The base namings they imply are tried
-     best first (their markers' distances to their rings, a marker left out costing twice the inlier
-     distance), an over-determined one dropping its worst ring until it fits the noise (a base ring
-     hidden behind an arm, with the arm's ring where it would be).
+     those naming most markers first, then by their markers' distances to their rings (a marker left
+     out costing twice the inlier distance); an over-determined one leaves one ring out, or two, until
+     it fits the noise (a base ring hidden behind an arm, with the arm's ring where it would be), only
+     the subsets whose rings' own 3D distances match their markers' being solved.
   2. *growth along the kinematic tree*: from each base pose, the joint-dependent markers are added a
      link at a time, the link with the fewest unknown joints first: its loci are drawn (in the compiled
      core) over the joints no named ring observes, and over those the named rings leave loose (their
@@ -32,7 +33,14 @@
      link unnames the other links' markers it hides and is tried again with their rings (the chest's
      hidden marker named after the forearm's ring before it). A link left unnamed is tried again when
      more is known of its chain.
-  3. *ranking*: the naming that explains most markers with the lowest residual, every named ring
+  3. *links in pairs*: after half the budget, the best namings found are grown on, the best first. A
+     link its own rings cannot fix (one ring on a shoulder's three joints fits anywhere along a curve,
+     one on a waist's two at a point or two) is named with its child's rings: the parent's joint values
+     that put its markers exactly on free rings (a few spread over each way of putting them there,
+     solved onto them) each start the child's loci over the child's own joints, and the pair is named
+     when it over-determines the joints of both by two coordinates at least and passes the rules of a
+     link (clearly best, chi-square, not contested, no named ring hidden, every joint checked).
+  4. *ranking*: the naming that explains most markers with the lowest residual, every named ring
      facing the camera, wins; if another naming explains as many markers within the ambiguity margin
      the answer is ``ambiguous``.
 
@@ -1128,8 +1136,8 @@ class Associator:
         hidden = self.model.surfaces.hidden(self.model, q_pin, positions, links)
         return [marker for marker, behind in zip(named, hidden) if behind]
 
-    def _unseen(self, candidate: _Candidate, among: Sequence[int] | None = None) -> list[int]:
-        """The named markers (of ``among``, default all) the camera cannot see at the candidate's configuration.
+    def _unseen(self, candidate: _Candidate) -> list[int]:
+        """The named markers the camera cannot see at the candidate's configuration.
 
         Turned away from it, or hidden by a link the named rings place (every joint of its chain moves a
         named ring): a link whose joints no ring observes is anywhere, and where it is solved says nothing.
@@ -1137,8 +1145,6 @@ class Associator:
         model = self.model
         named = [marker for marker, row in enumerate(candidate.rows) if row >= 0]
         observed = {joint for marker in named for joint in model.marker_chains[marker]}
-        if among is not None:
-            named = [marker for marker in among if candidate.rows[marker] >= 0]
         positions, normals = model.marker_poses(candidate.q_pin, named)
         unseen = ~facing_camera(positions, normals, self._expected.max_view_angle_deg)
         placed = [link for link, chain in self._link_chains.items() if set(chain) <= observed]
@@ -1255,8 +1261,6 @@ class Associator:
                 unsure[i] = [model.marker_names[m] for m in added]
                 contested[i] = sampled
                 continue  # another link as loose, not named yet, could have these rings (a leg crossing the other)
-            if self._unseen(best, added):
-                continue  # a ring named where a link the naming places hides its marker (or turned away)
             grown = self._knowledge(best.rows, best.q_pin)
             if np.any(grown.checks[list(group.velocity)] < _CHECKED):
                 continue  # a joint of its chain fixed exactly by these rings: any naming would fit it
