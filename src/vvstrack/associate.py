@@ -662,10 +662,10 @@ class Associator:
         if not candidates:
             self._resume = (self._resume + tried) % max(len(ordered), 1) if not complete else 0
             return Association((None,) * k, Status.LOST, hypotheses=solved, complete=complete)
-        ranked = sorted(candidates.values(), key=lambda c: (-c.n, c.cost))
         # a naming that gives a ring to a marker the camera could not see there (turned away, or behind a
-        # link the naming places: a hand before a hip) is no naming
-        ranked = [candidate for candidate in ranked if not self._unseen(candidate)]
+        # link the naming places: a hand before a hip) loses the links of those markers
+        seen = [self._seen_part(rings, candidate) for candidate in candidates.values()]
+        ranked = sorted((c for c in seen if c is not None), key=lambda c: (-c.n, c.cost))
         if not ranked:
             return Association((None,) * k, Status.LOST, hypotheses=solved, complete=complete)
         best = ranked[0]
@@ -1135,6 +1135,35 @@ class Associator:
         positions, _ = self.model.marker_poses(q_pin, named)
         hidden = self.model.surfaces.hidden(self.model, q_pin, positions, links)
         return [marker for marker, behind in zip(named, hidden) if behind]
+
+    def _seen_part(self, rings: _Rings, candidate: _Candidate) -> _Candidate | None:
+        """The candidate without the links of its named markers the camera cannot see (:meth:`_unseen`).
+
+        A marker hidden behind a link the naming places says that one of the two links is named wrongly
+        (a hand's ring named for a leg puts the leg before the hand's other ring), and nothing says which:
+        both go, the hidden marker's link and the links that hide it (a base marker goes alone, and the
+        base stays). The rest is solved again and kept if it still fits and shows no other hidden marker
+        (None if not, or if no more than three rings are left).
+        """
+        unseen = self._unseen(candidate)
+        if not unseen:
+            return candidate
+        model = self.model
+        positions = model.marker_poses(candidate.q_pin, unseen)[0]
+        chains = {model.marker_chains[m] for m in unseen}
+        for link, chain in self._link_chains.items():
+            if chain and model.surfaces.hidden(model, candidate.q_pin, positions, [link]).any():
+                chains.add(tuple(chain))  # a link before a hidden marker
+        chains.discard(())
+        dropped = {m for m, chain in enumerate(model.marker_chains) if chain in chains} | set(unseen)
+        rows = tuple(-1 if m in dropped else row for m, row in enumerate(candidate.rows))
+        if sum(r >= 0 for r in rows) <= 3:
+            return None
+        fitted = self._fit(rings, rows, candidate.q_pin)
+        if fitted is None or self._unseen(fitted):
+            return None
+        fitted.ambiguous = candidate.ambiguous
+        return fitted
 
     def _unseen(self, candidate: _Candidate) -> list[int]:
         """The named markers the camera cannot see at the candidate's configuration.
