@@ -97,7 +97,7 @@ def test_random_poses_are_named_from_nothing_and_never_wrongly(humanoid: vt.Arti
         else:
             assert found.status == "lost" and not found.complete  # the budget, never a guess
     print(f"{right} of {poses} poses named right")
-    assert right >= 0.7 * poses  # 87 % over 200 poses in bench/naming.py, none wrong among 60
+    assert right >= 0.8 * poses  # 23 here; 97.5-99 % over 2 x 200 poses in bench/naming.py, none wrong
 
 
 def _motion(humanoid: vt.ArticulatedModel, frames: int) -> list[np.ndarray]:

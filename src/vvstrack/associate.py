@@ -1270,11 +1270,9 @@ class Associator:
                     fits.append(fitted)
             if not fits:
                 continue
-            fits.sort(key=lambda c: (-c.n, c.cost))  # most markers first: a link's rings dropped fit better
-            best = fits[0]
-            rivals = [f for f in fits[1:] if f.n == best.n and not _same_naming(best.rows, f.rows)]
-            if rivals and (rivals[0].cost - best.cost) / self.pixel_sigma**2 < self.ambiguity_chi2:
-                either = [m for m in group.markers if best.rows[m] >= 0 or rivals[0].rows[m] >= 0]
+            best, rival = self._best_of(fits)
+            if rival is not None:
+                either = [m for m in group.markers if best.rows[m] >= 0 or rival.rows[m] >= 0]
                 unsure[i] = [model.marker_names[m] for m in either]
                 continue  # two namings of this link fit as well: leave its rings unnamed
             added = [m for m in group.markers if best.rows[m] >= 0]
@@ -1547,10 +1545,8 @@ class Associator:
                     fits.append(fitted)
             if not fits:
                 continue
-            fits.sort(key=lambda c: (-c.n, c.cost))
-            best = fits[0]
-            rivals = [f for f in fits[1:] if f.n == best.n and not _same_naming(best.rows, f.rows)]
-            if rivals and (rivals[0].cost - best.cost) / self.pixel_sigma**2 < self.ambiguity_chi2:
+            best, rival = self._best_of(fits)
+            if rival is not None:
                 continue
             added = [m for g in (links[0][0], links[1][0]) for m in g.markers if best.rows[m] >= 0]
             columns = {g.velocity[k] for h, (g, *_) in zip((i, j), links) for k in contested[h]}
@@ -1655,10 +1651,8 @@ class Associator:
                     break
             if not fits:
                 continue
-            fits.sort(key=lambda c: (-c.n, c.cost))
-            best = fits[0]
-            rivals = [f for f in fits[1:] if f.n == best.n and not _same_naming(best.rows, f.rows)]
-            if rivals and (rivals[0].cost - best.cost) / self.pixel_sigma**2 < self.ambiguity_chi2:
+            best, rival = self._best_of(fits)
+            if rival is not None:
                 continue  # two namings of the pair fit as well
             if all(best.rows[m] < 0 for m in parent.markers) or all(best.rows[m] < 0 for m in child.markers):
                 continue  # one link's rings dropped: not a pair
@@ -1676,6 +1670,19 @@ class Associator:
                 continue
             return best, solves, (i, j), grown
         return None
+
+    def _best_of(self, fits: list[_Candidate]) -> tuple[_Candidate, _Candidate | None]:
+        """The fit naming most markers at the lowest cost, and a rival that names as many as well (or None).
+
+        Most markers first: a link's rings dropped fit better. A rival gives some ring another name and
+        fits within the ambiguity margin of the best.
+        """
+        fits = sorted(fits, key=lambda c: (-c.n, c.cost))
+        best = fits[0]
+        rivals = [f for f in fits[1:] if f.n == best.n and not _same_naming(best.rows, f.rows)]
+        if rivals and (rivals[0].cost - best.cost) / self.pixel_sigma**2 < self.ambiguity_chi2:
+            return best, rivals[0]
+        return best, None
 
     def _pair_checked(
         self, best: _Candidate, cost: float, redundancy: int, velocity: Sequence[int]
