@@ -359,7 +359,7 @@ class Associator:
                 ),
                 key=len,
                 default=None,
-            )  # fmt: skip
+            )
             for group in self._groups
         }
         self._last_prediction: tuple[np.ndarray, np.ndarray] | None = None  # (a read-only q, its pixels)
