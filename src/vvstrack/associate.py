@@ -335,6 +335,7 @@ class Associator:
         self.depth_tolerance = float(depth_tolerance)
         base = set(model.base_marker_names)
         self._anchors = np.array([i for i, name in enumerate(model.marker_names) if name in base], dtype=np.intp)
+        self._anchor_index = {int(m): k for k, m in enumerate(self._anchors)}  # marker -> its row among them
         at_origin = model.at_base_origin()
         self._anchor_points = model.marker_positions(at_origin)[self._anchors]  # in F_o
         self._anchor_normals = model.marker_normals(at_origin)[self._anchors]
@@ -792,7 +793,7 @@ class Associator:
         named = [m for m in self._anchors if best.rows[m] >= 0]
         if best.n != len(named) or len(named) < 4 or len(named) > 6:
             return math.inf  # joint markers named too: they break any symmetry of the base
-        index = [int(np.flatnonzero(self._anchors == m)[0]) for m in named]
+        index = [self._anchor_index[m] for m in named]
         points = self._anchor_points[index]
         pixels = centres[[best.rows[m] for m in named]]
         gap = math.inf
@@ -1432,7 +1433,7 @@ class Associator:
             return None
         points = rings.positions[[rows[m] for m in own], 0]  # (m, 3)
         apart = np.linalg.norm(points[:, None] - points[None], axis=2)
-        index = [int(np.flatnonzero(self._anchors == m)[0]) for m in own]
+        index = [self._anchor_index[m] for m in own]
         return np.abs(apart - self._anchor_distances[np.ix_(index, index)]) <= self._pair_tolerance(points)
 
     def _three_of_four(
@@ -1582,7 +1583,7 @@ class Associator:
         model = self.model
         named = sum(r >= 0 for r in rows)
         solves = 0
-        pairs = []  # (the child's grid size, parent, child, the parent's joints drawn over)
+        pairs = []  # (the child's grid size, parent, child, the parent's joints drawn over, the child's own)
         for i, parent in enumerate(pending):
             if i in tried and tried[i] is None:
                 continue
@@ -1594,12 +1595,12 @@ class Associator:
                     continue
                 if self._parent_chain[child.chain] != parent.chain:
                     continue  # not the parent's own child (a hand below an upper arm: the forearm between)
-                extra = range(len(parent.chain), len(child.chain))
+                extra = list(range(len(parent.chain), len(child.chain)))
                 if any(knowledge.support[child.velocity[k]] for k in extra):
                     continue  # a descendant already named observes the child's joints: the child grows alone
-                pairs.append((len(child.suffixes[len(extra)][0]), i, j, sampled))
+                pairs.append((len(child.suffixes[len(extra)][0]), i, j, sampled, extra))
         curves: dict[int, _Curve] = {}
-        for _, i, j, sampled in sorted(pairs, key=lambda pair: pair[:3]):  # the cheapest first (an elbow's)
+        for _, i, j, sampled, extra in sorted(pairs, key=lambda pair: pair[:3]):  # the cheapest first (an elbow's)
             if budget is not None and budget.spent():
                 return None
             parent, child = pending[i], pending[j]
@@ -1609,7 +1610,6 @@ class Associator:
             curve = curves[i]
             if not len(curve.points):
                 continue
-            extra = list(range(len(parent.chain), len(child.chain)))
             grid, step = child.suffixes[len(extra)]  # the child's own joints, the last of its chain
             child_columns = [child.columns[k] for k in extra]
             along = self._curve_steps(q, curve, child.markers)
@@ -1714,10 +1714,7 @@ class Associator:
         """
         model = self.model
         u = len(sampled)
-        samples, step = group.suffixes[u]
-        if sampled != list(range(len(group.chain) - u, len(group.chain))):
-            samples = _grid(self._joint_axes([group.chain[k] for k in sampled], _SUFFIX_SAMPLES, least=2))
-        columns = [group.columns[k] for k in sampled]
+        columns, samples, step = self._link_samples(group, sampled)
         spacing = np.array([np.diff(np.unique(samples[:, c])).min(initial=1.0) for c in range(u)])
         g = len(group.markers)
         none = _Curve(columns, np.zeros((0, u)), np.zeros((0, g), dtype=np.intp), spacing, np.zeros(0, dtype=bool))
@@ -1846,15 +1843,24 @@ class Associator:
         Returns the configuration columns sampled, their samples (S, u), the free detection rows, and the
         distinct assignments, best first (as :func:`_assignments`).
         """
-        u = len(unobserved)
-        samples, step = group.suffixes[u]
-        if unobserved != list(range(len(group.chain) - u, len(group.chain))):  # not the chain's last joints
-            samples = _grid(self._joint_axes([group.chain[k] for k in unobserved], _SUFFIX_SAMPLES, least=2))
-        columns = [group.columns[k] for k in unobserved]
+        columns, samples, step = self._link_samples(group, unobserved)
         match = self._match(rings, rows, q, columns, samples, group.markers, step)
-        if match is None:
-            return columns, samples, self._at_pose(rings, rows, q).free, []
+        if match is None:  # no assignment: no detection row is ever looked up
+            return columns, samples, np.zeros(0, dtype=np.intp), []
         return columns, match.samples, match.free, _assignments(match.loci, match.centres, match.gate, match.allowed)
+
+    def _link_samples(self, group: _Group, sampled: list[int]) -> tuple[list[int], np.ndarray, float]:
+        """Columns, loci grid (S, u) and step of a link's joints ``sampled`` (indices in its chain).
+
+        The step is the largest move of its markers between neighbouring samples [m]. The chain's last
+        joints have their grid built with the group; other subsets get one of about :data:`_SUFFIX_SAMPLES`
+        samples, with the step of the suffix as long.
+        """
+        u = len(sampled)
+        samples, step = group.suffixes[u]
+        if sampled != list(range(len(group.chain) - u, len(group.chain))):  # not the chain's last joints
+            samples = _grid(self._joint_axes([group.chain[k] for k in sampled], _SUFFIX_SAMPLES, least=2))
+        return [group.columns[k] for k in sampled], samples, step
 
     def _match(
         self,
