@@ -729,16 +729,21 @@ class Associator:
 
         A link its own rings cannot fix (one ring on a shoulder's three joints) is named with its child's
         rings (:meth:`_chained`), which costs more than the first pass's links: only the best namings, while
-        the budget lasts, and a few more once one is decisive (its rivals). A naming grown on replaces
-        the one it grew from in ``candidates``.
+        the budget lasts, and a few more once one is decisive (its rivals). A rival naming fewer than half
+        the decisive one's rings is not grown on: it would have to more than double in pairs to rival it,
+        and each such growth costs a tenth of a second or more (a wrong base pose's naming, nearly always,
+        which gains nothing). A naming grown on replaces the one it grew from in ``candidates``.
         """
         rivals_left = _RIVAL_TRIES
         for candidate in sorted(candidates.values(), key=lambda c: (-c.n, c.cost)):
             if budget.spent() or rivals_left <= 0:
                 budget.truncated = True
                 break
-            if any(self._decisive(c, rings) for c in candidates.values()):
+            decisive = [c.n for c in candidates.values() if self._decisive(c, rings)]
+            if decisive:
                 rivals_left -= 1
+                if 2 * candidate.n < max(decisive):
+                    continue  # too far behind to rival it
             groups = [group for group in self._groups if all(candidate.rows[m] < 0 for m in group.markers)]
             if not groups:
                 continue
