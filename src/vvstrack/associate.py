@@ -730,9 +730,10 @@ class Associator:
         A link its own rings cannot fix (one ring on a shoulder's three joints) is named with its child's
         rings (:meth:`_chained`), which costs more than the first pass's links: only the best namings, while
         the budget lasts, and a few more once one is decisive (its rivals). A rival naming fewer than half
-        the decisive one's rings is not grown on: it would have to more than double in pairs to rival it,
-        and each such growth costs a tenth of a second or more (a wrong base pose's naming, nearly always,
-        which gains nothing). A naming grown on replaces the one it grew from in ``candidates``.
+        the decisive one's rings is not grown on: it would have to more than double in pairs to rival it, and
+        such a rival is nearly always a wrong base pose's naming, which pairs cost the most and gain nothing
+        (the median search halved, ``bench/naming.py``). Skipped rivals still count as tried: the search is
+        then not complete. A naming grown on replaces the one it grew from in ``candidates``.
         """
         rivals_left = _RIVAL_TRIES
         for candidate in sorted(candidates.values(), key=lambda c: (-c.n, c.cost)):
