@@ -67,11 +67,17 @@ def main() -> None:
     first = detector.detect(frames[0], expected=6)
     assert len(first) == 6, "the bench scene must show six rings"
     sizes = first.diameters
-    errors = []
+    errors, turns, depths = [], [], []
+    normals, points = model.marker_normals(q), model.marker_positions(q)
     for frame in frames[:50]:
         found = detector.track(frame, first, expected=6)
         distance = np.linalg.norm(found.centres[:, None] - truth[None], axis=2)
         errors.extend(distance.min(axis=1))
+        marker = distance.argmin(axis=1)  # the ring's own normal and depth (the nearer circle-pose solution)
+        cosine = np.abs(np.einsum("ksd,kd->ks", found.normals, normals[marker])).max(axis=1)
+        turns.extend(np.degrees(np.arccos(np.clip(cosine, 0.0, 1.0))))
+        reach = np.linalg.norm(points[marker], axis=1)
+        depths.extend(np.abs(np.linalg.norm(found.positions[:, 0], axis=1) - reach) / reach)
     rms = float(np.sqrt(np.mean(np.square(errors))))
 
     full = best_of(lambda frame: detector.detect(frame, expected=6), frames)
@@ -90,6 +96,8 @@ def main() -> None:
 
     print(f"640 x 480 grey frame, six rings {sizes.min():.0f}-{sizes.max():.0f} px across, single thread")
     print(f"  ring centre RMS error vs projected truth: {rms:.4f} px")
+    print(f"  ring normal error: median {np.median(turns):.2f} deg, largest {max(turns):.2f} deg "
+          f"(the naming's tolerance: 10 deg); depth error: largest {100 * max(depths):.2f} %")  # fmt: skip
     print(f"  {'':34s}{'ms/frame':>10s}{'/ ArUco':>10s}")
     rows = [
         ("vvstrack full search", full),

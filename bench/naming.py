@@ -82,11 +82,14 @@ def humanoid(frames: int, peer: float, seed: int = 2) -> None:
     associator = Associator(model, camera, budget_s=HUMANOID_BUDGET, max_hypotheses=10**6)
     rng = np.random.default_rng(seed)
     outcomes: Counter[str] = Counter()
-    times, shares = [], []
+    times, shares, turns = [], [], []
     for _ in range(frames):
         q = humanoid_configuration(model, rng)
         seen = marker_visibility(model, camera, q).visible
         detections, truth = measure_rings(model, camera, q, rng, hidden=lambda i, seen=seen: not seen[i])
+        normals = model.marker_normals(q)[[model.marker_names.index(name) for name in truth]]
+        cosine = np.abs(np.einsum("ksd,kd->ks", detections.normals, normals)).max(axis=1)  # the nearer solution
+        turns.extend(np.degrees(np.arccos(np.clip(cosine, 0.0, 1.0))))
         associator.restart()  # independent poses: no search resumes where the last one stopped
         start = time.thread_time()
         found = associator.search(detections)
@@ -105,6 +108,9 @@ def humanoid(frames: int, peer: float, seed: int = 2) -> None:
           f"most {1e3 * max(times):.0f} ms, {np.mean(np.array(times) <= 1.0):.0%} within 1 s")  # fmt: skip
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KiB on Linux
     print(f"  peak resident memory of this whole process: {peak:.0f} MB")
+    tolerance = associator.normal_tolerance_deg
+    print(f"  the rings' own normals vs their markers': median {np.median(turns):.1f} deg, "
+          f"largest {max(turns):.1f} deg (the naming's tolerance: {tolerance:.0f} deg)")  # fmt: skip
 
 
 def main() -> None:

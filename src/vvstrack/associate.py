@@ -192,6 +192,14 @@ class _Rings(NamedTuple):
 
     centres: np.ndarray  # (k, 2) [px]
     positions: np.ndarray | None  # (k, 2, 3) both circle-pose solutions in F_c [m], or None without 3D
+    normals: np.ndarray | None = None  # (k, 2, 3) their unit normals in F_c, or None without 3D
+
+    @classmethod
+    def of(cls, detections: Detections) -> _Rings:
+        """A frame's detections, with their own 3D when the detector knew the camera and the ring size."""
+        if detections.has_3d and len(detections):
+            return cls(detections.centres, detections.positions, detections.normals)
+        return cls(detections.centres, None)
 
 
 @dataclass
@@ -295,6 +303,8 @@ class Associator:
             humanoid's symmetric limbs can then be named wrongly: see the README's limits.
         depth_tolerance: relative error of a ring's own 3D distance, for matching base-marker
             distances (about 1 % measured; 3 % by default).
+        normal_tolerance_deg: largest angle between a marker's normal and its ring's own (the nearer of the
+            two circle-pose solutions) for the ring to be named after it [deg].
 
     Raises:
         InputError: a non-positive setting.
@@ -312,6 +322,7 @@ class Associator:
         max_hypotheses: int = 200,
         budget_s: float = 0.02,
         depth_tolerance: float = 0.03,
+        normal_tolerance_deg: float = 10.0,
     ) -> None:
         for name, value in (
             ("pixel_sigma", pixel_sigma),
@@ -321,6 +332,7 @@ class Associator:
             ("max_hypotheses", max_hypotheses),
             ("budget_s", budget_s),
             ("depth_tolerance", depth_tolerance),
+            ("normal_tolerance_deg", normal_tolerance_deg),
         ):
             if not (math.isfinite(value) and value > 0):
                 raise InputError("argument", name, f"must be positive, got {value}")
@@ -333,6 +345,8 @@ class Associator:
         self.max_hypotheses = int(max_hypotheses)
         self.budget_s = float(budget_s)
         self.depth_tolerance = float(depth_tolerance)
+        self.normal_tolerance_deg = float(normal_tolerance_deg)
+        self._normal_cosine = math.cos(math.radians(min(self.normal_tolerance_deg, 90.0)))
         base = set(model.base_marker_names)
         self._anchors = np.array([i for i, name in enumerate(model.marker_names) if name in base], dtype=np.intp)
         self._anchor_index = {int(m): k for k, m in enumerate(self._anchors)}  # marker -> its row among them
@@ -591,7 +605,7 @@ class Associator:
         """
         k = len(detections)
         centres = detections.centres
-        rings = _Rings(centres, detections.positions if detections.has_3d and k else None)
+        rings = _Rings.of(detections)
         budget = _Budget(self.max_hypotheses, self.budget_s if budget_s is None else float(budget_s))
         if k < 3 or len(self._anchors) < 3:
             return Association((None,) * k, Status.LOST)
@@ -609,10 +623,12 @@ class Associator:
         grown = strict  # a naming was grown this search: until then the budget does not stop it, so that a
         # search whose base poses alone use up the budget still moves on (the next one resumes after it)
         rivals_left = _RIVAL_TRIES  # growths still tried once a decisive naming is found
+        limbs_named = False  # a naming named a ring beyond its base's: until then the first pass goes on (a
+        # base naming that grew nothing is nearly always a wrong pose's, which pairs do not mend)
         for base_rows, pose in ordered:
             if budget.spent() and grown:
                 break
-            if candidates and not strict and time.thread_time() - budget.start > _GROWN_SHARE * budget.seconds:
+            if limbs_named and not strict and time.thread_time() - budget.start > _GROWN_SHARE * budget.seconds:
                 budget.truncated = True  # the rest of the budget for growing the best namings on in pairs
                 break
             if rivals_left <= 0:
@@ -652,6 +668,7 @@ class Associator:
             if rows in candidates or any(_sub_naming(rows, bigger) for bigger in valid):
                 continue
             candidates[rows] = candidate
+            limbs_named |= candidate.n > sum(rows[m] >= 0 for m in self._anchors)
             valid.append(rows)
             if self._consistent(candidate):
                 consistent.append(rows)
@@ -709,7 +726,7 @@ class Associator:
         groups = [group for group in self._groups if all(rows[m] < 0 for m in group.markers)]
         if not unnamed or not groups or sum(r >= 0 for r in rows) < 3:
             return None
-        rings = _Rings(detections.centres, detections.positions if detections.has_3d else None)
+        rings = _Rings.of(detections)
         named_before = sum(r >= 0 for r in rows)
         q_pin = self.model.pinocchio_from_configuration(q)
         grown, q_pin, ambiguous, _, _ = self._grow(rings, tuple(rows), q_pin, groups)
@@ -1132,6 +1149,31 @@ class Associator:
         candidate.ambiguous = ambiguous
         return candidate
 
+    def _seen_between(self, rings: _Rings, candidate: _Candidate, group: _Group) -> bool:
+        """Whether a link between the group's and the named ones, none of its rings named, would be seen.
+
+        A foot named through a shin none of whose rings is named has the knee free: the foot's rings fit
+        wherever the shin can put them (the other foot's). Then the shin's markers must be hidden or turned
+        away at the solution, or have a ring where they are (seen but not named yet).
+        """
+        rows = candidate.rows
+        between = [
+            other.markers
+            for other in self._groups
+            if len(other.chain) < len(group.chain)
+            and group.chain[: len(other.chain)] == other.chain
+            and all(rows[m] < 0 for m in other.markers)
+        ]
+        if not between:
+            return False
+        markers = np.concatenate(between)
+        expected = self._expected(candidate.q_pin)[markers]
+        if not expected.any():
+            return False
+        pixels = self.camera.project(self.model.core.marker_positions(candidate.q_pin)[markers[expected]])
+        gap = np.linalg.norm(pixels[:, None, :] - rings.centres[None, :, :], axis=2).min(axis=1)
+        return bool(np.any(gap > self.inlier_px))
+
     def _hidden_by(self, rows: Sequence[int], q_pin: np.ndarray, group: _Group) -> list[int]:
         """The named markers of other links that the group's own link hides at q_pin."""
         own = set(group.markers.tolist())
@@ -1288,6 +1330,8 @@ class Associator:
                 continue  # rings that any naming would fit: no redundancy for the joints they newly observe
             if (best.cost - cost) / self.pixel_sigma**2 > chi_square_quantile(redundancy, 1e-4):
                 continue  # the rings raise the residual beyond the noise: a stand-in (an arm's ring before a hip)
+            if self._seen_between(rings, best, group):
+                continue  # named through a link none of whose rings is named, that the camera would see there
             taken = [best.rows[m] for m in added]
             if redundancy < _STRONG_REDUNDANCY and self._contested(
                 rings, rows, q, pending, tried, (i,), len(sampled), knowledge, taken
@@ -1924,7 +1968,7 @@ class Associator:
         """Solve a naming (robustly with ``loss``); with ``check``, None unless every named ring fits.
 
         Fitting means: within ``inlier_px``, facing the camera and, with the rings' own 3D, where its
-        marker is (either circle-pose solution).
+        marker is and turned as it is (either circle-pose solution).
         """
         model = self.model
         measured = np.full((len(rows), 2), np.nan)
@@ -1954,12 +1998,17 @@ class Associator:
             facing = np.einsum("ij,ij->i", normals, positions)
             if np.any(facing[visible] >= 0.0):
                 return None  # a ring seen from behind: printed on a surface, it would be hidden
+            named = np.flatnonzero(visible)
             if rings.positions is not None:
-                named = np.flatnonzero(visible)
                 own = rings.positions[[rows[m] for m in named]]  # (m, 2, 3)
                 gap = _along_sight(own - positions[named, None, :], own).min(axis=1)
                 if np.any(gap > 0.01 + self.depth_tolerance * np.abs(own[:, 0, 2])):
                     return None  # a ring whose own 3D is elsewhere: another ring in the line of sight
+            if rings.normals is not None:
+                turned = rings.normals[[rows[m] for m in named]]  # (m, 2, 3)
+                cosine = np.abs(np.einsum("msk,mk->ms", turned, normals[named])).max(axis=1)
+                if np.any(cosine < self._normal_cosine):
+                    return None  # a ring turned otherwise than its marker: another link's ring
         return _Candidate(rows, solution.reprojection.q_pin, solution.cost, int(visible.sum()), problem.dof)
 
 
