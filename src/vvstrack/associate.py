@@ -140,6 +140,10 @@ _GROWN_SHARE = 0.5
 
 #: Redundant coordinates a naming from centres alone needs to be trusted when the search was cut short.
 _TRUSTED_DOF = 6
+#: Within this of facing the camera a ring's normal is not told from its marker's [deg] (its tilt is
+#: measured worst there: ``bench/naming.py`` reports the rings' normal errors).
+_FRONTAL_DEG = 15.0
+_FRONTAL_COSINE = math.cos(math.radians(_FRONTAL_DEG))
 
 
 class Naming(NamedTuple):
@@ -1366,6 +1370,25 @@ class Associator:
         ambiguous = tuple(name for names in unsure.values() for name in names)
         return tuple(rows), model.pinocchio_from_configuration(q), ambiguous, solves, last
 
+    def _turned_otherwise(self, rings: _Rings, rows: list[int], normals: np.ndarray) -> bool:
+        """Whether a ring's own normal (either circle-pose solution) is off its marker's ``normals`` (m, 3).
+
+        Off: by more than ``normal_tolerance_deg``, unless both face the camera within
+        :data:`_FRONTAL_DEG`: a ring seen face-on has its tilt measured worst (the axis ratio is flat
+        there, 1 - tilt^2 / 2) and in no defined direction, so only its facing the camera is asserted.
+        """
+        assert rings.normals is not None and rings.positions is not None
+        turned = rings.normals[rows]  # (m, 2, 3)
+        off = np.abs(np.einsum("msk,mk->ms", turned, normals)).max(axis=1) < self._normal_cosine
+        if not off.any():
+            return False
+        points = rings.positions[rows, 0]
+        sight = points / np.linalg.norm(points, axis=1, keepdims=True)
+        frontal = (np.abs(np.einsum("mk,mk->m", normals, sight)) >= _FRONTAL_COSINE) & (
+            np.abs(np.einsum("msk,mk->ms", turned, sight)).max(axis=1) >= _FRONTAL_COSINE
+        )
+        return bool(np.any(off & ~frontal))
+
     def _knowledge(self, rows: Sequence[int], q_pin: np.ndarray) -> _Knowledge:
         """What the named rings tell of the unknowns at q_pin: which they move, and the covariance of those."""
         model = self.model
@@ -2004,11 +2027,8 @@ class Associator:
                 gap = _along_sight(own - positions[named, None, :], own).min(axis=1)
                 if np.any(gap > 0.01 + self.depth_tolerance * np.abs(own[:, 0, 2])):
                     return None  # a ring whose own 3D is elsewhere: another ring in the line of sight
-            if rings.normals is not None:
-                turned = rings.normals[[rows[m] for m in named]]  # (m, 2, 3)
-                cosine = np.abs(np.einsum("msk,mk->ms", turned, normals[named])).max(axis=1)
-                if np.any(cosine < self._normal_cosine):
-                    return None  # a ring turned otherwise than its marker: another link's ring
+            if rings.normals is not None and self._turned_otherwise(rings, [rows[m] for m in named], normals[named]):
+                return None  # a ring turned otherwise than its marker: another link's ring
         return _Candidate(rows, solution.reprojection.q_pin, solution.cost, int(visible.sum()), problem.dof)
 
 
