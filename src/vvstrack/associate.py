@@ -351,6 +351,7 @@ class Associator:
         self.depth_tolerance = float(depth_tolerance)
         self.normal_tolerance_deg = float(normal_tolerance_deg)
         self._normal_cosine = math.cos(math.radians(min(self.normal_tolerance_deg, 90.0)))
+        self._pose_cosine = math.cos(math.radians(min(2 * self.normal_tolerance_deg, 90.0)))  # a base pose's
         base = set(model.base_marker_names)
         self._anchors = np.array([i for i, name in enumerate(model.marker_names) if name in base], dtype=np.intp)
         self._anchor_index = {int(m): k for k, m in enumerate(self._anchors)}  # marker -> its row among them
@@ -872,7 +873,7 @@ class Associator:
         distances = np.linalg.norm(positions[:, None] - positions[None], axis=2)
         tolerance = self._pair_tolerance(positions)
         np.fill_diagonal(distances, np.inf)
-        model_sets, detected_sets, triple_of = [], [], []
+        model_sets, detected_sets, triple_of, row_sets = [], [], [], []
         for t, (a, b, c) in enumerate(self._anchor_triples):
             D = self._anchor_distances
             ab = np.abs(distances - D[a, b]) <= tolerance
@@ -883,6 +884,7 @@ class Associator:
             if not len(pair):
                 continue
             rows = np.column_stack((i[pair], j[pair], k))
+            row_sets.append(rows)
             detected_sets.append(positions[rows])
             model_sets.append(np.broadcast_to(self._anchor_points[[a, b, c]], (len(rows), 3, 3)))
             triple_of.append(np.full(len(rows), t))
@@ -895,6 +897,9 @@ class Associator:
         normals = np.einsum("nij,nmj->nmi", R, self._anchor_normals[triples])
         points = np.einsum("nij,nmj->nmi", R, self._anchor_points[triples]) + t[:, None, :]
         good &= np.all(np.einsum("nmi,nmi->nm", normals, points) < 0, axis=1)
+        # and the rings are turned as their markers (the pose from three rings' 3D is a few degrees off)
+        rows = np.concatenate(row_sets)
+        good &= _turned_alike(detections.normals[rows], normals, _sight(positions[rows]), self._pose_cosine).all(axis=1)
         order = np.flatnonzero(good)[np.argsort(rms[good])]
         return R[order], t[order]
 
@@ -1029,6 +1034,11 @@ class Associator:
                 np.abs(reach[None, :, None] - along)
                 <= (0.01 + 2 * self.depth_tolerance * np.abs(own[:, 2]))[None, :, None]
             )
+            if rings.normals is not None:  # turned as the marker is at the pose: an arm's ring before the chest
+                turned = np.einsum("nij,aj->nai", R, self._anchor_normals)  # (H, a, 3)
+                inside &= _turned_alike(
+                    rings.normals[None, :, None], turned[:, None], sight[None, :, None], self._pose_cosine
+                )
         cost = np.where(inside, distance, np.inf)
         nearest = np.argmin(cost, axis=1)  # (H, a)
         found = np.isfinite(np.take_along_axis(cost, nearest[:, None, :], axis=1)[:, 0, :])
@@ -1378,16 +1388,9 @@ class Associator:
         there, 1 - tilt^2 / 2) and in no defined direction, so only its facing the camera is asserted.
         """
         assert rings.normals is not None and rings.positions is not None
-        turned = rings.normals[rows]  # (m, 2, 3)
-        off = np.abs(np.einsum("msk,mk->ms", turned, normals)).max(axis=1) < self._normal_cosine
-        if not off.any():
-            return False
-        points = rings.positions[rows, 0]
-        sight = points / np.linalg.norm(points, axis=1, keepdims=True)
-        frontal = (np.abs(np.einsum("mk,mk->m", normals, sight)) >= _FRONTAL_COSINE) & (
-            np.abs(np.einsum("msk,mk->ms", turned, sight)).max(axis=1) >= _FRONTAL_COSINE
-        )
-        return bool(np.any(off & ~frontal))
+        return not _turned_alike(
+            rings.normals[rows], normals, _sight(rings.positions[rows, 0]), self._normal_cosine
+        ).all()
 
     def _knowledge(self, rows: Sequence[int], q_pin: np.ndarray) -> _Knowledge:
         """What the named rings tell of the unknowns at q_pin: which they move, and the covariance of those."""
@@ -2142,6 +2145,24 @@ def _along_sight(gap: np.ndarray, points: np.ndarray) -> np.ndarray:
     reprojection already checks it.
     """
     return np.abs(np.einsum("...k,...k->...", gap, points)) / np.maximum(np.linalg.norm(points, axis=-1), 1e-12)
+
+
+def _sight(points: np.ndarray) -> np.ndarray:
+    """Unit lines of sight (..., 3) of points (..., 3) in F_c."""
+    return points / np.maximum(np.linalg.norm(points, axis=-1, keepdims=True), 1e-12)
+
+
+def _turned_alike(turned: np.ndarray, normals: np.ndarray, sight: np.ndarray, cosine: float) -> np.ndarray:
+    """Whether rings' own normals (..., 2, 3: either circle-pose solution) agree with markers' (..., 3).
+
+    Within the angle of ``cosine``, or both facing the camera along ``sight`` (..., 3) within
+    :data:`_FRONTAL_DEG`: a face-on ring's tilt is measured worst and in no defined direction. The leading
+    dimensions broadcast.
+    """
+    alike = np.abs(np.einsum("...sk,...k->...s", turned, normals)).max(axis=-1) >= cosine
+    marker_frontal = np.abs(np.einsum("...k,...k->...", normals, sight)) >= _FRONTAL_COSINE
+    ring_frontal = np.abs(np.einsum("...sk,...k->...s", turned, sight)).max(axis=-1) >= _FRONTAL_COSINE
+    return alike | (marker_frontal & ring_frontal)
 
 
 def _grid(axes: Sequence[np.ndarray]) -> np.ndarray:
