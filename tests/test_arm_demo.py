@@ -88,3 +88,37 @@ def test_the_arm_from_rendered_images_at_the_bound(tmp_path: Path, gl: str | Non
     wrong, named = wrongly_named(tmp_path, ok_only=True)
     assert named > 2000 and wrong == 0
     assert (tmp_path / "overlay.png").stat().st_size > 0
+
+
+def test_the_arms_start_up_search_names_every_ring_in_view_of_each_pose() -> None:
+    """The scene's start-up search, from no prior, on poses along its motion: every ring in view named right.
+
+    The camera sees which rings by their rims (:func:`marker_visibility`); the naming predicts what it sees
+    by the rings' centres alone, so it may expect a ring the detector does not find (a turret ring
+    half behind the upper arm): that must not stop a link from being named.
+    """
+    from vvstrack.arm_demo import EYE, SEARCH_BUDGET_S, TARGET, UP, arm_motion
+    from vvstrack.associate import Associator
+    from vvstrack.geometry import View, marker_visibility
+    from vvstrack.sim.scene import RobotScene
+    from vvstrack.sim.synthetic import measure_rings
+
+    model, camera = load_arm()
+    scene = RobotScene(model, camera, View(EYE, TARGET, UP).base_pose(), render=False)
+    associator = Associator(model, camera, budget_s=SEARCH_BUDGET_S)
+    rng = np.random.default_rng(5)
+    right = 0
+    times = np.arange(0.0, 10.0, 0.5)
+    for t in times:
+        scene.set_joints(arm_motion(float(t)))
+        q = scene.truth()
+        seen = marker_visibility(model, camera, q).visible
+        detections, truth = measure_rings(model, camera, q, rng, hidden=lambda i, seen=seen: not seen[i])
+        associator.restart()
+        found = associator.search(detections)
+        assert all(name is None or name == real for name, real in zip(found.names, truth)), t
+        right += found.status == "ok" and list(found.names) == list(truth)
+    scene.close()
+    # 16 of the 20 here; the four from 5.5 s to 7 s (9-10 rings, the arm turned) are lost with the budget, never
+    # named wrongly (a centre-only expectation that stopped links from being named left 8)
+    assert right >= 15, right

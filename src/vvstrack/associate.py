@@ -1168,7 +1168,8 @@ class Associator:
 
         A foot named through a shin none of whose rings is named has the knee free: the foot's rings fit
         wherever the shin can put them (the other foot's). Then the shin's markers must be hidden or turned
-        away at the solution, or have a ring where they are (seen but not named yet).
+        away at the solution, or one of them have a ring where it is (the shin seen, not named yet: which of
+        its markers the camera sees is predicted less surely, by their centres alone).
         """
         rows = candidate.rows
         between = [
@@ -1186,7 +1187,7 @@ class Associator:
             return False
         pixels = self.camera.project(self.model.core.marker_positions(candidate.q_pin)[markers[expected]])
         gap = np.linalg.norm(pixels[:, None, :] - rings.centres[None, :, :], axis=2).min(axis=1)
-        return bool(np.any(gap > self.inlier_px))
+        return bool(np.all(gap > self.inlier_px))
 
     def _hidden_by(self, rows: Sequence[int], q_pin: np.ndarray, group: _Group) -> list[int]:
         """The named markers of other links that the group's own link hides at q_pin."""
