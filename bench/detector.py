@@ -96,8 +96,8 @@ def main() -> None:
 
     print(f"640 x 480 grey frame, six rings {sizes.min():.0f}-{sizes.max():.0f} px across, single thread")
     print(f"  ring centre RMS error vs projected truth: {rms:.4f} px")
-    print(f"  ring normal error: median {np.median(turns):.2f} deg, largest {max(turns):.2f} deg "
-          f"(the naming's tolerance: 10 deg); depth error: largest {100 * max(depths):.2f} %")  # fmt: skip
+    print(f"  ring normal error: median {np.median(turns):.2f} deg, largest {max(turns):.2f} deg; "
+          f"depth error: largest {100 * max(depths):.2f} %")  # fmt: skip
     print(f"  {'':34s}{'ms/frame':>10s}{'/ ArUco':>10s}")
     rows = [
         ("vvstrack full search", full),

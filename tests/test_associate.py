@@ -5,6 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import vvstrack as vt
 from vvstrack.associate import Associator
@@ -205,7 +207,7 @@ def test_the_reach_bound_equals_the_groups_and_prunes_only_what_they_would(tmp_p
     for _ in range(2):
         q = boxman_configuration(model, rng)
         detections, _ = measure_rings(model, camera, q, rng)
-        rings = _Rings(detections.centres, detections.positions)
+        rings = _Rings.of(detections)
         R, t = associator._base_hypotheses(detections, _Budget(10**6, 1e6))
         for base_rows, pose in list(associator._base_namings(rings, R, t).items())[:40]:
             q_pin = associator._q_pin(R[pose], t[pose])
@@ -261,3 +263,41 @@ def test_a_link_that_came_back_is_grown_from_the_estimate_and_a_lone_ring_is_not
         if hand:
             assert associator.extend(lone, names, estimate) is None
     assert grown >= 3
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    st.floats(0.0, 89.0),
+    st.floats(0.0, 80.0),
+    st.floats(0.0, 2 * np.pi),
+    st.floats(0.0, 2 * np.pi),
+    st.floats(1.0, 30.0),
+)
+def test_rings_are_turned_alike_within_the_angle_or_both_face_on(
+    tilt: float, turn: float, azimuth: float, towards: float, tolerance: float
+) -> None:
+    """A ring's normal agrees with its marker's within the tolerance, either circle-pose solution, or when
+    both face the camera within 15 degrees; the angles are built independently of the test's arithmetic."""
+    from vvstrack.associate import _FRONTAL_DEG, _turned_alike
+
+    sight = np.array([0.0, 0.0, 1.0])
+
+    def towards_camera(tilt_deg: float, around: float) -> np.ndarray:  # a normal tilt_deg off -sight
+        t = np.radians(tilt_deg)
+        return np.array([np.sin(t) * np.cos(around), np.sin(t) * np.sin(around), -np.cos(t)])
+
+    marker = towards_camera(tilt, azimuth)
+    axis = np.cross(marker, towards_camera(tilt + 45.0, towards))  # any direction off the marker's normal
+    axis /= np.linalg.norm(axis)
+    ring = pin.exp3(np.radians(turn) * axis) @ marker
+    other = towards_camera(tilt, azimuth + np.pi)  # the other solution: no help unless it is the marker's
+    angle = min(
+        np.degrees(np.arccos(np.clip(abs(ring @ marker), 0.0, 1.0))),
+        np.degrees(np.arccos(np.clip(abs(other @ marker), 0.0, 1.0))),
+    )
+    face_on = max(tilt, min(np.degrees(np.arccos(np.clip(-v @ sight, -1.0, 1.0))) for v in (ring, other)))
+    if abs(angle - tolerance) < 1e-4 or abs(face_on - _FRONTAL_DEG) < 1e-4:
+        return  # not asserted at the boundaries themselves (rounding)
+    expected = angle <= tolerance or face_on <= _FRONTAL_DEG
+    cosine = float(np.cos(np.radians(tolerance)))
+    assert bool(_turned_alike(np.array([ring, other]), marker, sight, cosine)) == expected

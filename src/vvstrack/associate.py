@@ -308,7 +308,9 @@ class Associator:
         depth_tolerance: relative error of a ring's own 3D distance, for matching base-marker
             distances (about 1 % measured; 3 % by default).
         normal_tolerance_deg: largest angle between a marker's normal and its ring's own (the nearer of the
-            two circle-pose solutions) for the ring to be named after it [deg].
+            two circle-pose solutions) for the ring to be named after it [deg]; twice that for a base pose
+            from three rings' 3D. Rings facing the camera within 15 degrees, as their markers do, pass
+            (a face-on ring's tilt is measured worst).
 
     Raises:
         InputError: a non-positive setting.
@@ -1381,18 +1383,6 @@ class Associator:
         ambiguous = tuple(name for names in unsure.values() for name in names)
         return tuple(rows), model.pinocchio_from_configuration(q), ambiguous, solves, last
 
-    def _turned_otherwise(self, rings: _Rings, rows: list[int], normals: np.ndarray) -> bool:
-        """Whether a ring's own normal (either circle-pose solution) is off its marker's ``normals`` (m, 3).
-
-        Off: by more than ``normal_tolerance_deg``, unless both face the camera within
-        :data:`_FRONTAL_DEG`: a ring seen face-on has its tilt measured worst (the axis ratio is flat
-        there, 1 - tilt^2 / 2) and in no defined direction, so only its facing the camera is asserted.
-        """
-        assert rings.normals is not None and rings.positions is not None
-        return not _turned_alike(
-            rings.normals[rows], normals, _sight(rings.positions[rows, 0]), self._normal_cosine
-        ).all()
-
     def _knowledge(self, rows: Sequence[int], q_pin: np.ndarray) -> _Knowledge:
         """What the named rings tell of the unknowns at q_pin: which they move, and the covariance of those."""
         model = self.model
@@ -2025,14 +2015,18 @@ class Associator:
             facing = np.einsum("ij,ij->i", normals, positions)
             if np.any(facing[visible] >= 0.0):
                 return None  # a ring seen from behind: printed on a surface, it would be hidden
-            named = np.flatnonzero(visible)
             if rings.positions is not None:
+                named = np.flatnonzero(visible)
                 own = rings.positions[[rows[m] for m in named]]  # (m, 2, 3)
                 gap = _along_sight(own - positions[named, None, :], own).min(axis=1)
                 if np.any(gap > 0.01 + self.depth_tolerance * np.abs(own[:, 0, 2])):
                     return None  # a ring whose own 3D is elsewhere: another ring in the line of sight
-            if rings.normals is not None and self._turned_otherwise(rings, [rows[m] for m in named], normals[named]):
-                return None  # a ring turned otherwise than its marker: another link's ring
+                turned = None if rings.normals is None else rings.normals[[rows[m] for m in named]]
+                if (
+                    turned is not None
+                    and not _turned_alike(turned, normals[named], _sight(own[:, 0]), self._normal_cosine).all()
+                ):
+                    return None  # a ring turned otherwise than its marker: another link's ring
         return _Candidate(rows, solution.reprojection.q_pin, solution.cost, int(visible.sum()), problem.dof)
 
 
