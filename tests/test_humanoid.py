@@ -8,6 +8,7 @@ measured in the same run.
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -98,6 +99,22 @@ def test_random_poses_are_named_from_nothing_and_never_wrongly(humanoid: vt.Arti
             assert found.status == "lost" and not found.complete  # the budget, never a guess
     print(f"{right} of {poses} poses named right")
     assert right >= 0.8 * poses  # 23 here; 97.5-99 % over 2 x 200 poses in bench/naming.py, none wrong
+
+
+def test_a_foot_is_not_named_through_a_hidden_shin_for_the_other_foots_rings(humanoid: vt.ArticulatedModel) -> None:
+    """The right shin hidden, its knee free: the right foot fits the left foot's rings, but the shin would be in
+    view there and no ring is where it would be, so the foot is left unnamed (``bench/naming.py``'s pose 22,
+    seed 2, searched with no budget: without the rule it came out ``ok`` with the feet swapped)."""
+    rng = np.random.default_rng(2)
+    for _ in range(23):
+        q = humanoid_configuration(humanoid, rng)
+        seen = marker_visibility(humanoid, CAMERA, q).visible
+        detections, truth = measure_rings(humanoid, CAMERA, q, rng, hidden=lambda i, seen=seen: not seen[i])
+    assert not any(name.startswith(("rshin", "rfoot")) for name in truth)  # the right leg below the knee hidden
+    found = Associator(humanoid, CAMERA, max_hypotheses=10**6).search(detections, budget_s=math.inf)
+    assert found.status == "ok"
+    assert all(name is None or name == true for name, true in zip(found.names, truth))
+    assert sum(name is not None for name in found.names) >= 0.75 * len(truth)
 
 
 def _motion(humanoid: vt.ArticulatedModel, frames: int) -> list[np.ndarray]:

@@ -875,7 +875,7 @@ class Associator:
         distances = np.linalg.norm(positions[:, None] - positions[None], axis=2)
         tolerance = self._pair_tolerance(positions)
         np.fill_diagonal(distances, np.inf)
-        model_sets, detected_sets, triple_of, row_sets = [], [], [], []
+        model_sets, triple_of, row_sets = [], [], []
         for t, (a, b, c) in enumerate(self._anchor_triples):
             D = self._anchor_distances
             ab = np.abs(distances - D[a, b]) <= tolerance
@@ -887,12 +887,12 @@ class Associator:
                 continue
             rows = np.column_stack((i[pair], j[pair], k))
             row_sets.append(rows)
-            detected_sets.append(positions[rows])
             model_sets.append(np.broadcast_to(self._anchor_points[[a, b, c]], (len(rows), 3, 3)))
             triple_of.append(np.full(len(rows), t))
-        if not detected_sets:
+        if not row_sets:
             return np.zeros((0, 3, 3)), np.zeros((0, 3))
-        R, t, rms = kabsch_batch(np.concatenate(model_sets), np.concatenate(detected_sets))
+        rows = np.concatenate(row_sets)  # (n, 3) detection rows of each triple
+        R, t, rms = kabsch_batch(np.concatenate(model_sets), positions[rows])
         triples = self._anchor_triples[np.concatenate(triple_of)]
         good = rms < 0.01 + 0.02 * float(np.median(depth))
         # the markers face the camera: their normals point back towards it
@@ -900,7 +900,6 @@ class Associator:
         points = np.einsum("nij,nmj->nmi", R, self._anchor_points[triples]) + t[:, None, :]
         good &= np.all(np.einsum("nmi,nmi->nm", normals, points) < 0, axis=1)
         # and the rings are turned as their markers (the pose from three rings' 3D is a few degrees off)
-        rows = np.concatenate(row_sets)
         good &= _turned_alike(detections.normals[rows], normals, _sight(positions[rows]), self._pose_cosine).all(axis=1)
         order = np.flatnonzero(good)[np.argsort(rms[good])]
         return R[order], t[order]
@@ -912,7 +911,7 @@ class Associator:
         a distance is each depth's error times how much the pair's direction runs along that line of sight.
         """
         depth = np.abs(points[:, 2])
-        rays = points / np.maximum(np.linalg.norm(points, axis=1, keepdims=True), 1e-12)
+        rays = _sight(points)
         pair = points[None, :, :] - points[:, None, :]
         pair /= np.maximum(np.linalg.norm(pair, axis=2, keepdims=True), 1e-12)
         along = np.abs(np.einsum("abk,ak->ab", pair, rays)) * depth[:, None]
@@ -1030,7 +1029,7 @@ class Associator:
         if rings.positions is not None:
             own = rings.positions[:, 0]  # (k, 3)
             reach = np.linalg.norm(own, axis=1)
-            sight = own / np.maximum(reach, 1e-12)[:, None]
+            sight = _sight(own)
             along = (points.reshape(-1, 3) @ sight.T).reshape(H, a, -1).transpose(0, 2, 1)  # (H, k, a)
             inside &= (
                 np.abs(reach[None, :, None] - along)
@@ -1969,7 +1968,7 @@ class Associator:
         allowed = None
         if pose.points is not None and pose.tolerance is not None:  # a ring's depth must be its locus point's
             points = pose.points[inside]
-            rays = points / np.linalg.norm(points, axis=1, keepdims=True)
+            rays = _sight(points)
             along = in_camera.reshape(-1, 3) @ rays.T - np.einsum("fk,fk->f", points, rays)  # (S g, F)
             allowed = (np.abs(along) <= pose.tolerance[inside]).reshape(len(samples), len(markers), -1)
         return _Match(samples, pose.free[inside], loci, centres[inside], gate, allowed)
