@@ -26,14 +26,21 @@ ignore): ``intrinsics_std`` (0 when the camera file is exact, else the calibrati
 ``tests.realism.calibration_std``) and ``defaults: {position_std: ...}`` (0 or 1.5 mm). Without it the
 files carry no such key: the estimator's defaults apply.
 
-The outlier suite (same cabinet and motion, 300 frames, 0.5 px, exact files): one named marker off by
-20-50 px in 5 % of frames, two marker names swapped in 5 %, and unnamed detections (the tracker names
-them) with a spurious point 2-6 px beside a ring in 5 %, as in ``tests/test_outliers.py``. Per case, over
-every published frame with an estimate (``ok`` and ``degraded``): the largest ``|error| / own std`` per
-parameter, the frames beyond 5 own std (any parameter) and the position RMS / the clean run's.
+The outlier suite (same cabinet and motion, 4 recordings of 300 frames pooled, 0.5 px, exact files): one
+named marker off by 20-50 px in 5 % of frames, two marker names swapped in 5 %, and unnamed detections
+(the tracker names them) with a spurious point 2-6 px beside a ring in 5 %, as in
+``tests/test_outliers.py``. Per case, over every published frame with an estimate (``ok`` and
+``degraded``): the largest ``|error| / own std`` per parameter, the frames beyond 5 own std (any
+parameter; how many of them ``ok``) and the position RMS / the clean run's.
 
-Run: ``python bench/honesty.py [--seeds N] [--frames F] [--declare] [--no-outliers]``. Importable:
-:func:`honesty` and :func:`outliers` return the figures the tables print.
+Single recordings mislead: the placement draw moves a case's worst mean (e/std)^2 between 1.3 and 26 from
+one recording to the next, hence the pooling. Issue 26's table was made at 0.5 px (``--noise 0.5``
+reproduces its camera row).
+
+Run: ``python bench/honesty.py [--seeds N] [--frames F] [--declare] [--noise PX] [--motion handheld|gentle]
+[--outlier-seeds N] [--outlier-frames F] [--no-outliers]`` (about 10 s here). Importable (``import
+bench.honesty`` from the repository's root): :func:`honesty` and :func:`outliers` return the figures the
+tables print.
 """
 
 from __future__ import annotations
@@ -73,7 +80,7 @@ from tests.realism import (  # noqa: E402
     user_camera,
     write_user_files,
 )
-from tests.recordings import Frame  # noqa: E402
+from tests.recordings import Frame, cabinet_trajectory  # noqa: E402
 
 FPS = 30.0
 NOISE_PX = 0.3
@@ -81,6 +88,8 @@ OUTLIER_NOISE_PX = 0.5
 POSE = ("x", "y", "z", "rx", "ry", "rz")
 #: case -> (camera file off, markers placed by hand)
 CASES = {"exact": (False, False), "camera": (True, False), "placement": (False, True), "both": (True, True)}
+#: motion -> trajectory(model, frames, fps): the hand-held camera's, or tests/recordings.py's gentle sway
+MOTIONS = {"handheld": handheld_trajectory, "gentle": cabinet_trajectory}
 
 
 @dataclass(frozen=True)
@@ -93,12 +102,14 @@ class Errors:
         error: (N, 6 + n) estimate - truth (position [m], rotation vector of R_est R_true^T in F_c [rad],
             joints [m or rad], continuous joints modulo a turn); NaN where lost.
         std: (N, 6 + n) the published one-sigma of each (the estimates' std_ columns).
+        error_px: (N,) the fit's RMS reprojection error [px] (NaN where lost).
     """
 
     parameters: tuple[str, ...]
     status: np.ndarray
     error: np.ndarray
     std: np.ndarray
+    error_px: np.ndarray
 
     @property
     def ok(self) -> np.ndarray:
@@ -128,6 +139,7 @@ class Errors:
             np.concatenate([r.status for r in runs]),
             np.vstack([r.error for r in runs]),
             np.vstack([r.std for r in runs]),
+            np.concatenate([r.error_px for r in runs]),
         )
 
 
@@ -141,6 +153,7 @@ class CaseFigures:
         ok_share: share of frames ``ok``.
         ok_vs_exact: ok_share / the exact files' (NaN when that case was not run).
         position_rms_mm: RMS of |position error| over the ok frames [mm].
+        error_px: median RMS reprojection error of the ok frames [px] (what the files' errors add to the noise).
         mean_z2: parameter -> mean of (error / std)^2 over the ok frames.
         beyond_3: parameter -> share of ok frames with |error| > 3 std.
     """
@@ -150,6 +163,7 @@ class CaseFigures:
     ok_share: float
     ok_vs_exact: float
     position_rms_mm: float
+    error_px: float
     mean_z2: dict[str, float]
     beyond_3: dict[str, float]
 
@@ -233,22 +247,31 @@ def errors(model: vt.ArticulatedModel, table: EstimatesTable, recording: list[Fr
             error[:, 6 + j] = np.angle(np.exp(1j * error[:, 6 + j]))
     parameters = (*POSE, *model.joint_names)
     std = np.column_stack([table[f"std_{name}"] for name in parameters])
-    return Errors(parameters, np.asarray(table.status), error, std)
+    return Errors(parameters, np.asarray(table.status), error, std, np.asarray(table["error_px"], dtype=float))
 
 
 def _rows(detections: dict[str, tuple[float, float]]) -> list[tuple[str, float, float]]:
     return [(name, u, v) for name, (u, v) in detections.items()]
 
 
-def run_case(case: str, seed: int, frames: int, declare: bool, folder: Path, user_model: vt.ArticulatedModel) -> Errors:
+def run_case(
+    case: str,
+    seed: int,
+    frames: int,
+    declare: bool,
+    folder: Path,
+    user_model: vt.ArticulatedModel,
+    motion: str = "handheld",
+    noise_px: float = NOISE_PX,
+) -> Errors:
     """One recording of ``case`` (see the module docstring) with ``seed``'s noise and placement draws."""
     camera_off, placed = CASES[case]
     camera = user_camera()
     truth_camera = true_camera(camera) if camera_off else camera
     place = np.random.default_rng([seed, 1])
     truth_model = placed_model(CABINET_MARKERS, PLACEMENT_STD, place) if placed else user_model
-    trajectory = handheld_trajectory(user_model, frames, FPS)
-    recording = record(truth_model, truth_camera, trajectory, NOISE_PX, np.random.default_rng([seed, 0]), FPS)
+    trajectory = MOTIONS[motion](user_model, frames, FPS)
+    recording = record(truth_model, truth_camera, trajectory, noise_px, np.random.default_rng([seed, 0]), FPS)
     declared = {}
     if declare:
         declared = {
@@ -272,7 +295,8 @@ def figures(case: str, pooled: Errors, exact_ok_share: float = float("nan")) -> 
     }
     share = float(np.mean(ok))
     rms = float(np.sqrt(np.mean(pooled.position_norm()[ok] ** 2))) if ok.any() else float("nan")
-    return CaseFigures(case, len(ok), share, share / exact_ok_share, 1e3 * rms, mean_z2, beyond)
+    residual = float(np.median(pooled.error_px[ok])) if ok.any() else float("nan")
+    return CaseFigures(case, len(ok), share, share / exact_ok_share, 1e3 * rms, residual, mean_z2, beyond)
 
 
 def honesty(
@@ -281,6 +305,8 @@ def honesty(
     declare: bool = False,
     cases: tuple[str, ...] = tuple(CASES),
     workdir: Path | None = None,
+    motion: str = "handheld",
+    noise_px: float = NOISE_PX,
 ) -> list[CaseFigures]:
     """The honesty table: per case, ``seeds`` recordings of ``frames`` frames, pooled.
 
@@ -290,13 +316,18 @@ def honesty(
         declare: write the files' uncertainty in them (``intrinsics_std``, ``position_std``).
         cases: which of :data:`CASES`, in order.
         workdir: where the files and estimates go (default: a temporary folder, removed).
+        motion: a key of :data:`MOTIONS`.
+        noise_px: Gaussian noise of the centres, per coordinate [px].
     """
     with tempfile.TemporaryDirectory(prefix="vvstrack-honesty-") as scratch:
         root = Path(workdir or scratch)
         user_model = vt.ArticulatedModel.from_markers_file(CABINET_MARKERS)
         pooled = {
             case: Errors.pooled(
-                [run_case(case, s, frames, declare, root / case / f"seed{s}", user_model) for s in range(seeds)]
+                [
+                    run_case(case, s, frames, declare, root / case / f"seed{s}", user_model, motion, noise_px)
+                    for s in range(seeds)
+                ]
             )
             for case in cases
         }
@@ -304,27 +335,18 @@ def honesty(
     return [figures(case, pooled[case], exact_share) for case in cases]
 
 
-def outliers(
-    frames: int = 300, declare: bool = False, seed: int = 1, workdir: Path | None = None
-) -> list[OutlierFigures]:
-    """The outlier suite (see the module docstring) on one recording of ``frames`` frames, exact files.
+def corrupted_streams(recording: list[Frame], seed: int) -> dict[str, tuple[np.ndarray, list]]:
+    """The outlier suite's streams of a recording: case -> ((N,) frames corrupted, rows per frame).
 
-    Args:
-        frames: frames of the recording (30 Hz).
-        declare: write ``intrinsics_std: 0`` and ``position_std: 0`` (exact) in the files.
-        seed: the recording's noise draw; the corruptions draw from seed + 1 .. seed + 3.
-        workdir: where the files and estimates go (default: a temporary folder, removed).
+    As in ``tests/test_outliers.py``: one named marker moved by 20-50 px in a random direction, two named
+    markers' names swapped, or (names left empty, the tracker names them) a spurious point 2-6 px beside
+    a ring; each in 5 % of the frames, drawn from ``seed`` + 1, 2, 3.
     """
-    model = vt.ArticulatedModel.from_markers_file(CABINET_MARKERS)
-    camera = user_camera()
-    recording = record(model, camera, handheld_trajectory(model, frames, FPS), OUTLIER_NOISE_PX,
-                       np.random.default_rng(seed), FPS)  # fmt: skip
-    declared = {"intrinsics_std": 0.0, "position_std": 0.0} if declare else {}
+    frames = len(recording)
     streams: dict[str, tuple[np.ndarray, list]] = {
         "clean": (np.zeros(frames, dtype=bool), [_rows(f.detections) for f in recording])
     }
-
-    rng = np.random.default_rng(seed + 1)  # one named marker off by 20-50 px
+    rng = np.random.default_rng([seed, 1])
     corrupted, rows = rng.random(frames) < 0.05, []
     for frame, bad in zip(recording, corrupted):
         detections = dict(frame.detections)
@@ -336,7 +358,7 @@ def outliers(
         rows.append(_rows(detections))
     streams["one marker off 20-50 px"] = (corrupted, rows)
 
-    rng = np.random.default_rng(seed + 2)  # two named markers swapped
+    rng = np.random.default_rng([seed, 2])
     corrupted, rows = rng.random(frames) < 0.05, []
     for frame, bad in zip(recording, corrupted):
         detections = dict(frame.detections)
@@ -346,7 +368,7 @@ def outliers(
         rows.append(_rows(detections))
     streams["two names swapped"] = (corrupted, rows)
 
-    rng = np.random.default_rng(seed + 3)  # unnamed; a spurious point 2-6 px beside a ring
+    rng = np.random.default_rng([seed, 3])
     corrupted, rows = rng.random(frames) < 0.05, []
     for frame, bad in zip(recording, corrupted):
         unnamed = [("", u, v) for u, v in frame.detections.values()]
@@ -356,30 +378,56 @@ def outliers(
             unnamed.append(("", u + gap * np.cos(angle), v + gap * np.sin(angle)))
         rows.append([unnamed[i] for i in rng.permutation(len(unnamed))])
     streams["unnamed + spurious point 2-6 px"] = (corrupted, rows)
+    return streams
 
-    results, clean_rms = [], float("nan")
+
+def outliers(
+    frames: int = 300, declare: bool = False, seeds: int = 4, workdir: Path | None = None
+) -> list[OutlierFigures]:
+    """The outlier suite (see the module docstring) on ``seeds`` recordings of ``frames`` frames, pooled.
+
+    Args:
+        frames: frames per recording (30 Hz).
+        declare: write ``intrinsics_std: 0`` and ``position_std: 0`` (the files are exact) in the files.
+        seeds: recordings (seeds 0 .. seeds - 1: the noise draw and the corruptions' draws).
+        workdir: where the files and estimates go (default: a temporary folder, removed).
+    """
+    model = vt.ArticulatedModel.from_markers_file(CABINET_MARKERS)
+    camera = user_camera()
+    trajectory = handheld_trajectory(model, frames, FPS)
+    declared = {"intrinsics_std": 0.0, "position_std": 0.0} if declare else {}
+    runs: dict[str, list[Errors]] = {}
+    corrupted: dict[str, int] = {}
     with tempfile.TemporaryDirectory(prefix="vvstrack-outliers-") as scratch:
         root = Path(workdir or scratch)
-        for k, (case, (corrupted, rows)) in enumerate(streams.items()):
-            camera_yaml, markers_yaml = write_user_files(root / f"case{k}", camera, CABINET_MARKERS, **declared)
-            run = errors(model, track(root / f"case{k}" / "out", camera_yaml, markers_yaml, rows), recording)
-            estimated = run.estimated
-            rms = float(np.sqrt(np.mean(run.position_norm()[estimated] ** 2)))
-            clean_rms = rms if case == "clean" else clean_rms
-            ratio = np.abs(run.ratio[estimated])
-            beyond = np.any(ratio > 5.0, axis=1)
-            results.append(
-                OutlierFigures(
-                    case,
-                    int(corrupted.sum()),
-                    int(run.ok.sum()),
-                    int(estimated.sum()),
-                    {p: float(np.nanmax(ratio[:, i])) for i, p in enumerate(run.parameters)},
-                    int(beyond.sum()),
-                    int((beyond & run.ok[estimated]).sum()),
-                    rms / clean_rms,
-                )
+        for seed in range(seeds):
+            recording = record(model, camera, trajectory, OUTLIER_NOISE_PX, np.random.default_rng([seed, 0]), FPS)
+            for k, (case, (bad, rows)) in enumerate(corrupted_streams(recording, seed).items()):
+                folder = root / f"seed{seed}" / f"case{k}"
+                camera_yaml, markers_yaml = write_user_files(folder, camera, CABINET_MARKERS, **declared)
+                table = track(folder / "out", camera_yaml, markers_yaml, rows)
+                runs.setdefault(case, []).append(errors(model, table, recording))
+                corrupted[case] = corrupted.get(case, 0) + int(bad.sum())
+    results, clean_rms = [], float("nan")
+    for case, case_runs in runs.items():
+        run = Errors.pooled(case_runs)
+        estimated = run.estimated
+        rms = float(np.sqrt(np.mean(run.position_norm()[estimated] ** 2)))
+        clean_rms = rms if case == "clean" else clean_rms
+        ratio = np.abs(run.ratio[estimated])
+        beyond = np.any(ratio > 5.0, axis=1)
+        results.append(
+            OutlierFigures(
+                case,
+                corrupted[case],
+                int(run.ok.sum()),
+                int(estimated.sum()),
+                {p: float(np.nanmax(ratio[:, i])) for i, p in enumerate(run.parameters)},
+                int(beyond.sum()),
+                int((beyond & run.ok[estimated]).sum()),
+                rms / clean_rms,
             )
+        )
     return results
 
 
@@ -389,12 +437,13 @@ def _percent(share: float) -> str:
 
 def print_honesty(table: list[CaseFigures]) -> None:
     """The summary table and the per-parameter one."""
-    print(f"{'case':<10} {'frames':>6} {'ok':>8} {'ok/exact':>8} {'pos RMS':>9}  "
+    print(f"{'case':<10} {'frames':>6} {'ok':>8} {'ok/exact':>8} {'pos RMS':>9} {'e_px':>5}  "
           f"{'worst mean (e/std)^2':>24}  {'worst share > 3 std':>24}")  # fmt: skip
     for c in table:
         (zn, zv), (bn, bv) = c.worst_mean_z2, c.worst_beyond_3
         print(f"{c.case:<10} {c.frames:>6} {_percent(c.ok_share):>8} {c.ok_vs_exact:>8.3f} "
-              f"{c.position_rms_mm:>6.2f} mm  {zv:>12.2f} ({zn:>10})  {_percent(bv):>12} ({bn:>10})")  # fmt: skip
+              f"{c.position_rms_mm:>6.2f} mm "
+              f"{c.error_px:>5.2f}  {zv:>12.2f} ({zn:>10})  {_percent(bv):>12} ({bn:>10})")  # fmt: skip
     parameters = list(table[0].mean_z2)
     print("\nper parameter, mean (e/std)^2 | share > 3 std, over the ok frames:")
     print(f"{'case':<10} " + " ".join(f"{p:>17}" for p in parameters))
@@ -431,19 +480,26 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seeds", type=int, default=8, help="recordings per case (default 8)")
     parser.add_argument("--frames", type=int, default=360, help="frames per recording, 30 Hz (default 360: 12 s)")
     parser.add_argument("--declare", action="store_true", help="write intrinsics_std and position_std in the files")
+    parser.add_argument("--motion", choices=tuple(MOTIONS), default="handheld",
+                        help="handheld (default) or gentle (tests/recordings.py's nearly still view)")  # fmt: skip
+    parser.add_argument("--noise", type=float, default=NOISE_PX, help=f"centre noise [px] (default {NOISE_PX})")
     parser.add_argument("--outlier-frames", type=int, default=300, help="frames of the outlier suite (default 300)")
+    parser.add_argument("--outlier-seeds", type=int, default=4, help="recordings of the outlier suite (default 4)")
     parser.add_argument("--no-outliers", action="store_true", help="skip the outlier suite")
     args = parser.parse_args(argv)
     command = "python bench/honesty.py " + " ".join(sys.argv[1:] if argv is None else argv)
-    print(f"$ {command.strip()}\n(vvstrack {vt.__version__}, commit {_revision()})\n")
+    where = Path(vt.__file__).parent
+    print(f"$ {command.strip()}\n(vvstrack {vt.__version__} from {where}; this repository at {_revision()})\n")
     start = time.perf_counter()
-    print(f"Honesty: {args.seeds} recordings x {args.frames} frames per case, {NOISE_PX} px noise, "
-          f"files {'declaring' if args.declare else 'not declaring'} their uncertainty")  # fmt: skip
-    print_honesty(honesty(args.seeds, args.frames, args.declare))
+    declaring = "declaring" if args.declare else "not declaring"
+    print(f"Honesty: {args.seeds} recordings x {args.frames} frames per case, {args.motion} motion, "
+          f"{args.noise} px noise, files {declaring} their uncertainty")  # fmt: skip
+    print_honesty(honesty(args.seeds, args.frames, args.declare, motion=args.motion, noise_px=args.noise))
     print("(honest: mean (e/std)^2 = 1, 0.27 % beyond 3 std)")
     if not args.no_outliers:
-        print(f"\nOutliers: one recording x {args.outlier_frames} frames, {OUTLIER_NOISE_PX} px noise, exact files")
-        print_outliers(outliers(args.outlier_frames, args.declare))
+        print(f"\nOutliers: {args.outlier_seeds} recordings x {args.outlier_frames} frames, {OUTLIER_NOISE_PX} px "
+              "noise, exact files, pooled")  # fmt: skip
+        print_outliers(outliers(args.outlier_frames, args.declare, args.outlier_seeds))
     print(f"\n({time.perf_counter() - start:.0f} s wall time)")
     return 0
 
