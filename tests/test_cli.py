@@ -154,6 +154,85 @@ def test_usage_errors_exit_2(capsys: pytest.CaptureFixture[str]) -> None:
     assert len(capsys.readouterr().err.strip().splitlines()) == 1
 
 
+@pytest.mark.parametrize(
+    ("argv", "help_line"),
+    [
+        ([], "(see vvstrack --help)"),
+        (["bogus"], "(see vvstrack --help)"),
+        (["track", "--markers", "m.yaml"], "(see vvstrack track --help)"),
+        (["track", "--markers", "m", "--camera", "c", "--detections", "d", "--bogus"], "(see vvstrack track --help)"),
+        (["report", "e.csv", "--bogus"], "(see vvstrack report --help)"),
+    ],
+)
+def test_usage_errors_point_at_the_commands_help(
+    argv: list[str], help_line: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    with pytest.raises(SystemExit) as exit_info:
+        main(argv)
+    assert exit_info.value.code == 2
+    stderr = capsys.readouterr().err
+    assert len(stderr.strip().splitlines()) == 1 and stderr.startswith("vvstrack: ")
+    assert stderr.rstrip().endswith(help_line), stderr  # not "vvstrack vvstrack --help"
+
+
+HAND = Path(__file__).parent / "data" / "hand.markers.yaml"
+
+
+@pytest.mark.parametrize(
+    ("case", "field"),
+    [
+        ("initial_guess", "hand.markers.yaml: initial_guess.joints.f1_tip: f1_tip is a mimic joint that follows grip"),
+        ("locked_joints", "hand.markers.yaml: locked_joints.f1_tip: f1_tip is a mimic joint that follows grip"),
+        ("--lock", "argument: --lock f1_tip: f1_tip is a mimic joint that follows grip"),
+    ],
+)
+def test_a_mimic_joint_given_a_value_is_one_line_and_exit_2(
+    tmp_path: Path, case: str, field: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    write(tmp_path, "hand.urdf", (HAND.parent / "hand.urdf").read_text())
+    text = HAND.read_text()
+    if case == "initial_guess":
+        text = text.replace("joints: {grip: 0.3}", "joints: {grip: 0.3, f1_tip: 0.1}")
+    elif case == "locked_joints":
+        text += "locked_joints: {f1_tip: 0.1}\n"
+    argv = [
+        "track",
+        "--markers", str(write(tmp_path, "hand.markers.yaml", text)),
+        "--camera", str(CAMERA_YAML),
+        "--detections", str(write(tmp_path, "detections.csv", "t,marker,u,v\n0.0,p0,320,240\n")),
+        "--out", str(tmp_path / "out"),
+        *(["--lock", "f1_tip=0.1"] if case == "--lock" else []),
+    ]  # fmt: skip
+    code, _, stderr = run(argv, capsys)
+    assert code == 2
+    assert len(stderr.strip().splitlines()) == 1 and "Traceback" not in stderr, stderr
+    assert field in stderr and "no such joint" not in stderr, stderr
+    if case != "--lock":
+        assert str(tmp_path / "hand.markers.yaml") in stderr
+
+
+def test_a_huge_urdf_axis_tracks_as_its_unit_axis(
+    tmp_path: Path, detections_csv: tuple[Path, list], capsys: pytest.CaptureFixture[str]
+) -> None:
+    """``<axis xyz="1e200 0 0"/>``: its norm overflows; the core refused Pinocchio's zero axis with a traceback."""
+    path, frames = detections_csv
+    outputs = []
+    for name, axis in (("unit", "1 0 0"), ("huge", "1e200 0 0")):
+        folder = tmp_path / name
+        folder.mkdir()
+        urdf = (PRINTER_MARKERS.parent / "mc_int_obj_description" / "urdf" / "printer.urdf").read_text()
+        assert '<axis xyz="1 0 0"/>' in urdf
+        write(folder, "printer.urdf", urdf.replace('<axis xyz="1 0 0"/>', f'<axis xyz="{axis}"/>'))
+        text = PRINTER_MARKERS.read_text().replace("mc_int_obj_description/urdf/printer.urdf", "printer.urdf")
+        markers = write(folder, "printer.markers.yaml", text)
+        argv = ["track", "--markers", str(markers), "--camera", str(CAMERA_YAML), "--detections", str(path),
+                "--out", str(folder / "out"), "--no-bag"]  # fmt: skip
+        code, stdout, stderr = run(argv, capsys)
+        assert code == 0 and "Traceback" not in stderr, stderr
+        outputs.append((folder / "out" / "estimates.csv").read_text())
+    assert outputs[0] == outputs[1]
+
+
 def test_console_script_runs() -> None:
     result = subprocess.run(
         [sys.executable, "-m", "vvstrack.cli", "--version"], capture_output=True, text=True, check=False

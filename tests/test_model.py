@@ -15,6 +15,8 @@ from vvstrack.exceptions import InputError
 
 from .conftest import CABINET_MARKERS, PRINTER_MARKERS, SHARED
 
+HAND = Path(__file__).parent / "data" / "hand.markers.yaml"
+
 
 def random_configuration(model: vt.ArticulatedModel, rng: np.random.Generator) -> np.ndarray:
     q = model.initial_guess.copy()
@@ -185,6 +187,13 @@ MARKERS_OK = "urdf: object.urdf\nmarkers:\n  - {name: m, link: a, xyz: [0, 0, 0]
             r"initial_guess\.joints\.j: 3\.0 is outside the limits",
         ),
         (MARKERS_OK + "initial_guess: {joints: {k: 0.0}}\n", URDF_OK, r"initial_guess\.joints\.k: no such joint"),
+        pytest.param(  # markers_file's norm overflows (and warns): the zero vector it gives is refused here
+            MARKERS_OK + "virtual_joints:\n  - {name: v, type: prismatic, parent: a, child: c, axis: [1.0e+200, 0, 0], "
+            "limits: [0, 1]}\n",
+            URDF_OK,
+            r"virtual_joints\.v\.axis: is zero or too large to normalise: write a unit vector",
+            marks=pytest.mark.filterwarnings("ignore:overflow encountered:RuntimeWarning"),
+        ),
         ("urdf: object.urdf\nmarkers: [\n", URDF_OK, r"line \d+: not valid YAML"),
     ],
 )
@@ -202,6 +211,69 @@ def test_malformed_urdf_that_is_xml(tmp_path: Path) -> None:
     )
     with pytest.raises(InputError, match=r"joint j: needs <parent link=\.\.\.> and <child link=\.\.\.>"):
         vt.ArticulatedModel.from_markers_file(path)
+
+
+@pytest.mark.parametrize(
+    ("kind", "axis", "unit"),
+    [
+        ("prismatic", "1e200 0 0", "1 0 0"),  # the norm overflows: Eigen's normalized() gave a zero axis
+        ("revolute", "1e308 1e308 0", "1 1 0"),
+        ("continuous", "0 1e-200 -1e-200", "0 1 -1"),  # the squares underflow: left unnormalised
+        ("prismatic", "0 0 5e-324", "0 0 1"),
+    ],
+)
+def test_a_huge_or_tiny_urdf_axis_is_its_direction(tmp_path: Path, kind: str, axis: str, unit: str) -> None:
+    models = []
+    for name, xyz in (("given", axis), ("unit", unit)):
+        folder = tmp_path / name
+        folder.mkdir()
+        urdf = URDF_OK.replace('"prismatic"', f'"{kind}"').replace('xyz="1 0 0"', f'xyz="{xyz}"')
+        markers = MARKERS_OK + "  - {name: n, link: b, xyz: [0.1, 0.2, 0.3]}\n"
+        models.append(vt.ArticulatedModel.from_markers_file(write_markers(folder, markers, urdf)))
+    given, reference = models
+    q = reference.initial_guess.copy()
+    q[7] = 0.7
+    np.testing.assert_allclose(given.marker_positions(q), reference.marker_positions(q), atol=1e-12)
+    for ours, theirs in zip(given.marker_jacobians(q), reference.marker_jacobians(q)):
+        np.testing.assert_allclose(ours, theirs, atol=1e-12)
+
+
+def test_a_zero_urdf_axis_is_refused(tmp_path: Path) -> None:
+    path = write_markers(tmp_path, MARKERS_OK, URDF_OK.replace('xyz="1 0 0"', 'xyz="0 0 0"'))
+    with pytest.raises(InputError, match=r"object\.urdf: joint j: axis: is zero: a joint needs a direction"):
+        vt.ArticulatedModel.from_markers_file(path)
+
+
+@pytest.mark.parametrize(
+    ("edit", "message"),
+    [
+        (
+            ("joints: {grip: 0.3}", "joints: {grip: 0.3, f1_mid: 0.2}"),
+            "initial_guess.joints.f1_mid: f1_mid is a mimic joint that follows grip (f1_mid = 0.8 * grip + 0.1); "
+            "a value of its own would be ignored: give grip one instead",
+        ),
+        (
+            ("", "locked_joints: {f2_slide: 0.01}\n"),
+            "locked_joints.f2_slide: f2_slide is a mimic joint that follows grip (f2_slide = 0.02 * grip + 0.005); "
+            "it cannot be locked on its own: lock grip instead",
+        ),
+        (
+            ("", "ignored_joints: [f1_tip]\n"),
+            "ignored_joints.f1_tip: f1_tip is a mimic joint that follows grip (f1_tip = 0.5 * grip); "
+            "it cannot be left out on its own: leave out grip instead",
+        ),
+    ],
+)
+def test_a_mimic_joint_named_in_the_markers_file_is_one_line(
+    tmp_path: Path, edit: tuple[str, str], message: str
+) -> None:
+    (tmp_path / "hand.urdf").write_text((HAND.parent / "hand.urdf").read_text())
+    old, new = edit
+    text = HAND.read_text()
+    path = write_markers(tmp_path, text.replace(old, new) if old else text + new)
+    with pytest.raises(InputError) as error:
+        vt.ArticulatedModel.from_markers_file(path)
+    assert str(error.value) == f"{path}: {message}"
 
 
 def test_shared_markers_file_is_the_embedded_one() -> None:

@@ -35,8 +35,18 @@ EXTRAS = {
 
 
 class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:  # one line, exit 2, as for any bad input
-        self.exit(2, f"vvstrack: {message} (see vvstrack {self.prog.split()[-1]} --help)\n")
+    """One line and exit 2 on a bad argument, as for any bad input, pointing at the command's help."""
+
+    def error(self, message: str) -> None:  # self.prog: "vvstrack", or "vvstrack track" for a command's parser
+        self.exit(2, f"vvstrack: {message} (see {self.prog} --help)\n")
+
+    def parse_args(self, args: Sequence[str] | None = None, namespace: Any = None) -> Any:  # type: ignore[override]
+        namespace, extras = self.parse_known_args(args, namespace)
+        if extras:  # found by this top parser, after the command's: point at the command's help
+            command = getattr(namespace, "command", None)
+            prog = f"{self.prog} {command}" if command else self.prog
+            self.exit(2, f"vvstrack: unrecognized arguments: {' '.join(extras)} (see {prog} --help)\n")
+        return namespace
 
 
 def _number(low: float, high: float, unit: str) -> Callable[[str], float]:
@@ -205,6 +215,17 @@ def _locks(pairs: Sequence[str] | None) -> dict[str, float]:
     return locks
 
 
+def _model_locks(model: ArticulatedModel, pairs: Sequence[str] | None) -> dict[str, float]:
+    """``--lock`` pairs as :func:`_locks`, a mimic joint refused in one line (the estimator knows no such joint)."""
+    locks = _locks(pairs)
+    for name in locks:
+        if name in model.mimic_joints:
+            driver = model.mimic_joints[name][0]
+            raise InputError("argument", f"--lock {name}", f"{name} is a mimic joint that follows {driver}; it cannot "
+                             f"be locked on its own: lock {driver} instead")  # fmt: skip
+    return locks
+
+
 def _note_unobservable(model: ArticulatedModel, locks: Mapping[str, float]) -> None:
     """One line, once, for the joints no marker can ever observe (and ``--lock`` did not lock)."""
     joints = [name for name in model.unobservable_joints if name not in locks]
@@ -220,7 +241,7 @@ def _estimator(args: argparse.Namespace, model: ArticulatedModel, camera: Camera
     """The estimator ``track`` asks for: mode, noise, locked joints; the unobservable joints noted once."""
     from .estimate import Estimator
 
-    locks = _locks(args.lock)
+    locks = _model_locks(model, args.lock)
     _note_unobservable(model, locks)
     return Estimator(model, camera, mode=args.mode, pixel_sigma=args.pixel_sigma, locked_joints=locks)
 
@@ -487,9 +508,10 @@ def _ros(args: argparse.Namespace) -> int:
         from .io.ros2_dds import Ros2Transport
 
         transport = Ros2Transport(args.image_topic, info_topic, model.robot_name, has_virtual)
-    _note_unobservable(model, _locks(args.lock))
+    locks = _model_locks(model, args.lock)
+    _note_unobservable(model, locks)
     node = RosNode(model, transport, camera, mode=args.mode, pixel_sigma=args.pixel_sigma,
-                   locked_joints=_locks(args.lock), record=args.record,
+                   locked_joints=locks, record=args.record,
                    log=sys.stderr)  # fmt: skip
     return node.run(args.seconds)
 

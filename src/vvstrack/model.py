@@ -29,7 +29,7 @@ from .exceptions import InputError
 from .geometry import Surfaces
 from .markers_file import MAX_LENGTH_M, InitialGuess, Marker, VirtualJoint, read_markers_file
 from .rotations import quaternion_xyzw_from_matrix
-from .urdf import Urdf, build_pinocchio_model, resolve_uri
+from .urdf import Urdf, build_pinocchio_model, resolve_uri, unit_axis
 
 __all__ = ["BASE_LINK", "RESERVED_NAMES", "ArticulatedModel", "Marker", "VirtualJoint"]
 
@@ -148,6 +148,8 @@ class ArticulatedModel:
         self._locked: dict[str, float] = {}
         for field, names in (("locked_joints", list(locked_joints or {})), ("ignored_joints", list(ignored_joints))):
             for name in names:
+                verbs = ("be locked", "lock") if field == "locked_joints" else ("be left out", "leave out")
+                self._refuse_mimic(f"{field}.{name}", name, "it cannot {} on its own: {} {{}} instead".format(*verbs))
                 if name not in self.joint_names:
                     raise InputError(
                         self.source, f"{field}.{name}", f"no such joint (joints: {list(self.joint_names)})"
@@ -206,9 +208,10 @@ class ArticulatedModel:
             if joint.child in links or joint.name in document.joints:
                 taken = joint.child if joint.child in links else joint.name
                 raise InputError(self.source, field, f"name {taken!r} already in the URDF")
-            document.add_joint(
-                joint.name, joint.type, joint.parent, joint.child, joint.origin, joint.axis, joint.limits
-            )
+            axis = unit_axis(np.asarray(joint.axis, dtype=float))
+            if axis is None:  # zero, or a huge axis whose norm overflowed into a zero vector
+                raise InputError(self.source, f"{field}.axis", "is zero or too large to normalise: write a unit vector")
+            document.add_joint(joint.name, joint.type, joint.parent, joint.child, joint.origin, axis, joint.limits)
 
     def _base_in_root(self, document: Urdf, base_frame: npt.ArrayLike | None, base_parent: str | None) -> np.ndarray:
         if base_frame is None:
@@ -418,6 +421,19 @@ class ArticulatedModel:
         """The free joint that moves a joint: itself, or the one a mimic joint follows."""
         return self.mimic_joints[name][0] if name in self.mimic_joints else name
 
+    def _refuse_mimic(self, field: str, name: str, consequence: str) -> None:
+        """One line for a mimic joint named where only a free joint can be: it follows another joint.
+
+        Raises:
+            InputError: ``name`` is a mimic joint: naming the markers file, ``field``, the joint it follows
+                and ``consequence`` (its ``{}`` filled with that joint's name).
+        """
+        if name in self.mimic_joints:
+            driver, scaling, offset = self.mimic_joints[name]
+            coupling = f"{scaling:g} * {driver}" + (f" {'+-'[offset < 0]} {abs(offset):g}" if offset else "")
+            problem = f"{name} is a mimic joint that follows {driver} ({name} = {coupling}); {consequence}"
+            raise InputError(self.source, field, problem.format(driver))
+
     def mimic_values(self, q: npt.ArrayLike) -> dict[str, float]:
         """The mimic joints' values at user configuration q: ``multiplier * followed + offset``."""
         q = np.asarray(q, dtype=float)
@@ -478,6 +494,7 @@ class ArticulatedModel:
             q[3:7] = guess.quaternion_xyzw
         for name, value in guess.joints.items():
             field = f"initial_guess.joints.{name}"
+            self._refuse_mimic(field, name, "a value of its own would be ignored: give {} one instead")
             if name not in self.joint_names:
                 raise InputError(self.source, field, f"no such joint (joints: {list(self.joint_names)})")
             lower, upper = self.joint_limits[name]

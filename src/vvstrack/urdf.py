@@ -3,8 +3,8 @@
 Every check names the file and the element at fault, so a bad URDF gives one line instead of a C++
 parser's messages or a Pinocchio exception: links and joints named once, supported joint types, a
 parent and a child per joint that exist and differ, one parent per link, one root and no cycle, finite
-origins, non-zero axes, limits in order. Pinocchio's (urdfdom's) own messages on stderr are captured
-into the error line.
+origins, non-zero axes (made unit in the XML, for Pinocchio), limits in order. Pinocchio's (urdfdom's)
+own messages on stderr are captured into the error line.
 """
 
 from __future__ import annotations
@@ -57,6 +57,20 @@ def _numbers(element: ET.Element, attribute: str, default: str, path: Path, wher
     if values.shape != (3,) or not np.all(np.isfinite(values)):
         raise InputError(path, where, f"{attribute}={text!r} is not three finite numbers")
     return values
+
+
+def unit_axis(xyz: np.ndarray) -> np.ndarray | None:
+    """The unit vector along ``xyz``, None if it is zero or not finite.
+
+    Scaled by its largest component first, so that no square overflows (``1e200``) or underflows
+    (``1e-200``): Eigen's ``normalized()``, which Pinocchio applies to a URDF axis, makes the first zero
+    and leaves the second unnormalised.
+    """
+    largest = float(np.max(np.abs(xyz)))
+    if not (largest > 0.0 and math.isfinite(largest)):  # NaN fails both
+        return None
+    scaled = np.asarray(xyz, dtype=float) / largest
+    return scaled / math.sqrt(float(scaled @ scaled))
 
 
 def origin_placement(element: ET.Element, path: Path, where: str | None = None) -> np.ndarray:
@@ -199,8 +213,13 @@ class Urdf:
         if kind == "fixed":
             return
         axis = joint.find("axis")  # URDF's default axis is x
-        if axis is not None and not np.linalg.norm(_numbers(axis, "xyz", "1 0 0", path, f"{where}: axis")) > 1e-12:
-            raise InputError(path, f"{where}: axis", "is zero: a joint needs a direction")
+        if axis is not None:
+            xyz = _numbers(axis, "xyz", "1 0 0", path, f"{where}: axis")
+            unit = unit_axis(xyz)
+            if unit is None:
+                raise InputError(path, f"{where}: axis", "is zero: a joint needs a direction")
+            if not np.array_equal(unit, xyz):  # Eigen, in Pinocchio, makes a huge axis 0 and leaves a tiny one
+                axis.set("xyz", " ".join(repr(float(x)) for x in unit))
         if kind in ("revolute", "prismatic"):
             limit = joint.find("limit")
             if limit is None:
