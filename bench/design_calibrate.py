@@ -2,7 +2,8 @@
 
 - design: the paper's layout evaluated over ``examples/printer.views.yaml`` (the demo's head camera +-20
   degrees, 75 rows of view x drawer opening), then a layout of 6 rings chosen among 200 candidate sites;
-  thread CPU seconds of each, and per row;
+  thread CPU seconds of each, and per row; both layouts' worst sigma / target without and with the model's
+  errors (the camera's intrinsics std, the markers' position std), and the time of the latter per row;
 - calibrate: a 300-frame walkaround (``vvstrack.sim.scenario.walkaround``, 0.5 px) with m3 and m4 moved
   2.5-2.9 cm in the file and the drawer-ring distance unknown; thread CPU milliseconds per frame of
   recording, and the errors against the truth.
@@ -31,7 +32,7 @@ import yaml  # noqa: E402
 import vvstrack as vt  # noqa: E402
 from vvstrack.calibrate import run_calibrate  # noqa: E402
 from vvstrack.data import load_printer, printer_markers_path, xtion_camera_path  # noqa: E402
-from vvstrack.design import layout_information, read_views, run_design, sigmas  # noqa: E402
+from vvstrack.design import layout_information, model_covariances, read_views, run_design, sigmas  # noqa: E402
 from vvstrack.markers_file import write_markers_file  # noqa: E402
 from vvstrack.sim.scenario import walkaround  # noqa: E402
 
@@ -87,8 +88,15 @@ def main() -> None:
         print(
             f"design, 6 of 200 candidates: {design_s:.1f} s; worst sigma / target: paper {designed.criterion:.3g}, "
             f"designed {designed.designed_criterion:.3g}; on the rows where the paper's layout sees every "
-            f"parameter: {designed.on_common_rows[0]:.3g} and {designed.on_common_rows[1]:.3g}"
+            f"parameter: {designed.on_common_rows[0]:.3g} and {designed.on_common_rows[1]:.3g} (pixel noise only, "
+            f"the criterion the search minimises); with the model's errors (camera intrinsics std, marker positions "
+            f"std): paper {designed.total_criterion:.3g}, designed {designed.designed_total_criterion:.3g}, on those "
+            f"rows {designed.total_on_common_rows[0]:.3g} and {designed.total_on_common_rows[1]:.3g}"
         )
+        start = time.thread_time()
+        model_covariances(model, camera, information, 0.5)
+        floor_s = time.thread_time() - start
+        print(f"design, the model errors' floor (the core's summarize per row): {1e3 * floor_s / rows:.2f} ms per row")
         data = yaml.safe_load(printer_markers_path().read_text())
         for item in data["markers"]:
             if item["name"] in DISPLACED:

@@ -6,6 +6,7 @@ covers it; the Monte-Carlo RMS of the converged estimator for the predicted sigm
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 
@@ -241,6 +242,104 @@ def test_design_halves_the_worst_sigma_on_the_default_grid(camera: vt.Camera, tm
     result = run_design(PRINTER_MARKERS, camera, tmp_path, candidates=100, select=6)
     given, designed = result.on_common_rows
     assert designed <= 0.5 * given
+
+
+def _design_table(path: Path) -> list[dict[str, str]]:
+    import csv
+
+    with open(path, newline="") as stream:
+        return list(csv.DictReader(stream))
+
+
+def _model_with_markers(model: vt.ArticulatedModel, markers: list[Marker]) -> vt.ArticulatedModel:
+    from vvstrack.markers_file import read_markers_file
+
+    spec = read_markers_file(model.source)
+    return vt.ArticulatedModel(spec.urdf, markers, base_frame=spec.base_frame, base_parent=spec.base_parent,
+                               virtual_joints=spec.virtual_joints, initial_guess=spec.initial_guess,
+                               package_paths=spec.package_paths, source=spec.path, locked_joints=spec.locked_joints,
+                               ignored_joints=spec.ignored_joints)  # fmt: skip
+
+
+def _model_covariance_by_finite_differences(
+    model: vt.ArticulatedModel, camera: vt.Camera, q: np.ndarray, visible: np.ndarray
+) -> np.ndarray:
+    """``G C G^T`` in the estimates' parameters, in numpy: A, the intrinsics' and the markers' pixel Jacobians
+    all by central differences (A: position and rotation vector of F_o in F_c, then the joints)."""
+    from vvstrack.rotations import matrix_from_rotation_vector, quaternion_xyzw_from_matrix
+
+    def pixels(model: vt.ArticulatedModel, camera: vt.Camera, q: np.ndarray) -> np.ndarray:
+        return camera.project(model.marker_positions(q))[visible].reshape(-1)
+
+    def moved(delta: np.ndarray) -> np.ndarray:
+        out = q.copy()
+        out[:3] += delta[:3]
+        rotation = matrix_from_rotation_vector(delta[3:6]) @ matrix_from_quaternion_xyzw(q[3:7])
+        out[3:7] = quaternion_xyzw_from_matrix(rotation)
+        out[7:] += delta[6:]
+        return out
+
+    k, h = 6 + len(model.joint_names), 1e-6
+    A = np.column_stack([(pixels(model, camera, moved(h * e)) - pixels(model, camera, moved(-h * e))) / (2 * h)
+                         for e in np.eye(k)])  # fmt: skip
+    values = np.array([camera.fx, camera.fy, camera.cx, camera.cy, *camera.distortion])
+    steps = np.array([1e-3, 1e-3, 1e-3, 1e-3] + [1e-6] * len(camera.distortion))
+    B = np.column_stack([(pixels(model, camera.with_intrinsics(values + d), q)
+                          - pixels(model, camera.with_intrinsics(values - d), q)) / (2 * d.sum())
+                         for d in np.diag(steps)])  # fmt: skip
+    C = B @ np.diag(np.square(camera.std_intrinsics)) @ B.T
+    for i, marker in enumerate(model.markers):
+        for axis in range(3):
+            shift = np.eye(3)[axis] * 1e-5
+            plus, minus = list(model.markers), list(model.markers)
+            plus[i] = dataclasses.replace(marker, position=marker.position + shift)
+            minus[i] = dataclasses.replace(marker, position=marker.position - shift)
+            column = (pixels(_model_with_markers(model, plus), camera, q)
+                      - pixels(_model_with_markers(model, minus), camera, q)) / 2e-5  # fmt: skip
+            C += marker.std[axis] ** 2 * np.outer(column, column)
+    G = np.linalg.solve(A.T @ A, A.T)
+    return G @ C @ G.T
+
+
+def test_design_reports_the_model_errors_floor(tmp_path: Path) -> None:
+    """Issue 26: design's sigmas with and without the model's errors (camera intrinsics, marker positions).
+
+    (a) An exact camera and exact markers: the two agree. (b) The defaults (xtion.yaml gives no
+    intrinsics_std, the printer's file no std): the total is larger, and its variance is the pixel noise's
+    plus ``G C G^T`` computed here by finite differences of the projection (within 1 %)."""
+    camera = vt.Camera.from_file(CAMERA_YAML)
+    assert camera.uses_default_std and len(camera.distortion) == 5  # k1, k2 have a default std too
+    spec = yaml.safe_load(PRINTER_MARKERS.read_text())
+    spec["defaults"] = {**spec["defaults"], "position_std": 0}
+    write_markers_file(spec, PRINTER_MARKERS, tmp_path / "exact.markers.yaml")
+    (tmp_path / "exact").mkdir()
+    exact = run_design(tmp_path / "exact.markers.yaml", dataclasses.replace(camera, intrinsics_std=0),
+                       tmp_path / "exact", views=PRINTER_VIEWS)  # fmt: skip
+    finite = np.isfinite(exact.deviations)
+    assert finite.any() and np.array_equal(finite, np.isfinite(exact.total_deviations))
+    np.testing.assert_allclose(exact.total_deviations[finite], exact.deviations[finite], rtol=1e-12)
+    for row in _design_table(tmp_path / "exact" / "design.csv"):
+        for name in ("x", "rx", "rack"):
+            assert row[f"std_total_{name}"] == row[f"std_{name}"]
+
+    (tmp_path / "defaults").mkdir()
+    result = run_design(PRINTER_MARKERS, camera, tmp_path / "defaults", views=PRINTER_VIEWS)
+    noise, total = result.deviations, result.total_deviations
+    finite = np.isfinite(noise)
+    assert np.array_equal(finite, np.isfinite(total)) and np.all(total[finite] > noise[finite])
+    table = _design_table(tmp_path / "defaults" / "design.csv")
+    assert list(table[0])[: 4 + len(noise[0])] == ["view", "rack", "drawer_marker_distance", "n_visible",
+                                                    *(f"std_{n}" for n in ("x", "y", "z", "rx", "ry", "rz", "rack",
+                                                                           "drawer_marker_distance"))]  # fmt: skip
+    assert float(table[0]["std_total_x"]) == pytest.approx(total[0, 0], rel=1e-5)
+    model = vt.ArticulatedModel.from_markers_file(PRINTER_MARKERS)
+    information = layout_information(model, camera, read_views(PRINTER_VIEWS, model), 0.5, 60.0)
+    rows = np.flatnonzero(finite.all(axis=1))
+    for r in rows[[0, len(rows) // 2, -1]]:
+        expected = np.diag(_model_covariance_by_finite_differences(model, camera, information.q[r],
+                                                                   information.visible[r]))  # fmt: skip
+        np.testing.assert_allclose(total[r] ** 2, noise[r] ** 2 + expected, rtol=0.01)
+        np.testing.assert_allclose(total[r] ** 2 - noise[r] ** 2, expected, rtol=0.01)
 
 
 def _cli(argv: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, str]:

@@ -6,12 +6,20 @@ For each view (a camera placement in F_o) and configuration of the joints, the m
 in the estimates file's parameters: position and rotation vector of F_o in F_c, then the joints. A
 parameter the visible markers cannot determine is unobservable in that view (empty in ``design.csv``).
 
+That bound is the pixel noise's alone, and averaging over frames shrinks it. The model's own errors do not
+average out: the camera's intrinsics (``Camera.intrinsics_std``, the documented defaults without one) and
+the markers' placements (``Marker.std``, 1 mm per axis without one) add ``G C G^T`` to the covariance
+(``G = (A^T A)^-1 A^T``, C their pixel covariance), computed by the compiled core's ``summarize`` as the
+estimator's covariance is (:func:`model_covariances`). ``design`` reports each sigma without and with it
+(``std_<parameter>`` and ``std_total_<parameter>``): the second is the floor a layout cannot go below.
+
 A better layout is chosen among candidate ring sites on the links' surfaces
 (:func:`vvstrack.geometry.sample_ring_sites`): greedy additions, then swaps while one improves, on the
 criterion "worst sigma over views and parameters, each divided by its target". While no layout
 determines every parameter, the search adds a weak prior (1000 targets of one-sigma) so that partial
 layouts can be compared; the reported criterion has no prior (infinite when a view leaves a parameter
-unobservable). Chosen rings keep 1.5 outer diameters between centres, so that they never overlap.
+unobservable). Chosen rings keep 1.5 outer diameters between centres, so that they never overlap. The search
+minimises the pixel-noise bound; the model's part is reported for the layouts found, not optimised.
 """
 
 from __future__ import annotations
@@ -26,7 +34,7 @@ import numpy as np
 
 from ._fields import check_number, check_vector, load_yaml_mapping, require
 from .camera import Camera
-from .estimate.problem import compute_reprojection
+from .estimate.problem import Summary, compute_reprojection, core_solver
 from .exceptions import InputError
 from .geometry import View, Visibility, checked_view, circle_points, grid_views, marker_visibility, sample_ring_sites
 from .markers_file import Marker, marker_entry, read_markers_file, write_markers_file
@@ -42,6 +50,8 @@ __all__ = [
     "read_views",
     "default_views",
     "layout_information",
+    "model_covariances",
+    "total_sigmas",
     "run_design",
 ]
 
@@ -251,6 +261,51 @@ def layout_information(
     return Information(tuple(rows), np.array(qs), np.array(blocks), tuple(visibility))
 
 
+def _to_parameters(R: np.ndarray, covariance: np.ndarray) -> np.ndarray:
+    """A tangent covariance (base twist in F_o, joints) in the estimates' parameters: ``T C T^T``, T = diag(R, R, I)."""
+    T = np.eye(len(covariance))
+    T[:3, :3] = T[3:6, 3:6] = R
+    return T @ covariance @ T.T
+
+
+def model_covariances(model: ArticulatedModel, camera: Camera, information: Information, noise_px: float) -> np.ndarray:
+    """(r, 6 + n, 6 + n) covariance the model's declared errors add in each row, in the estimates' parameters.
+
+    The camera's intrinsics uncertainty and the markers' placement uncertainty, propagated to first order
+    through the visible markers' least-squares fit (``G C G^T``), by the compiled core's ``summarize`` (the
+    estimator's covariance is the same call). Zero where the model is exact; rows with no visible marker are
+    zero too (their parameters are unobservable anyway).
+    """
+    solver = core_solver(model, camera)
+    nv, p = model.nv, len(model.markers)
+    estimated = np.ones(nv, dtype=bool)
+    for name in model.locked_joints:
+        estimated[model.velocity_index[name]] = False
+    diameters = np.array([m.outer_diameter for m in model.markers], dtype=float)
+    block = np.empty(Summary.size(nv, p))
+    out = np.zeros((len(information.rows), nv, nv))
+    visible_rows = information.visible
+    for r, q in enumerate(information.q):
+        visible = visible_rows[r]
+        if not visible.any():
+            continue
+        q_pin = model.pinocchio_from_configuration(q)
+        pixels = compute_reprojection(model, camera, q_pin).pixels
+        measured = np.where(visible[:, None], pixels, np.nan)
+        active = model.marker_support[visible].any(axis=0) & estimated
+        flags = solver.summarize(q_pin, measured, visible, active, estimated, float(noise_px), diameters, block)
+        added = Summary.from_core(block, 0, nv, p, flags).model_covariance
+        out[r] = _to_parameters(matrix_from_quaternion_xyzw(q[3:7]), added)
+    return out
+
+
+def total_sigmas(deviations: np.ndarray, model_covariance: np.ndarray) -> np.ndarray:
+    """(r, k) one-sigma with the model's errors: ``sqrt(sigma^2 + diag(model))``; inf where unobservable."""
+    variance = np.maximum(np.einsum("rii->ri", model_covariance), 0.0)
+    finite = np.isfinite(deviations)
+    return np.where(finite, np.sqrt(np.where(finite, deviations, 0.0) ** 2 + variance), np.inf)
+
+
 def sigmas(fisher: np.ndarray) -> np.ndarray:
     """One-sigma (r, k) of each parameter from stacked information matrices (r, k, k); inf where unobservable.
 
@@ -294,13 +349,24 @@ def worst_normalised(
 
 
 def write_design_table(
-    path: Path, model: ArticulatedModel, viewset: ViewSet, information: Information, deviations: np.ndarray
+    path: Path,
+    model: ArticulatedModel,
+    viewset: ViewSet,
+    information: Information,
+    deviations: np.ndarray,
+    totals: np.ndarray | None = None,
 ) -> None:
-    """``design.csv``: view, joint values, n_visible, std_<parameter>... (empty where unobservable)."""
+    """``design.csv``: view, joint values, n_visible, std_<parameter>... (empty where unobservable).
+
+    Then the grid's distance, azimuth_deg, elevation_deg, and (``totals``) std_total_<parameter>...: the
+    one-sigma with the model's errors, appended last so that readers by name keep working.
+    """
     names = model.parameter_names
     header = ["view", *model.joint_names, "n_visible", *(f"std_{name}" for name in names)]
     if viewset.is_grid:
         header += ["distance", "azimuth_deg", "elevation_deg"]
+    if totals is not None:
+        header += [f"std_total_{name}" for name in names]
     visible = information.visible
     with open(path, "w", newline="") as stream:
         writer = csv.writer(stream)
@@ -311,6 +377,8 @@ def write_design_table(
             grid = viewset.views[index].grid
             if grid is not None and viewset.is_grid:
                 row += [f"{x:.6g}" for x in grid]
+            if totals is not None:
+                row += ["" if not math.isfinite(s) else f"{s:.6g}" for s in totals[r]]
             writer.writerow(row)
 
 
@@ -320,17 +388,50 @@ def _unit(model: ArticulatedModel, name: str) -> tuple[str, float]:
     return "deg", 180.0 / math.pi
 
 
-def summary_lines(model: ArticulatedModel, deviations: np.ndarray) -> list[str]:
-    """The stdout table: median and worst sigma per parameter, and how often it is unobservable."""
-    lines = [f"{'parameter':<24} {'unit':<4} {'median':>9} {'worst':>9} {'unobservable':>13}"]
+def summary_lines(model: ArticulatedModel, deviations: np.ndarray, totals: np.ndarray | None = None) -> list[str]:
+    """The stdout table: median and worst sigma per parameter, and how often it is unobservable.
+
+    With ``totals``, the median and worst with the model's errors too (pixel noise only first).
+    """
+
+    def statistics(values: np.ndarray, factor: float) -> str:
+        finite = values[np.isfinite(values)]
+        if not len(finite):
+            return f"{'-':>9} {'-':>9}"
+        return f"{factor * np.median(finite):9.3f} {factor * finite.max():9.3f}"
+
+    lines = []
+    if totals is not None:
+        lines.append(f"{'':<29} {'pixel noise only':^19}   {'with model errors':^19}".rstrip())
+    lines.append(
+        f"{'parameter':<24} {'unit':<4} {'median':>9} {'worst':>9}"
+        + (f"   {'median':>9} {'worst':>9}" if totals is not None else "")
+        + f" {'unobservable':>13}"
+    )
     for j, name in enumerate(model.parameter_names):
         unit, factor = _unit(model, name)
         values = deviations[:, j]
-        finite = values[np.isfinite(values)]
-        median = f"{factor * np.median(finite):9.3f}" if len(finite) else f"{'-':>9}"
-        worst = f"{factor * finite.max():9.3f}" if len(finite) else f"{'-':>9}"
-        lines.append(f"{name:<24} {unit:<4} {median} {worst} {100 * (1 - len(finite) / len(values)):12.1f}%")
+        text = f"{name:<24} {unit:<4} {statistics(values, factor)}"
+        if totals is not None:
+            text += f"   {statistics(totals[:, j], factor)}"
+        lines.append(text + f" {100 * (1 - np.isfinite(values).sum() / len(values)):12.1f}%")
     return lines
+
+
+def model_errors_text(model: ArticulatedModel, camera: Camera) -> str:
+    """Which model errors the totals include: the camera's intrinsics std and the markers' position std."""
+    names = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3", "k4", "k5", "k6")
+    std = camera.std_intrinsics
+    given = ", ".join(f"{n} {s:.3g}" for n, s in zip(names, std) if s > 0) or "exact"
+    source = "documented defaults" if camera.uses_default_std else "the camera file's intrinsics_std"
+    positions = np.array([m.std for m in model.markers]).reshape(-1, 3)
+    if all(m.position_std is None for m in model.markers):
+        markers = "1 mm per axis (the default; the markers file gives no std)"
+    elif not positions.any():
+        markers = "exact (position_std 0)"
+    else:
+        markers = f"{1e3 * positions.min():.3g}-{1e3 * positions.max():.3g} mm per axis (the markers file)"
+    return f"intrinsics std {given} ({source}); markers' position std {markers}"
 
 
 # -- figures ---------------------------------------------------------------------------------------
@@ -560,6 +661,12 @@ class DesignResult:
     written: tuple[Path, ...] = ()
     #: (given, designed) criterion on the rows where the given layout sees every parameter.
     on_common_rows: tuple[float, float] | None = None
+    #: (r, k) one-sigma of the given layout with the model's errors (camera intrinsics, marker positions).
+    total_deviations: np.ndarray | None = None
+    #: the criteria with the model's errors: the given layout's, the designed one's, and on the common rows.
+    total_criterion: float | None = None
+    designed_total_criterion: float | None = None
+    total_on_common_rows: tuple[float, float] | None = None
 
 
 def _criterion_text(model: ArticulatedModel, value: float, row: int, parameter: int, information: Information) -> str:
@@ -595,9 +702,11 @@ def run_design(
     viewset = read_views(views, model) if views is not None else default_views(model)
     information = layout_information(model, camera, viewset, noise_px, max_view_angle_deg)
     deviations = sigmas(information.per_marker.sum(axis=1))
+    totals = total_sigmas(deviations, model_covariances(model, camera, information, noise_px))
     goal = parameter_targets(model, targets)
     criterion, row, parameter = worst_normalised(deviations, goal)
-    write_design_table(out / "design.csv", model, viewset, information, deviations)
+    total_criterion, total_row, total_parameter = worst_normalised(totals, goal)
+    write_design_table(out / "design.csv", model, viewset, information, deviations, totals)
     written = [out / "design.csv"]
     if viewset.is_grid:
         written += draw_grid_figures(out, model, viewset, information, deviations)
@@ -614,15 +723,22 @@ def run_design(
     written.append(out / "worst_view.png")
     say(
         f"vvstrack design: {len(viewset.views)} views x {len(viewset.configurations)} configurations, "
-        f"noise {noise_px} px; Cramer-Rao one-sigma of the layout in {markers.name}:"
+        f"noise {noise_px} px; Cramer-Rao one-sigma of the layout in {markers.name}, from the pixel noise only "
+        "and with the model's errors (a floor no averaging over frames removes):"
     )
-    for line in summary_lines(model, deviations):
+    say(f"  model errors: {model_errors_text(model, camera)}")
+    for line in summary_lines(model, deviations, totals):
         say("  " + line)
-    say(f"  worst sigma / target: {_criterion_text(model, criterion, row, parameter, information)}")
+    say(
+        f"  worst sigma / target: {_criterion_text(model, criterion, row, parameter, information)}; with model "
+        f"errors: {_criterion_text(model, total_criterion, total_row, total_parameter, information)}"
+    )
     if candidates is None:
         if select is not None:
             raise InputError("argument", "--select", "needs --candidates")
-        return DesignResult(deviations, criterion, written=tuple(written))
+        return DesignResult(
+            deviations, criterion, written=tuple(written), total_deviations=totals, total_criterion=total_criterion
+        )
     if select is None:
         raise InputError("argument", "--candidates", "needs --select K (how many rings to choose)")
     return _design(
@@ -640,6 +756,7 @@ def run_design(
         seed,
         say,
         deviations,
+        totals,
         criterion,
         written,
     )
@@ -660,6 +777,7 @@ def _design(
     seed: int,
     say: Any,
     deviations: np.ndarray,
+    totals: np.ndarray,
     criterion: float,
     written: list[Path],
 ) -> DesignResult:
@@ -728,8 +846,11 @@ def _design(
     given = deviations[:, common]
     criterion = worst_normalised(given, goal, feasible)[0]
     sees_all = np.all(np.isfinite(deviations), axis=1)
-    given_on_rows = worst_normalised(given[sees_all], goal, feasible[sees_all])[0] if sees_all.any() else math.inf
-    designed_on_rows = worst_normalised(designed[sees_all], goal, feasible[sees_all])[0] if sees_all.any() else math.inf
+
+    def on_rows(values: np.ndarray) -> float:
+        return worst_normalised(values[sees_all], goal, feasible[sees_all])[0] if sees_all.any() else math.inf
+
+    given_on_rows, designed_on_rows = on_rows(given), on_rows(designed)
     infeasible = int((~feasible).any(axis=1).sum())
     chosen_sites = [sites[c] for c in chosen]
     entries = [marker_entry(m, defaults) for m in sites]
@@ -753,17 +874,49 @@ def _design(
     designed_model = ArticulatedModel.from_markers_file(out / "designed.markers.yaml")
     designed_info = layout_information(designed_model, camera, viewset, noise_px, max_view_angle_deg)
     designed_deviations = sigmas(designed_info.per_marker.sum(axis=1))
-    write_design_table(out / "design-designed.csv", designed_model, viewset, designed_info, designed_deviations)
+    designed_totals = total_sigmas(
+        designed_deviations, model_covariances(designed_model, camera, designed_info, noise_px)
+    )
+    write_design_table(
+        out / "design-designed.csv", designed_model, viewset, designed_info, designed_deviations, designed_totals
+    )
+    # the same criteria with the model's errors (the designed file's parameters are the layout's)
+    designed_common = [designed_model.parameter_names.index(name) for name in layout.parameter_names]
+    designed_total = designed_totals[:, designed_common]
+    given_total = totals[:, common]
+    total_criterion = worst_normalised(given_total, goal, feasible)[0]
+    designed_total_criterion, total_row, total_parameter = worst_normalised(designed_total, goal, feasible)
+    given_total_on_rows, designed_total_on_rows = on_rows(given_total), on_rows(designed_total)
     with open(out / "criterion.csv", "w", newline="") as stream:
         writer = csv.writer(stream)
-        writer.writerow(["layout", "worst_sigma_over_target", "on_rows_the_given_layout_sees_whole", "markers"])
-        writer.writerow([markers.name, f"{criterion:.6g}", f"{given_on_rows:.6g}", " ".join(model.marker_names)])
+        writer.writerow(
+            [
+                "layout",
+                "worst_sigma_over_target",
+                "on_rows_the_given_layout_sees_whole",
+                "markers",
+                "worst_total_sigma_over_target",
+                "total_on_rows_the_given_layout_sees_whole",
+            ]
+        )
+        writer.writerow(
+            [
+                markers.name,
+                f"{criterion:.6g}",
+                f"{given_on_rows:.6g}",
+                " ".join(model.marker_names),
+                f"{total_criterion:.6g}",
+                f"{given_total_on_rows:.6g}",
+            ]
+        )
         writer.writerow(
             [
                 "designed.markers.yaml",
                 f"{designed_criterion:.6g}",
                 f"{designed_on_rows:.6g}",
                 " ".join(designed_model.marker_names),
+                f"{designed_total_criterion:.6g}",
+                f"{designed_total_on_rows:.6g}",
             ]
         )
     best_row = int(np.argmin(np.where(np.isfinite(designed), designed / goal, np.inf).max(axis=1)))
@@ -793,10 +946,20 @@ def _design(
             "the criterion: no layout of these candidates can help there)"
         )
     say(
-        f"  worst sigma / target: {criterion:.3g} for {markers.name}, {designed_criterion:.3g} for the designed layout "
+        f"  worst sigma / target, pixel noise only (the criterion the search minimises): {criterion:.3g} for "
+        f"{markers.name}, {designed_criterion:.3g} for the designed layout "
         f"({_criterion_text(layout, designed_criterion, row, parameter, information)}); on the {int(sees_all.sum())} "
         f"rows where {markers.name} sees every parameter: {given_on_rows:.3g} and {designed_on_rows:.3g}"
     )
+    say(
+        f"  worst sigma / target with model errors (reported, not optimised): {total_criterion:.3g} for "
+        f"{markers.name}, {designed_total_criterion:.3g} for the designed layout "
+        f"({_criterion_text(layout, designed_total_criterion, total_row, total_parameter, information)}); on those "
+        f"rows: {given_total_on_rows:.3g} and {designed_total_on_rows:.3g}"
+    )
+    say("  the designed layout's one-sigma (design-designed.csv):")
+    for line in summary_lines(designed_model, designed_deviations, designed_totals):
+        say("    " + line)
     say(f"  wrote {', '.join(str(p) for p in written)}")
     return DesignResult(
         deviations,
@@ -805,6 +968,10 @@ def _design(
         tuple(m.name for m in chosen_sites),
         tuple(written),
         (given_on_rows, designed_on_rows),
+        totals,
+        total_criterion,
+        designed_total_criterion,
+        (given_total_on_rows, designed_total_on_rows),
     )
 
 
