@@ -222,7 +222,8 @@ def test_a_whole_frame_fit_equals_the_reference(model_name: str, request: pytest
         assert summary.full_rank == full_rank
         finite = np.isfinite(expected)
         assert np.array_equal(np.isfinite(summary.covariance), finite)
-        assert np.abs(summary.covariance[finite] - expected[finite]).max() <= 1e-9 * np.abs(expected[finite]).max()
+        noise_part = summary.covariance - summary.model_covariance  # the model's part: tests/test_uncertainty.py
+        assert np.abs(noise_part[finite] - expected[finite]).max() <= 1e-9 * np.abs(expected[finite]).max()
         residuals = np.where(np.isfinite(measured).all(axis=1)[:, None], at.pixels - measured, np.nan)
         np.testing.assert_allclose(summary.residuals, residuals, atol=1e-7)
         assert summary.max_ring_px == pytest.approx((camera.fx * diameters / at.depths)[visible].max(), rel=1e-9)

@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 import vvstrack as vt
 from vvstrack.exceptions import InputError
 
-from .conftest import random_oblique_view, rotation_angle, xtion
+from .conftest import exact_camera, exact_model, random_oblique_view, rotation_angle, xtion
 
 NOISE_PX = 0.5
 
@@ -142,7 +142,9 @@ def test_covariance_matches_the_bound(printer: vt.ArticulatedModel, camera: vt.C
     truth = camera.project(printer.marker_positions(q_true))
     state = vt.Estimator(printer, camera, pixel_sigma=NOISE_PX).update(truth, 0.0)
     bound = vt.cramer_rao_bound(printer, camera, q_true, NOISE_PX)
-    np.testing.assert_allclose(state.covariance, bound, rtol=1e-6, atol=1e-14)
+    np.testing.assert_allclose(state.covariance - state.model_covariance, bound, rtol=1e-6, atol=1e-14)
+    exact = vt.Estimator(exact_model(printer), exact_camera(camera), pixel_sigma=NOISE_PX)
+    np.testing.assert_allclose(exact.update(truth, 0.0).covariance, bound, rtol=1e-6, atol=1e-14)
 
 
 def test_virtual_distance_joint_converges_to_the_physical_distance(
@@ -356,7 +358,8 @@ def test_a_rejected_marker_is_named_and_the_covariance_is_the_inliers(
 ) -> None:
     q_true = paper_test_view(printer)
     truth = camera.project(printer.marker_positions(q_true))
-    estimator = vt.Estimator(printer, camera, pixel_sigma=0.5)
+    # declared exact: 1 mm of placement (the default) is 0.9 px here, and six rings cannot then tell m1 from m3
+    estimator = vt.Estimator(exact_model(printer), exact_camera(camera), pixel_sigma=0.5)
     estimator.update(truth, 0.0)
     bad = truth.copy()
     bad[1] += (25.0, -10.0)

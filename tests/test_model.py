@@ -187,12 +187,11 @@ MARKERS_OK = "urdf: object.urdf\nmarkers:\n  - {name: m, link: a, xyz: [0, 0, 0]
             r"initial_guess\.joints\.j: 3\.0 is outside the limits",
         ),
         (MARKERS_OK + "initial_guess: {joints: {k: 0.0}}\n", URDF_OK, r"initial_guess\.joints\.k: no such joint"),
-        pytest.param(  # markers_file's norm overflows (and warns): the zero vector it gives is refused here
-            MARKERS_OK + "virtual_joints:\n  - {name: v, type: prismatic, parent: a, child: c, axis: [1.0e+200, 0, 0], "
+        (  # a huge axis is a direction (scaled before its norm), a zero one is refused
+            MARKERS_OK + "virtual_joints:\n  - {name: v, type: prismatic, parent: a, child: c, axis: [0, 0, 0], "
             "limits: [0, 1]}\n",
             URDF_OK,
-            r"virtual_joints\.v\.axis: is zero or too large to normalise: write a unit vector",
-            marks=pytest.mark.filterwarnings("ignore:overflow encountered:RuntimeWarning"),
+            r"virtual_joints\.v\.axis: must be a non-zero vector",
         ),
         ("urdf: object.urdf\nmarkers: [\n", URDF_OK, r"line \d+: not valid YAML"),
     ],

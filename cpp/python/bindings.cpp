@@ -26,12 +26,13 @@ vvstrack::Model make_model(const std::vector<std::string>& names, const Eigen::V
                            const Array& translations, const std::vector<std::string>& types, const Array& axes,
                            const Vector& lower, const Vector& upper, const Eigen::VectorXi& marker_joints,
                            const Array& marker_positions, const Eigen::VectorXi& mimic, const Vector& scaling,
-                           const Vector& offset) {
+                           const Vector& offset, const Array& marker_covariances) {
   const auto n = static_cast<Eigen::Index>(names.size());
   const bool mimics = mimic.size() != 0;
   if (parents.size() != n || rotations.rows() != 3 * n || translations.rows() != n || axes.rows() != n ||
       static_cast<Eigen::Index>(types.size()) != n || lower.size() != n || upper.size() != n ||
       marker_positions.rows() != marker_joints.size() ||
+      (marker_covariances.size() && (marker_covariances.rows() != 3 * marker_joints.size() || marker_covariances.cols() != 3)) ||
       (mimics && (mimic.size() != n || scaling.size() != n || offset.size() != n)))
     throw std::invalid_argument("Model: inconsistent array sizes");
   std::vector<vvstrack::Joint> joints(n);
@@ -62,6 +63,7 @@ vvstrack::Model make_model(const std::vector<std::string>& names, const Eigen::V
   for (Eigen::Index i = 0; i < marker_joints.size(); ++i) {
     markers[i].joint = marker_joints[i];
     markers[i].position = marker_positions.row(i).transpose();
+    if (marker_covariances.size()) markers[i].covariance = marker_covariances.middleRows<3>(3 * i);
   }
   return vvstrack::Model(std::move(joints), std::move(markers));
 }
@@ -148,17 +150,23 @@ class Packer {
   double* at_;
 };
 
-/// The size of a summary in a buffer: covariance (nv * nv) | residuals (2p) | precision (nv) | checks (nv).
-Eigen::Index summary_size(const vvstrack::Model& model) { return model.nv() * (model.nv() + 2) + 2 * model.n_markers(); }
+/// The size of a summary in a buffer: covariance (nv * nv) | residuals (2p) | precision (nv) | checks (nv) |
+/// model covariance (nv * nv).
+Eigen::Index summary_size(const vvstrack::Model& model) {
+  return model.nv() * (2 * model.nv() + 2) + 2 * model.n_markers();
+}
 
 void put_summary(Packer& packer, const vvstrack::Summary& summary) {
   packer.put(summary.covariance).put(summary.residuals).put(summary.precision).put(summary.checks);
+  packer.put(summary.model_covariance);
 }
 
 /// A summary as Python unpacks it: the block's tail is covariance (nv * nv) | residuals (2p) | precision
-/// (nv) | checks (nv); the tuple's is (full rank, largest ring [px], precision finite, checked).
+/// (nv) | checks (nv) | model covariance (nv * nv); the tuple's is (full rank, largest ring [px], precision
+/// finite, checked, model residual [px^2], model marker variance [px^2]).
 nb::tuple summary_flags(const vvstrack::Summary& summary) {
-  return nb::make_tuple(summary.full_rank, summary.max_ring_px, summary.precision.allFinite(), summary.checked);
+  return nb::make_tuple(summary.full_rank, summary.max_ring_px, summary.precision.allFinite(), summary.checked,
+                        summary.model_residual, summary.model_marker);
 }
 
 void check_diameters(const vvstrack::Model& model, const Vector& ring_diameters) {
@@ -212,15 +220,18 @@ NB_MODULE(_core, m) {
                        const Array& translations, const std::vector<std::string>& types, const Array& axes,
                        const Vector& lower, const Vector& upper, const Eigen::VectorXi& marker_joints,
                        const Array& marker_positions, const Eigen::VectorXi& mimic, const Vector& scaling,
-                       const Vector& offset) {
+                       const Vector& offset, const Array& marker_covariances) {
              return make_model(names, parents, rotations, translations, types, axes, lower, upper, marker_joints,
-                               marker_positions, mimic, scaling, offset);
+                               marker_positions, mimic, scaling, offset, marker_covariances);
            }),
            "names"_a, "parents"_a, "rotations"_a, "translations"_a, "types"_a, "axes"_a, "lower"_a, "upper"_a,
            "marker_joints"_a, "marker_positions"_a, "mimic"_a, "scaling"_a, "offset"_a,
+           "marker_covariances"_a = RowMatrix(0, 3),
            "The tree; ``mimic`` (n,) the index each joint follows (-1: its own), with ``scaling`` and ``offset`` "
-           "(empty arrays: no mimic joint).")
+           "(empty arrays: no mimic joint); ``marker_covariances`` (3p, 3) each marker position's covariance in its "
+           "joint frame [m^2] (empty: exact).")
       .def_prop_ro("nq", &vvstrack::Model::nq)
+      .def_prop_ro("uncertain", &vvstrack::Model::uncertain)
       .def_prop_ro("nv", &vvstrack::Model::nv)
       .def("neutral", &vvstrack::Model::neutral)
       .def("integrate",
@@ -265,10 +276,26 @@ NB_MODULE(_core, m) {
 
   nb::class_<vvstrack::Camera>(m, "Camera", "A pinhole camera with OpenCV's distortion models.")
       .def(nb::new_([](double fx, double fy, double cx, double cy, double skew, const std::string& model,
-                       const std::vector<double>& k) {
-             return vvstrack::Camera(fx, fy, cx, cy, skew, distortion(model), k);
+                       const std::vector<double>& k, const std::vector<double>& intrinsics_std) {
+             return vvstrack::Camera(fx, fy, cx, cy, skew, distortion(model), k, intrinsics_std);
            }),
-           "fx"_a, "fy"_a, "cx"_a, "cy"_a, "skew"_a, "model"_a, "coefficients"_a)
+           "fx"_a, "fy"_a, "cx"_a, "cy"_a, "skew"_a, "model"_a, "coefficients"_a,
+           "intrinsics_std"_a = std::vector<double>{},
+           "``intrinsics_std``: one-sigma of fx, fy, cx, cy [px] and the coefficients (empty: exact).")
+      .def_prop_ro("uncertain", &vvstrack::Camera::uncertain)
+      .def(
+          "intrinsics_jacobian",
+          [](const vvstrack::Camera& camera, const Array& points) {
+            if (points.cols() != 3) throw std::invalid_argument("intrinsics_jacobian: expected (N, 3) points");
+            RowMatrix out(2 * points.rows(), camera.n_intrinsics());
+            Eigen::Matrix<double, 2, Eigen::Dynamic> B(2, camera.n_intrinsics());
+            for (Eigen::Index i = 0; i < points.rows(); ++i) {
+              camera.intrinsics_jacobian(points.row(i).transpose(), B);
+              out.middleRows<2>(2 * i) = B;
+            }
+            return out;
+          },
+          "points"_a, "d(u, v) / d(fx, fy, cx, cy, coefficients...) of points (N, 3) in F_c, as (2N, n).")
       .def("project", [](const vvstrack::Camera& camera, const Array& points) {
         if (points.cols() != 3) throw std::invalid_argument("project: expected (N, 3) points");
         RowMatrix pixels(points.rows(), 2), J(2 * points.rows(), 3);
@@ -337,13 +364,15 @@ NB_MODULE(_core, m) {
             put_summary(packer.put(s.reprojection.q).put(f.step), summary);
             return nb::make_tuple(s.cost, s.iterations, static_cast<int>(s.status), f.worst_norm, f.n_visible,
                                   f.n_active, f.dof, summary.full_rank, summary.max_ring_px,
-                                  summary.precision.allFinite(), summary.checked);
+                                  summary.precision.allFinite(), summary.checked, summary.model_residual,
+                                  summary.model_marker);
           },
           "q"_a, "measured"_a, "settings"_a, "sigma"_a, "out"_a,
           "A frame's least-squares fit from q and its summary in one call (markers: the finite rows of measured; "
           "the settings' estimated columns, iteration budget, tolerance and depth): (cost, iterations, status, worst "
-          "marker norm, n visible, n active, dof, full rank, largest ring [px], precision finite, checked); out receives q "
-          "(nq) | step from q (nv) | covariance (nv * nv) | residuals (2p) | precision (nv) | checks (nv).")
+          "marker norm, n visible, n active, dof, full rank, largest ring [px], precision finite, checked, model residual "
+          "[px^2], model marker variance [px^2]); out receives q (nq) | step from q (nv) | covariance (nv * nv) | "
+          "residuals (2p) | precision (nv) | checks (nv) | model covariance (nv * nv).")
       .def(
           "summarize",
           [](vvstrack::Solver& solver, const Vector& q, const Array& measured,
@@ -356,14 +385,15 @@ NB_MODULE(_core, m) {
             check_out(out, summary_size(model), "summarize");
             vvstrack::Summary summary;
             vvstrack::summarize(solver.reproject(q), measured, visible, active, estimated, sigma, ring_diameters,
-                                solver.camera().fx, summary);
+                                solver.camera().fx, summary, &solver.model(), &solver.camera());
             Packer packer(out);
             put_summary(packer, summary);
             return summary_flags(summary);
           },
           "q"_a, "measured"_a, "visible"_a, "active"_a, "estimated"_a, "sigma"_a, "ring_diameters"_a, "out"_a,
           "(full rank, largest ring [px], precision finite, checked) of the visible markers at q; out receives covariance "
-          "(nv * nv) | residuals (2p) | precision (nv) | checks (nv).")
+          "(nv * nv) | residuals (2p) | precision (nv) | checks (nv) | model covariance (nv * nv); the flags end with the "
+          "model residual and marker variance [px^2].")
       .def(
           "vvs_frame",
           [](vvstrack::Solver& solver, const Vector& q, const Array& measured, const Array& feedforward,
@@ -387,7 +417,8 @@ NB_MODULE(_core, m) {
             put_summary(packer.put(s.norms_after, p), s.summary);
             return nb::make_tuple(s.moved, s.weighted, s.scale, s.cost_after, static_cast<int>(s.norms.size()),
                                   static_cast<int>(s.active.count()), s.summary.full_rank, s.summary.max_ring_px,
-                                  s.summary.precision.allFinite(), s.summary.checked);
+                                  s.summary.precision.allFinite(), s.summary.checked, s.summary.model_residual,
+                                  s.summary.model_marker);
           },
           "q"_a, "measured"_a, "feedforward"_a, "previous_velocity"_a, "previous_base_velocity"_a, "period"_a,
           "sigma"_a, "settings"_a, "out"_a,
@@ -395,7 +426,8 @@ NB_MODULE(_core, m) {
           "weighted, scale, cost after, m visible, n active, full rank, largest ring [px], precision finite, checked); out "
           "receives q (nq) | velocity (nv) | base velocity (3) | weights, norms, norms after (each p slots, the m "
           "visible first, NaN-padded) | the summary of every visible marker after the step: covariance (nv * nv) | "
-          "residuals (2p) | precision (nv) | checks (nv).");
+          "residuals (2p) | precision (nv) | checks (nv) | model covariance (nv * nv); the flags end with the model "
+          "residual and marker variance [px^2].");
 
   nb::class_<FrameSettings>(m, "FrameSettings", "An estimator's per-frame constants: columns, rings, options.")
       .def(

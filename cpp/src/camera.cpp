@@ -8,7 +8,7 @@
 namespace vvstrack {
 
 Camera::Camera(double fx_, double fy_, double cx_, double cy_, double skew_, Distortion model_,
-               const std::vector<double>& coefficients)
+               const std::vector<double>& coefficients, const std::vector<double>& std_)
     : fx(fx_), fy(fy_), cx(cx_), cy(cy_), skew(skew_), model(model_) {
   const std::size_t size = model == Distortion::PlumbBob ? 5 : model == Distortion::RationalPolynomial ? 8 : 4;
   if (coefficients.size() > size) throw std::invalid_argument("camera: too many distortion coefficients");
@@ -19,6 +19,77 @@ Camera::Camera(double fx_, double fy_, double cx_, double cy_, double skew_, Dis
     any = any || coefficients[i] != 0.0;
   }
   distortion_free_ = model != Distortion::Equidistant && !any;
+  const int n = n_intrinsics();
+  if (std_.size() > static_cast<std::size_t>(n))
+    throw std::invalid_argument("camera: more intrinsics standard deviations than intrinsics");
+  intrinsics_std.setZero(n);
+  for (std::size_t i = 0; i < std_.size(); ++i) {
+    if (!(std_[i] >= 0.0 && std::isfinite(std_[i])))
+      throw std::invalid_argument("camera: intrinsics standard deviations must be finite and non-negative");
+    intrinsics_std[static_cast<Eigen::Index>(i)] = std_[i];
+    uncertain_ = uncertain_ || std_[i] > 0.0;
+  }
+}
+
+int Camera::n_intrinsics() const {
+  return 4 + (model == Distortion::PlumbBob ? 5 : model == Distortion::RationalPolynomial ? 8 : 4);
+}
+
+bool Camera::intrinsics_jacobian(const Vec3& P, Eigen::Matrix<double, 2, Eigen::Dynamic>& B) const {
+  const int n = n_intrinsics();
+  B.setZero(2, n);
+  if (!(P.z() > 0.0)) {
+    B.setConstant(std::numeric_limits<double>::quiet_NaN());
+    return false;
+  }
+  const double x = P.x() / P.z(), y = P.y() / P.z();
+  double xd, yd;
+  Eigen::Matrix2d D;
+  distort(x, y, xd, yd, D);
+  // u = fx xd + skew yd + cx, v = fy yd + cy
+  B(0, 0) = xd;
+  B(1, 1) = yd;
+  B(0, 2) = 1.0;
+  B(1, 3) = 1.0;
+  // d(xd, yd) / d coefficient, then through (fx, skew; 0, fy)
+  Eigen::Matrix<double, 2, Eigen::Dynamic> d(2, n - 4);
+  d.setZero();
+  if (model == Distortion::Equidistant) {
+    const double r = std::sqrt(x * x + y * y), theta = std::atan(r), t2 = theta * theta;
+    const double s = r < 1e-12 ? 1.0 : theta / r;  // theta_d = theta (1 + k1 t^2 + ...), xd = theta_d / r x
+    double power = t2;
+    for (int i = 0; i < 4; ++i, power *= t2) {
+      d(0, i) = s * power * x;
+      d(1, i) = s * power * y;
+    }
+  } else {
+    const double r2 = x * x + y * y, xy = x * y;
+    double denominator = 1.0, numerator = 1.0 + r2 * (k[0] + r2 * (k[1] + r2 * k[4]));
+    if (model == Distortion::RationalPolynomial) denominator = 1.0 + r2 * (k[5] + r2 * (k[6] + r2 * k[7]));
+    const double r4 = r2 * r2, r6 = r4 * r2;
+    const double radial[3] = {r2 / denominator, r4 / denominator, r6 / denominator};  // d radial / d k1, k2, k3
+    d(0, 0) = x * radial[0];
+    d(1, 0) = y * radial[0];
+    d(0, 1) = x * radial[1];
+    d(1, 1) = y * radial[1];
+    d(0, 2) = 2 * xy;  // p1
+    d(1, 2) = r2 + 2 * y * y;
+    d(0, 3) = r2 + 2 * x * x;  // p2
+    d(1, 3) = 2 * xy;
+    d(0, 4) = x * radial[2];
+    d(1, 4) = y * radial[2];
+    if (model == Distortion::RationalPolynomial) {
+      const double q = numerator / (denominator * denominator);  // d radial / d k4.. = -num / den^2 r2^i
+      const double powers[3] = {r2, r4, r6};
+      for (int i = 0; i < 3; ++i) {
+        d(0, 5 + i) = -x * q * powers[i];
+        d(1, 5 + i) = -y * q * powers[i];
+      }
+    }
+  }
+  B.row(0).tail(n - 4) = fx * d.row(0) + skew * d.row(1);
+  B.row(1).tail(n - 4) = fy * d.row(1);
+  return true;
 }
 
 void Camera::distort(double x, double y, double& xd, double& yd, Eigen::Matrix2d& D) const {

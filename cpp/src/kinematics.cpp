@@ -89,6 +89,8 @@ Model::Model(std::vector<Joint> joints, std::vector<Marker> markers)
   }
   for (const Marker& marker : markers_) {
     if (marker.joint < -1 || marker.joint >= n) throw std::invalid_argument("marker " + marker.name + ": bad joint");
+    if (!marker.covariance.allFinite()) throw std::invalid_argument("marker " + marker.name + ": covariance not finite");
+    uncertain_ = uncertain_ || marker.covariance.cwiseAbs().maxCoeff() > 0.0;
     std::vector<int> chain;
     for (int j = marker.joint; j >= 0; j = joints_[j].parent) chain.insert(chain.begin(), j);
     chains_.push_back(std::move(chain));
@@ -323,6 +325,34 @@ void reproject(const Model& model, const Camera& camera, const Eigen::VectorXd& 
       // a mimic joint moves with the joint it follows, ``scaling`` times as fast
       rows.col(model.idx_v(j)) += (joint.mimic < 0 ? 1.0 : joint.scaling) * (D * dP);
     }
+  }
+}
+
+void model_error_terms(const Model& model, const Camera& camera, const Eigen::VectorXd& q, const Mask& visible,
+                       RowMatrix& placement, RowMatrix& intrinsics) {
+  const int p = model.n_markers(), n = camera.n_intrinsics();
+  const int m = static_cast<int>(visible.count());
+  placement.setZero(2 * m, 2);
+  intrinsics.setZero(2 * m, camera.uncertain() ? n : 0);
+  const Frames& f = joint_frames(model, q);
+  Eigen::Matrix<double, 2, 3> D;
+  Eigen::Matrix<double, 2, Eigen::Dynamic> B(2, n);
+  for (int i = 0, row = 0; i < p; ++i) {
+    if (!visible[i]) continue;
+    const Marker& marker = model.markers()[i];
+    const Vec3 P = marker_position(model, f, i);
+    Vec2 uv;
+    camera.project(P, uv, D);
+    if (model.uncertain()) {
+      const Mat3& R = marker.joint < 0 ? f.R0 : f.rotations[marker.joint];
+      const Eigen::Matrix<double, 2, 3> DR = D * R;
+      placement.middleRows<2>(row) = DR * marker.covariance * DR.transpose();
+    }
+    if (camera.uncertain()) {
+      camera.intrinsics_jacobian(P, B);
+      intrinsics.middleRows<2>(row) = B;
+    }
+    row += 2;
   }
 }
 

@@ -326,8 +326,79 @@ void redundancy_checks(const RowMatrix& A, const Mask& active, double sigma, con
     if (!std::isfinite(out[columns[c]])) out[columns[c]] = 0.0;
 }
 
+namespace {
+
+/// Adds to ``out`` the covariance the model's errors give the estimate (first order): with the pixel errors'
+/// covariance C = blockdiag(C_i) + B S B^T (C_i a marker's placement, B = d pixels / d intrinsics, S their
+/// variances) and G = (A^T A)^-1 A^T, the estimate moves by -G (pixel error), so its covariance gains
+/// G C G^T; the residual keeps tr((I - A G) C) of it.
+void add_model_errors(const RowMatrix& A, const Mask& active, double sigma, const Model& model, const Camera& camera,
+                      const Reprojection& r, const Mask& visible, Summary& out) {
+  thread_local RowMatrix placement, intrinsics, AB;
+  thread_local Eigen::MatrixXd inverse, M;
+  thread_local std::vector<int> columns;
+  const int k = static_cast<int>(A.cols()), m = static_cast<int>(A.rows() / 2);
+  columns.clear();
+  for (int j = 0; j < active.size(); ++j)
+    if (active[j]) columns.push_back(j);
+  inverse.resize(k, k);
+  const double variance = sigma * sigma;
+  for (int a = 0; a < k; ++a)
+    for (int b = 0; b < k; ++b) inverse(a, b) = out.covariance(columns[a], columns[b]) / variance;
+  if (!inverse.allFinite()) return;
+  model_error_terms(model, camera, r.q, visible, placement, intrinsics);
+  // M = A^T C A, split into the placements' (block diagonal C) and the intrinsics' (B S S B^T) parts
+  M.setZero(k, k);
+  double trace = 0.0;
+  for (int i = 0; i < m; ++i) {
+    const auto Ai = A.middleRows<2>(2 * i);
+    const Eigen::Matrix2d Ci = placement.middleRows<2>(2 * i);
+    M.noalias() += Ai.transpose() * Ci * Ai;
+    trace += Ci.trace();
+  }
+  thread_local RowMatrix residual_BS;  // (I - A G) B S: what the intrinsics' errors leave in the residual
+  const bool intrinsic = intrinsics.cols() > 0;
+  Eigen::MatrixXd Mi;
+  if (intrinsic) {
+    residual_BS = intrinsics * camera.intrinsics_std.asDiagonal();
+    trace += residual_BS.squaredNorm();
+    AB.noalias() = A.transpose() * residual_BS;
+    Mi.noalias() = AB * AB.transpose();
+    const Eigen::MatrixXd IAB = inverse * AB;
+    residual_BS.noalias() -= A * IAB;
+  }
+  const Eigen::MatrixXd Mp = M;
+  if (intrinsic) M += Mi;
+  const Eigen::MatrixXd IM = inverse * M;
+  const Eigen::MatrixXd added = IM * inverse;
+  out.model_residual = std::max(0.0, trace - IM.trace());
+  // each marker's residual covariance block [(I - A G) C (I - A G)^T]_ii; with H_i = A_i (A^T A)^-1 A_i^T, the
+  // placements give C_i - H_i C_i - C_i H_i + A_i (A^T A)^-1 Mp (A^T A)^-1 A_i^T; its largest eigenvalue is
+  // the variance the per-marker test allows for
+  const Eigen::MatrixXd IMpI = inverse * Mp * inverse;
+  for (int i = 0; i < m; ++i) {
+    const auto Ai = A.middleRows<2>(2 * i);
+    const Eigen::Matrix2d Ci = placement.middleRows<2>(2 * i);
+    const Eigen::Matrix2d Hi = Ai * inverse * Ai.transpose();
+    Eigen::Matrix2d block = Ci - Hi * Ci - Ci * Hi.transpose() + Ai * IMpI * Ai.transpose();
+    if (intrinsic) block.noalias() += residual_BS.middleRows<2>(2 * i) * residual_BS.middleRows<2>(2 * i).transpose();
+    const double half = 0.5 * block.trace(), det = block.determinant();
+    const double largest = half + std::sqrt(std::max(0.0, half * half - det));
+    out.model_marker = std::max(out.model_marker, largest);
+  }
+  for (int a = 0; a < k; ++a)
+    for (int b = 0; b < k; ++b) {
+      const double v = 0.5 * (added(a, b) + added(b, a));
+      out.model_covariance(columns[a], columns[b]) = v;
+      out.covariance(columns[a], columns[b]) += v;
+    }
+}
+
+}  // namespace
+
 void summarize(const Reprojection& r, const RowMatrix& measured, const Mask& visible, const Mask& active,
-               const Mask& estimated, double sigma, const Eigen::VectorXd& ring_diameters, double fx, Summary& out) {
+               const Mask& estimated, double sigma, const Eigen::VectorXd& ring_diameters, double fx, Summary& out,
+               const Model* model, const Camera* camera) {
   const int p = static_cast<int>(r.pixels.rows());
   int m = 0;
   for (int i = 0; i < p; ++i) m += visible[i];
@@ -358,6 +429,10 @@ void summarize(const Reprojection& r, const RowMatrix& measured, const Mask& vis
   out.precision = out.covariance.diagonal().cwiseAbs().cwiseSqrt() / sigma;
   redundancy_checks(A, active, sigma, out.covariance, out.full_rank, out.checks);
   out.checked = out.checks.minCoeff() >= kCheckedRedundancy;
+  out.model_covariance.setZero(active.size(), active.size());
+  out.model_residual = out.model_marker = 0.0;
+  if (model && camera && (model->uncertain() || camera->uncertain()) && m > 0)
+    add_model_errors(A, active, sigma, *model, *camera, r, visible, out);
   for (int j = 0; j < active.size(); ++j)
     if (estimated[j] && !active[j]) out.covariance(j, j) = std::numeric_limits<double>::infinity();
 }
@@ -374,7 +449,7 @@ const FrameFit& Solver::fit(const Eigen::VectorXd& q0, const RowMatrix& measured
   out.worst_norm = solution.norms.size() ? solution.norms.maxCoeff() : 0.0;
   model_.difference(q0, solution.reprojection.q, out.step);
   summarize(solution.reprojection, measured, out.visible, out.active, estimated, options.noise_px, ring_diameters,
-            camera_.fx, out.summary);
+            camera_.fx, out.summary, &model_, &camera_);
   return out;
 }
 

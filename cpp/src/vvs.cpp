@@ -147,7 +147,7 @@ const VvsStep& Solver::vvs_frame(const Eigen::VectorXd& q, const RowMatrix& meas
   model_.observed(measured, estimated, out.visible, out.active);  // vvs_step reads them before writing out
   vvs_step(q, measured, out.visible, out.active, feedforward, previous_velocity, previous_base_velocity, options);
   summarize(out.reprojection, measured, out.visible, out.active, estimated, options.noise_px, ring_diameters,
-            camera_.fx, out.summary);
+            camera_.fx, out.summary, &model_, &camera_);
   return out;
 }
 

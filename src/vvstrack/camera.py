@@ -10,6 +10,7 @@ is the centre of the top-left pixel. Distortion models are OpenCV's:
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
@@ -27,6 +28,13 @@ from .exceptions import InputError
 DISTORTION_SIZES = {"plumb_bob": 5, "rational_polynomial": 8, "equidistant": 4}
 #: Shorter coefficient lists a calibration file may give (none; OpenCV's k1 k2 p1 p2 without k3).
 _FILE_COEFFICIENTS = {"plumb_bob": (0, 4), "rational_polynomial": (0,), "equidistant": (0,)}
+#: The one-sigma assumed when a camera file gives no ``intrinsics_std``: what a good checkerboard
+#: calibration leaves (fraction of the focal lengths, principal point [px], k1 and k2).
+DEFAULT_FOCAL_STD = 0.005
+DEFAULT_CENTRE_STD_PX = 2.0
+DEFAULT_RADIAL_STD = 0.01
+#: Entries of OpenCV's ``stdDeviationsIntrinsics`` (fx fy cx cy k1 k2 p1 p2 k3 k4 k5 k6 s1..s4 tx ty).
+_OPENCV_STD_ENTRIES = 18
 
 
 @dataclass(frozen=True)
@@ -41,6 +49,11 @@ class Camera:
         distortion: coefficients of that model in OpenCV's order; missing trailing ones are zero.
         skew: K[0, 1] [px], zero for every usual calibration.
         name: camera name (from the calibration file, else empty).
+        intrinsics_std: one-sigma of the intrinsics in OpenCV's ``stdDeviationsIntrinsics`` order (fx, fy,
+            cx, cy [px], then the model's coefficients; missing trailing ones are zero; entries past the
+            model's, such as OpenCV's thin-prism terms, are ignored), ``0`` for an exact camera, or None for
+            the defaults of a good checkerboard calibration (0.5 % of fx and fy, 2 px on cx and cy, 0.01 on
+            k1 and k2). Their effect on the estimate enters every covariance (:attr:`std_intrinsics`).
 
     Raises:
         InputError: non-positive focal length or size, unknown model, too many coefficients.
@@ -56,6 +69,7 @@ class Camera:
     distortion: tuple[float, ...] = field(default=())
     skew: float = 0.0
     name: str = ""
+    intrinsics_std: tuple[float, ...] | float | None = None
     _distortion_free: bool = field(default=False, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -88,6 +102,37 @@ class Camera:
         )
         object.__setattr__(self, "width", int(self.width))
         object.__setattr__(self, "height", int(self.height))
+        object.__setattr__(self, "intrinsics_std", _intrinsics_std(self.intrinsics_std, size))
+
+    @property
+    def uses_default_std(self) -> bool:
+        """No ``intrinsics_std`` was given: :attr:`std_intrinsics` are the documented defaults."""
+        return self.intrinsics_std is None
+
+    @property
+    def std_intrinsics(self) -> np.ndarray:
+        """(4 + coefficients,) one-sigma of fx, fy, cx, cy [px] and of each coefficient (defaults if none given)."""
+        if self.intrinsics_std is not None:
+            return np.array(self.intrinsics_std, dtype=float)
+        std = np.zeros(4 + len(self.distortion))
+        std[:4] = (
+            DEFAULT_FOCAL_STD * self.fx,
+            DEFAULT_FOCAL_STD * self.fy,
+            DEFAULT_CENTRE_STD_PX,
+            DEFAULT_CENTRE_STD_PX,
+        )
+        std[4:6] = DEFAULT_RADIAL_STD
+        return std
+
+    def with_intrinsics(self, values: npt.ArrayLike, std: npt.ArrayLike | float | None = None) -> Camera:
+        """This camera with (fx, fy, cx, cy, coefficients...) replaced by ``values`` and its one-sigma by ``std``."""
+        v = np.asarray(values, dtype=float).reshape(-1)
+        if v.size != 4 + len(self.distortion):
+            raise InputError("argument", "intrinsics", f"expected {4 + len(self.distortion)} values, got {v.size}")
+        return dataclasses.replace(
+            self, fx=float(v[0]), fy=float(v[1]), cx=float(v[2]), cy=float(v[3]),
+            distortion=tuple(float(c) for c in v[4:]), intrinsics_std=None if std is None else _std_tuple(std),
+        )  # fmt: skip
 
     # -- loaders ------------------------------------------------------------------------------------
 
@@ -140,6 +185,7 @@ class Camera:
             require(data, "image_width", path),
             require(data, "image_height", path),
             str(data.get("camera_name") or ""),
+            _std_field(data.get("intrinsics_std"), path),
         )
 
     @classmethod
@@ -187,6 +233,7 @@ class Camera:
             require(data, "image_width", path),
             require(data, "image_height", path),
             "",
+            _std_field(data.get("intrinsics_std"), path),
         )
 
     @classmethod
@@ -199,6 +246,7 @@ class Camera:
         width: Any,
         height: Any,
         name: str,
+        intrinsics_std: tuple[float, ...] | None = None,
     ) -> Camera:
         if not np.allclose(K[2], (0.0, 0.0, 1.0)) or abs(K[1, 0]) > 0.0:
             raise InputError(path, "camera_matrix", "is not an upper-triangular camera matrix with K[2] = (0, 0, 1)")
@@ -228,6 +276,7 @@ class Camera:
                 distortion=tuple(float(c) for c in coefficients[:size]),
                 skew=float(K[0, 1]),
                 name=name,
+                intrinsics_std=intrinsics_std,
             )
         except InputError as error:
             raise InputError(path, error.field, error.problem) from None
@@ -245,6 +294,11 @@ class Camera:
             f"  data: [{fmt(repr(x) for x in self.distortion)}]\n"
             "rectification_matrix:\n  rows: 3\n  cols: 3\n  data: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]\n"
             f"projection_matrix:\n  rows: 3\n  cols: 4\n  data: [{fmt(repr(float(x)) for x in P)}]\n"
+            + (
+                ""
+                if self.intrinsics_std is None
+                else f"intrinsics_std: [{fmt(f'{x:.6g}' for x in self.intrinsics_std)}]\n"
+            )
         )
 
     # -- projection ---------------------------------------------------------------------------------
@@ -261,7 +315,10 @@ class Camera:
     @cached_property
     def core(self) -> _core.Camera:
         """This camera in the compiled core (:mod:`vvstrack._core`), which does every projection."""
-        return _core.Camera(self.fx, self.fy, self.cx, self.cy, self.skew, self.distortion_model, list(self.distortion))
+        return _core.Camera(
+            self.fx, self.fy, self.cx, self.cy, self.skew, self.distortion_model, list(self.distortion),
+            self.std_intrinsics.tolist(),
+        )  # fmt: skip
 
     def project_with_jacobian(self, points: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         """Pixels and their Jacobian with respect to the point.
@@ -302,6 +359,46 @@ class Camera:
             if np.nanmax(np.abs(dx) + np.abs(dy), initial=0.0) < 1e-13:
                 break
         return xy
+
+
+def _std_tuple(value: Any) -> tuple[float, ...]:
+    """``intrinsics_std`` as a tuple of floats: a list of non-negative numbers, or 0 (exact)."""
+    if isinstance(value, (int, float, np.floating, np.integer)) and not isinstance(value, bool):
+        if float(value) != 0.0:
+            raise InputError("argument", "intrinsics_std", f"a single number can only be 0 (exact), got {value}")
+        return ()
+    values = np.asarray(value, dtype=float).reshape(-1) if not isinstance(value, str) else None
+    if values is None or values.size < 4:
+        raise InputError(
+            "argument", "intrinsics_std", f"expected fx, fy, cx, cy and coefficients' sigmas, got {value!r}"
+        )
+    if not (np.all(np.isfinite(values)) and np.all(values >= 0)):
+        raise InputError("argument", "intrinsics_std", "every standard deviation must be finite and non-negative")
+    return tuple(float(x) for x in values)
+
+
+def _intrinsics_std(value: Any, size: int) -> tuple[float, ...] | None:
+    """A camera's ``intrinsics_std`` checked and sized to fx, fy, cx, cy and ``size`` coefficients (None: defaults)."""
+    if value is None:
+        return None
+    try:
+        std = _std_tuple(value)
+    except (TypeError, ValueError):
+        raise InputError("argument", "intrinsics_std", f"expected a list of numbers or 0, got {value!r}") from None
+    if len(std) > _OPENCV_STD_ENTRIES:
+        raise InputError("argument", "intrinsics_std", f"at most {_OPENCV_STD_ENTRIES} entries, got {len(std)}")
+    return (std + (0.0,) * (4 + size))[: 4 + size]
+
+
+def _std_field(value: Any, path: Path) -> tuple[float, ...] | float | None:
+    """A camera file's ``intrinsics_std``: a list, a ``{rows, cols, data}`` matrix, 0, or absent (None)."""
+    if value is None:
+        return None
+    if isinstance(value, dict):
+        value = value.get("data")
+    if isinstance(value, (list, tuple)):
+        return tuple(check_number(x, path, f"intrinsics_std[{i}]") for i, x in enumerate(value))
+    return check_number(value, path, "intrinsics_std")
 
 
 def _pixels(value: Any, path: Path, field: str) -> int:

@@ -16,9 +16,13 @@ import numpy as np
 from ._fields import check_matrix, check_name, check_number, check_vector, load_yaml_mapping, require
 from .exceptions import InputError
 from .rotations import matrix_from_rpy
+from .urdf import unit_axis
 
 #: Largest plausible distance or size in a markers file [m]: beyond it a value is a typo, not a layout.
 MAX_LENGTH_M = 1000.0
+#: One-sigma of a marker's position along each axis of its link when the file says nothing [m]: a ring
+#: glued where a drawing says, measured with a ruler.
+DEFAULT_POSITION_STD = 0.001
 
 
 @dataclass(frozen=True)
@@ -35,6 +39,8 @@ class Marker:
         inner_diameter: inner (white) diameter of the ring [m].
         calibrate: its position is only a guess, for ``vvstrack calibrate`` to refine.
         prior_std: one-sigma of that guess [m], or None (no prior: the recording alone decides).
+        position_std: (3,) one-sigma of ``position`` along the link's axes [m] (zeros: exact), or None for
+            :data:`DEFAULT_POSITION_STD` on each axis; it enters every covariance (:attr:`std`).
     """
 
     name: str
@@ -46,6 +52,14 @@ class Marker:
     inner_diameter: float = 0.016
     calibrate: bool = False
     prior_std: float | None = None
+    position_std: tuple[float, float, float] | None = None
+
+    @property
+    def std(self) -> np.ndarray:
+        """(3,) one-sigma of the position along the link's axes [m] (the default when none was given)."""
+        if self.position_std is None:
+            return np.full(3, DEFAULT_POSITION_STD)
+        return np.array(self.position_std, dtype=float)
 
 
 @dataclass(frozen=True)
@@ -207,11 +221,10 @@ def _position(value: Any, path: Path, field: str) -> np.ndarray:
 
 
 def _unit(value: Any, path: Path, field: str) -> np.ndarray:
-    vector = check_vector(value, 3, path, field)
-    norm = float(np.linalg.norm(vector))
-    if not norm > 1e-12:
+    vector = unit_axis(check_vector(value, 3, path, field))  # scaled first: 1e200 does not overflow
+    if vector is None:
         raise InputError(path, field, "must be a non-zero vector")
-    return vector / norm
+    return vector
 
 
 def _rotation(data: Mapping[str, Any], path: Path, prefix: str) -> np.ndarray:
@@ -259,7 +272,25 @@ def _marker(item: Any, index: int, defaults: Mapping[str, Any], path: Path) -> M
         inner_diameter=inner,
         calibrate=_flag(item.get("calibrate", False), path, field + "calibrate"),
         prior_std=None if prior is None else _length(prior, path, field + "prior_std"),
+        position_std=_position_std(item, defaults, path, field),
     )
+
+
+def _position_std(item: Mapping[str, Any], defaults: Mapping[str, Any], path: Path, field: str) -> tuple | None:
+    """A marker's ``std`` ([sx, sy, sz] or one number, link frame [m]), else ``defaults.position_std``, else None."""
+    if item.get("std") is not None:
+        value, where = item["std"], field + "std"
+    elif defaults.get("position_std") is not None:
+        value, where = defaults["position_std"], "defaults.position_std"
+    else:
+        return None
+    if isinstance(value, (list, tuple)):
+        std = check_vector(value, 3, path, where)
+    else:
+        std = np.full(3, check_number(value, path, where))
+    if np.any(std < 0) or np.any(std > MAX_LENGTH_M):
+        raise InputError(path, where, f"{[float(x) for x in std]} is not a standard deviation [m] (0 to 1000)")
+    return (float(std[0]), float(std[1]), float(std[2]))
 
 
 def _flag(value: Any, path: Path, field: str) -> bool:
@@ -331,6 +362,8 @@ def marker_entry(marker: Marker, defaults: Mapping[str, Any] | None = None) -> d
         value = getattr(marker, key)
         if defaults.get(key) != value:
             entry[key] = value
+    if marker.position_std is not None:
+        entry["std"] = [float(f"{x:.3g}") for x in marker.position_std]
     return entry
 
 

@@ -484,7 +484,16 @@ class ArticulatedModel:
             np.array(mimic if self.mimic_joints else [], dtype=np.int32),
             np.array(scaling if self.mimic_joints else [], dtype=float),
             np.array(offset if self.mimic_joints else [], dtype=float),
+            self._marker_covariances(),
         )
+
+    def _marker_covariances(self) -> np.ndarray:
+        """(3p, 3) each marker position's covariance in its joint's frame [m^2] (from the link frame's ``std``)."""
+        blocks = []
+        for marker, frame in zip(self.markers, self._marker_frames):
+            R = frame.placement.rotation  # link axes in the joint frame
+            blocks.append(R @ np.diag(np.square(marker.std)) @ R.T)
+        return np.vstack(blocks)
 
     def _configuration_from_guess(self, guess: InitialGuess) -> np.ndarray:
         q = self.default_guess()

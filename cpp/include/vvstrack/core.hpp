@@ -47,6 +47,9 @@ struct Marker {
   std::string name;
   int joint = -1;          ///< the joint whose frame carries it, -1 for F_o
   Vec3 position = Vec3::Zero();  ///< in that frame [m]
+  /// How uncertain that position is (a ring glued by hand), in the same frame [m^2]: its error moves the
+  /// marker's pixel by ``(d proj / d P) R Sigma R^T (d proj / d P)^T``, an error no averaging removes.
+  Mat3 covariance = Mat3::Zero();
 };
 
 /// The joint tree and its markers, with Pinocchio's configuration layout.
@@ -58,6 +61,8 @@ class Model {
   int nq() const { return nq_; }
   int nv() const { return nv_; }
   int n_markers() const { return static_cast<int>(markers_.size()); }
+  /// Some marker's position has a covariance (the model is not taken as exact).
+  bool uncertain() const { return uncertain_; }
   const std::vector<Joint>& joints() const { return joints_; }
   const std::vector<Marker>& markers() const { return markers_; }
   /// Where a joint's value is in q (a mimic joint: the followed joint's), and its tangent column.
@@ -94,6 +99,7 @@ class Model {
   std::vector<int> idx_q_, idx_v_;
   std::vector<std::vector<int>> chains_;
   int nq_ = 7, nv_ = 6;
+  bool uncertain_ = false;
 };
 
 enum class Distortion { PlumbBob, RationalPolynomial, Equidistant };
@@ -104,9 +110,20 @@ struct Camera {
   Distortion model = Distortion::PlumbBob;
   std::array<double, 8> k{};  ///< k1 k2 p1 p2 k3 k4 k5 k6, or k1 k2 k3 k4 (equidistant)
 
+  /// One-sigma of the intrinsics in OpenCV's ``stdDeviationsIntrinsics`` order: fx, fy, cx, cy [px], then
+  /// the model's coefficients (``n_intrinsics()`` entries; empty or zero: the camera is taken as exact).
+  Eigen::VectorXd intrinsics_std;
+
   Camera() = default;
-  Camera(double fx, double fy, double cx, double cy, double skew, Distortion model, const std::vector<double>& k);
+  Camera(double fx, double fy, double cx, double cy, double skew, Distortion model, const std::vector<double>& k,
+         const std::vector<double>& intrinsics_std = {});
   bool distortion_free() const { return distortion_free_; }
+  /// fx, fy, cx, cy and the model's coefficients: 9, 12 or 8.
+  int n_intrinsics() const;
+  /// Some intrinsic has a non-zero standard deviation.
+  bool uncertain() const { return uncertain_; }
+  /// d(u, v) / d(fx, fy, cx, cy, coefficients...) of a point in F_c (2 x n_intrinsics); false when z <= 0.
+  bool intrinsics_jacobian(const Vec3& P, Eigen::Matrix<double, 2, Eigen::Dynamic>& B) const;
   /// Pixel of a point in F_c and d(u, v) / d(X, Y, Z); false (and NaN) when z <= 0.
   bool project(const Vec3& P, Vec2& uv, Eigen::Matrix<double, 2, 3>& J) const;
   /// Undistorted normalised coordinates (X/Z, Y/Z) of a pixel: the distortion inverted by Newton's method.
@@ -116,6 +133,7 @@ struct Camera {
 
  private:
   bool distortion_free_ = true;
+  bool uncertain_ = false;
 };
 
 /// The model's markers seen through the camera at one configuration (every marker, seen or not).
@@ -139,6 +157,12 @@ void marker_loci(const Model& model, const Eigen::VectorXd& q, const Eigen::Vect
 
 /// Projection and the articulation matrix A = (d proj / d P) (d P / d v) of every marker.
 void reproject(const Model& model, const Camera& camera, const Eigen::VectorXd& q, Reprojection& out);
+
+/// What the model's own errors do to the ``visible`` markers' pixels at q, stacked like A's rows (2 m):
+/// ``placement`` (2 m, 2), each marker's 2 x 2 pixel covariance from its position's covariance
+/// (Marker::covariance), and ``intrinsics`` (2 m, n_intrinsics), d pixels / d intrinsics.
+void model_error_terms(const Model& model, const Camera& camera, const Eigen::VectorXd& q, const Mask& visible,
+                       RowMatrix& placement, RowMatrix& intrinsics);
 
 /// Robust losses on a marker's residual norm in noise units (rho(r) ~ r^2 / 2 near 0).
 enum class Loss { None, Squared, Huber, Cauchy, Tukey };
@@ -197,6 +221,12 @@ struct Summary {
                                ///< visible rows that move each column, summed (infinite for inactive columns):
                                ///< a parameter whose rows sum to about 0 is fixed by them exactly, nothing checks it
   bool checked = true;         ///< every active column's checks reach kCheckedRedundancy
+  /// (nv, nv) the part of ``covariance`` the model's errors give, to first order: with G = (A^T A)^-1 A^T
+  /// and the pixel errors' covariance C of the camera's intrinsics and the markers' positions,
+  /// G C G^T (included in ``covariance``; zero when camera and model are taken as exact).
+  Eigen::MatrixXd model_covariance;
+  double model_residual = 0;   ///< E ||e||^2 the model's errors add to the fit's residual: tr((I - A G) C) [px^2]
+  double model_marker = 0;     ///< the largest variance they add to one marker's residual, in any direction [px^2]
 };
 
 /// One update of the paper's law (eq. 5) integrated with eq. 6, robustly weighted.
@@ -220,8 +250,11 @@ struct VvsStep {
 /// The covariance, residuals and ring sizes of the visible markers at a reprojection. ``estimated``
 /// (nv) are the columns the caller estimates: those no visible marker moves (not ``active``) are
 /// unobserved and get an infinite variance; the others outside ``active`` (locked) keep zero rows.
+/// With ``model`` and ``camera`` (the reprojection's), the model's errors are added to the covariance
+/// (Summary::model_covariance); without them the model is taken as exact.
 void summarize(const Reprojection& r, const RowMatrix& measured, const Mask& visible, const Mask& active,
-               const Mask& estimated, double sigma, const Eigen::VectorXd& ring_diameters, double fx, Summary& out);
+               const Mask& estimated, double sigma, const Eigen::VectorXd& ring_diameters, double fx, Summary& out,
+               const Model* model = nullptr, const Camera* camera = nullptr);
 
 /// One frame's least-squares fit (Solver::fit): the markers and columns it used, and its summary.
 struct FrameFit {

@@ -23,8 +23,20 @@ def chi_square_quantile(dof: int, false_alarm: float) -> float:
     return float(chdtri(dof, false_alarm))
 
 
-def residuals_consistent(cost: float, worst_norm: float, dof: int, noise_px: float, false_alarm: float) -> bool:
+def residuals_consistent(
+    cost: float,
+    worst_norm: float,
+    dof: int,
+    noise_px: float,
+    false_alarm: float,
+    model_per_dof: float = 0.0,
+    model_marker: float = 0.0,
+) -> bool:
     """Chi-square test of a fit: the whole residual and every single marker's.
+
+    The residual carries the detector's noise and what the model's declared errors leave in it (a ring
+    glued 1 mm off shows in its residual; a focal-length error mostly moves the pose): their variances
+    add to the noise's, ``model_per_dof`` to the whole residual's, ``model_marker`` to a marker's.
 
     Args:
         cost: ``||e||^2`` of the fit [px^2].
@@ -32,6 +44,8 @@ def residuals_consistent(cost: float, worst_norm: float, dof: int, noise_px: flo
         dof: ``2 m - k``.
         noise_px: sigma per coordinate [px].
         false_alarm: probability of failing a correct fit (each test).
+        model_per_dof: ``E ||e||^2`` the model's errors add, per degree of freedom [px^2].
+        model_marker: the largest per-coordinate variance they add to one marker [px^2].
 
     Returns:
         Whether both tests pass (always, when dof <= 0: nothing can be checked).
@@ -39,9 +53,9 @@ def residuals_consistent(cost: float, worst_norm: float, dof: int, noise_px: flo
     if dof <= 0:
         return True
     variance = noise_px * noise_px
-    if cost / variance > chi_square_quantile(dof, false_alarm):
+    if cost / (variance + model_per_dof) > chi_square_quantile(dof, false_alarm):
         return False
-    return worst_norm * worst_norm / variance <= chi_square_quantile(2, false_alarm)
+    return worst_norm * worst_norm / (variance + model_marker) <= chi_square_quantile(2, false_alarm)
 
 
 def mahalanobis_squared(difference: np.ndarray, covariance: np.ndarray) -> float:

@@ -92,9 +92,11 @@ class State(NamedTuple):
             ambiguous, the last estimate (or the initial guess), not a measurement of this frame.
         error_px: RMS reprojection error of the inlier markers [px] (NaN when lost).
         error_norm: ``||e||``, the norm of the stacked VVS error of the inliers [px] (NaN when lost).
-        covariance: (6 + n, 6 + n) tangent-space covariance ``sigma^2 (A^T A)^-1`` of the inlier set
-            (base twist in F_o, then joints); zero rows for locked joints, infinite variance for
-            unobserved ones.
+        covariance: (6 + n, 6 + n) tangent-space covariance of the estimate (base twist in F_o, then
+            joints): the pixel noise's ``sigma^2 (A^T A)^-1`` of the inlier set plus what the declared
+            uncertainty of the camera's intrinsics and of the markers' positions gives (first order, see
+            :class:`~vvstrack.estimate.problem.Summary`); zero rows for locked joints, infinite variance
+            for unobserved ones.
         residuals: marker name -> (du, dv) = projected - detected [px], every named marker (rejected
             ones included).
         rejected: names of the markers left out as inconsistent with the others.
@@ -109,6 +111,9 @@ class State(NamedTuple):
         chi2: ``||e||^2 / sigma^2`` of the inliers (NaN when lost).
         dof: redundancy ``2 m - k`` of the inlier set.
         noise_px: the pixel noise sigma the tests and the covariance used [px].
+        model_covariance: (6 + n, 6 + n) the part of :attr:`covariance` that the declared uncertainty of
+            the camera's intrinsics and of the markers' positions gives: the same error in every frame, a
+            floor that no averaging over frames removes (None when lost).
     """
 
     t: float
@@ -128,6 +133,7 @@ class State(NamedTuple):
     chi2: float = math.nan
     dof: int = 0
     noise_px: float = math.nan
+    model_covariance: np.ndarray | None = None
 
     @property
     def position(self) -> np.ndarray:
@@ -315,6 +321,8 @@ class Estimator:
         self._settings = self._frame_settings()
         self._motion_variance = self._motion_allowance()
         self._precision: deque[np.ndarray] = deque(maxlen=60)  # recent ok frames' sigma / noise per parameter
+        # what the model's declared errors add to this frame's residual: per dof, and to one marker [px^2]
+        self._model_terms = (0.0, 0.0)
         self.reset()
 
     @property
@@ -424,7 +432,7 @@ class Estimator:
         self._needs_start = False
         self._has_estimate = True
         self._last_measured = measured
-        self._last_covariance = state.covariance
+        self._last_covariance = state.covariance - fit.summary.model_covariance  # the noise's: it changes per frame
         if self.mode == "converge" and self.noise.known is None:  # every named marker: not the rejections
             self.noise.observe(*fit.noise_sample)
         self.state = state
@@ -447,7 +455,9 @@ class Estimator:
 
     def _consistent(self, problem: Problem, solution: Solution) -> bool:
         worst = float(solution.norms.max()) if len(solution.norms) else 0.0
-        return residuals_consistent(solution.cost, worst, problem.dof, self.noise.value, self.false_alarm)
+        return residuals_consistent(
+            solution.cost, worst, problem.dof, self.noise.value, self.false_alarm, *self._model_terms
+        )
 
     def _problem(self, measured: np.ndarray, visible: np.ndarray) -> Problem:
         """The frame's problem: its markers, and the estimated columns they move."""
@@ -476,8 +486,10 @@ class Estimator:
         visible = self._counted(measured, visible, n_visible)
         if n_visible < 3:
             return None
+        model_residual = fitted[11]
+        self._model_terms = (model_residual / dof if dof > 0 else 0.0, fitted[12])
         ran_out = CORE_STATUSES[status] is SolverStatus.MAX_ITERATIONS
-        if not ran_out and residuals_consistent(cost, worst, dof, noise, self.false_alarm):
+        if not ran_out and residuals_consistent(cost, worst, dof, noise, self.false_alarm, *self._model_terms):
             summary = Summary.from_core(block, nq + nv, nv, p, fitted[7:])
             q_pin, step = block[:nq], block[nq : nq + nv]
             fields = (
@@ -493,7 +505,7 @@ class Estimator:
                 (),
                 iterations,
                 summary,
-                (cost, dof),
+                (max(cost - model_residual, 0.0), dof),  # the noise's share: the model's errors are declared
             )
             return new_tuple(_Fit, fields)  # positional, without NamedTuple's keyword handling
         return self._robust_fit(measured, visible, start, robust_start, iterations)
@@ -512,7 +524,8 @@ class Estimator:
         problem = self._problem(measured, visible)
         robust = robust_start or self._solve(problem, start, robust=True)
         iterations += 0 if robust_start is not None else robust.iterations
-        threshold = math.sqrt(chi_square_quantile(2, self.false_alarm)) * noise
+        per_dof, marker = self._model_terms
+        threshold = math.sqrt(chi_square_quantile(2, self.false_alarm) * (noise * noise + marker))
         norms = np.full(len(self.model.markers), -np.inf)
         norms[visible] = problem.marker_errors(robust.reprojection)
         inliers = visible & (norms <= threshold)
@@ -552,7 +565,7 @@ class Estimator:
             ambiguous,
             iterations,
             summary,
-            (everything, problem.dof),
+            (max(everything - per_dof * problem.dof, 0.0), problem.dof),
         )
 
     def _alternatives(
@@ -581,7 +594,7 @@ class Estimator:
         A = problem.jacobian(at)
         step = np.linalg.lstsq(A, -e, rcond=1e-10)[0]
         predicted = e + A @ step
-        limit = 4.0 * chi_square_quantile(problem.dof, self.false_alarm) * self.noise.value**2
+        limit = 4.0 * chi_square_quantile(problem.dof, self.false_alarm) * (self.noise.value**2 + self._model_terms[0])
         return float(predicted @ predicted) <= limit
 
     @single_blas_thread
@@ -749,8 +762,10 @@ class Estimator:
                     f"leaving out {', '.join(left_out)} leaves {worse} {ratio[worst]:.1f} x less precise than usual"
                 )
         if previous is not None and self.mode == "converge" and self._last_covariance is not None:
-            marginal = bool(rejected) or dof <= 0 or chi2 > chi_square_quantile(dof, 0.05)
-            jump = self._innovation(previous, fit.q_pin, covariance, Ts) if marginal else None
+            declared = squared_norm / (noise * noise + self._model_terms[0])  # the model's errors allowed for
+            marginal = bool(rejected) or dof <= 0 or declared > chi_square_quantile(dof, 0.05)
+            noise_part = covariance - summary.model_covariance  # the model's part is the same from frame to frame
+            jump = self._innovation(previous, fit.q_pin, noise_part, Ts) if marginal else None
             if jump is not None:
                 reasons.append(f"a jump of {jump:.0f} sigma from the last frame with a marginal fit")
         if not reasons and summary.precision_finite:
@@ -758,7 +773,8 @@ class Estimator:
         status = Status.DEGRADED if reasons else Status.OK
         q = self._user(fit.q_pin)
         fields = (t, status, q, error_px, math.sqrt(squared_norm), covariance, residuals, rejected, unobserved,
-                  unchecked, tuple(reasons), fit.iterations, velocity, model.joint_names, chi2, dof, noise)  # fmt: skip
+                  unchecked, tuple(reasons), fit.iterations, velocity, model.joint_names, chi2, dof, noise,
+                  summary.model_covariance)  # fmt: skip
         return new_tuple(State, fields)  # State's fields in order
 
     @single_blas_thread
@@ -834,6 +850,13 @@ class Estimator:
             self._locked_values[name] = self._check_value(name, value)
 
     def _check_joint(self, name: str) -> None:
+        mimic = self.model.mimic_joints.get(name)
+        if mimic is not None:
+            raise InputError(
+                "argument",
+                f"joints.{name}",
+                f"{name} is a mimic joint that follows {mimic[0]}: give {mimic[0]} instead",
+            )
         if name not in self.model.joint_names:
             raise InputError("argument", f"joints.{name}", f"no such joint (joints: {list(self.model.joint_names)})")
 

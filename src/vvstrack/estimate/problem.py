@@ -47,8 +47,8 @@ class Summary(NamedTuple):
     """What a fit reports beyond its configuration, at its solution (computed by the core).
 
     Attributes:
-        covariance: (nv, nv) ``sigma^2 (A^T A)^-1`` of the markers fitted, on the columns estimated;
-            zero rows for locked columns, infinite variance for unobserved ones.
+        covariance: (nv, nv) ``sigma^2 (A^T A)^-1`` of the markers fitted, on the columns estimated, plus
+            :attr:`model_covariance`; zero rows for locked columns, infinite variance for unobserved ones.
         full_rank: ``A^T A`` was invertible (else the covariance is its pseudo-inverse).
         residuals: (p, 2) projected - measured of every measured marker (NaN rows for the others) [px].
         max_ring_px: the largest fitted ring's outer diameter in the image (NaN if not finite) [px].
@@ -58,6 +58,11 @@ class Summary(NamedTuple):
             each parameter, summed (infinite for the others): near 0, the rows that fix a parameter fix nothing
             else, no residual shows them wrong (a two-axis wrist seen through one ring has two solutions).
         checked: every estimated parameter's checks reach ``_core.CHECKED_REDUNDANCY`` (the core's test).
+        model_covariance: (nv, nv) the part of :attr:`covariance` that the camera's intrinsics and the
+            markers' positions give through their declared uncertainty (first order, ``G C G^T`` with
+            ``G = (A^T A)^-1 A^T``): a floor no averaging over frames removes.
+        model_residual: ``E ||e||^2`` those errors add to the residual, ``tr((I - A G) C)`` [px^2].
+        model_marker: the largest variance they add to one fitted marker's residual, in any direction [px^2].
     """
 
     covariance: np.ndarray
@@ -68,24 +73,30 @@ class Summary(NamedTuple):
     precision_finite: bool
     checks: np.ndarray
     checked: bool
+    model_covariance: np.ndarray
+    model_residual: float
+    model_marker: float
 
     @staticmethod
     def size(nv: int, p: int) -> int:
-        """Elements of a summary in the core's output buffer: ``covariance | residuals | precision | checks``."""
-        return nv * (nv + 2) + 2 * p
+        """Elements of a summary in the core's buffer: covariance, residuals, precision, checks, model covariance."""
+        return nv * (2 * nv + 2) + 2 * p
 
     @classmethod
     def from_core(cls, block: np.ndarray, start: int, nv: int, p: int, flags: tuple) -> Summary:
         """Views of the summary the core wrote at ``block[start:]``, with the flags it returned.
 
-        ``flags``: (full rank, largest ring [px], precision finite, checked), as the core returns them.
+        ``flags``: (full rank, largest ring [px], precision finite, checked, model residual [px^2], model
+        marker variance [px^2]), as the core returns them.
         """
         middle = start + nv * nv
         end = middle + 2 * p
         last = end + nv
-        full_rank, max_ring_px, precision_finite, checked = flags
+        model = last + nv
+        full_rank, max_ring_px, precision_finite, checked, model_residual, model_marker = flags
         fields = (block[start:middle].reshape(nv, nv), full_rank, block[middle:end].reshape(p, 2), max_ring_px,
-                  block[end:last], precision_finite, block[last : last + nv], checked)  # fmt: skip
+                  block[end:last], precision_finite, block[last:model], checked,
+                  block[model : model + nv * nv].reshape(nv, nv), model_residual, model_marker)  # fmt: skip
         return new_tuple(cls, fields)
 
 
