@@ -27,7 +27,9 @@ DISPLACED = {"m3": [0.2435, 0.18, -0.015], "m4": [0.1405, -0.09, 0.012]}  # 2.5 
 
 
 def _guessed_file(folder: Path, displaced: dict = DISPLACED, distance: bool = True) -> Path:
+    """The printer's file with ``displaced`` markers to calibrate; the others exact (the simulation's truth)."""
     data = yaml.safe_load(PRINTER_MARKERS.read_text())
+    data["defaults"]["position_std"] = 0.0
     for item in data["markers"]:
         if item["name"] in displaced:
             item["xyz"] = displaced[item["name"]]
@@ -113,6 +115,7 @@ def test_a_ring_whose_joint_never_moves_is_undetermined(
     assert code == 0
     line = next(line for line in out.splitlines() if line.strip().startswith("m4:"))
     assert "undetermined" in line and "line of sight" in line and "left at its guess" in line
+    assert "one-sigma undetermined" in line or float(line.split("one-sigma ")[1].split(" mm")[0]) < 1e3  # no 4e17
     moved = float(line.split("joint rack moved ")[1].split(" mm")[0])  # the per-frame estimates' jitter only
     assert moved < 15.0
     calibrated = yaml.safe_load((tmp_path / "calibrated.markers.yaml").read_text())
@@ -168,3 +171,114 @@ def test_calibrate_from_images(printer: vt.ArticulatedModel, camera: vt.Camera, 
     m3 = calibrated.markers[calibrated.marker_index["m3"]].position
     assert np.linalg.norm(m3 - printer.markers[printer.marker_index["m3"]].position) < 1e-3
     assert abs(calibrated.locked_joints["drawer_marker_distance"] - 0.20) < 5e-4
+
+
+# -- issue 26: --intrinsics, honest one-sigmas, undetermined figures ---------------------------------------
+
+
+def test_opencv_camera_file_reads_back_with_cv2_and_vvstrack(tmp_path: Path) -> None:
+    import cv2
+
+    from vvstrack.calibrate import camera_to_opencv_yaml
+
+    camera = vt.Camera(571.2, 570.9, 320.7, 238.4, 640, 480, distortion=(0.011, -0.002, 0.0, 0.0, 0.0))
+    camera = camera.with_intrinsics([571.2, 570.9, 320.7, 238.4, 0.011, -0.002, 0, 0, 0],
+                                    [0.6, 0.6, 0.5, 0.5, 0.003, 0.01, 0, 0, 0])  # fmt: skip
+    path = tmp_path / "camera.yaml"
+    path.write_text(camera_to_opencv_yaml(camera))
+    back = vt.Camera.from_file(path)
+    assert back.matrix == pytest.approx(camera.matrix) and back.distortion == pytest.approx(camera.distortion)
+    assert back.std_intrinsics == pytest.approx(camera.std_intrinsics)
+    storage = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
+    assert storage.getNode("camera_matrix").mat() == pytest.approx(camera.matrix)
+    assert storage.getNode("distortion_coefficients").mat().ravel() == pytest.approx(camera.distortion)
+    assert storage.getNode("intrinsics_std").mat().ravel() == pytest.approx(camera.std_intrinsics)
+    assert storage.getNode("image_width").real() == 640
+    storage.release()
+
+
+def test_intrinsics_from_a_still_camera_are_named_undetermined(
+    printer: vt.ArticulatedModel, camera: vt.Camera, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A camera that does not move: the focal lengths (against depth) and k2 are named, left as given."""
+    from .calibration_scenes import swing_walkaround, write_detections
+
+    still = swing_walkaround(printer, camera, frames=40, moving_camera=False, seed=2)
+    guessed = _guessed_file(tmp_path, {"m4": [0.1655, -0.10, 0.0]}, distance=True)
+    detections = write_detections(tmp_path / "detections.csv", still)
+    opencv = tmp_path / "opencv.yaml"
+    from vvstrack.calibrate import camera_to_opencv_yaml
+
+    opencv.write_text(camera_to_opencv_yaml(camera))
+    code = main(["calibrate", "--markers", str(guessed), "--camera", str(opencv), "--detections", str(detections),
+                 "--out", str(tmp_path), "--intrinsics"])  # fmt: skip
+    out = capsys.readouterr().out
+    assert code == 0, out
+    lines = [line for line in out.splitlines() if line.strip().startswith("camera ")]
+    named = {line.split()[1].rstrip(":") for line in lines if "undetermined" in line and "left as given" in line}
+    assert {"fx", "fy", "k2"} <= named, out
+    assert "e+" not in out  # no absurd figure anywhere
+    written = vt.Camera.from_file(tmp_path / "calibrated.camera.yaml")
+    assert (tmp_path / "calibrated.camera.yaml").read_text().startswith("%YAML:1.0")
+    assert written.fx == camera.fx and written.std_intrinsics[0] == pytest.approx(camera.std_intrinsics[0])
+    assert np.all(written.std_intrinsics < 10.0)
+
+
+@pytest.mark.slow
+def test_intrinsics_from_a_walkaround(printer: vt.ArticulatedModel, tmp_path: Path) -> None:
+    """20 s around the printer (+-35 degrees, 30 Hz, 0.3 px), the camera file off as a good calibration is."""
+    from vvstrack.io import read_estimates
+
+    from .calibration_scenes import swing_walkaround, user_markers, write_detections
+    from .realism import true_camera
+
+    user = vt.Camera.from_file(CAMERA_YAML)
+    truth = true_camera(user)
+    recording = swing_walkaround(printer, truth, frames=600, seed=1)
+    guessed = user_markers(tmp_path, PRINTER_MARKERS, {}, {"m4": [0.1405, -0.09, 0.012]}, position_std=0.0)
+    detections = write_detections(tmp_path / "detections.csv", recording)
+    out = tmp_path / "calibration"
+    code = main(["calibrate", "--markers", str(guessed), "--camera", str(CAMERA_YAML), "--detections",
+                 str(detections), "--out", str(out), "--intrinsics"])  # fmt: skip
+    assert code == 0
+    camera = vt.Camera.from_file(out / "calibrated.camera.yaml")
+    std = camera.std_intrinsics
+    assert abs(camera.fx / truth.fx - 1) < 1e-3 and abs(camera.fy / truth.fy - 1) < 1e-3, (camera, truth)
+    assert abs(camera.cx - truth.cx) < 0.5 and abs(camera.cy - truth.cy) < 0.5, (camera, truth)
+    errors = np.array([camera.fx - truth.fx, camera.fy - truth.fy, camera.cx - truth.cx, camera.cy - truth.cy])
+    assert np.all(np.abs(errors) < 3 * std[:4])
+    model = vt.ArticulatedModel.from_markers_file(out / "calibrated.markers.yaml")
+    m4 = model.markers[model.marker_index["m4"]]
+    error = m4.position - printer.markers[printer.marker_index["m4"]].position
+    assert np.linalg.norm(error) < 1e-3 and np.all(np.abs(error) < 3 * m4.std), (error, m4.std)
+    # tracking with the calibrated files against the exact ones
+    exact = tmp_path / "exact.camera.yaml"
+    exact.write_text(truth.to_ros_yaml())
+    rms = {}
+    runs = [
+        ("exact", PRINTER_MARKERS, exact),
+        ("calibrated", out / "calibrated.markers.yaml", out / "calibrated.camera.yaml"),
+    ]
+    for name, markers_file, camera_file in runs:
+        code = main(["track", "--markers", str(markers_file), "--camera", str(camera_file), "--detections",
+                     str(detections), "--out", str(tmp_path / name)])  # fmt: skip
+        assert code == 0
+        table = read_estimates(tmp_path / name / "estimates.csv")
+        position = np.column_stack([table["x"], table["y"], table["z"]])
+        true = np.array([frame.q[:3] for frame in recording])
+        ok = np.all(np.isfinite(position), axis=1)
+        assert ok.mean() > 0.7
+        rms[name] = float(np.sqrt(np.mean(np.sum((position[ok] - true[ok]) ** 2, axis=1))))
+    assert rms["calibrated"] < 1.3 * rms["exact"], rms
+
+
+def test_glued_rings_one_sigma_covers_the_error(tmp_path: Path) -> None:
+    """Two rings glued 5 mm off, the other rings placed by hand and the camera off its file.
+
+    Each calibrated coordinate within 3 of its one-sigma (pooled over seeds: ``bench/calibrate_honesty.py``).
+    """
+    from .calibration_scenes import glued_case
+
+    errors, stds = glued_case(tmp_path, seed=0)
+    assert np.all(np.abs(errors) < 3 * stds), (errors, stds)
+    assert np.all(stds < 5e-3)

@@ -153,6 +153,8 @@ def _build_parser() -> argparse.ArgumentParser:
     calibrate.add_argument("--fps", type=_number(1e-3, 1e5, "frames/s"), default=30.0,
                            help="frame rate when frames carry no timestamps")  # fmt: skip
     calibrate.add_argument("--image-topic", help="image topic of the bag (when it has several)")
+    calibrate.add_argument("--intrinsics", action="store_true",
+                           help="also refine fx, fy, cx, cy, k1, k2: writes DIR/calibrated.camera.yaml")  # fmt: skip
     calibrate.add_argument("--out", type=Path, default=Path("."), help="output folder")
 
     report = commands.add_parser("report", help="the paper's figures from estimates files")
@@ -578,7 +580,8 @@ def _calibrate(args: argparse.Namespace) -> int:
         raise InputError(
             args.detections or args.input, "frames", f"{len(frames)} frames: calibration needs at least 10"
         )
-    run_calibrate(args.markers, camera, frames, _output_folder(args.out), stream=sys.stdout)
+    run_calibrate(args.markers, camera, frames, _output_folder(args.out), stream=sys.stdout,
+                  intrinsics=args.intrinsics, camera_file=args.camera)  # fmt: skip
     return 0
 
 
