@@ -22,9 +22,10 @@ of ``R_est R_true^T`` in F_c, the convention of the estimates' ``std_rx..std_rz`
 ``dtheta`` in F_o is ``R dtheta`` in F_c: ``bounds.camera_frame_pose_covariance``).
 
 ``--declare`` writes the files' uncertainty in them (the keys of issue 26, which the readers of before it
-ignore): ``intrinsics_std`` (0 when the camera file is exact, else the calibration's one-sigma:
-``tests.realism.calibration_std``) and ``defaults: {position_std: ...}`` (0 or 1.5 mm). Without it the
-files carry no such key: the estimator's defaults apply.
+ignore): ``intrinsics_std: 0`` when the camera file is exact (when it is off it gives none, as a user's
+file: the documented defaults of a checkerboard calibration apply, ``tests.realism.calibration_std``) and
+``defaults: {position_std: ...}`` (0 or 1.5 mm). Without it the files carry no such key: the estimator's
+defaults apply.
 
 The outlier suite (same cabinet and motion, 4 recordings of 300 frames pooled, 0.5 px, exact files): one
 named marker off by 20-50 px in 5 % of frames, two marker names swapped in 5 %, and unnamed detections
@@ -275,7 +276,8 @@ def run_case(
     declared = {}
     if declare:
         declared = {
-            "intrinsics_std": calibration_std(camera) if camera_off else 0.0,
+            # the camera that is off gives no intrinsics_std, as a user's file: the estimator's defaults apply
+            "intrinsics_std": None if camera_off else 0.0,
             "position_std": PLACEMENT_STD if placed else 0.0,
         }
     camera_yaml, markers_yaml = write_user_files(folder, camera, CABINET_MARKERS, **declared)

@@ -5,7 +5,6 @@ Only the third-party photos are read from ``../shared/data``; every other test r
 
 from __future__ import annotations
 
-import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -13,7 +12,6 @@ import pytest
 
 import vvstrack as vt
 from vvstrack.data import printer_markers_path, xtion_camera_path
-from vvstrack.markers_file import read_markers_file
 from vvstrack.rotations import (
     angle_between,
     matrix_from_quaternion_xyzw,
@@ -42,25 +40,12 @@ def xtion() -> vt.Camera:
 
 def exact_camera(camera: vt.Camera) -> vt.Camera:
     """The same camera declared exact (``intrinsics_std: 0``): its simulated images were made with it."""
-    return dataclasses.replace(camera, intrinsics_std=0)
+    return camera.declared_exact()
 
 
 def exact_model(model: vt.ArticulatedModel) -> vt.ArticulatedModel:
-    """The model of the same markers file with every marker declared exact (``position_std: 0``)."""
-    spec = read_markers_file(model.source)
-    markers = tuple(dataclasses.replace(m, position_std=(0.0, 0.0, 0.0)) for m in spec.markers)
-    return vt.ArticulatedModel(
-        spec.urdf,
-        markers,
-        base_frame=spec.base_frame,
-        base_parent=spec.base_parent,
-        virtual_joints=spec.virtual_joints,
-        initial_guess=spec.initial_guess,
-        package_paths=spec.package_paths,
-        source=spec.path,
-        locked_joints=spec.locked_joints,
-        ignored_joints=spec.ignored_joints,
-    )
+    """The same model with every marker declared exact (``position_std: 0``)."""
+    return model.declared_exact()
 
 
 @pytest.fixture(scope="session")

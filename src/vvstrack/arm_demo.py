@@ -71,7 +71,7 @@ def run_arm_demo(
     """
     if render:
         ensure_gl()
-    model, camera = load_arm()
+    model, camera = load_arm(exact=True)  # the simulation places the rings and renders with these files
     out.mkdir(parents=True, exist_ok=True)
     view = View(EYE, TARGET, UP).base_pose()
     scene = RobotScene(model, camera, view, render=render)

@@ -10,6 +10,7 @@ is the centre of the top-left pixel. Distortion models are OpenCV's:
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -123,6 +124,10 @@ class Camera:
         )
         std[4:6] = DEFAULT_RADIAL_STD
         return std
+
+    def declared_exact(self) -> Camera:
+        """This camera with its intrinsics declared exact (``intrinsics_std: 0``), for simulations made with it."""
+        return dataclasses.replace(self, intrinsics_std=0)
 
     def with_intrinsics(self, values: npt.ArrayLike, std: npt.ArrayLike | float | None = None) -> Camera:
         """This camera with (fx, fy, cx, cy, coefficients...) replaced by ``values`` and its one-sigma by ``std``."""
@@ -297,7 +302,7 @@ class Camera:
             + (
                 ""
                 if self.intrinsics_std is None
-                else f"intrinsics_std: [{fmt(f'{x:.6g}' for x in self.intrinsics_std)}]\n"
+                else f"intrinsics_std: [{fmt(map(_yaml_float, self.intrinsics_std))}]\n"
             )
         )
 
@@ -383,6 +388,8 @@ def _intrinsics_std(value: Any, size: int) -> tuple[float, ...] | None:
         return None
     try:
         std = _std_tuple(value)
+    except InputError:
+        raise
     except (TypeError, ValueError):
         raise InputError("argument", "intrinsics_std", f"expected a list of numbers or 0, got {value!r}") from None
     if len(std) > _OPENCV_STD_ENTRIES:
@@ -390,15 +397,35 @@ def _intrinsics_std(value: Any, size: int) -> tuple[float, ...] | None:
     return (std + (0.0,) * (4 + size))[: 4 + size]
 
 
+def _yaml_float(x: float) -> str:
+    """A float as YAML 1.1 reads it back as one (``1e-09`` is a string to PyYAML, ``1.0e-09`` a number)."""
+    text = repr(float(x))
+    mantissa, _, exponent = text.partition("e")
+    if exponent:
+        mantissa = mantissa if "." in mantissa else mantissa + ".0"
+        return f"{mantissa}e{exponent if exponent[0] in '+-' else '+' + exponent}"
+    return text
+
+
 def _std_field(value: Any, path: Path) -> tuple[float, ...] | float | None:
-    """A camera file's ``intrinsics_std``: a list, a ``{rows, cols, data}`` matrix, 0, or absent (None)."""
+    """A camera file's ``intrinsics_std``: a list, a ``{rows, cols, data}`` matrix, 0, or absent (None).
+
+    A number PyYAML reads as text (``1e-3``: YAML 1.1 wants ``1.0e-3``) is taken as the number it spells.
+    """
+
+    def number(x: Any, field: str) -> float:
+        if isinstance(x, str):
+            with contextlib.suppress(ValueError):
+                x = float(x)
+        return check_number(x, path, field)
+
     if value is None:
         return None
     if isinstance(value, dict):
         value = value.get("data")
     if isinstance(value, (list, tuple)):
-        return tuple(check_number(x, path, f"intrinsics_std[{i}]") for i, x in enumerate(value))
-    return check_number(value, path, "intrinsics_std")
+        return tuple(number(x, f"intrinsics_std[{i}]") for i, x in enumerate(value))
+    return number(value, "intrinsics_std")
 
 
 def _pixels(value: Any, path: Path, field: str) -> int:

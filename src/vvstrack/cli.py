@@ -239,6 +239,31 @@ def _note_unobservable(model: ArticulatedModel, locks: Mapping[str, float]) -> N
         )
 
 
+def _uncertainty_note(model: ArticulatedModel, camera: Camera | None, camera_file: Path | str | None) -> str:
+    """The line saying which documented defaults stand for the camera's or the rings' uncertainty ("" if none).
+
+    ``track`` prints it with its summary on stdout (stderr is for the one line of an error), the ROS node
+    on stderr when it starts.
+    """
+    from .camera import DEFAULT_CENTRE_STD_PX, DEFAULT_FOCAL_STD, DEFAULT_RADIAL_STD
+    from .markers_file import DEFAULT_POSITION_STD
+
+    parts = []
+    if camera is None or camera.uses_default_std:
+        where = Path(camera_file).name if camera_file is not None else "the CameraInfo"
+        parts.append(
+            f"{where} gives no intrinsics_std: a checkerboard calibration's one-sigma is assumed (fx, fy "
+            f"{100 * DEFAULT_FOCAL_STD:g} %, cx, cy {DEFAULT_CENTRE_STD_PX:g} px, k1, k2 {DEFAULT_RADIAL_STD:g})"
+        )
+    if any(marker.position_std is None for marker in model.markers):
+        parts.append(
+            f"{model.source.name} gives no marker std: {1e3 * DEFAULT_POSITION_STD:g} mm per axis is assumed"
+        )
+    if not parts:
+        return ""
+    return f"vvstrack: note: {'; '.join(parts)} (write intrinsics_std, defaults.position_std; 0 means exact)"
+
+
 def _estimator(args: argparse.Namespace, model: ArticulatedModel, camera: Camera) -> Estimator:
     """The estimator ``track`` asks for: mode, noise, locked joints; the unobservable joints noted once."""
     from .estimate import Estimator
@@ -290,6 +315,7 @@ def _track_detections(args: argparse.Namespace) -> int:
         f"vvstrack track: {len(frames)} frames, {summary}; {1e6 * elapsed / len(frames):.0f} us per frame; "
         f"wrote {written}"
     )
+    _print_note(_uncertainty_note(model, camera, args.camera))
     return 0
 
 
@@ -378,6 +404,9 @@ def _track_objects(args: argparse.Namespace) -> int:
     print(f"vvstrack track: {n} frames, {summary}; {1e3 * elapsed / max(n, 1):.1f} ms per frame; wrote "
           f"{', '.join(str(out / f'estimates-{name}.csv') for name in counts)}"
           f"{'' if args.no_bag else ', ' + str(out / 'rosbag/')}")  # fmt: skip
+    for note in dict.fromkeys(_uncertainty_note(model, camera, args.camera) for model in models):
+        if note:
+            print(note)
     return 0
 
 
@@ -490,6 +519,7 @@ def _track_images(args: argparse.Namespace) -> int:
         f"vvstrack track: {frames} frames, {summary}; {1e3 * elapsed / max(frames, 1):.1f} ms per frame; "
         f"wrote {', '.join(str(out / name) for name in written)}"
     )
+    _print_note(_uncertainty_note(model, camera, args.camera))
     return 0
 
 
@@ -512,6 +542,8 @@ def _ros(args: argparse.Namespace) -> int:
         transport = Ros2Transport(args.image_topic, info_topic, model.robot_name, has_virtual)
     locks = _model_locks(model, args.lock)
     _note_unobservable(model, locks)
+    if note := _uncertainty_note(model, camera, args.camera):
+        _say(note)
     node = RosNode(model, transport, camera, mode=args.mode, pixel_sigma=args.pixel_sigma,
                    locked_joints=locks, record=args.record,
                    log=sys.stderr)  # fmt: skip
@@ -636,6 +668,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         _say("vvstrack: interrupted; the files written so far are complete up to the last frame")
         return 130
+
+
+def _print_note(note: str) -> None:
+    if note:
+        print(note)
 
 
 def _say(message: str) -> None:

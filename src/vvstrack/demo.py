@@ -141,7 +141,7 @@ def run_demo(
     """
     if render:
         ensure_gl()
-    model, camera = load_printer()
+    model, camera = load_printer(exact=True)  # the simulation places the rings and renders with these files
     out.mkdir(parents=True, exist_ok=True)
     scene = DrawerScene(model, camera, oblique_view(model), printer_hand(), virtual_values={DISTANCE_JOINT: DISTANCE},
                         render=render)  # fmt: skip

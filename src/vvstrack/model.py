@@ -15,6 +15,7 @@ The markers file is read by :mod:`vvstrack.markers_file`, the URDF checked and e
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 from typing import Mapping, Sequence
@@ -96,6 +97,11 @@ class ArticulatedModel:
         locked_joints: Mapping[str, float] | None = None,
         ignored_joints: Sequence[str] = (),
     ) -> None:
+        self._arguments = {
+            "urdf": urdf, "base_frame": base_frame, "base_parent": base_parent, "virtual_joints": virtual_joints,
+            "initial_guess": initial_guess, "package_paths": package_paths, "source": source,
+            "locked_joints": locked_joints, "ignored_joints": ignored_joints,
+        }  # fmt: skip
         self.package_paths = {k: Path(v) for k, v in (package_paths or {}).items()}
         self.source = Path(source) if source is not None else Path(urdf)
         self.virtual_joints = tuple(virtual_joints)
@@ -194,6 +200,17 @@ class ArticulatedModel:
             locked_joints=spec.locked_joints,
             ignored_joints=spec.ignored_joints,
         )
+
+    def with_markers(self, markers: Sequence[Marker]) -> ArticulatedModel:
+        """The same object with other markers (built anew: every per-marker table follows them)."""
+        return ArticulatedModel(markers=tuple(markers), **self._arguments)
+
+    def declared_exact(self) -> ArticulatedModel:
+        """The same object with every marker's position declared exact (``position_std: 0``).
+
+        For simulations whose rings are placed by this very model; a real object's rings are not.
+        """
+        return self.with_markers([dataclasses.replace(m, position_std=(0.0, 0.0, 0.0)) for m in self.markers])
 
     def _add_virtual_joints(self, document: Urdf) -> None:
         for joint in self.virtual_joints:

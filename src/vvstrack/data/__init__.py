@@ -37,17 +37,26 @@ def xtion_camera_path() -> Path:
     return _folder() / "xtion.yaml"
 
 
-def load_printer() -> tuple[ArticulatedModel, Camera]:
-    """The paper's printer and its camera, read from the shipped files."""
-    from ..camera import Camera
+def load_printer(*, exact: bool = False) -> tuple[ArticulatedModel, Camera]:
+    """The paper's printer and its camera, read from the shipped files.
+
+    With ``exact``, both are declared exact (no intrinsics or ring-placement uncertainty): what a simulation
+    that renders with these very files sees. The files themselves leave it to the documented defaults.
+    """
     from ..model import ArticulatedModel
 
-    return ArticulatedModel.from_markers_file(printer_markers_path()), Camera.from_file(xtion_camera_path())
+    return _declared(ArticulatedModel.from_markers_file(printer_markers_path()), exact)
 
 
-def load_arm() -> tuple[ArticulatedModel, Camera]:
-    """The robot demo scene's arm and the paper's camera, read from the shipped files."""
-    from ..camera import Camera
+def load_arm(*, exact: bool = False) -> tuple[ArticulatedModel, Camera]:
+    """The robot demo scene's arm and the paper's camera, read from the shipped files (``exact``: as above)."""
     from ..model import ArticulatedModel
 
-    return ArticulatedModel.from_markers_file(arm_markers_path()), Camera.from_file(xtion_camera_path())
+    return _declared(ArticulatedModel.from_markers_file(arm_markers_path()), exact)
+
+
+def _declared(model: ArticulatedModel, exact: bool) -> tuple[ArticulatedModel, Camera]:
+    from ..camera import Camera
+
+    camera = Camera.from_file(xtion_camera_path())
+    return (model.declared_exact(), camera.declared_exact()) if exact else (model, camera)

@@ -193,6 +193,7 @@ class _Fit(NamedTuple):
     rejected: np.ndarray | None  # (p,) markers rejected (None: none)
     consistent: bool  # the inlier set passes the chi-square test
     ambiguous: tuple[str, ...]  # markers that could be rejected instead of the rejected ones
+    alternative: np.ndarray | None  # (nv,) the farthest such alternative's solution, as a tangent from q_pin
     iterations: int
     summary: Summary
     noise_sample: tuple[float, int]  # ||e||^2 of every marker seen (rejected ones included) and its dof
@@ -354,6 +355,7 @@ class Estimator:
         self._base_velocity = np.zeros(3)
         self._last_measured: np.ndarray | None = None
         self._last_covariance: np.ndarray | None = None
+        self._last_fit: tuple[np.ndarray, np.ndarray, int] | None = None  # inliers, residuals, columns
         self.state: State | None = None
 
     def update(
@@ -434,7 +436,7 @@ class Estimator:
         self._last_measured = measured
         self._last_covariance = state.covariance - fit.summary.model_covariance  # the noise's: it changes per frame
         if self.mode == "converge" and self.noise.known is None:  # every named marker: not the rejections
-            self.noise.observe(*fit.noise_sample)
+            self.noise.observe(*fit.noise_sample, self._residual_change(fit))
         self.state = state
         return state
 
@@ -503,6 +505,7 @@ class Estimator:
                 None,
                 True,
                 (),
+                None,
                 iterations,
                 summary,
                 (max(cost - model_residual, 0.0), dof),  # the noise's share: the model's errors are declared
@@ -546,8 +549,9 @@ class Estimator:
             current = solution.reprojection.q_pin
         rejected = visible & ~inliers
         ambiguous: tuple[str, ...] = ()
+        alternative = None
         if rejected.any() and consistent:
-            ambiguous, extra = self._alternatives(problem, inliers, rejected, solution)
+            ambiguous, alternative, extra = self._alternatives(problem, inliers, rejected, solution)
             iterations += extra
         q_pin = solution.reprojection.q_pin
         summary = self._summarize(q_pin, measured, subset)
@@ -563,6 +567,7 @@ class Estimator:
             rejected if rejected.any() else None,
             consistent,
             ambiguous,
+            alternative,
             iterations,
             summary,
             (max(everything - per_dof * problem.dof, 0.0), problem.dof),
@@ -570,10 +575,15 @@ class Estimator:
 
     def _alternatives(
         self, problem: Problem, inliers: np.ndarray, rejected: np.ndarray, solution: Solution
-    ) -> tuple[tuple[str, ...], int]:
-        """Markers that could be rejected instead: swapping one for a rejected one passes the test too."""
+    ) -> tuple[tuple[str, ...], np.ndarray | None, int]:
+        """Markers that could be rejected instead: swapping one for a rejected one passes the test too.
+
+        Returns the markers, the farthest alternative solution (a tangent from ``solution``'s, or None) and
+        the iterations spent.
+        """
         names = self.model.marker_names
         ambiguous: list[str] = []
+        farthest: np.ndarray | None = None
         iterations = 0
         for x in np.flatnonzero(rejected):
             for y in np.flatnonzero(inliers):
@@ -586,7 +596,10 @@ class Estimator:
                 iterations += other.iterations
                 if other.status is not SolverStatus.MAX_ITERATIONS and self._consistent(subset, other):
                     ambiguous += [names[x], names[y]]
-        return tuple(dict.fromkeys(ambiguous)), iterations
+                    d = self.model.core.difference(solution.reprojection.q_pin, other.reprojection.q_pin)
+                    if farthest is None or d @ d > farthest @ farthest:
+                        farthest = d
+        return tuple(dict.fromkeys(ambiguous)), farthest, iterations
 
     def _may_pass(self, problem: Problem, at: Reprojection) -> bool:
         """Whether one Gauss-Newton step from ``at`` could bring ``problem`` near passing the test (a cheap filter)."""
@@ -661,8 +674,8 @@ class Estimator:
         if not step.weighted:  # the common case: the core's summary of every visible marker is the state's
             dof = 2 * n_visible - step.n_active
             cost = step.cost_after
-            fields = (step.q_pin, None, cost, visible, n_visible, step.n_active, dof, None, True, (), 1, step.summary,
-                      (cost, dof))  # fmt: skip
+            fields = (step.q_pin, None, cost, visible, n_visible, step.n_active, dof, None, True, (), None, 1,
+                      step.summary, (cost, dof))  # fmt: skip
             return new_tuple(_Fit, fields)
         rejected = np.zeros(len(self.model.markers), dtype=bool)
         rejected[np.flatnonzero(visible)[step.norms > threshold * step.scale]] = True
@@ -685,12 +698,29 @@ class Estimator:
             rejected,
             True,
             (),
+            None,
             1,
             summary,
             sample,
         )
 
     # -- states -------------------------------------------------------------------------------------
+
+    def _residual_change(self, fit: _Fit) -> float | None:
+        """``||e_k - e_{k-1}||^2`` of the inliers when the last frame fitted the same markers (else None).
+
+        A camera or placement error moves both frames' residuals alike; the detector's noise does not.
+        """
+        last, self._last_fit = self._last_fit, (fit.visible, fit.summary.residuals, fit.n_active)
+        if (
+            last is None
+            or fit.rejected is not None
+            or last[2] != fit.n_active
+            or not np.array_equal(last[0], fit.visible)
+        ):
+            return None
+        d = fit.summary.residuals[fit.visible] - last[1][fit.visible]
+        return float(np.einsum("ij,ij->", d, d))
 
     def _implausible(self, max_ring_px: float) -> str:
         """Why a solution cannot be what the camera saw (empty if it can): rings too small to be detected."""
@@ -742,12 +772,17 @@ class Estimator:
         else:
             if not fit.consistent:
                 reasons.append(f"residuals inconsistent with {noise:.2g} px noise (chi2 {chi2:.1f}, dof {dof})")
+                # a fit that fails its test gets the variance its residuals show, not the noise's
+                shown = squared_norm / (dof * (noise * noise + self._model_terms[0]))
+                covariance = covariance * max(1.0, shown)
             if not summary.checked:
                 columns = np.flatnonzero(summary.checks < _core.CHECKED_REDUNDANCY)
                 unchecked = tuple(self.model.parameter_names[j] for j in columns)
                 reasons.append(f"nothing checks {', '.join(unchecked)}: the rings that fix them fix nothing else")
         if fit.ambiguous:
             reasons.append(f"which marker to reject is ambiguous ({', '.join(fit.ambiguous)})")
+            if fit.alternative is not None:  # the data cannot tell the two apart: the covariance covers both
+                covariance = covariance + np.outer(fit.alternative, fit.alternative)
         if error_px > self.max_error_px:
             reasons.append(f"error {error_px:.2f} px above {self.max_error_px:g} px")
         precision = summary.precision  # per unit of pixel noise (0 for the columns not estimated)
@@ -764,10 +799,13 @@ class Estimator:
         if previous is not None and self.mode == "converge" and self._last_covariance is not None:
             declared = squared_norm / (noise * noise + self._model_terms[0])  # the model's errors allowed for
             marginal = bool(rejected) or dof <= 0 or declared > chi_square_quantile(dof, 0.05)
-            noise_part = covariance - summary.model_covariance  # the model's part is the same from frame to frame
+            noise_part = summary.covariance - summary.model_covariance  # the model's part is the same every frame
             jump = self._innovation(previous, fit.q_pin, noise_part, Ts) if marginal else None
             if jump is not None:
-                reasons.append(f"a jump of {jump:.0f} sigma from the last frame with a marginal fit")
+                sigmas, change = jump
+                reasons.append(f"a jump of {sigmas:.0f} sigma from the last frame with a marginal fit")
+                # the last estimate or this one: the covariance covers both (a swapped name, or a real bump)
+                covariance = covariance + np.outer(change, change)
         if not reasons and summary.precision_finite:
             self._precision.append(precision)
         status = Status.DEGRADED if reasons else Status.OK
@@ -778,8 +816,10 @@ class Estimator:
         return new_tuple(State, fields)  # State's fields in order
 
     @single_blas_thread
-    def _innovation(self, previous: np.ndarray, current: np.ndarray, covariance: np.ndarray, Ts: float) -> float | None:
-        """Sigma of the change from the last estimate (constant-velocity prediction) if it is a jump, else None."""
+    def _innovation(
+        self, previous: np.ndarray, current: np.ndarray, covariance: np.ndarray, Ts: float
+    ) -> tuple[float, np.ndarray] | None:
+        """Sigma and tangent of the change from the last estimate (constant-velocity prediction) if it is a jump."""
         predicted = self.model.integrate_pinocchio(previous, self._velocity_prior * Ts)
         d = self.model.difference_pinocchio(predicted, current)
         d[self._locked] = 0.0  # the encoders move those
@@ -787,7 +827,7 @@ class Estimator:
         total = covariance + self._last_covariance + np.diag(self._motion_variance * Ts * Ts)
         m2 = mahalanobis_squared(d, total)
         if m2 > chi_square_quantile(self.model.nv, self.false_alarm):
-            return math.sqrt(m2)
+            return math.sqrt(m2), d
         return None
 
     def _lost(self, t: float, reason: str) -> State:
@@ -795,6 +835,7 @@ class Estimator:
         self._velocity, self._base_velocity = np.zeros(self.model.nv), np.zeros(3)
         self._last_measured = None
         self._last_covariance = None
+        self._last_fit = None
         covariance = np.diag(np.full(self.model.nv, np.inf))
         self.state = State(
             t=t,
