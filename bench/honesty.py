@@ -73,7 +73,6 @@ sys.path.insert(0, str(ROOT))
 from tests.realism import (  # noqa: E402
     CABINET_MARKERS,
     PLACEMENT_STD,
-    calibration_std,
     handheld_trajectory,
     placed_model,
     record,

@@ -256,9 +256,7 @@ def _uncertainty_note(model: ArticulatedModel, camera: Camera | None, camera_fil
             f"{100 * DEFAULT_FOCAL_STD:g} %, cx, cy {DEFAULT_CENTRE_STD_PX:g} px, k1, k2 {DEFAULT_RADIAL_STD:g})"
         )
     if any(marker.position_std is None for marker in model.markers):
-        parts.append(
-            f"{model.source.name} gives no marker std: {1e3 * DEFAULT_POSITION_STD:g} mm per axis is assumed"
-        )
+        parts.append(f"{model.source.name} gives no marker std: {1e3 * DEFAULT_POSITION_STD:g} mm per axis is assumed")
     if not parts:
         return ""
     return f"vvstrack: note: {'; '.join(parts)} (write intrinsics_std, defaults.position_std; 0 means exact)"
