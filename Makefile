@@ -50,6 +50,8 @@ bench: $(STAMP)
 	$(BIN)/python bench/naming.py
 	$(BIN)/python bench/occlusion.py
 	$(BIN)/python bench/loaded.py
+	$(BIN)/python bench/honesty.py --declare
+	$(BIN)/python bench/calibrate_honesty.py --seeds 8
 
 lint: $(STAMP)
 	$(BIN)/ruff check src tests bench examples

@@ -288,7 +288,7 @@ NB_MODULE(_core, m) {
           [](const vvstrack::Camera& camera, const Array& points) {
             if (points.cols() != 3) throw std::invalid_argument("intrinsics_jacobian: expected (N, 3) points");
             RowMatrix out(2 * points.rows(), camera.n_intrinsics());
-            Eigen::Matrix<double, 2, Eigen::Dynamic> B(2, camera.n_intrinsics());
+            vvstrack::IntrinsicsJacobian B(2, camera.n_intrinsics());
             for (Eigen::Index i = 0; i < points.rows(); ++i) {
               camera.intrinsics_jacobian(points.row(i).transpose(), B);
               out.middleRows<2>(2 * i) = B;

@@ -35,7 +35,7 @@ int Camera::n_intrinsics() const {
   return 4 + (model == Distortion::PlumbBob ? 5 : model == Distortion::RationalPolynomial ? 8 : 4);
 }
 
-bool Camera::intrinsics_jacobian(const Vec3& P, Eigen::Matrix<double, 2, Eigen::Dynamic>& B) const {
+bool Camera::intrinsics_jacobian(const Vec3& P, IntrinsicsJacobian& B) const {
   const int n = n_intrinsics();
   B.setZero(2, n);
   if (!(P.z() > 0.0)) {
@@ -52,7 +52,7 @@ bool Camera::intrinsics_jacobian(const Vec3& P, Eigen::Matrix<double, 2, Eigen::
   B(0, 2) = 1.0;
   B(1, 3) = 1.0;
   // d(xd, yd) / d coefficient, then through (fx, skew; 0, fy)
-  Eigen::Matrix<double, 2, Eigen::Dynamic> d(2, n - 4);
+  Eigen::Matrix<double, 2, Eigen::Dynamic, 0, 2, kMaxIntrinsics> d(2, n - 4);
   d.setZero();
   if (model == Distortion::Equidistant) {
     const double r = std::sqrt(x * x + y * y), theta = std::atan(r), t2 = theta * theta;

@@ -336,7 +336,7 @@ void model_error_terms(const Model& model, const Camera& camera, const Eigen::Ve
   intrinsics.setZero(2 * m, camera.uncertain() ? n : 0);
   const Frames& f = joint_frames(model, q);
   Eigen::Matrix<double, 2, 3> D;
-  Eigen::Matrix<double, 2, Eigen::Dynamic> B(2, n);
+  IntrinsicsJacobian B(2, n);
   for (int i = 0, row = 0; i < p; ++i) {
     if (!visible[i]) continue;
     const Marker& marker = model.markers()[i];

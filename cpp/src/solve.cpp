@@ -334,8 +334,9 @@ namespace {
 /// G C G^T; the residual keeps tr((I - A G) C) of it.
 void add_model_errors(const RowMatrix& A, const Mask& active, double sigma, const Model& model, const Camera& camera,
                       const Reprojection& r, const Mask& visible, Summary& out) {
-  thread_local RowMatrix placement, intrinsics, AB;
-  thread_local Eigen::MatrixXd inverse, M;
+  // every buffer kept per thread: a control loop calls this every frame with the same sizes (no allocation)
+  thread_local RowMatrix placement, intrinsics, W, V, BS, AB;
+  thread_local Eigen::MatrixXd inverse, Mp, M, IM, added;
   thread_local std::vector<int> columns;
   const int k = static_cast<int>(A.cols()), m = static_cast<int>(A.rows() / 2);
   columns.clear();
@@ -347,44 +348,40 @@ void add_model_errors(const RowMatrix& A, const Mask& active, double sigma, cons
     for (int b = 0; b < k; ++b) inverse(a, b) = out.covariance(columns[a], columns[b]) / variance;
   if (!inverse.allFinite()) return;
   model_error_terms(model, camera, r.q, visible, placement, intrinsics);
-  // M = A^T C A, split into the placements' (block diagonal C) and the intrinsics' (B S S B^T) parts
-  M.setZero(k, k);
-  double trace = 0.0;
+  W.noalias() = A * inverse;  // row block i: A_i (A^T A)^-1, so that G = W^T and H_i = W_i A_i^T
+  // M = A^T C A: the placements' part Mp (C block diagonal), then the intrinsics' (B S)(B S)^T
+  Mp.setZero(k, k);
+  double trace = 0.0;  // tr(C)
   for (int i = 0; i < m; ++i) {
     const auto Ai = A.middleRows<2>(2 * i);
     const Eigen::Matrix2d Ci = placement.middleRows<2>(2 * i);
-    M.noalias() += Ai.transpose() * Ci * Ai;
+    Mp.noalias() += Ai.transpose() * (Ci * Ai);
     trace += Ci.trace();
   }
-  thread_local RowMatrix residual_BS;  // (I - A G) B S: what the intrinsics' errors leave in the residual
+  M = Mp;
   const bool intrinsic = intrinsics.cols() > 0;
-  Eigen::MatrixXd Mi;
   if (intrinsic) {
-    residual_BS = intrinsics * camera.intrinsics_std.asDiagonal();
-    trace += residual_BS.squaredNorm();
-    AB.noalias() = A.transpose() * residual_BS;
-    Mi.noalias() = AB * AB.transpose();
-    const Eigen::MatrixXd IAB = inverse * AB;
-    residual_BS.noalias() -= A * IAB;
+    BS.noalias() = intrinsics * camera.intrinsics_std.asDiagonal();
+    trace += BS.squaredNorm();
+    AB.noalias() = A.transpose() * BS;
+    M.noalias() += AB * AB.transpose();
+    BS.noalias() -= W * AB;  // (I - A G) B S: what the intrinsics' errors leave in the residual
   }
-  const Eigen::MatrixXd Mp = M;
-  if (intrinsic) M += Mi;
-  const Eigen::MatrixXd IM = inverse * M;
-  const Eigen::MatrixXd added = IM * inverse;
-  out.model_residual = std::max(0.0, trace - IM.trace());
-  // each marker's residual covariance block [(I - A G) C (I - A G)^T]_ii; with H_i = A_i (A^T A)^-1 A_i^T, the
-  // placements give C_i - H_i C_i - C_i H_i + A_i (A^T A)^-1 Mp (A^T A)^-1 A_i^T; its largest eigenvalue is
-  // the variance the per-marker test allows for
-  const Eigen::MatrixXd IMpI = inverse * Mp * inverse;
+  IM.noalias() = inverse * M;
+  added.noalias() = IM * inverse;  // G C G^T
+  out.model_residual = std::max(0.0, trace - IM.trace());  // tr((I - A G) C)
+  // each marker's residual block [(I - A G) C (I - A G)^T]_ii: the placements give C_i - H_i C_i - C_i H_i^T
+  // + W_i Mp W_i^T, the intrinsics the block of (I - A G) B S; its largest eigenvalue is what the marker's
+  // test allows for
+  V.noalias() = W * Mp;
   for (int i = 0; i < m; ++i) {
-    const auto Ai = A.middleRows<2>(2 * i);
     const Eigen::Matrix2d Ci = placement.middleRows<2>(2 * i);
-    const Eigen::Matrix2d Hi = Ai * inverse * Ai.transpose();
-    Eigen::Matrix2d block = Ci - Hi * Ci - Ci * Hi.transpose() + Ai * IMpI * Ai.transpose();
-    if (intrinsic) block.noalias() += residual_BS.middleRows<2>(2 * i) * residual_BS.middleRows<2>(2 * i).transpose();
+    const Eigen::Matrix2d Hi = W.middleRows<2>(2 * i) * A.middleRows<2>(2 * i).transpose();
+    Eigen::Matrix2d block = Ci - Hi * Ci - Ci * Hi.transpose();
+    block.noalias() += V.middleRows<2>(2 * i) * W.middleRows<2>(2 * i).transpose();
+    if (intrinsic) block.noalias() += BS.middleRows<2>(2 * i) * BS.middleRows<2>(2 * i).transpose();
     const double half = 0.5 * block.trace(), det = block.determinant();
-    const double largest = half + std::sqrt(std::max(0.0, half * half - det));
-    out.model_marker = std::max(out.model_marker, largest);
+    out.model_marker = std::max(out.model_marker, half + std::sqrt(std::max(0.0, half * half - det)));
   }
   for (int a = 0; a < k; ++a)
     for (int b = 0; b < k; ++b) {

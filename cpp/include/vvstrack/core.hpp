@@ -104,6 +104,11 @@ class Model {
 
 enum class Distortion { PlumbBob, RationalPolynomial, Equidistant };
 
+/// fx, fy, cx, cy and at most eight distortion coefficients.
+constexpr int kMaxIntrinsics = 12;
+/// d(u, v) / d intrinsics of one point, on the stack.
+using IntrinsicsJacobian = Eigen::Matrix<double, 2, Eigen::Dynamic, 0, 2, kMaxIntrinsics>;
+
 /// A calibrated pinhole camera with OpenCV's distortion models (coefficients in OpenCV's order).
 struct Camera {
   double fx = 1, fy = 1, cx = 0, cy = 0, skew = 0;
@@ -123,7 +128,7 @@ struct Camera {
   /// Some intrinsic has a non-zero standard deviation.
   bool uncertain() const { return uncertain_; }
   /// d(u, v) / d(fx, fy, cx, cy, coefficients...) of a point in F_c (2 x n_intrinsics); false when z <= 0.
-  bool intrinsics_jacobian(const Vec3& P, Eigen::Matrix<double, 2, Eigen::Dynamic>& B) const;
+  bool intrinsics_jacobian(const Vec3& P, IntrinsicsJacobian& B) const;
   /// Pixel of a point in F_c and d(u, v) / d(X, Y, Z); false (and NaN) when z <= 0.
   bool project(const Vec3& P, Vec2& uv, Eigen::Matrix<double, 2, 3>& J) const;
   /// Undistorted normalised coordinates (X/Z, Y/Z) of a pixel: the distortion inverted by Newton's method.
