@@ -301,3 +301,82 @@ def test_rings_are_turned_alike_within_the_angle_or_both_face_on(
     expected = angle <= tolerance or face_on <= _FRONTAL_DEG
     cosine = float(np.cos(np.radians(tolerance)))
     assert bool(_turned_alike(np.array([ring, other]), marker, sight, cosine)) == expected
+
+
+def test_a_long_chains_loci_are_bounded_samples_and_its_sphere_holds_them(tmp_path) -> None:  # noqa: ANN001
+    """A 13-joint chain: its loci are at most ``_MOST_SAMPLES`` samples (the product of four samples per joint
+    would be 4^13 rows, 24 GB), within the joints' limits, and the sphere bounding its markers holds them at
+    any values of its joints, not only at the samples."""
+    from vvstrack import associate
+
+    from .deep_chain import CAMERA, write_deep_chain
+
+    model = vt.ArticulatedModel.from_markers_file(write_deep_chain(tmp_path))
+    associator = Associator(model, CAMERA)
+    assert "_groups" not in associator.__dict__  # built on the first search only
+    deepest = max(associator._groups, key=lambda group: len(group.chain))
+    assert len(deepest.chain) == 13 and len(deepest.samples) == associate._MOST_SAMPLES
+    limits = np.array([model.joint_limits[name] for name in deepest.chain])
+    assert np.all((deepest.samples >= limits[:, 0]) & (deepest.samples <= limits[:, 1]))
+    rng = np.random.default_rng(0)
+    at_origin = model.at_base_origin()
+    values = rng.uniform(limits[:, 0], limits[:, 1], (5000, len(deepest.chain)))
+    values[:64] = limits[:, rng.integers(0, 2, (64, len(deepest.chain)))].diagonal(axis1=0, axis2=2)  # corners
+    points = associator._loci(at_origin, deepest.columns, values, deepest.markers)[0].reshape(-1, 3)
+    assert np.linalg.norm(points - deepest.centre, axis=1).max() <= deepest.radius + 1e-9
+    # a short chain keeps its full grid: the product of its axes, as before
+    shortest = min(associator._groups, key=lambda group: len(group.chain))
+    assert len(shortest.samples) == 6**3
+
+
+@pytest.mark.parametrize("named", [True, False], ids=["named", "unnamed"])
+def test_a_13_joint_chain_with_48_rings_is_tracked_in_under_1_gb(named: bool, tmp_path) -> None:  # noqa: ANN001
+    """The 13-joint arm of ``tests/deep_chain.py`` tracked over 5 s, named (the naming search is never built)
+    and unnamed with the rings' own 3D, each in a process of its own: peak memory under 1 GB, an estimate by
+    the 15th frame, no ring named wrongly, no frame lost after the first second; the unnamed run scores
+    as the named one (the same RMS error / Cramer-Rao bound per parameter within 2 %) in at most 5 s more."""
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    figures = {}
+    for mode in ("named", "unnamed") if not named else ("named",):
+        run = subprocess.run([sys.executable, "-m", "tests.deep_chain", mode, "150"], cwd=root, capture_output=True,
+                             text=True, check=True, timeout=300)  # fmt: skip
+        assert "Warning" not in run.stderr, run.stderr
+        figures[mode] = json.loads(run.stdout)
+    this = figures["named" if named else "unnamed"]
+    print({mode: (f["peak_mb"], f["cpu_s"], f["first"], np.round(f["ratio"], 2).tolist()) for mode, f in
+           figures.items()})  # fmt: skip
+    assert this["peak_mb"] < 1024
+    assert this["first"] is not None and this["first"] < 15
+    assert this["wrong"] == 0
+    assert "lost" not in this["statuses"][30:]
+    assert this["searched"] is not named  # named rings never build the search's tables
+    if not named:
+        assert np.allclose(this["ratio"], figures["named"]["ratio"], rtol=0.02)
+        assert this["cpu_s"] <= figures["named"]["cpu_s"] + 5.0
+
+
+def test_a_negative_variance_leaves_its_joint_loose_and_warns_nothing(tmp_path) -> None:  # noqa: ANN001
+    """The inverse of a nearly singular information can leave a joint's variance negative: that joint is
+    drawn over (nothing fixes it), with no ``RuntimeWarning`` from a square root (seen on a 100-ring humanoid)."""
+    import warnings
+
+    from .deep_chain import CAMERA, deep_chain_motion, write_deep_chain
+
+    model = vt.ArticulatedModel.from_markers_file(write_deep_chain(tmp_path))
+    associator = Associator(model, CAMERA)
+    q = deep_chain_motion(model, 1)[0]
+    group = min(associator._groups, key=lambda group: len(group.chain))  # the shoulder's link: three joints
+    rows = [0 if m == group.markers[0] else -1 for m in range(len(model.marker_names))]  # one of its rings
+    knowledge = associator._knowledge(rows, model.pinocchio_from_configuration(q))
+    where = np.searchsorted(knowledge.columns, list(group.velocity))
+    covariance = np.eye(len(knowledge.columns))  # every unknown loose to 1 (rad, m) ...
+    covariance[where[1], where[1]] = -1e-9  # ... but the second joint's variance negative
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        sampled = associator._sampled(group, knowledge._replace(covariance=covariance))
+    assert sampled == [0, 1, 2]

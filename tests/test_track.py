@@ -196,3 +196,66 @@ def test_tracker_loses_and_recovers_and_never_guesses(printer: vt.ArticulatedMod
     assert statuses[4:6] == ["degraded"] * 2  # the drawer joints are unobserved
     assert statuses[7] == "lost"
     assert statuses[8:] == ["ok"] * 4  # found again by the start-up search
+
+
+def _write_detections(path: Path, frames: list, with_3d: bool) -> None:
+    """Rows as ``vvstrack detect`` writes them: unnamed, quality and diameter, and the rings' own 3D."""
+    from vvstrack.io.csv_files import DetectionsWriter
+
+    extra = ["quality", "diameter_px"] + (["x", "y", "z", "nx", "ny", "nz"] if with_3d else [])
+    with DetectionsWriter(path, extra) as sink:
+        for t, rings in frames:
+            extras = np.column_stack((rings.quality, rings.diameters))
+            if with_3d:
+                extras = np.column_stack((extras, rings.positions[:, 0], rings.normals[:, 0]))
+            sink.write(t, [("", u, v) for u, v in rings.centres], extras.tolist())
+
+
+def test_a_detections_file_gives_the_naming_the_rings_own_3d(printer: vt.ArticulatedModel, tmp_path: Path) -> None:
+    """``track --detections`` reads the columns ``detect`` writes: the printer's six rings among 20 stray ones,
+    named right from the first frame with them (the rings' own 3D prunes the search), not named within the
+    default budget from the centres of the same file (README: a dozen strays or more, ``lost``)."""
+    from vvstrack.io.csv_files import read_detections
+    from vvstrack.sim.synthetic import ring_detections
+
+    from .test_associate import clutter_rings
+
+    camera = vt.Camera(570.3422, 570.3422, 319.5, 239.5, 640, 480)
+    rng = np.random.default_rng(4)
+    frames, truths = [], []
+    for k, q in enumerate(sequence(printer, 10)):
+        strays, stray_normals = clutter_rings(camera, 20, rng)
+        centres = np.vstack((printer.marker_positions(q), strays))
+        normals = np.vstack((printer.marker_normals(q), stray_normals))
+        order = rng.permutation(len(centres))
+        frames.append((k / 30, ring_detections(camera, centres[order], normals[order], edge_noise_px=0.05, rng=rng)))
+        truths.append(q)
+    # read back: the first circle pose as written, the other that of the same cone
+    _write_detections(tmp_path / "with3d.csv", frames, with_3d=True)
+    back = read_detections(tmp_path / "with3d.csv")
+    diameter = printer.markers[0].outer_diameter
+    for frame, (_, rings) in zip(back, frames):
+        for given in (frame.detections(diameter), frame.detections()):  # the model's diameter, or the file's
+            assert given.has_3d
+            assert np.allclose(given.positions[:, 0], rings.positions[:, 0], atol=1e-9)
+            assert np.allclose(given.normals[:, 0], rings.normals[:, 0], atol=1e-9)
+        other = frame.detections(diameter)
+        assert np.allclose(other.positions[:, 1], rings.positions[:, 1], atol=1e-6)
+        assert np.allclose(np.abs(np.einsum("kd,kd->k", other.normals[:, 1], rings.normals[:, 1])), 1.0, atol=1e-9)
+    _write_detections(tmp_path / "centres.csv", frames, with_3d=False)
+    assert not read_detections(tmp_path / "centres.csv")[0].detections().has_3d
+    cam = camera_file(tmp_path, camera)
+    statuses = {}
+    for name in ("with3d", "centres"):
+        out = tmp_path / f"out_{name}"
+        code = main(["track", "--markers", str(PRINTER_MARKERS), "--camera", str(cam), "--detections",
+                     str(tmp_path / f"{name}.csv"), "--out", str(out), "--no-bag"])  # fmt: skip
+        assert code == 0
+        table = vt.io.read_estimates(out / "estimates.csv")
+        statuses[name] = list(table.status)
+        for q, row, status in zip(truths, table.configurations(), table.status):
+            if status == "ok":
+                assert np.linalg.norm(row[:3] - q[:3]) < 0.01  # named right
+    print(statuses)
+    assert statuses["with3d"][0] == "ok" and statuses["with3d"].count("ok") >= 9
+    assert statuses["centres"][0] != "ok"

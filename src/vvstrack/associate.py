@@ -56,10 +56,13 @@ import itertools
 import math
 import time
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Any, NamedTuple, Sequence
 
 import numpy as np
+import pinocchio as pin
 from scipy.optimize import linear_sum_assignment
+from scipy.stats import qmc
 
 from . import _core
 from .camera import Camera
@@ -116,6 +119,11 @@ _STRONG_REDUNDANCY = 4
 
 #: At most this many samples of one joint in a link's loci (a 2.4 rad range in steps of 0.05 rad).
 _MOST_PER_JOINT = 48
+
+#: At most this many samples in any loci grid: a chain's full grid up to eight joints of four samples (the
+#: humanoid's foot, chest to toe), quasi-random samples within the limits beyond (a 13-joint arm's full
+#: grid would be 4^13 rows, 24 GB: ``tests/test_associate.py`` builds such a model under 1 GB).
+_MOST_SAMPLES = 4**8
 
 #: A marker more than acos(this) from face-on (85 degrees) is not expected to be detected.
 _FACING_COSINE = math.cos(math.radians(85.0))
@@ -362,17 +370,37 @@ class Associator:
         self._anchor_normals = model.marker_normals(at_origin)[self._anchors]
         self._anchor_distances = np.linalg.norm(self._anchor_points[:, None] - self._anchor_points[None], axis=2)
         self._anchor_triples = self._conditioned_triples()
-        self._groups = self._marker_groups(at_origin)
-        self._group_centres = np.array([group.centre for group in self._groups]).reshape(-1, 3)
-        self._group_radii = np.array([group.radius for group in self._groups])
-        self._widest_first = np.argsort(-self._group_radii, kind="stable").tolist()
         self._affine = self._affine_frame()
         self._plane_coordinates = self._in_plane(self._anchor_points)
         self._resume = 0
         self._expected = ExpectedMarkers(model)
         self._link_chains = {link: model.link_chain(link) for link in model.surfaces.links}
-        # each group's chain -> the chain of the nearest group above it in the tree (None at the base)
-        self._parent_chain = {
+        self._last_prediction: tuple[np.ndarray, np.ndarray] | None = None  # (a read-only q, its pixels)
+
+    # -- construction -------------------------------------------------------------------------------
+    # The search's tables (the groups' loci) are built on the first search: tracking named or predicted
+    # rings never needs them.
+
+    @cached_property
+    def _groups(self) -> list[_Group]:
+        return self._marker_groups(self.model.at_base_origin())
+
+    @cached_property
+    def _group_centres(self) -> np.ndarray:
+        return np.array([group.centre for group in self._groups]).reshape(-1, 3)
+
+    @cached_property
+    def _group_radii(self) -> np.ndarray:
+        return np.array([group.radius for group in self._groups])
+
+    @cached_property
+    def _widest_first(self) -> list[int]:
+        return np.argsort(-self._group_radii, kind="stable").tolist()
+
+    @cached_property
+    def _parent_chain(self) -> dict[tuple[str, ...], tuple[str, ...] | None]:
+        """Each group's chain -> the chain of the nearest group above it in the tree (None at the base)."""
+        return {
             group.chain: max(
                 (
                     other.chain
@@ -384,9 +412,6 @@ class Associator:
             )
             for group in self._groups
         }
-        self._last_prediction: tuple[np.ndarray, np.ndarray] | None = None  # (a read-only q, its pixels)
-
-    # -- construction -------------------------------------------------------------------------------
 
     def _conditioned_triples(self, most: int = 60, smallest: float = 0.05) -> np.ndarray:
         """Triples of base markers (T, 3), largest triangles first (the best conditioned fits).
@@ -421,23 +446,87 @@ class Associator:
         """Markers moved by ``chain``, with their loci over it and over each of its suffixes."""
         model = self.model
         columns = [7 + model.joint_names.index(name) for name in chain]
-        samples = _grid(self._joint_axes(chain, samples_per_group, least=4))
+        axes = self._joint_axes(chain, samples_per_group, least=4)
+        samples = _grid(axes)
         loci = self._loci(at_origin, columns, samples, markers)[0]
         points = loci.reshape(-1, 3)
         centre = 0.5 * (points.min(axis=0) + points.max(axis=0))
         radius = float(np.linalg.norm(points - centre, axis=1).max())
+        if not _is_full(axes):  # samples, not a grid: the sphere must bound what they miss too
+            reach = self._reach(markers, at_origin)
+            if reach is not None:
+                centre = reach[0]
+                radius = max(reach[1], float(np.linalg.norm(points - centre, axis=1).max()))
         suffixes = []
         for u in range(len(chain) + 1):
             axes = self._joint_axes(chain[len(chain) - u :], _SUFFIX_SAMPLES, least=2)
             grid = _grid(axes)
-            moved = self._loci(at_origin, columns[len(columns) - u :], grid, markers)[0]
-            shape = (*(len(axis) for axis in axes), len(markers), 3)
+            suffix_columns = columns[len(columns) - u :]
+            moved = self._loci(at_origin, suffix_columns, grid, markers)[0]
             step = 0.0
-            for axis in range(u):  # neighbours along each joint of the grid
-                step = max(step, float(np.linalg.norm(np.diff(moved.reshape(shape), axis=axis), axis=-1).max()))
+            if _is_full(axes):
+                shape = (*(len(axis) for axis in axes), len(markers), 3)
+                for axis in range(u):  # neighbours along each joint of the grid
+                    step = max(step, float(np.linalg.norm(np.diff(moved.reshape(shape), axis=axis), axis=-1).max()))
+            else:
+                step = self._sample_step(at_origin, suffix_columns, grid, axes, markers)
             suffixes.append((grid, step))
         return _Group(chain, np.array(markers, dtype=np.intp), samples, loci, centre, radius, tuple(columns),
                       tuple(model.velocity_index[name] for name in chain), tuple(suffixes))  # fmt: skip
+
+    def _reach(self, markers: Sequence[int], at_origin: np.ndarray) -> tuple[np.ndarray, float] | None:
+        """A sphere in F_o holding the markers (of one chain) at any values of its joints, or None.
+
+        Centred on the chain's first joint's origin; its radius adds, down the chain, each joint's offset
+        from the previous one and a prismatic joint's travel, and the marker's offset from its joint
+        (the triangle inequality: a revolute joint keeps its subtree's distances to its axis). None when a
+        joint's kind or travel is unknown (the samples' own sphere then stands).
+        """
+        pin_model = self.model.model
+        q_pin = self.model.pinocchio_from_configuration(at_origin)
+        root = pin.XYZQUATToSE3(q_pin[:7])
+        centre, radius = None, 0.0
+        for marker in markers:
+            joint = int(self.model._marker_joint[marker])
+            path = [j for j in pin_model.supports[joint] if j >= 2]
+            if not path:
+                return None
+            total = float(np.linalg.norm(self.model._marker_local[marker]))
+            for k, j in enumerate(path):
+                kind = pin_model.joints[j].shortname()
+                if kind.startswith("JointModelP"):  # prismatic: its travel
+                    idx = pin_model.joints[j].idx_q
+                    travel = max(abs(pin_model.lowerPositionLimit[idx]), abs(pin_model.upperPositionLimit[idx]))
+                    if not math.isfinite(travel) or travel > 1e3:
+                        return None
+                    total += float(travel)
+                elif not kind.startswith("JointModelR"):
+                    return None
+                if k:
+                    total += float(np.linalg.norm(pin_model.jointPlacements[j].translation))
+            first = root.act(pin_model.jointPlacements[path[0]].translation)
+            if centre is None:
+                centre = first
+            elif not np.allclose(centre, first):
+                return None
+            radius = max(radius, total)
+        return None if centre is None else (np.asarray(centre, dtype=float), radius)
+
+    def _sample_step(
+        self, q: np.ndarray, columns: Sequence[int], samples: np.ndarray, axes: Sequence, markers: Sequence[int]
+    ) -> float:
+        """The step of quasi-random samples: the gate a grid's neighbours give [m].
+
+        How far a marker moves when each joint moves by the samples' spacing along it (its range over
+        S^(1/u)) in turn, summed over the joints, at the worst of 32 samples.
+        """
+        u = len(columns)
+        spacing = np.array([float(np.ptp(axis)) for axis in axes]) / len(samples) ** (1.0 / u)
+        base = samples[:: max(1, len(samples) // 32)][:32]
+        moved = np.repeat(base[:, None, :], u, axis=1) + np.diag(spacing)[None]  # (B, u, u)
+        ends = self._loci(q, columns, moved.reshape(-1, u), markers)[0].reshape(len(base), u, len(markers), 3)
+        starts = self._loci(q, columns, base, markers)[0]
+        return float(np.linalg.norm(ends - starts[:, None], axis=-1).sum(axis=1).max())
 
     def _joint_axes(self, chain: Sequence[str], total: int, least: int) -> list[np.ndarray]:
         """Values of each joint of ``chain`` for a grid of about ``total`` samples (``least`` to 48 each)."""
@@ -1429,7 +1518,9 @@ class Associator:
         spread = np.einsum("ij,jk,ik->i", J, covariance, J)  # variance of each pixel coordinate [px^2]
         if float(spread.max(initial=0.0)) <= _KNOWN_PX**2:
             return unobserved
-        sigma = np.sqrt(np.diag(knowledge.covariance))
+        # a variance the inverse of a nearly singular information leaves negative: nothing fixes that joint
+        variance = np.diag(knowledge.covariance)
+        sigma = np.sqrt(np.where(variance > 0, variance, np.inf))
         loose = [k for k in observed if sigma[np.searchsorted(knowledge.columns, group.velocity[k])] > _KNOWN_SIGMA]
         return sorted(unobserved + loose)
 
@@ -1925,7 +2016,8 @@ class Associator:
         u = len(sampled)
         samples, step = group.suffixes[u]
         if sampled != list(range(len(group.chain) - u, len(group.chain))):  # not the chain's last joints
-            samples = _grid(self._joint_axes([group.chain[k] for k in sampled], _SUFFIX_SAMPLES, least=2))
+            axes = self._joint_axes([group.chain[k] for k in sampled], _SUFFIX_SAMPLES, least=2)
+            samples = _grid(axes)
         return [group.columns[k] for k in sampled], samples, step
 
     def _match(
@@ -2159,11 +2251,27 @@ def _turned_alike(turned: np.ndarray, normals: np.ndarray, sight: np.ndarray, co
     return alike | (marker_frontal & ring_frontal)
 
 
-def _grid(axes: Sequence[np.ndarray]) -> np.ndarray:
-    """(S, len(axes)) every combination of the axes' values (one empty sample for no axis)."""
+def _grid(axes: Sequence[np.ndarray], most: int = _MOST_SAMPLES) -> np.ndarray:
+    """(S, len(axes)) every combination of the axes' values, or ``most`` samples within their ranges.
+
+    The combinations in the order of ``itertools.product`` (one empty sample for no axis); when there would
+    be more than ``most``, ``most`` quasi-random samples (a scrambled Halton sequence, seeded) spread over
+    the axes' ranges instead, so that a long chain costs what a chain of eight joints does, never the
+    product of its axes.
+    """
     if not axes:
         return np.zeros((1, 0))
-    return np.array(list(itertools.product(*axes)), dtype=float)
+    if _is_full(axes, most):
+        return np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, len(axes)).astype(float)
+    lower = np.array([float(axis.min()) for axis in axes])
+    upper = np.array([float(axis.max()) for axis in axes])
+    unit = qmc.Halton(d=len(axes), scramble=True, seed=0).random(most)
+    return lower + unit * (upper - lower)
+
+
+def _is_full(axes: Sequence[np.ndarray], most: int = _MOST_SAMPLES) -> bool:
+    """Whether :func:`_grid` of these axes is their full product (at most ``most`` samples)."""
+    return math.prod(len(axis) for axis in axes) <= most
 
 
 def _sub_naming(rows: tuple[int, ...], bigger: tuple[int, ...]) -> bool:

@@ -275,7 +275,6 @@ def _track_detections(args: argparse.Namespace) -> int:
     from contextlib import ExitStack
 
     from .camera import Camera
-    from .detect.detections import Detections
     from .io.csv_files import EstimatesWriter, read_detections
     from .model import ArticulatedModel
     from .track import Tracker
@@ -285,6 +284,8 @@ def _track_detections(args: argparse.Namespace) -> int:
         raise InputError(args.detections, "--camera", "needed with --detections (a CSV carries no camera)")
     camera = Camera.from_file(args.camera)
     frames = read_detections(args.detections, model.marker_names)
+    diameters = {marker.outer_diameter for marker in model.markers}  # the rings' own 3D's other circle pose
+    diameter = diameters.pop() if len(diameters) == 1 else None
     out = _output_folder(args.out)
     tracker = Tracker(model, camera, estimator=_estimator(args, model, camera))
     counts: Counter[str] = Counter()
@@ -300,8 +301,8 @@ def _track_detections(args: argparse.Namespace) -> int:
         for frame in frames:
             if frame.named or not len(frame.unnamed):  # a detector that names its rings
                 state = tracker.process_named(frame.named, frame.t).state
-            else:  # unnamed rings: prediction while tracking, the start-up search otherwise
-                state = tracker.process_detections(Detections.from_centres(frame.unnamed), frame.t).state
+            else:  # unnamed rings (with their own 3D if the file has it): prediction, else the start-up search
+                state = tracker.process_detections(frame.detections(diameter), frame.t).state
             counts[state.status] += 1
             sink.write(state)
             if bag is not None:

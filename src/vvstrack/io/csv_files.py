@@ -1,6 +1,7 @@
 """CSV files of DESIGN section 4: detections in and out, estimates out and back in.
 
-Detections: ``t,marker,u,v`` one row per detected marker per frame (extra columns allowed).
+Detections: ``t,marker,u,v`` one row per detected marker per frame (extra columns allowed; those
+``vvstrack detect`` writes, ``quality,diameter_px,x,y,z,nx,ny,nz``, are read: the rings' own 3D).
 Estimates: ``t,status,x,y,z,qx,qy,qz,qw,<joints>,error_px,n_markers`` then standard deviations
 ``std_x,std_y,std_z,std_rx,std_ry,std_rz,std_<joint>`` (position and rotation vector in F_c), then
 ``n_rejected`` (markers the estimator left out). Lost frames (and ambiguous ones) keep their row, with
@@ -14,7 +15,7 @@ from __future__ import annotations
 import csv
 import io
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from types import TracebackType
 from typing import IO, Mapping, Sequence
@@ -22,10 +23,16 @@ from typing import IO, Mapping, Sequence
 import numpy as np
 
 from .._fields import read_text_file
+from ..detect.detections import Detections
 from ..estimate import State
 from ..exceptions import InputError
 
 DETECTION_COLUMNS = ("t", "marker", "u", "v")
+
+#: The optional columns ``vvstrack detect`` writes of each ring, read when present: its quality, its outer
+#: diameter along the major axis [px], and its own 3D (the more likely circle pose: centre in F_c [m] and
+#: unit normal facing the camera).
+RING_COLUMNS = ("quality", "diameter_px", "x", "y", "z", "nx", "ny", "nz")
 
 
 @dataclass(frozen=True)
@@ -36,11 +43,141 @@ class DetectionFrame:
         t: timestamp [s].
         named: marker name -> (u, v) [px].
         unnamed: (k, 2) centres of detections with no marker name [px].
+        rings: per optional column of :data:`RING_COLUMNS` the file has, the unnamed detections' values
+            (k,) (NaN in empty cells).
     """
 
     t: float
     named: dict[str, tuple[float, float]]
     unnamed: np.ndarray
+    rings: Mapping[str, np.ndarray] = field(default_factory=dict)
+
+    def detections(self, outer_diameter: float | None = None) -> Detections:
+        """The unnamed detections as the naming takes them: with the rings' own 3D when every one has it.
+
+        The file holds one circle pose per ring (the detector's more likely one); the other solution of
+        the circle-pose ambiguity, which the naming also weighs, is that of the same circle's cone: its
+        radius is half ``outer_diameter`` [m] (the model's rings), or else the one the ring's
+        ``diameter_px`` gives at its distance. Without ``x, y, z, nx, ny, nz`` (or with a cell empty), the
+        centres alone (:meth:`Detections.from_centres`).
+        """
+        if not all(name in self.rings for name in RING_COLUMNS[2:]) or not len(self.unnamed):
+            return Detections.from_centres(self.unnamed)
+        centres = np.column_stack([self.rings[name] for name in "xyz"])
+        normals = np.column_stack([self.rings[name] for name in ("nx", "ny", "nz")])
+        length = np.linalg.norm(normals, axis=1)
+        if not (np.all(np.isfinite(centres)) and np.all(length > 0.5) and np.all(centres[:, 2] > 0)):
+            return Detections.from_centres(self.unnamed)
+        normals = normals / length[:, None]
+        if outer_diameter is not None:
+            radii = np.full(len(centres), 0.5 * outer_diameter)
+        elif "diameter_px" in self.rings and np.all(self.rings["diameter_px"] > 0):
+            # the major axis is the circle's diameter seen across the line of sight, undistorted
+            radii = 0.5 * self.rings["diameter_px"] / _pixels_per_metre(self.unnamed, centres)
+        else:
+            radii = None
+        quality = self.rings.get("quality")
+        return MeasuredDetections.from_poses(self.unnamed, centres, normals, radii, quality)
+
+
+def _pixels_per_metre(pixels: np.ndarray, centres: np.ndarray) -> np.ndarray:
+    """(k,) how many pixels a metre across the line of sight spans at each ring's distance.
+
+    The focal length fitted to the file's own rows (u, v against x / z, y / z, least squares) over the
+    ring's distance.
+    """
+    x = centres[:, :2] / centres[:, 2:]
+    if len(x) >= 2 and np.ptp(x[:, 0]) > 1e-6 and np.ptp(x[:, 1]) > 1e-6:
+        f = 0.5 * (abs(np.polyfit(x[:, 0], pixels[:, 0], 1)[0]) + abs(np.polyfit(x[:, 1], pixels[:, 1], 1)[0]))
+    else:  # one ring: its pixel offset over its angle (a camera centred on the image)
+        f = float(np.median(np.linalg.norm(pixels, axis=1) / np.maximum(np.linalg.norm(x, axis=1), 1e-9)))
+    return f / np.linalg.norm(centres, axis=1)
+
+
+@dataclass(frozen=True)
+class MeasuredDetections(Detections):
+    """Detections known by their centres and their own 3D (both circle poses), with no conics.
+
+    What a detections file gives (:meth:`DetectionFrame.detections`).
+
+    Attributes:
+        given_positions: (k, 2, 3) the two circle-pose centres in F_c [m], the file's first.
+        given_normals: (k, 2, 3) their unit normals facing the camera.
+    """
+
+    given_positions: np.ndarray | None = None
+    given_normals: np.ndarray | None = None
+
+    _PER_RING = (*Detections._PER_RING, "given_positions", "given_normals")
+
+    @classmethod
+    def from_poses(
+        cls,
+        pixels: np.ndarray,
+        centres: np.ndarray,
+        normals: np.ndarray,
+        radii: np.ndarray | None,
+        quality: np.ndarray | None = None,
+    ) -> MeasuredDetections:
+        """From centres (k, 2) [px] and one circle pose per ring (centres (k, 3) [m], unit normals (k, 3)).
+
+        The other pose is the same cone's at the rings' radii (k,) [m] (None: the one given twice).
+        """
+        k = len(pixels)
+        positions = np.repeat(centres[:, None], 2, axis=1)
+        turned = np.repeat(normals[:, None], 2, axis=1)
+        if radii is not None:
+            other_positions, other_normals = _other_pose(centres, normals, radii)
+            positions[:, 1], turned[:, 1] = other_positions, other_normals
+        turned = np.where((np.einsum("kd,kd->k", normals, centres) > 0)[:, None, None], -turned, turned)
+        conics = np.full((k, 3, 3), np.nan)
+        score = np.ones(k) if quality is None else np.where(np.isfinite(quality), quality, 1.0)
+        return cls(np.asarray(pixels, float).reshape(-1, 2), conics, conics.copy(), score, np.full(k, np.nan),
+                   given_positions=positions, given_normals=turned)  # fmt: skip
+
+    @property
+    def has_3d(self) -> bool:
+        """Always: the file gave each ring's 3D."""
+        return self.given_positions is not None
+
+    @property
+    def positions(self) -> np.ndarray:
+        """(k, 2, 3) ring centres in F_c [m], the two circle-pose solutions, the file's first."""
+        assert self.given_positions is not None
+        return self.given_positions
+
+    @property
+    def normals(self) -> np.ndarray:
+        """(k, 2, 3) unit ring normals facing the camera, in the order of :attr:`positions`."""
+        assert self.given_normals is not None
+        return self.given_normals
+
+    @property
+    def resolved(self) -> np.ndarray:
+        """(k,) False: no inner ellipse decided between the two poses (the model does)."""
+        return np.zeros(len(self), dtype=bool)
+
+
+def _other_pose(centres: np.ndarray, normals: np.ndarray, radii: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The other circle pose (centres (k, 3), normals (k, 3)) of the cone the given one sees.
+
+    The conic of the circle's image at ``radii`` (k,) [m], then its two solutions (the one nearer the
+    given normal is the given pose).
+    """
+    from ..detect.conics import circle_poses
+
+    helper = np.where(np.abs(normals[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
+    a = np.cross(normals, helper)
+    a /= np.linalg.norm(a, axis=1, keepdims=True)
+    b = np.cross(normals, a)
+    H = np.stack([radii[:, None] * a, radii[:, None] * b, centres], axis=2)  # unit circle -> rays
+    inverse = np.linalg.inv(H)
+    conics = np.transpose(inverse, (0, 2, 1)) @ np.diag([1.0, 1.0, -1.0]) @ inverse
+    positions, turned = circle_poses(conics, 1.0)
+    rows = np.arange(len(centres))
+    given = np.argmax(np.abs(np.einsum("ksd,kd->ks", turned, normals)), axis=1)
+    scale = np.linalg.norm(centres, axis=1) / np.linalg.norm(positions[rows, given], axis=1)  # 1 m -> radii
+    return positions[rows, 1 - given] * scale[:, None], turned[rows, 1 - given]
 
 
 def _number(text: str, path: Path, line: int, column: str) -> float:
@@ -55,6 +192,9 @@ def _number(text: str, path: Path, line: int, column: str) -> float:
 
 def read_detections(path: str | Path, marker_names: Sequence[str] | None = None) -> list[DetectionFrame]:
     """Read a detections CSV into frames, in file order (timestamps must not decrease).
+
+    The optional columns of :data:`RING_COLUMNS` (what ``vvstrack detect`` writes) are kept for the
+    unnamed rows: :meth:`DetectionFrame.detections` gives the naming their own 3D.
 
     Args:
         path: the CSV file.
@@ -81,9 +221,18 @@ def read_detections(path: str | Path, marker_names: Sequence[str] | None = None)
         if header.count(name) > 1:
             raise InputError(path, "header", f"column {name!r} is named twice")
     column = {name: header.index(name) for name in DETECTION_COLUMNS}
+    extra = {name: header.index(name) for name in RING_COLUMNS if header.count(name) == 1}
     t_now: float | None = None
     named: dict[str, tuple[float, float]] = {}
     unnamed: list[tuple[float, float]] = []
+    rings: list[list[float]] = []
+
+    def frame() -> DetectionFrame:
+        assert t_now is not None
+        values = np.array(rings, dtype=float).reshape(len(rings), len(extra))
+        columns = {name: values[:, k] for k, name in enumerate(extra)}
+        return DetectionFrame(t_now, named, np.array(unnamed).reshape(-1, 2), columns)
+
     try:
         for row in reader:
             line = reader.line_num
@@ -99,10 +248,12 @@ def read_detections(path: str | Path, marker_names: Sequence[str] | None = None)
                 if t_now is not None:
                     if t < t_now:
                         raise InputError(path, f"line {line}, column t", f"time goes back ({t} after {t_now})")
-                    frames.append(DetectionFrame(t_now, named, np.array(unnamed).reshape(-1, 2)))
-                t_now, named, unnamed = t, {}, []
+                    frames.append(frame())
+                t_now, named, unnamed, rings = t, {}, [], []
             if not name:
                 unnamed.append((u, v))
+                rings.append([_number(row[k], path, line, key) if row[k].strip() else math.nan
+                              for key, k in extra.items()])  # fmt: skip
                 continue
             if known is not None and name not in known:
                 raise InputError(
@@ -114,7 +265,7 @@ def read_detections(path: str | Path, marker_names: Sequence[str] | None = None)
     except csv.Error as error:
         raise InputError(path, f"line {reader.line_num}", f"not a valid CSV row ({error})") from None
     if t_now is not None:
-        frames.append(DetectionFrame(t_now, named, np.array(unnamed).reshape(-1, 2)))
+        frames.append(frame())
     if not frames:
         raise InputError(path, "rows", "no detections in the file")
     return frames
