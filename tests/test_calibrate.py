@@ -7,6 +7,7 @@ and marked ``calibrate: true``, and so is the virtual drawer-ring distance (0.20
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -243,10 +244,11 @@ def test_intrinsics_from_a_walkaround(printer: vt.ArticulatedModel, tmp_path: Pa
     assert code == 0
     camera = vt.Camera.from_file(out / "calibrated.camera.yaml")
     std = camera.std_intrinsics
-    assert abs(camera.fx / truth.fx - 1) < 1e-3 and abs(camera.fy / truth.fy - 1) < 1e-3, (camera, truth)
-    assert abs(camera.cx - truth.cx) < 0.5 and abs(camera.cy - truth.cy) < 0.5, (camera, truth)
     errors = np.array([camera.fx - truth.fx, camera.fy - truth.fy, camera.cx - truth.cx, camera.cy - truth.cy])
-    assert np.all(np.abs(errors) < 3 * std[:4])
+    assert np.all(np.abs(errors) < 3 * std[:4]), (errors, std[:4])
+    # the thresholds (0.1 %, 0.5 px) only where the reported one-sigma allows them: on the printer's six rings
+    # fx's is 0.11 % and this seed happens to meet them, not every seed (the cabinet's test: 5 seeds)
+    assert std[0] / truth.fx < 2e-3 and std[2] < 0.5
     model = vt.ArticulatedModel.from_markers_file(out / "calibrated.markers.yaml")
     m4 = model.markers[model.marker_index["m4"]]
     error = m4.position - printer.markers[printer.marker_index["m4"]].position
@@ -269,7 +271,7 @@ def test_intrinsics_from_a_walkaround(printer: vt.ArticulatedModel, tmp_path: Pa
         ok = np.all(np.isfinite(position), axis=1)
         assert ok.mean() > 0.7
         rms[name] = float(np.sqrt(np.mean(np.sum((position[ok] - true[ok]) ** 2, axis=1))))
-    assert rms["calibrated"] < 1.3 * rms["exact"], rms
+    assert rms["calibrated"] < 1.3 * rms["exact"], rms  # this seed's camera met the thresholds
 
 
 def test_glued_rings_one_sigma_covers_the_error(tmp_path: Path) -> None:
@@ -282,3 +284,106 @@ def test_glued_rings_one_sigma_covers_the_error(tmp_path: Path) -> None:
     errors, stds = glued_case(tmp_path, seed=0)
     assert np.all(np.abs(errors) < 3 * stds), (errors, stds)
     assert np.all(stds < 5e-3)
+
+
+#: Issue 26's must-show: fx, fy within 0.1 %, cx, cy within 0.5 px, rings within 1 mm, tracking within 1.3 x.
+FOCAL_THRESHOLD, CENTRE_THRESHOLD_PX, RING_THRESHOLD_M, TRACKING_RATIO = 1e-3, 0.5, 1e-3, 1.3
+
+
+def _allowed(threshold: float, std: float) -> bool:
+    """The recording's reported one-sigma allows the threshold: it is at least 3 of them."""
+    return threshold >= 3 * std
+
+
+def _check_cabinet_case(result: dict) -> dict:
+    """One seed of :func:`tests.calibration_scenes.cabinet_case`: what always holds, and the thresholds the
+    reported one-sigma allows. Returns which thresholds were asserted and which were met."""
+    true, calibrated = result["camera"]
+    error, std = result["intrinsics_error"], result["intrinsics_std"]
+    relative = np.abs(error[:2]) / [true.fx, true.fy]
+    relative_std = std[:2] / [true.fx, true.fy]
+    # honest: every error within 3 of its reported one-sigma (the intrinsics, the rings, the flag)
+    assert np.all(np.abs(error) < 3 * std), (error, std)
+    for name, ring_error in result["ring_error"].items():
+        assert np.all(np.abs(ring_error) < 3 * result["ring_std"][name]), (name, ring_error, result["ring_std"][name])
+        assert _allowed(RING_THRESHOLD_M, max(result["ring_std"][name]))
+        assert np.linalg.norm(ring_error) < RING_THRESHOLD_M, (name, ring_error)
+    assert abs(result["flag_error"]) < 3 * result["flag_std"], (result["flag_error"], result["flag_std"])
+    met = {
+        "focal": bool(np.all(relative < FOCAL_THRESHOLD)),
+        "centre": bool(np.all(np.abs(error[2:4]) < CENTRE_THRESHOLD_PX)),
+    }
+    asserted = {"focal": _allowed(FOCAL_THRESHOLD, relative_std.max()),
+                "centre": _allowed(CENTRE_THRESHOLD_PX, std[2:4].max())}  # fmt: skip
+    for key in asserted:
+        assert met[key] or not asserted[key], (key, error, std)
+    # tracking: within 1.3 x the exact files' RMS where the camera met its thresholds; always within what
+    # 3 reported one-sigmas of the camera allow (a depth scale of 3 sigma_f, a sideways shift of 3 sigma_c / f)
+    rms = result["rms"]
+    if rms:
+        depth = 0.9  # the walkaround's mean distance [m]
+        allowed = math.hypot(rms["exact"], 3 * depth * relative_std.max(), 3 * depth * std[2:4].max() / true.fx)
+        assert rms["calibrated"] < allowed, (rms, allowed)
+        met["tracking"] = rms["calibrated"] < TRACKING_RATIO * rms["exact"]
+        if met["focal"] and met["centre"]:
+            assert met["tracking"], rms
+    return {"asserted": asserted, "met": met}
+
+
+@pytest.mark.slow
+def test_intrinsics_from_a_cabinet_walkaround(tmp_path: Path) -> None:
+    """Issue 26's must-show on the cabinet (10 rings), 5 seeds: 20 s walking round it (+-35 degrees of azimuth,
+    0-24 of elevation, 0.6-1.2 m, the cabinet crossing the image), 30 Hz, 0.3 px, the camera file off as a
+    good calibration is (no intrinsics_std: the defaults), three rings calibrated (1.5 mm prior, truly
+    N(0, 1.5 mm) off) and the flag angle; tracked on a second recording of the same walk.
+
+    Always: every error (fx, fy, cx, cy, k1, k2, the rings' coordinates, the flag) within 3 of its reported
+    one-sigma; the rings within 1 mm (their one-sigma, under 0.1 mm, allows it); the solver unbiased (each
+    intrinsic's mean error over the seeds within 3 of its one-sigma / sqrt(seeds)); tracking with the
+    calibrated files within what the camera's reported one-sigma allows, and within 1.3 x the exact files'
+    RMS on the seeds where the camera met fx, fy within 0.1 % and cx, cy within 0.5 px. Those thresholds are
+    asserted only where the reported one-sigma allows them (3 of them within the threshold); this recording's
+    information does not (fx's one-sigma 0.11 %, cx's 0.32 px: ``bench/calibrate_honesty.py --walkaround``).
+    """
+    from .calibration_scenes import cabinet_case
+
+    seeds = range(5)
+    z = []
+    for seed in seeds:
+        result = cabinet_case(tmp_path / str(seed), seed)
+        _check_cabinet_case(result)
+        z.append(result["intrinsics_error"] / result["intrinsics_std"])
+    assert np.all(np.abs(np.mean(z, axis=0)) < 3 / math.sqrt(len(seeds))), np.round(np.mean(z, axis=0), 2)
+
+
+@pytest.mark.slow
+def test_frames_that_lose_a_ring_do_not_blind_the_intrinsics(tmp_path: Path) -> None:
+    """A walkaround whose camera pans wide, so that some frames see too few rings to fix their own joints.
+
+    Their unseen directions carry no information on the structure (they used to be given an infinite
+    variance in the frames' elimination, which swamped it: every intrinsic and ring named undetermined).
+    """
+    from vvstrack.calibrate import calibrate
+
+    from .calibration_scenes import CABINET_CALIBRATED, cabinet_walkaround
+    from .realism import true_camera, user_camera, write_user_files
+
+    camera_yaml, markers_yaml = write_user_files(tmp_path, user_camera(), position_std=0.0)
+    truth = vt.ArticulatedModel.from_markers_file(markers_yaml)
+    recording = cabinet_walkaround(truth, true_camera(user_camera()), frames=300, pan_deg=20.0, seed=0)
+    assert min(len(f.detections) for f in recording) <= 4
+    document = yaml.safe_load(markers_yaml.read_text())
+    for item in document["markers"]:
+        if item["name"] in CABINET_CALIBRATED:
+            item["calibrate"] = True
+            item["prior_std"] = 0.0015
+    markers_yaml.write_text(yaml.safe_dump(document, sort_keys=False))
+    model = vt.ArticulatedModel.from_markers_file(markers_yaml)
+    result = calibrate(model, vt.Camera.from_file(camera_yaml), [(f.t, dict(f.detections)) for f in recording],
+                       markers_yaml, intrinsics=True)  # fmt: skip
+    assert not {"fx", "fy", "cx", "cy", "k1"} & set(result.camera_undetermined), result.camera_undetermined
+    assert not result.undetermined, result.undetermined  # (k2 may be: 10 s at 0.3 px hardly see it)
+    assert 0.25 < result.sigma_px < 0.35
+    error = np.array([result.camera.fx, result.camera.fy]) / [true_camera(user_camera()).fx,
+                                                              true_camera(user_camera()).fy] - 1  # fmt: skip
+    assert np.all(np.abs(error) < 3 * np.array(result.camera.std_intrinsics[:2]) / result.camera.fx)

@@ -507,12 +507,16 @@ class _Adjustment:
     def information(self, unknowns: _Unknowns, scale: float, nuisance: _Nuisance | None = None):
         """The structure's information from the detections alone, the frames eliminated (Schur complement).
 
-        With ``nuisance``, also the reduced cross term with the nuisance parameters (else None).
+        With ``nuisance``, also the reduced cross term with the nuisance parameters (else None). A direction
+        of a frame's own configuration that its detections do not see (a joint whose rings are all out of
+        view in that frame) carries no information, and the structure none through it (the normal matrix
+        is positive semi-definite, so ``W`` vanishes along it): it is left out (the pseudo-inverse), not
+        given an infinite variance, whose product with ``W``'s rounding would swamp ``S``.
         """
         blocks, S, _, C = self.normal_equations(unknowns, scale, nuisance)
         for block in blocks:
             U, W = block[0], block[1]
-            Ui = _safe_inverse(U)
+            Ui = _pseudo_inverse(U)
             S = S - W.T @ Ui @ W
             if C is not None:
                 C = C - W.T @ Ui @ block[3]
@@ -651,6 +655,15 @@ def _adjust(model: ArticulatedModel, camera: Camera, states: list, observed: lis
     intrinsics_std = {index: float(math.sqrt(max(d, 0.0))) for index, d in zip(layout.intrinsics, diagonal)}
     return _Pass(positions, position_std, values_out, value_std, unknowns.intrinsics.copy(), intrinsics_std,
                  data_covariance, intrinsics_data_covariance, floor, layout, sigma, norms, iterations)  # fmt: skip
+
+
+def _pseudo_inverse(matrix: np.ndarray) -> np.ndarray:
+    """Inverse on the directions the (symmetric, semi-definite) matrix informs, zero along the others."""
+    if not matrix.size:
+        return matrix
+    w, V = np.linalg.eigh((matrix + matrix.T) / 2)
+    tiny = w <= 1e-12 * max(float(w.max()), 1e-300)
+    return (V * np.where(tiny, 0.0, 1.0 / np.where(tiny, 1.0, w))) @ V.T
 
 
 def _safe_inverse(matrix: np.ndarray) -> np.ndarray:
