@@ -1,6 +1,16 @@
 """Speed of the ring detector beside OpenCV's ArUco detector, measured in the same run, single-threaded.
 
-A 640 x 480 grey frame of the paper's printer with its six rings (rendered exactly, blur 1 px, noise 2
+First (issue 28) the full search, ``RingDetector().detect(image)`` (every pass, no ``expected``), on
+scenes a real camera gives: 800 x 600 with sensor noise of 2 and 5 grey levels, with nine rings and
+with none, a textured background, 1280 x 720 with 12 rings, and the real WhyCon photos of
+``../shared/data/images/whycon-real`` (skipped, saying so, when absent). ArUco's detector runs in the
+same rounds on an image of the same size and background: the same render with a 4x4 tag of the
+ring's size in place of each ring, and the photos with a tag pasted over each ring. Thread CPU time,
+one OpenCV thread, rounds interleaved; the best round of each detector gives the ratio, and the
+spread of the per-round ratios says how noisy the timing was. The rendered rings' centres are
+checked against their projected truth, the photos' rings counted.
+
+Then a 640 x 480 grey frame of the paper's printer with its six rings (rendered exactly, blur 1 px, noise 2
 grey levels; rings 30-35 px across), and a frame of the same size with six ArUco tags of the same size
 on the same background. Prints milliseconds per frame for the full search (``detect``), the tracking
 mode (``track`` from the previous frame) and ``cv2.aruco.ArucoDetector.detectMarkers``, the ratios,
@@ -14,7 +24,10 @@ import os
 for variable in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ[variable] = "1"
 
+import argparse  # noqa: E402
 import time  # noqa: E402
+from dataclasses import dataclass  # noqa: E402
+from pathlib import Path  # noqa: E402
 
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
@@ -23,10 +36,16 @@ import vvstrack as vt  # noqa: E402
 from vvstrack.data import load_printer  # noqa: E402
 from vvstrack.detect import RingDetector  # noqa: E402
 from vvstrack.sim.scenario import oblique_view  # noqa: E402
-from vvstrack.sim.synthetic import model_rings, render_rings  # noqa: E402
+from vvstrack.sim.synthetic import model_rings, render_rings, ring_grid, smooth_texture  # noqa: E402
 
 cv2.setNumThreads(1)
 FRAMES = 200
+PHOTOS = Path(__file__).resolve().parents[2] / "shared" / "data" / "images" / "whycon-real"
+#: the real photos and their rings, counted by eye (tests/test_rings.py); the geometric mean is over
+#: the rendered scenes and these three photos
+REAL = {"handheld-0000.png": 1, "handheld-0001.png": 1, "many-markers.png": 48}
+#: timed too, outside the mean: a clean render and an all-black frame
+OTHER = {"clean-synthetic.png": 1, "black-frame.png": 0}
 
 
 def best_of(function, frames: list[np.ndarray], repeats: int = 5) -> float:
@@ -53,6 +72,129 @@ def aruco_frame(size_px: int, rng: np.random.Generator) -> np.ndarray:
         image[y : y + pad.shape[0], x : x + pad.shape[1]] = pad
     image = cv2.GaussianBlur(image.astype(float), (0, 0), 1.0) + rng.normal(0.0, 2.0, image.shape)
     return np.clip(image, 0, 255).round().astype(np.uint8)
+
+
+def tag(size_px: int, index: int) -> np.ndarray:
+    """A 4x4 ArUco tag of ``size_px`` with a light border of a quarter of it on each side."""
+    dictionary = cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50)
+    quarter = max(size_px // 4, 2)
+    image = cv2.aruco.generateImageMarker(dictionary, index % 50, size_px)
+    return cv2.copyMakeBorder(image, quarter, quarter, quarter, quarter, cv2.BORDER_CONSTANT, value=225)
+
+
+def with_tags(background: np.ndarray, centres: np.ndarray, diameters: np.ndarray) -> np.ndarray:
+    """The background with a tag of each ring's outer diameter pasted centred on it (clipped to the image)."""
+    image = background.copy()
+    for i, ((u, v), diameter) in enumerate(zip(centres, diameters)):
+        pad = tag(int(round(diameter)), i).astype(image.dtype)
+        x, y = int(round(u)) - pad.shape[1] // 2, int(round(v)) - pad.shape[0] // 2
+        x0, y0 = max(x, 0), max(y, 0)
+        x1, y1 = min(x + pad.shape[1], image.shape[1]), min(y + pad.shape[0], image.shape[0])
+        image[y0:y1, x0:x1] = pad[y0 - y : y1 - y, x0 - x : x1 - x]
+    return image
+
+
+@dataclass
+class Scene:
+    """Frames for the ring detector and for ArUco (same size, background and noise), and the truth."""
+
+    name: str
+    frames: list[np.ndarray]
+    tags: list[np.ndarray]
+    truth: np.ndarray | None  # (k, 2) projected true centres [px] of rendered rings
+    count: int  # rings in the scene
+    in_mean: bool = True
+
+
+def rendered_scene(
+    name: str, width: int, height: int, rings: int, noise: float, rng: np.random.Generator, textured: bool = False
+) -> Scene:
+    """Rings 24-60 px across tilted up to 50 degrees on a grid, on mid-grey (or a texture), blur 1 px,
+    four frames of white noise of ``noise`` grey levels; the ArUco frames the same with tags."""
+    camera = vt.Camera(600.0, 600.0, (width - 1) / 2, (height - 1) / 2, width, height)
+    poses = ring_grid(camera, rings, rng)
+    background = smooth_texture(height, width, rng) if textured else np.full((height, width), 128.0)
+    truth = camera.project(np.array([ring.centre for ring in poses]).reshape(-1, 3))
+    diameters = np.array([camera.fx * ring.outer_diameter / ring.centre[2] for ring in poses])
+    tagged = with_tags(background, truth, diameters)
+    frames = [render_rings(camera, poses, background=background, noise=noise, rng=rng) for _ in range(4)]
+    tags = [render_rings(camera, [], background=tagged, noise=noise, rng=rng) for _ in range(4)]
+    return Scene(name, frames, tags, truth, rings)
+
+
+def scenes(rng: np.random.Generator) -> list[Scene]:
+    """The issue's scenes, the real photos last (when the shared data folder is there)."""
+    out = [
+        rendered_scene("800 x 600, noise 2, 9 rings", 800, 600, 9, 2.0, rng),
+        rendered_scene("800 x 600, noise 5, 9 rings", 800, 600, 9, 5.0, rng),
+        rendered_scene("800 x 600, noise 2, no ring", 800, 600, 0, 2.0, rng),
+        rendered_scene("800 x 600, noise 5, no ring", 800, 600, 0, 5.0, rng),
+        rendered_scene("800 x 600, texture, noise 2, 9 rings", 800, 600, 9, 2.0, rng, textured=True),
+        rendered_scene("1280 x 720, noise 3, 12 rings", 1280, 720, 12, 3.0, rng),
+    ]
+    if not PHOTOS.is_dir():
+        print(f"the real photos are skipped: {PHOTOS} is absent")
+        return out
+    for name, count in {**REAL, **OTHER}.items():
+        photo = cv2.imread(str(PHOTOS / name))
+        found = RingDetector(0.4).detect(photo)
+        grey = cv2.cvtColor(photo, cv2.COLOR_BGR2GRAY)
+        tagged = with_tags(grey, found.centres, found.diameters) if len(found) else grey
+        out.append(Scene(name, [photo], [tagged], None, count, in_mean=name in REAL))
+    return out
+
+
+def check(scene: Scene, detector: RingDetector) -> str:
+    """Found / expected, and for rendered rings the centre RMS and worst error [px] and false positives."""
+    errors, false, found_total = [], 0, 0
+    for frame in scene.frames:
+        found = detector.detect(frame)
+        found_total += len(found)
+        if scene.truth is None or not len(scene.truth):
+            false += len(found) if scene.truth is not None else 0
+            continue
+        distance = np.linalg.norm(found.centres[:, None] - scene.truth[None], axis=2) if len(found) else None
+        if distance is not None:
+            false += int(np.sum(distance.min(axis=1) > 2.0))
+            errors.extend(distance.min(axis=0)[distance.min(axis=0) <= 2.0])
+    found_mean = found_total / len(scene.frames)
+    text = f"{found_mean:.0f}/{scene.count}"
+    if errors:
+        errors = np.array(errors)
+        missed = scene.count * len(scene.frames) - len(errors)
+        text += f", RMS {np.sqrt(np.mean(errors**2)):.3f}, worst {errors.max():.3f} px, missed {missed}"
+    if scene.truth is not None:
+        text += f", false {false}"
+    return text
+
+
+def noisy_scenes(rounds: int, repeats: int) -> None:
+    """The issue-28 table: full search / ArUco per scene, interleaved rounds, and the geometric mean."""
+    rng = np.random.default_rng(28)
+    detector = RingDetector(0.4)
+    aruco = cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50))
+    table = scenes(rng)
+    ours = {scene.name: [] for scene in table}
+    theirs = {scene.name: [] for scene in table}
+    for _ in range(rounds):
+        for scene in table:
+            ours[scene.name].append(best_of(detector.detect, scene.frames, repeats))
+            theirs[scene.name].append(best_of(aruco.detectMarkers, scene.tags, repeats))
+    print(f"full search, RingDetector(0.4).detect(image), beside cv2.aruco on the same background; "
+          f"{rounds} interleaved rounds, each the best of {repeats}, thread CPU time, one thread")  # fmt: skip
+    print(f"  {'scene':38s}{'rings ms':>9s}{'ArUco ms':>9s}{'ratio':>7s}{'rounds':>13s}  found")
+    ratios = []
+    for scene in table:
+        a, b = min(ours[scene.name]), min(theirs[scene.name])
+        per_round = np.array(ours[scene.name]) / np.array(theirs[scene.name])
+        if scene.in_mean:
+            ratios.append(a / b)
+        tag_count = len(aruco.detectMarkers(scene.tags[0])[0])
+        mark = "" if scene.in_mean else " (not in the mean)"
+        print(f"  {scene.name:38s}{a:9.2f}{b:9.2f}{a / b:7.2f}  {per_round.min():5.2f}-{per_round.max():4.2f}  "
+              f"{check(scene, detector)}; ArUco {tag_count} tags{mark}")  # fmt: skip
+    print(f"  geometric mean of the ratios over {len(ratios)} scenes: {np.exp(np.mean(np.log(ratios))):.2f} "
+          f"(largest {max(ratios):.2f}); targets: each <= 1.0, mean <= 0.5")  # fmt: skip
 
 
 def main() -> None:
@@ -125,4 +267,11 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--rounds", type=int, default=7, help="interleaved rounds of the scenes' table")
+    parser.add_argument("--repeats", type=int, default=3, help="passes per round, the best kept")
+    parser.add_argument("--scenes-only", action="store_true", help="only the issue-28 table")
+    arguments = parser.parse_args()
+    noisy_scenes(arguments.rounds, arguments.repeats)
+    if not arguments.scenes_only:
+        main()

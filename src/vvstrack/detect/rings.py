@@ -4,9 +4,12 @@ Written from the published ideas of WhyCon (Krajnik et al., 2014), not from its 
 on OpenCV's Python calls, the candidate tests and the measurement in the compiled core
 (``cpp/src/rings.cpp``):
 
-1. **Segmentation** at a coarse pyramid level with an adaptive threshold (Otsu's on the frame, then the
-   rings' own dark/light midpoints, then a sequence of levels when rings are missing); dark regions with
-   a hole are candidates, kept by tests of size, concentricity and area ratio on their moments.
+1. **Segmentation** at a coarse pyramid level with global thresholds (Otsu's on the frame, then the
+   rings' own median mid-grey, then a sequence of levels one pyramid level coarser, then full
+   resolution in windows for thin rings); flat pixels must be darker than a threshold by a noise
+   margin, so sensor noise makes no speckle and the cost does not grow with it (:func:`flat_margin`).
+   Dark regions with a hole are candidates, kept by tests of size, concentricity and area ratio on
+   their moments.
 2. **Measurement** at full resolution: along rays from the centre, the crossing of each edge with the
    local midpoint between dark and light is found to sub-pixel precision, ellipses are fitted to both
    edges (outliers rejected), and the tests are repeated on them (edge fit residual, inner/outer ratio,
@@ -23,6 +26,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Callable
 
 import cv2
 import numpy as np
@@ -32,12 +36,14 @@ from .. import _core
 from ..camera import Camera
 from ..exceptions import InputError
 from ..threads import single_opencv_thread
+from .conics import ellipses_from_conics
 from .detections import Detections
 
 #: Rays per ring of the measurement (the core's kRays).
 _RAYS = 48
 _NO_RADII = np.zeros((0, _RAYS))
 _THRESHOLD_SEQUENCE = (128, 64, 192, 96, 160, 32, 224)
+_MAX_WINDOWS = 32  # more windows of the full-resolution stage: the whole image instead
 
 
 @dataclass(frozen=True)
@@ -124,6 +130,41 @@ def _grey(pixels: np.ndarray) -> np.ndarray:
     if pixels.ndim == 2:
         return pixels
     return cv2.cvtColor(pixels, cv2.COLOR_BGR2GRAY if pixels.shape[2] == 3 else cv2.COLOR_BGRA2GRAY)
+
+
+def _median_grey(found: Detections) -> float:
+    """The found rings' median mid-grey between dark and light [grey levels], rounded."""
+    return float(np.round(np.median(found.thresholds)))
+
+
+def flat_margin(image: np.ndarray, min_contrast: float) -> np.ndarray:
+    """Per pixel, the noise margin a flat pixel must be darker than a threshold by to count as dark.
+
+    A global threshold near the background's grey level cuts a noisy flat region into thousands of
+    specks, each a contour to trace (the cost grew with the sensor's noise). A ring's pixels are either
+    near an edge of at least ``min_contrast`` or, inside its dark band or its white centre, at least
+    half of that from the midpoint between them. So a pixel whose 3 x 3 neighbourhood spans less than
+    half the contrast (flat) counts as dark only when it is darker than the threshold by a margin: four
+    times the image's noise (estimated from the flat pixels' mean 3 x 3 range, about 3 sigma for white
+    noise, plus one as the threshold is inclusive), at least 3 and at most 0.3 ``min_contrast`` grey levels.
+    Other pixels get no margin.
+
+    Args:
+        image: (H, W) uint8 grey image (a pyramid level).
+        min_contrast: the detector's smallest ring contrast [grey levels].
+
+    Returns:
+        (H, W) uint8 margins [grey levels].
+    """
+    kernel = np.ones((3, 3), np.uint8)
+    spread = cv2.subtract(cv2.dilate(image, kernel), cv2.erode(image, kernel))
+    gate = 0.5 * min_contrast
+    sample = spread[::4, ::4]  # a sixteenth of the pixels is plenty
+    flat_sample = sample[sample < gate]
+    sigma = float(np.mean(flat_sample)) / 3.0 if flat_sample.size else gate
+    margin = int(np.clip(math.ceil(4.0 * sigma) + 1, 3, 0.3 * min_contrast))  # + 1: dark is at most T
+    _, flat = cv2.threshold(spread, max(gate - 1.0, 0.0), margin, cv2.THRESH_BINARY_INV)
+    return flat
 
 
 class RingDetector:
@@ -218,34 +259,168 @@ class RingDetector:
     # -- search -------------------------------------------------------------------------------------
 
     def _search(self, grey: np.ndarray, found: Detections, expected: int | None, exhaustive: bool = True) -> Detections:
-        """Segment the whole image with adaptive thresholds until ``expected`` rings are found.
+        """Segment the whole image until ``expected`` rings are found.
 
-        First at the search level with Otsu's threshold, then (``exhaustive``) with the found rings' own
-        mid-greys and a sequence of levels, and at full resolution for rings too small or too tilted for
-        the coarse level. With ``expected`` None, every threshold is tried.
+        In stages, each a few global thresholds at one pyramid level:
+
+        1. the search level, Otsu's threshold, then the found rings' median mid-grey;
+        2. (``exhaustive``) one level coarser, a sequence of levels for rings under other lighting (a
+           quarter of the pixels to trace at each level), each candidate confirmed by the search level
+           in a window around it (:meth:`_confirmed`);
+        3. (``exhaustive``, a search level above 0) full resolution smoothed by a 3 x 3 Gaussian, at
+           Otsu's threshold (a thin white centre is lighter than the median ring's mid-grey), for rings
+           too small or too tilted for the coarse level, in windows around the search level's
+           ring-sized regions (:meth:`_thin_search`).
+
+        With ``expected`` None, every stage runs. Flat pixels must be darker than the threshold by the
+        noise margin (:func:`flat_margin`), so the sensor's noise makes no speckle and the cost does not
+        grow with it; candidates inside a ring already found are not measured again; a threshold within
+        8 grey levels of one tried at the same or a finer level is skipped.
         """
-        levels = [self.level] + ([0] if self.level > 0 and exhaustive else [])
-        for level in levels:
-            level_image = grey
-            for _ in range(level):
-                level_image = cv2.pyrDown(level_image)
-            otsu, _ = cv2.threshold(level_image, 0, 255, cv2.THRESH_BINARY | cv2.THRESH_OTSU)
-            thresholds = [float(otsu)]
-            if exhaustive:
-                thresholds += [float(t) for t in np.unique(np.round(found.thresholds))]
-                thresholds += [float(t) for t in _THRESHOLD_SEQUENCE] if level == self.level else []
-            tried: list[float] = []
-            for threshold in thresholds:
-                if any(abs(threshold - t) < 8 for t in tried):
+        pyramid = [grey]
+        segmented: dict[int, np.ndarray] = {}
+
+        def level_image(level: int) -> np.ndarray:
+            while len(pyramid) <= level:
+                pyramid.append(cv2.pyrDown(pyramid[-1]))
+            if level not in segmented:
+                # full resolution as a second stage: smoothed (the coarse levels are by the pyramid)
+                image = cv2.GaussianBlur(grey, (3, 3), 0) if level < self.level else pyramid[level]
+                segmented[level] = cv2.add(image, flat_margin(image, self.options.min_contrast))
+            return segmented[level]
+
+        coarse = level_image(self.level)
+        otsu = float(cv2.threshold(pyramid[self.level], 0, 255, cv2.THRESH_BINARY | cv2.THRESH_OTSU)[0])
+        sweep_level = self.level + 1 if min(coarse.shape) >= 64 and self.level < 3 else self.level
+        stages: list[tuple[int, Callable[[Detections], list[float]]]] = [
+            (self.level, lambda found: [otsu]),
+            (self.level, lambda found: [_median_grey(found)] if exhaustive and len(found) else []),
+        ]
+        if exhaustive:
+            stages.append((sweep_level, lambda found: [float(t) for t in _THRESHOLD_SEQUENCE]))
+            if self.level > 0:
+                stages.append((0, lambda found: [otsu]))
+        tried: list[tuple[int, float]] = []
+        radii = 0.4 * found.diameters  # as _merge's duplicates: within 0.4 diameters of a found centre
+        boxes: list[tuple[int, int, int, int]] = []  # the search level's ring-sized regions
+        for level, thresholds in stages:
+            if level == 0 and self.level > 0:
+                found = self._thin_search(grey, found, thresholds(found), boxes, level_image)
+                radii = 0.4 * found.diameters
+                continue
+            for threshold in thresholds(found):
+                if any(abs(threshold - t) < 8 and done <= level for done, t in tried):
                     continue
-                tried.append(threshold)
-                centres, outer, inner = self._candidates(level_image, threshold, 2.0**level, np.zeros(2))
-                if len(centres):
-                    new, ok = self._measure(grey, centres, np.concatenate((outer, inner)), passes=2)
-                    found = self._merge(found, new.subset(ok))
+                tried.append((level, threshold))
+                blobs = boxes if level == self.level else None
+                centres, outer, inner = self._candidates(level_image(level), threshold, 2.0**level, np.zeros(2), blobs)
+                new = self._unfound(found.centres, radii, centres)
+                if len(new) and level > self.level:
+                    centres, outer, inner = self._confirmed(
+                        level_image(self.level), threshold, centres[new], outer[new]
+                    )
+                    new = self._unfound(found.centres, radii, centres)
+                if len(new):
+                    conics = np.concatenate((outer[new], inner[new]))
+                    measured, ok = self._measure(grey, centres[new], conics, passes=2)
+                    if np.any(ok):
+                        found = self._merge(found, measured.subset(ok))
+                        radii = 0.4 * found.diameters
                 if expected is not None and len(found) >= expected:
                     return found
         return found
+
+    def _thin_search(
+        self,
+        grey: np.ndarray,
+        found: Detections,
+        thresholds: list[float],
+        boxes: list[tuple[int, int, int, int]],
+        level_image: Callable[[int], np.ndarray],
+    ) -> Detections:
+        """Full resolution at ``thresholds``, in windows around the search level's ring-sized regions.
+
+        The regions (``boxes``, in its pixels) may be rings too small or too tilted for it; with more
+        than ``_MAX_WINDOWS`` of them or a quarter of the image covered, the whole image. The windows
+        are the boxes grown by half their size and two coarse pixels (a box may hold one arc of a
+        ring), less those centred inside a found ring.
+        """
+        scale = 2.0**self.level
+        height, width = grey.shape
+        regions = np.array(boxes, float).reshape(-1, 4) * scale
+        if len(regions) and len(found):
+            centres = regions[:, :2] + 0.5 * regions[:, 2:]
+            regions = regions[self._unfound(found.centres, 0.4 * found.diameters, centres)]
+        grow = 0.5 * regions[:, 2:].max(axis=1, initial=0.0) + 2.0 * scale + 2.0
+        x0 = np.maximum(regions[:, 0] - grow, 0).astype(int)
+        y0 = np.maximum(regions[:, 1] - grow, 0).astype(int)
+        x1 = np.minimum(regions[:, 0] + regions[:, 2] + grow, width).astype(int)
+        y1 = np.minimum(regions[:, 1] + regions[:, 3] + grow, height).astype(int)
+        keep = (x1 - x0 >= 8) & (y1 - y0 >= 8)
+        x0, y0, x1, y1 = x0[keep], y0[keep], x1[keep], y1[keep]
+        if len(x0) > _MAX_WINDOWS or np.sum((x1 - x0) * (y1 - y0)) > 0.25 * height * width:
+            windows = [(0, 0, level_image(0))]
+        else:
+            windows = []
+            for a, b, c, d in zip(x0, y0, x1, y1):
+                window = cv2.GaussianBlur(grey[b:d, a:c], (3, 3), 0)
+                windows.append((a, b, cv2.add(window, flat_margin(window, self.options.min_contrast))))
+        for threshold in thresholds:
+            for a, b, picture in windows:
+                centres, outer, inner = self._candidates(picture, threshold, 1.0, np.array([a, b], float))
+                new = self._unfound(found.centres, 0.4 * found.diameters, centres)
+                if len(new):
+                    conics = np.concatenate((outer[new], inner[new]))
+                    measured, ok = self._measure(grey, centres[new], conics, passes=2)
+                    if np.any(ok):
+                        found = self._merge(found, measured.subset(ok))
+        return found
+
+    def _confirmed(
+        self, image: np.ndarray, threshold: float, centres: np.ndarray, outer: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The candidates of a coarser level segmented again at the search level, in a window around each.
+
+        A coarser level sees rings the search level's threshold missed, but its first guesses of a
+        strongly blurred ring lead the measurement to a biased centre: only rings that are also
+        candidates at the search level, at the same threshold, are measured, from its guesses.
+
+        Args:
+            image: the search level's segmentation image.
+            threshold: the coarser pass's threshold.
+            centres: (k, 2) the coarser candidates' centres [px].
+            outer: (k, 3, 3) their outer conics [px].
+
+        Returns:
+            The search level's candidates in the windows: centres (m, 2), outer and inner conics (m, 3, 3).
+        """
+        scale = 2.0**self.level
+        _, axes, _ = ellipses_from_conics(outer)
+        height, width = image.shape
+        results = []
+        for (u, v), major in zip(centres / scale, axes[:, 0] / scale):
+            if not (np.isfinite(u) and np.isfinite(v) and 0 < major < 0.5 * max(height, width)):
+                continue
+            half = 1.5 * major + 3.0
+            x0, y0 = int(max(u - half, 0)), int(max(v - half, 0))
+            x1, y1 = int(min(u + half + 1, width)), int(min(v + half + 1, height))
+            if x1 - x0 >= 8 and y1 - y0 >= 8:
+                offset = np.array([x0, y0], float) * scale
+                results.append(self._candidates(image[y0:y1, x0:x1], threshold, scale, offset))
+        if not results:
+            return np.empty((0, 2)), np.empty((0, 3, 3)), np.empty((0, 3, 3))
+        return tuple(np.concatenate(parts) for parts in zip(*results))  # type: ignore[return-value]
+
+    @staticmethod
+    def _unfound(found_centres: np.ndarray, found_radii: np.ndarray, centres: np.ndarray) -> np.ndarray:
+        """Indices of the candidate centres (k, 2) [px] within no found ring's radius (m,) of its centre (m, 2).
+
+        The rest would be duplicates, refused by :meth:`_merge` after their measurement.
+        """
+        if not len(found_centres) or not len(centres):
+            return np.arange(len(centres))
+        distance = np.linalg.norm(centres[:, None] - found_centres[None], axis=2)
+        return np.flatnonzero(np.all(distance >= found_radii[None], axis=1))
 
     def _window_search(self, pixels: np.ndarray, ring: Detections, shift: np.ndarray) -> Detections:
         """Segment a window around where one ring was, at full resolution, with its own threshold."""
@@ -265,18 +440,44 @@ class RingDetector:
         return new.subset(ok)
 
     def _candidates(
-        self, image: np.ndarray, threshold: float, scale: float, offset: np.ndarray
+        self,
+        image: np.ndarray,
+        threshold: float,
+        scale: float,
+        offset: np.ndarray,
+        blobs: list[tuple[int, int, int, int]] | None = None,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Dark regions with one white hole that pass the moment tests (in the core); centres and conics in full pixels.
 
         The tests: contour lengths of a ring of the design ratio between the smallest and largest
         diameters, the hole's area ratio, the two centroids within a quarter of the minor axis, and each
         region filling its moment ellipse (area within 20 % of ``4 pi sqrt(det)``).
+
+        Args:
+            image: (H, W) uint8 image to threshold (a segmentation image of :meth:`_search`).
+            threshold: dark is at most this [grey levels].
+            scale: full-resolution pixels per pixel of ``image``.
+            offset: (2,) full-resolution position of ``image``'s top-left pixel [px].
+            blobs: when given, receives the bounding boxes (x, y, width, height) [px of ``image``] of
+                the dark regions and holes of the size of a ring whose white centre this level may not
+                resolve.
         """
         _, binary = cv2.threshold(image, threshold, 255, cv2.THRESH_BINARY_INV)
         contours, hierarchy = cv2.findContours(binary, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_NONE)
         if hierarchy is None:
             return np.empty((0, 2)), np.empty((0, 3, 3)), np.empty((0, 3, 3))
+        if blobs is not None:
+            # a ring whose centre this level loses spans at least the smallest diameter along its major
+            # axis (each arc of a ring broken at its thin ends too) and, seen up to 80 degrees from
+            # face-on, less than 6 times it (larger rings keep a centre of 4 coarse pixels); its dark
+            # band may have merged with a dark background through a thin white pad, so the light
+            # regions (holes) of that size count too
+            smallest = 0.8 * self.options.min_diameter_px / scale
+            largest = min(6.0 * self.options.min_diameter_px, self.options.max_diameter_px) / scale
+            lengths = np.fromiter(map(len, contours), int, len(contours))
+            sized = np.flatnonzero((lengths >= smallest) & (lengths <= 4 * largest))
+            boxes = [cv2.boundingRect(contours[i]) for i in sized]
+            blobs.extend(box for box in boxes if smallest <= max(box[2], box[3]) <= largest)
         centres, outer, inner = _core.ring_candidates(
             list(contours), hierarchy[0], scale, offset, self.options.min_diameter_px, self.options.max_diameter_px,
             self.ratio,
@@ -288,15 +489,18 @@ class RingDetector:
         if not len(new):
             return found
         new = new.subset(np.argsort(-new.quality))
-        centres = np.concatenate((found.centres, new.centres)).tolist()
-        radii = (0.4 * np.concatenate((found.diameters, new.diameters))).tolist()
-        accepted = list(range(len(found)))
+        centres = np.concatenate((found.centres, new.centres))
+        radii = 0.4 * np.concatenate((found.diameters, new.diameters))
+        # conflict[i, j]: ring j's centre within the larger of the two radii of new ring i's
+        distance = np.linalg.norm(new.centres[:, None] - centres[None], axis=2)
+        conflict = distance < np.maximum(radii[len(found) :, None], radii[None])
+        conflict[np.arange(len(new)), len(found) + np.arange(len(new))] = False
+        accepted = np.zeros(len(centres), bool)
+        accepted[: len(found)] = True
         keep: list[int] = []
-        for i in range(len(new)):
-            j = len(found) + i
-            (u, v), radius = centres[j], radii[j]
-            if all(math.hypot(u - centres[a][0], v - centres[a][1]) >= max(radius, radii[a]) for a in accepted):
-                accepted.append(j)
+        for i in range(len(new)):  # in order of quality: the best of overlapping rings stays
+            if not np.any(conflict[i] & accepted):
+                accepted[len(found) + i] = True
                 keep.append(i)
         if len(keep) == len(new) and not len(found):
             return new

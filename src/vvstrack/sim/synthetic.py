@@ -250,3 +250,39 @@ def camera_image(image: np.ndarray, rng: np.random.Generator, blur_px: float = 0
     blurred = cv2.GaussianBlur(image.astype(np.float32), (0, 0), blur_px)
     noisy = blurred + rng.normal(0.0, noise, blurred.shape).astype(np.float32)
     return np.clip(noisy, 0, 255).round().astype(np.uint8)
+
+
+def ring_grid(
+    camera: Camera,
+    count: int,
+    rng: np.random.Generator,
+    *,
+    diameters_px: tuple[float, float] = (24.0, 60.0),
+    max_tilt_deg: float = 50.0,
+    outer_diameter: float = 0.04,
+) -> list[RingPose]:
+    """``count`` rings facing the camera on a grid over the image, one per cell, jittered by 10 px.
+
+    Each ring's outer diameter is drawn in ``diameters_px`` [px] (at its depth, face-on), its normal
+    tilted from the viewing ray by up to ``max_tilt_deg`` [deg] about a random axis.
+    """
+    columns = max(int(np.ceil(np.sqrt(count * camera.width / camera.height))), 1)
+    rows = int(np.ceil(count / columns))
+    rings = []
+    for i in range(count):
+        diameter_px = rng.uniform(*diameters_px)
+        u = (i % columns + 0.5) * camera.width / columns + rng.uniform(-10, 10)
+        v = (i // columns + 0.5) * camera.height / rows + rng.uniform(-10, 10)
+        depth = camera.fx * outer_diameter / diameter_px
+        tilt, azimuth = rng.uniform(0.0, max_tilt_deg), rng.uniform(0.0, 360.0)
+        rings.append(facing_ring(camera, u, v, depth, tilt, azimuth, outer_diameter=outer_diameter))
+    return rings
+
+
+def smooth_texture(height: int, width: int, rng: np.random.Generator, scale_px: float = 12.0) -> np.ndarray:
+    """A random low-frequency grey texture (H, W) [grey levels].
+
+    White noise blurred by ``scale_px`` [px], scaled to mean 128 and standard deviation 45, clipped to 0-255.
+    """
+    texture = cv2.GaussianBlur(rng.normal(0.0, 1.0, (height, width)), (0, 0), scale_px)
+    return np.clip(128.0 + 45.0 * texture / texture.std(), 0.0, 255.0)
