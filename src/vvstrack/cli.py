@@ -31,6 +31,7 @@ EXTRAS = {
     "report": ("demo", ("matplotlib",)),
     "design": ("demo", ("matplotlib",)),
     "calibrate": ("demo", ("matplotlib",)),
+    "sheet": ("demo", ("matplotlib",)),
 }
 
 
@@ -156,6 +157,11 @@ def _build_parser() -> argparse.ArgumentParser:
     calibrate.add_argument("--intrinsics", action="store_true",
                            help="also refine fx, fy, cx, cy, k1, k2: writes DIR/calibrated.camera.yaml")  # fmt: skip
     calibrate.add_argument("--out", type=Path, default=Path("."), help="output folder")
+
+    sheet = commands.add_parser("sheet", help="the markers file's rings at 1:1, to print (PDF or SVG)")
+    sheet.add_argument("--markers", type=Path, required=True, help="markers file (YAML)")
+    sheet.add_argument("--out", type=Path, required=True, help="sheet.pdf (every page) or sheet.svg (a file per page)")
+    sheet.add_argument("--page", choices=("a4", "letter"), default="a4", help="paper size (default: a4)")
 
     report = commands.add_parser("report", help="the paper's figures from estimates files")
     report.add_argument("estimates", type=Path, nargs="+", help="estimates CSV (several: one series each)")
@@ -616,6 +622,15 @@ def _calibrate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _sheet(args: argparse.Namespace) -> int:
+    from .sheet import write_sheet
+
+    written, rings, pages = write_sheet(args.markers, args.out, args.page)
+    print(f"vvstrack sheet: {rings} rings on {pages} {args.page} page{'s' if pages > 1 else ''}; wrote "
+          f"{', '.join(str(p) for p in written)}; print at 100 % and measure the 100 mm bar")  # fmt: skip
+    return 0
+
+
 def _run(args: argparse.Namespace) -> int:
     _require_extra(args.command)
     if args.command == "demo":
@@ -646,6 +661,8 @@ def _run(args: argparse.Namespace) -> int:
         return _design(args)
     if args.command == "calibrate":
         return _calibrate(args)
+    if args.command == "sheet":
+        return _sheet(args)
     from .report import report
 
     written = report(args.estimates, _output_folder(args.out), args.truth)
