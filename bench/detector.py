@@ -5,8 +5,8 @@ scenes a real camera gives: 800 x 600 with sensor noise of 2 and 5 grey levels, 
 with none, a textured background, 1280 x 720 with 12 rings, and the real WhyCon photos of
 ``../shared/data/images/whycon-real`` (skipped, saying so, when absent). ArUco's detector runs in the
 same rounds on an image of the same size and background: the same render with a 4x4 tag of the
-ring's size in place of each ring, and the photos with a tag pasted over each ring. Thread CPU time,
-one OpenCV thread, rounds interleaved; the best round of each detector gives the ratio, and the
+ring's size in place of each ring, and the photos (colour, as given) with a tag pasted over each
+ring. Thread CPU time, one OpenCV thread, rounds interleaved; the best round of each detector gives the ratio, and the
 spread of the per-round ratios says how noisy the timing was. The rendered rings' centres are
 checked against their projected truth, the photos' rings counted.
 
@@ -140,6 +140,7 @@ def scenes(rng: np.random.Generator) -> list[Scene]:
         found = RingDetector(0.4).detect(photo)
         grey = cv2.cvtColor(photo, cv2.COLOR_BGR2GRAY)
         tagged = with_tags(grey, found.centres, found.diameters) if len(found) else grey
+        tagged = cv2.cvtColor(tagged, cv2.COLOR_GRAY2BGR)  # colour, as the photo: both convert it
         out.append(Scene(name, [photo], [tagged], None, count, in_mean=name in REAL))
     return out
 

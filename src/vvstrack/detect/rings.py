@@ -42,8 +42,7 @@ from .detections import Detections
 #: Rays per ring of the measurement (the core's kRays).
 _RAYS = 48
 _NO_RADII = np.zeros((0, _RAYS))
-_THRESHOLD_SEQUENCE = (128, 64, 192, 96, 160, 32, 224)
-_MAX_WINDOWS = 32  # more windows of the full-resolution stage: the whole image instead
+_THRESHOLD_SEQUENCE = (128, 80, 176, 32, 224)  # 48 apart: every ring of a contrast of 55 or more
 
 
 @dataclass(frozen=True)
@@ -279,14 +278,23 @@ class RingDetector:
         """
         pyramid = [grey]
         segmented: dict[int, np.ndarray] = {}
+        margins: dict[int, np.ndarray] = {}
 
         def level_image(level: int) -> np.ndarray:
             while len(pyramid) <= level:
                 pyramid.append(cv2.pyrDown(pyramid[-1]))
-            if level not in segmented:
-                # full resolution as a second stage: smoothed (the coarse levels are by the pyramid)
-                image = cv2.GaussianBlur(grey, (3, 3), 0) if level < self.level else pyramid[level]
-                segmented[level] = cv2.add(image, flat_margin(image, self.options.min_contrast))
+            if level not in segmented and level < self.level:
+                # full resolution as a second stage: smoothed (the coarse levels are by the pyramid),
+                # the search level's flat pixels and margin (1.4 x: the 3 x 3 Gaussian leaves 1.4 x
+                # the noise pyrDown does) taken up
+                margin = margins[self.level]
+                margin = cv2.resize(margin, (grey.shape[1], grey.shape[0]), interpolation=cv2.INTER_NEAREST)
+                raised = float(min(np.ceil(1.4 * margins[self.level].max()), 0.3 * self.options.min_contrast))
+                margin = cv2.threshold(margin, 0, raised, cv2.THRESH_BINARY)[1]
+                segmented[level] = cv2.add(cv2.GaussianBlur(grey, (3, 3), 0), margin)
+            elif level not in segmented:
+                margins[level] = flat_margin(pyramid[level], self.options.min_contrast)
+                segmented[level] = cv2.add(pyramid[level], margins[level])
             return segmented[level]
 
         coarse = level_image(self.level)
@@ -312,7 +320,7 @@ class RingDetector:
                 if any(abs(threshold - t) < 8 and done <= level for done, t in tried):
                     continue
                 tried.append((level, threshold))
-                blobs = boxes if level == self.level else None
+                blobs = boxes if level == self.level and threshold == otsu else None  # for stage 3
                 centres, outer, inner = self._candidates(level_image(level), threshold, 2.0**level, np.zeros(2), blobs)
                 new = self._unfound(found.centres, radii, centres)
                 if len(new) and level > self.level:
@@ -340,10 +348,11 @@ class RingDetector:
     ) -> Detections:
         """Full resolution at ``thresholds``, in windows around the search level's ring-sized regions.
 
-        The regions (``boxes``, in its pixels) may be rings too small or too tilted for it; with more
-        than ``_MAX_WINDOWS`` of them or a quarter of the image covered, the whole image. The windows
+        The regions (``boxes``, in its pixels) may be rings too small or too tilted for it. The windows
         are the boxes grown by half their size and two coarse pixels (a box may hold one arc of a
-        ring), less those centred inside a found ring.
+        ring), less those centred inside a found ring; outside them the segmentation image is made
+        light, so one contour tracing covers the windows alone (the whole image when they cover half
+        of it).
         """
         scale = 2.0**self.level
         height, width = grey.shape
@@ -357,23 +366,22 @@ class RingDetector:
         x1 = np.minimum(regions[:, 0] + regions[:, 2] + grow, width).astype(int)
         y1 = np.minimum(regions[:, 1] + regions[:, 3] + grow, height).astype(int)
         keep = (x1 - x0 >= 8) & (y1 - y0 >= 8)
-        x0, y0, x1, y1 = x0[keep], y0[keep], x1[keep], y1[keep]
-        if len(x0) > _MAX_WINDOWS or np.sum((x1 - x0) * (y1 - y0)) > 0.25 * height * width:
-            windows = [(0, 0, level_image(0))]
-        else:
-            windows = []
-            for a, b, c, d in zip(x0, y0, x1, y1):
-                window = cv2.GaussianBlur(grey[b:d, a:c], (3, 3), 0)
-                windows.append((a, b, cv2.add(window, flat_margin(window, self.options.min_contrast))))
+        if not np.any(keep):
+            return found
+        picture = level_image(0)
+        if np.sum((x1 - x0) * (y1 - y0)) <= 0.5 * height * width:
+            # outside the windows everything is light: one contour tracing over the windows alone
+            mask = np.zeros((height, width), np.uint8)
+            for a, b, c, d in zip(x0[keep], y0[keep], x1[keep], y1[keep]):
+                mask[b:d, a:c] = 255
+            picture = cv2.copyTo(picture, mask, np.full((height, width), 255, np.uint8))
         for threshold in thresholds:
-            for a, b, picture in windows:
-                centres, outer, inner = self._candidates(picture, threshold, 1.0, np.array([a, b], float))
-                new = self._unfound(found.centres, 0.4 * found.diameters, centres)
-                if len(new):
-                    conics = np.concatenate((outer[new], inner[new]))
-                    measured, ok = self._measure(grey, centres[new], conics, passes=2)
-                    if np.any(ok):
-                        found = self._merge(found, measured.subset(ok))
+            centres, outer, inner = self._candidates(picture, threshold, 1.0, np.zeros(2))
+            new = self._unfound(found.centres, 0.4 * found.diameters, centres)
+            if len(new):
+                measured, ok = self._measure(grey, centres[new], np.concatenate((outer[new], inner[new])), passes=2)
+                if np.any(ok):
+                    found = self._merge(found, measured.subset(ok))
         return found
 
     def _confirmed(
