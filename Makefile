@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 GL_PACKAGES := libegl1 libegl-mesa0 libgl1-mesa-dri
 HAS_GL := $(PYTHON) -c "import ctypes.util, sys; sys.exit(not (ctypes.util.find_library('EGL') or ctypes.util.find_library('OSMesa')))"
 
-.PHONY: demo demo-no-render test bench lint clean gl gl-if-root
+.PHONY: demo demo-no-render test bench lint docs clean gl gl-if-root
 
 CORE_SOURCES := $(wildcard cpp/CMakeLists.txt cpp/*/*.cpp cpp/*/*.hpp cpp/include/vvstrack/*.hpp)
 
@@ -53,9 +53,14 @@ bench: $(STAMP)
 	$(BIN)/python bench/honesty.py --declare
 	$(BIN)/python bench/calibrate_honesty.py --seeds 8
 
+# The documentation site (mkdocs, Material theme) into site/; strict: a broken link or a warning fails.
+# The command-line reference is generated from vvstrack.cli's parsers by docs/hooks/cli_reference.py.
+docs: $(STAMP)
+	$(BIN)/mkdocs build --strict --quiet
+
 lint: $(STAMP)
 	$(BIN)/ruff check src tests bench examples
 	$(BIN)/ruff format --check src tests bench examples
 
 clean:
-	rm -rf $(VENV) vvstrack-demo .pytest_cache .ruff_cache
+	rm -rf $(VENV) vvstrack-demo .pytest_cache .ruff_cache site

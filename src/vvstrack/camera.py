@@ -48,7 +48,7 @@ class Camera:
         width, height: image size [px].
         distortion_model: ``plumb_bob``, ``rational_polynomial`` or ``equidistant``.
         distortion: coefficients of that model in OpenCV's order; missing trailing ones are zero.
-        skew: K[0, 1] [px], zero for every usual calibration.
+        skew: ``K[0, 1]`` [px], zero for every usual calibration.
         name: camera name (from the calibration file, else empty).
         intrinsics_std: one-sigma of the intrinsics in OpenCV's ``stdDeviationsIntrinsics`` order (fx, fy,
             cx, cy [px], then the model's coefficients; missing trailing ones are zero; entries past the
