@@ -11,7 +11,6 @@ than 5 of its own std off.
 from __future__ import annotations
 
 import pytest
-
 from bench import honesty
 
 pytestmark = pytest.mark.slow
