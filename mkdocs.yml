@@ -43,6 +43,7 @@ plugins:
           paths: [src]
           options:
             docstring_style: google
+            docstring_section_style: list  # a table of parameters overflows the page
             docstring_options:
               # "fx, fy: ..." documents two parameters in one line (the package's style); the
               # signatures carry the types
