@@ -2,6 +2,7 @@
 
 from .bounds import camera_frame_pose_covariance, covariance_from_jacobian, cramer_rao_bound
 from .estimator import Estimator, State
+from .filter import ConstantVelocityFilter, FilterStep, rts_smooth
 from .gain import AdaptiveGain
 from .noise import NoiseScale
 from .pnp import PnpPose, pnp_poses
@@ -12,7 +13,9 @@ from .solve import Solution, SolverStatus, solve_least_squares
 __all__ = [
     "AdaptiveGain",
     "CauchyLoss",
+    "ConstantVelocityFilter",
     "Estimator",
+    "FilterStep",
     "HuberLoss",
     "NoiseScale",
     "PnpPose",
@@ -30,5 +33,6 @@ __all__ = [
     "kabsch",
     "kabsch_batch",
     "pnp_poses",
+    "rts_smooth",
     "solve_least_squares",
 ]

@@ -1,10 +1,21 @@
 """The estimator: detected marker centres of one frame in, the object's configuration out.
 
-Two modes share the same error and articulation matrix (:mod:`vvstrack.estimate.problem`):
+The modes share the same error and articulation matrix (:mod:`vvstrack.estimate.problem`):
 
 - ``converge`` (default): Levenberg-Marquardt to a tolerance every frame, warm-started from the last
   estimate (:mod:`vvstrack.estimate.solve`);
-- ``paper``: one step of the paper's VVS law per frame (eq. 5, 6; :mod:`vvstrack.estimate.vvs`).
+- ``paper``: one step of the paper's VVS law per frame (eq. 5, 6; :mod:`vvstrack.estimate.vvs`);
+- ``filter``: the converged per-frame fit (warm-started from the prediction) as the measurement of a
+  constant-velocity Kalman filter of configuration and velocity (:mod:`vvstrack.estimate.filter`): the
+  estimate is causal, smoother than the fit and not late, it carries the velocity and its covariance,
+  it predicts through frames without a fit (``degraded``, "predicted: ...") and re-initialises from the
+  fit on a jump the motion model does not explain (innovation test);
+- ``smooth``: ``filter`` online, and :meth:`Estimator.smooth` gives the Rauch-Tung-Striebel smoothed
+  estimates of the whole pass afterwards (offline).
+
+The model's declared uncertainty (``State.model_covariance``) is the same error in every frame: the
+filter fuses the pixel noise's part of each fit's covariance only and adds the model's part back to the
+published covariance, so it never drops below that floor.
 
 Both start with a converged solve (first frame, and after the estimate was lost) from the initial guess,
 the last estimate and PnP solutions of the base markers, so a bad initial guess cannot make them
@@ -36,10 +47,12 @@ from .. import _core
 from ..camera import Camera
 from ..exceptions import InputError
 from ..model import BASE_PARAMETERS, ArticulatedModel
+from ..rotations import matrix_from_quaternion_xyzw
 from ..status import Status
 from ..threads import single_blas_thread
 from .bounds import camera_frame_pose_covariance
 from .checks import chi_square_quantile, mahalanobis_squared, residuals_consistent
+from .filter import ConstantVelocityFilter, FilterStep, Prior, rts_smooth
 from .gain import AdaptiveGain
 from .noise import NoiseScale
 from .pnp import pnp_poses
@@ -114,6 +127,9 @@ class State(NamedTuple):
         model_covariance: (6 + n, 6 + n) the part of :attr:`covariance` that the declared uncertainty of
             the camera's intrinsics and of the markers' positions gives: the same error in every frame, a
             floor that no averaging over frames removes (None when lost).
+        velocity_covariance: (6 + n, 6 + n) covariance of :attr:`velocity` (filter and smooth modes;
+            None in converge and paper modes, whose velocity is a difference of fits or the law's
+            command, not an estimate with an uncertainty).
     """
 
     t: float
@@ -134,6 +150,7 @@ class State(NamedTuple):
     dof: int = 0
     noise_px: float = math.nan
     model_covariance: np.ndarray | None = None
+    velocity_covariance: np.ndarray | None = None
 
     @property
     def position(self) -> np.ndarray:
@@ -174,9 +191,42 @@ class State(NamedTuple):
         deviations.update({name: float(value) for name, value in zip(self.joint_names, joints)})
         return deviations
 
+    @property
+    def velocity_camera(self) -> np.ndarray | None:
+        """(6,) velocity of F_o's origin in F_c [m/s], then F_o's angular velocity in F_c [rad/s] (None: no estimate).
+
+        ``(R v, R w)`` of the base twist ``(v, w)`` in F_o, R the orientation of F_o in F_c.
+        """
+        if self.velocity_covariance is None or self.velocity is None:
+            return None
+        R = matrix_from_quaternion_xyzw(self.quaternion)
+        return np.concatenate([R @ self.velocity[:3], R @ self.velocity[3:6]])
+
+    @property
+    def velocity_standard_deviations(self) -> dict[str, float] | None:
+        """One-sigma of vx, vy, vz [m/s], wx, wy, wz [rad/s] in F_c and of each joint's rate (None: no estimate)."""
+        if self.velocity_covariance is None:
+            return None
+        R = matrix_from_quaternion_xyzw(self.quaternion)
+        C = self.velocity_covariance
+        base = np.concatenate(
+            [np.einsum("ij,jk,ik->i", R, C[a : a + 3, a : a + 3], R) if np.all(np.isfinite(C[a : a + 3, a : a + 3]))
+             else np.full(3, np.inf) for a in (0, 3)]
+        )  # fmt: skip
+        values = np.sqrt(np.maximum(np.concatenate([base, np.diag(C)[6:]]), 0.0))
+        names = ("vx", "vy", "vz", "wx", "wy", "wz", *(f"v_{name}" for name in self.joint_names))
+        return {name: float(value) for name, value in zip(names, values)}
+
 
 #: Iterations a least-squares solve gets when its result is only tested (a consistent one needs 2-4).
 _TEST_BUDGET = 8
+#: The estimator's modes.
+MODES = ("converge", "paper", "filter", "smooth")
+#: How long an acceleration at its stated limit lasts [s]: the filter's white acceleration has the
+#: spectral density ``limit^2 x ACCELERATION_TIME`` (velocity random walk of ``limit x`` this in this time).
+ACCELERATION_TIME = 0.5
+#: A second jump within this many frames of a first one restarts the filter's velocity too.
+_JUMP_FRAMES = 5
 _TOO_FEW = "fewer than 3 markers"
 
 
@@ -205,7 +255,7 @@ class Estimator:
     Args:
         model: the articulated model.
         camera: the calibrated camera.
-        mode: ``converge`` or ``paper``.
+        mode: ``converge``, ``paper``, ``filter`` or ``smooth`` (see the module's docstring).
         gain: adaptive gain of paper mode (default: the paper's lambda_max 5, lambda_min 2).
         feedforward: add the paper's anticipatory term ``A^+ sdot*`` (paper mode), with ``sdot*`` from
             each marker's last two detections.
@@ -231,6 +281,17 @@ class Estimator:
             the innovation test (joints: the first for prismatic, the second for revolute).
         precision_loss: a frame whose rejected markers leave a parameter's standard deviation more than
             this many times its recent level (median over the last ok frames) is not ``ok``.
+        acceleration_limits: (linear [m/s^2], angular [rad/s^2]) the largest accelerations of the base
+            that the filter's motion model expects (filter, smooth); joints take the first if prismatic,
+            the second otherwise. The defaults, (1.0, 4.0), are a hand-moved object's. The white
+            acceleration's spectral density is ``a^2 x`` :data:`ACCELERATION_TIME` (0.5 s): an acceleration
+            at the limit held for half a second (half a hand's reach) changes the velocity by one sigma.
+            Smaller limits smooth more; motion beyond them fails the innovation test and restarts the
+            filter.
+        joint_acceleration_limits: joint name -> its largest acceleration [m/s^2 or rad/s^2], over the
+            defaults of ``acceleration_limits``.
+        prediction_horizon: the filter predicts through frames without a fit for at most this long, then
+            the estimate is ``lost`` [s].
 
     The settings are read at construction (the compiled core keeps them for every frame); only
     :attr:`gain` may be replaced afterwards.
@@ -262,9 +323,12 @@ class Estimator:
         min_ring_px: float = 3.0,
         motion_limits: tuple[float, float] = (0.5, 2.0),
         precision_loss: float = 1.5,
+        acceleration_limits: tuple[float, float] = (1.0, 4.0),
+        joint_acceleration_limits: Mapping[str, float] | None = None,
+        prediction_horizon: float = 1.0,
     ) -> None:
-        if mode not in ("converge", "paper"):
-            raise InputError("argument", "mode", f"must be 'converge' or 'paper', got {mode!r}")
+        if mode not in MODES:
+            raise InputError("argument", "mode", f"must be one of {', '.join(map(repr, MODES))}, got {mode!r}")
         for name, value in (
             ("false_alarm", false_alarm),
             ("period", period),
@@ -274,7 +338,10 @@ class Estimator:
             ("min_depth", min_depth),
             ("min_ring_px", min_ring_px),
             ("precision_loss", precision_loss),
+            ("prediction_horizon", prediction_horizon),
             *zip(("motion_limits[0]", "motion_limits[1]"), motion_limits),
+            *zip(("acceleration_limits[0]", "acceleration_limits[1]"), acceleration_limits),
+            *((f"joint_acceleration_limits.{k}", v) for k, v in (joint_acceleration_limits or {}).items()),
         ):
             if not (math.isfinite(float(value)) and float(value) > 0):
                 raise InputError("argument", name, f"must be a positive number, got {value}")
@@ -283,6 +350,7 @@ class Estimator:
         self.model = model
         self.camera = camera
         self.mode = mode
+        self._converging = mode != "paper"  # the per-frame fit of converge, filter and smooth modes
         self._gain = gain or AdaptiveGain()
         self.feedforward = feedforward
         self.startup = startup
@@ -324,6 +392,17 @@ class Estimator:
         self._precision: deque[np.ndarray] = deque(maxlen=60)  # recent ok frames' sigma / noise per parameter
         # what the model's declared errors add to this frame's residual: per dof, and to one marker [px^2]
         self._model_terms = (0.0, 0.0)
+        self.acceleration_limits = (float(acceleration_limits[0]), float(acceleration_limits[1]))
+        self.prediction_horizon = float(prediction_horizon)
+        self._filter: ConstantVelocityFilter | None = None
+        self._model_floor: np.ndarray | None = None  # the last fit's model covariance (for predictions)
+        #: smooth mode: every frame's published state and filter step since construction (None: no step)
+        self._pass: list[tuple[State, FilterStep | None]] = []
+        if mode in ("filter", "smooth"):
+            limits = self._acceleration_allowance(joint_acceleration_limits or {})
+            self._filter = ConstantVelocityFilter(
+                model, limits**2 * ACCELERATION_TIME, np.sqrt(self._motion_variance), self._locked, self.false_alarm
+            )
         self.reset()
 
     @property
@@ -357,6 +436,9 @@ class Estimator:
         self._last_covariance: np.ndarray | None = None
         self._last_fit: tuple[np.ndarray, np.ndarray, int] | None = None  # inliers, residuals, columns
         self.state: State | None = None
+        if self._filter is not None:
+            self._filter.reset()  # smooth mode's pass is kept: a reset starts a new segment
+        self._since_jump = _JUMP_FRAMES + 1  # frames since the filter restarted on a jump
 
     def update(
         self,
@@ -393,6 +475,25 @@ class Estimator:
             self._set_locked_values(joints)
         Ts = self.period if self._last_t is None else t - self._last_t
         self._last_t = t
+        if self._filter is None:
+            return self._measure(t, Ts, measured, visible, n_visible, tuple(withheld))
+        prior = self._filter.predict(t) if self._filter.initialized else None
+        if prior is not None:
+            self._q = prior.q  # the fit starts from the prediction (and the start-up tries it)
+        measurement = self._measure(t, Ts, measured, visible, n_visible, tuple(withheld))
+        self.state = self._filtered(measurement, prior)
+        return self.state
+
+    def _measure(
+        self,
+        t: float,
+        Ts: float,
+        measured: np.ndarray,
+        visible: np.ndarray | None,
+        n_visible: int,
+        withheld: tuple[str, ...],
+    ) -> State:
+        """The per-frame estimate (converged fit or VVS step) of one frame's measured centres."""
         if self._locked_values:
             self._q = self._with_locked(self._q.copy())
 
@@ -402,7 +503,7 @@ class Estimator:
         previous_q = self._q
         continuing = self._has_estimate and not self._needs_start
         fit: _Fit | None
-        if self._needs_start and (self.startup or self.mode == "converge"):
+        if self._needs_start and (self.startup or self._converging):
             if visible is None:
                 visible, n_visible = self._seen(measured)
             if n_visible < 3:
@@ -411,7 +512,7 @@ class Estimator:
             if fit is None:
                 return self._lost(t, "no configuration fits the detections")
             self._velocity, self._base_velocity = np.zeros(self.model.nv), np.zeros(3)
-        elif self.mode == "converge":
+        elif self._converging:
             fit = self._fit(measured, visible, self._q)
             if fit is None:
                 return self._lost(t, _TOO_FEW)
@@ -430,14 +531,130 @@ class Estimator:
         if implausible:
             self._needs_start = True
             return self._lost(t, implausible)
-        state = self._make_state(t, fit, velocity, previous_q if continuing else None, Ts, tuple(withheld))
+        state = self._make_state(t, fit, velocity, previous_q if continuing else None, Ts, withheld)
         self._needs_start = False
         self._has_estimate = True
         self._last_measured = measured
         self._last_covariance = state.covariance - fit.summary.model_covariance  # the noise's: it changes per frame
-        if self.mode == "converge" and self.noise.known is None:  # every named marker: not the rejections
+        if self._converging and self.noise.known is None:  # every named marker: not the rejections
             self.noise.observe(*fit.noise_sample, self._residual_change(fit))
         self.state = state
+        return state
+
+    def smooth(self) -> list[State]:
+        """The Rauch-Tung-Striebel smoothed estimate of every frame updated so far (smooth mode; offline).
+
+        One state per :meth:`update` since the estimator was made, in order: each frame's filtered state
+        with ``q``, ``covariance``, ``velocity`` and ``velocity_covariance`` replaced by the smoothed
+        ones (the status, reasons and residuals are the filter's). The smoother does not cross a frame
+        where the filter started again (a reset, a loss, a jump): each segment is smoothed alone. The
+        pass is kept in memory: about 2 x (2 (6 + n))^2 floats per frame.
+
+        Raises:
+            InputError: the estimator is not in smooth mode.
+        """
+        if self.mode != "smooth":
+            raise InputError("argument", "mode", f"smooth() needs mode='smooth' (this estimator's is {self.mode!r})")
+        out: list[State] = [state for state, _ in self._pass]
+        run: list[int] = []
+        for k in range(len(self._pass) + 1):
+            if k < len(self._pass) and self._pass[k][1] is not None:
+                run.append(k)
+                continue
+            if run:
+                steps = rts_smooth(self.model, [self._pass[i][1] for i in run], self._locked)  # type: ignore[misc]
+                for i, step in zip(run, steps):
+                    out[i] = self._published(self._pass[i][0], step)
+            run = []
+        return out
+
+    def _published(self, filtered: State, step: FilterStep) -> State:
+        """``filtered`` with the configuration, velocity and covariances of a (smoothed) filter step."""
+        nv = self.model.nv
+        P_q, P_v = step.P[:nv, :nv].copy(), step.P[nv:, nv:].copy()
+        unknown = ~np.isfinite(np.diag(filtered.covariance))
+        for P in (P_q, P_v):
+            P[unknown, :] = 0.0
+            P[:, unknown] = 0.0
+            P[unknown, unknown] = np.inf
+        model_covariance = filtered.model_covariance
+        covariance = P_q if model_covariance is None else P_q + model_covariance
+        return filtered._replace(
+            q=self._user(step.q.copy()), covariance=covariance, velocity=step.v.copy(), velocity_covariance=P_v
+        )
+
+    @single_blas_thread
+    def _filtered(self, measurement: State, prior: Prior | None) -> State:
+        """The filter's estimate after this frame's per-frame ``measurement`` (see :mod:`vvstrack.estimate.filter`)."""
+        f = self._filter
+        assert f is not None
+        t, has = measurement.t, measurement.status.has_estimate
+        status, reasons = measurement.status, measurement.reasons
+        step: FilterStep | None = None
+        model_covariance = None
+        if has:
+            model_covariance = measurement.model_covariance
+            if model_covariance is not None:
+                model_covariance = np.where(np.isfinite(model_covariance), model_covariance, 0.0)
+                R = measurement.covariance - model_covariance  # the pixel noise's part: it changes per frame
+            else:
+                R = measurement.covariance
+            diagonal = np.diag(R)
+            observed = np.isfinite(diagonal) & (diagonal > 0) & ~self._locked
+            R = np.where(np.isfinite(R), R, 0.0)
+            z = self._q  # the fit (Pinocchio layout)
+            if prior is None:
+                f.initialize(t, z, R, observed)
+                step = FilterStep(t, f.q, f.v, f.P, f.q, f.v, f.P, None)  # type: ignore[arg-type]
+            else:
+                d2, limit = f.innovation(prior, z, R, observed)
+                if d2 > limit:  # a jump the motion model does not explain: those parts start again from the fit
+                    jumped = f.jumped(prior, z, R, observed)
+                    # a displacement keeps the motion; a second jump soon after: the motion changed too
+                    keep = self._since_jump > _JUMP_FRAMES
+                    prior = f.restart(prior, z, jumped, R, keep_velocity=keep)
+                    self._since_jump = 0
+                    parts = ["base"] * bool(jumped[:6].any()) + [
+                        name for name in self.model.joint_names if jumped[self.model.velocity_index[name]]
+                    ]
+                    status = Status.DEGRADED
+                    jump = (
+                        f"re-initialised ({', '.join(parts)}): a jump of {math.sqrt(d2):.0f} sigma the motion model"
+                        " does not explain"
+                    )
+                    reasons = (*reasons, jump)
+                f.update(prior, z, R, observed)
+                step = FilterStep(t, prior.q, prior.v, prior.P, f.q, f.v, f.P, prior.F)  # type: ignore[arg-type]
+            self._model_floor = model_covariance
+        elif prior is not None and f.last_measured is not None and t - f.last_measured <= self.prediction_horizon:
+            f.coast(prior)
+            step = FilterStep(t, prior.q, prior.v, prior.P, prior.q, prior.v, prior.P, prior.F)
+            status = Status.DEGRADED
+            why = "; ".join(measurement.reasons) or "no fit"
+            reasons = (f"predicted: no measurement ({why})",)
+            model_covariance = self._model_floor
+        else:
+            if prior is not None:
+                f.reset()
+                reasons = (*reasons, f"no measurement for over {self.prediction_horizon:g} s")
+            state = measurement._replace(reasons=reasons)
+            if self.mode == "smooth":
+                self._pass.append((state, None))
+            return state
+        self._since_jump += 1
+        P_q, P_v = f.published_covariance()
+        covariance = P_q if model_covariance is None else P_q + model_covariance
+        state = measurement._replace(
+            status=status,
+            q=self._user(f.q.copy()),  # type: ignore[union-attr]
+            covariance=covariance,
+            reasons=reasons,
+            velocity=f.v.copy(),
+            model_covariance=model_covariance,
+            velocity_covariance=P_v,
+        )
+        if self.mode == "smooth":
+            self._pass.append((state, step))
         return state
 
     # -- fits ---------------------------------------------------------------------------------------
@@ -812,7 +1029,7 @@ class Estimator:
         q = self._user(fit.q_pin)
         fields = (t, status, q, error_px, math.sqrt(squared_norm), covariance, residuals, rejected, unobserved,
                   unchecked, tuple(reasons), fit.iterations, velocity, model.joint_names, chi2, dof, noise,
-                  summary.model_covariance)  # fmt: skip
+                  summary.model_covariance, None)  # fmt: skip
         return new_tuple(State, fields)  # State's fields in order
 
     @single_blas_thread
@@ -851,6 +1068,19 @@ class Estimator:
         return self.state
 
     # -- helpers ------------------------------------------------------------------------------------
+
+    def _acceleration_allowance(self, joints: Mapping[str, float]) -> np.ndarray:
+        """(nv,) the largest accelerations the filter's motion model expects [m/s^2, rad/s^2]."""
+        linear, angular = self.acceleration_limits
+        limits = np.empty(self.model.nv)
+        limits[:3], limits[3:6] = linear, angular
+        for name in self.model.joint_names:
+            kind = self.model.joint_types[name]
+            limits[self.model.velocity_index[name]] = linear if kind == "prismatic" else angular
+        for name, value in joints.items():
+            self._check_joint(name)
+            limits[self.model.velocity_index[name]] = float(value)
+        return limits
 
     def _motion_allowance(self) -> np.ndarray:
         """(nv,) variance rates [unit^2/s^2] of the motion the innovation test allows between frames."""
