@@ -163,6 +163,26 @@ def _build_parser() -> argparse.ArgumentParser:
     sheet.add_argument("--out", type=Path, required=True, help="sheet.pdf (every page) or sheet.svg (a file per page)")
     sheet.add_argument("--page", choices=("a4", "letter"), default="a4", help="paper size (default: a4)")
 
+    init = commands.add_parser("init", help="a first markers file from a URDF: ring sites chosen by the designer")
+    init.add_argument("--urdf", type=Path, required=True, help="the object's URDF")
+    init.add_argument("--camera", type=Path, required=True, help="camera file (ROS or OpenCV YAML)")
+    init.add_argument("--rings", type=int, help="how many rings (default: 4 + 2 per joint of the object)")
+    init.add_argument("--views", type=Path, help="views file in the root link's frame (views: [...] or grid: {...}); "
+                      "default: in front, +-30 deg, three distances, the joints over their ranges")  # fmt: skip
+    init.add_argument("--out", type=Path, required=True, help="the markers file to write (YAML)")
+    init.add_argument("--diameter", type=_number(1e-3, 10, "m"), default=0.04, help="outer diameter of the rings [m]")
+    init.add_argument("--ratio", type=_number(0.06, 0.94, ""), default=0.4, help="inner / outer diameter of the rings")
+    init.add_argument("--package-path", action="append", metavar="NAME=DIR",
+                      help="folder of a package:// package (default: found as ROS finds it)")  # fmt: skip
+    init.add_argument("--front", type=float, nargs=3, default=(1.0, 0.0, 0.0), metavar=("X", "Y", "Z"),
+                      help="the object's front in its root link's frame, for the default views")  # fmt: skip
+    init.add_argument("--up", type=float, nargs=3, default=(0.0, 0.0, 1.0), metavar=("X", "Y", "Z"),
+                      help="the object's up in its root link's frame (default: +z)")  # fmt: skip
+    init.add_argument("--candidates", type=int, default=200, help="candidate ring sites to sample on the surfaces")
+    init.add_argument("--prior-std", type=_number(1e-5, 1, "m"), default=0.005,
+                      help="one-sigma of a ring placed by hand [m] (each ring's prior_std and std)")  # fmt: skip
+    init.add_argument("--seed", type=int, default=0, help="seed of the candidate sampling")
+
     report = commands.add_parser("report", help="the paper's figures from estimates files")
     report.add_argument("estimates", type=Path, nargs="+", help="estimates CSV (several: one series each)")
     report.add_argument("--truth", type=Path, help="truth CSV (t, pose, joints[, command]) to draw beside")
@@ -631,6 +651,43 @@ def _sheet(args: argparse.Namespace) -> int:
     return 0
 
 
+def _init(args: argparse.Namespace) -> int:
+    from .camera import Camera
+    from .layout_init import init_markers_file
+
+    packages = {}
+    for pair in args.package_path or ():
+        name, equals, folder = pair.partition("=")
+        if not equals or not name or not folder:
+            raise InputError("argument", "--package-path", f"expected NAME=DIR, got {pair!r}")
+        if not Path(folder).is_dir():
+            raise InputError(folder, f"--package-path {name}", "is not a folder")
+        packages[name] = Path(folder)
+    for option, vector in (("--front", args.front), ("--up", args.up)):
+        if not all(math.isfinite(x) for x in vector) or math.hypot(*vector) < 1e-9:
+            raise InputError("argument", option, f"must be a non-zero direction, got {list(vector)}")
+    if args.candidates < 1:
+        raise InputError("argument", "--candidates", "must be at least 1")
+    command = f"vvstrack init --urdf {args.urdf} --camera {args.camera}"
+    command += "".join(f" {option} {value}" for option, value in (("--rings", args.rings), ("--views", args.views))
+                       if value is not None) + f" --out {args.out}"  # fmt: skip
+    result = init_markers_file(args.urdf, Camera.from_file(args.camera), args.out, rings=args.rings, views=args.views,
+                               package_paths=packages, diameter=args.diameter, ratio=args.ratio, front=args.front,
+                               up=args.up, candidates=args.candidates, prior_std=args.prior_std, seed=args.seed,
+                               command=command)  # fmt: skip
+    views, configurations = result.rows
+    worst = min(result.coverage, key=lambda name: result.coverage[name])
+    links = sorted({marker.link for marker in result.markers})
+    print(f"vvstrack init: {len(result.markers)} rings of {result.candidates} candidate sites on {', '.join(links)}, "
+          f"chosen over {views} views x {configurations} configurations; each parameter observable in at least "
+          f"{100 * result.coverage[worst]:.0f} % of them (least: {worst}); worst sigma / target "
+          f"{result.criterion:.3g}; wrote {args.out}")  # fmt: skip
+    for note in result.notes:
+        print(note)
+    print(f"next: vvstrack sheet --markers {args.out} --out sheet.pdf; glue and measure as its comments say")
+    return 0
+
+
 def _run(args: argparse.Namespace) -> int:
     _require_extra(args.command)
     if args.command == "demo":
@@ -663,6 +720,8 @@ def _run(args: argparse.Namespace) -> int:
         return _calibrate(args)
     if args.command == "sheet":
         return _sheet(args)
+    if args.command == "init":
+        return _init(args)
     from .report import report
 
     written = report(args.estimates, _output_folder(args.out), args.truth)
