@@ -197,3 +197,34 @@ def test_smooth_keeps_its_pass_through_a_reset(cabinet) -> None:
     smoothed = estimator.smooth()
     assert len(smoothed) == len(scene.t) and all(s.status.has_estimate for s in smoothed)
     assert [s.t for s in smoothed] == list(scene.t)
+
+
+def test_track_writes_the_velocity_columns(cabinet, tmp_path) -> None:
+    """``track --mode filter|smooth`` appends vx..wz, v_<joint> and their std_; converge leaves them empty."""
+    import csv
+
+    from vvstrack.cli import main
+
+    from .realism import write_user_files
+
+    model, camera = cabinet
+    camera_yaml, markers_yaml = write_user_files(tmp_path, camera, intrinsics_std=0, position_std=0)
+    scene = fs.record(model, camera, fs.smooth_motion(model), seconds=1.0)
+    detections = tmp_path / "detections.csv"
+    lines = ["t,marker,u,v"] + [
+        f"{float(t)!r},{m},{u!r},{v!r}" for t, d in zip(scene.t, scene.detections) for m, (u, v) in d.items()
+    ]
+    detections.write_text("\n".join(lines) + "\n")
+    velocity = ["vx", "vy", "vz", "wx", "wy", "wz", *(f"v_{j}" for j in model.joint_names)]
+    for mode in ("converge", "filter", "smooth"):
+        out = tmp_path / mode
+        args = ["track", "--markers", str(markers_yaml), "--camera", str(camera_yaml), "--detections", str(detections)]
+        assert main([*args, "--mode", mode, "--out", str(out), "--no-bag"]) == 0
+        with open(out / "estimates.csv", newline="") as handle:
+            rows = list(csv.DictReader(handle))
+        header = list(rows[0])
+        assert header[-2 * len(velocity) :] == velocity + [f"std_{name}" for name in velocity]
+        assert header[: header.index("error_px")][-len(model.joint_names) :] == list(model.joint_names)
+        assert len(rows) == len(scene.t)
+        filled = [all(row[name] for name in velocity) for row in rows]
+        assert all(filled) if mode != "converge" else not any(filled)

@@ -21,7 +21,7 @@ from .exceptions import InputError, VvstrackError
 
 if TYPE_CHECKING:
     from .camera import Camera
-    from .estimate import Estimator
+    from .estimate import Estimator, State
     from .io.sources import Frame
     from .model import ArticulatedModel
 
@@ -87,7 +87,7 @@ def _build_parser() -> argparse.ArgumentParser:
     source = track.add_mutually_exclusive_group(required=True)
     source.add_argument("--input", help="video, image folder, image, ROS 1/2 bag (.bag, .mcap, folder) or camera index")
     source.add_argument("--detections", type=Path, help="detections CSV (t,marker,u,v)")
-    track.add_argument("--mode", choices=("converge", "paper"), default="converge")
+    track.add_argument("--mode", choices=("converge", "paper", "filter", "smooth"), default="converge")
     track.add_argument("--fps", type=_number(1e-3, 1e5, "frames/s"), default=30.0,
                        help="frame rate when frames carry no timestamps")  # fmt: skip
     track.add_argument("--pixel-sigma", type=_number(1e-4, 100, "px"), default=None,
@@ -324,12 +324,20 @@ def _track_detections(args: argparse.Namespace) -> int:
             camera_frame = args.camera_frame or "camera_optical_frame"
             bag = files.enter_context(PoseBagWriter(out / "rosbag", model, camera_frame))
         sink = files.enter_context(EstimatesWriter(out / "estimates.csv", model.joint_names, model.mimic_joints))
+        passed: list[State] = []  # smooth mode: the filter's states, written once the pass is smoothed
         for frame in frames:
             if frame.named or not len(frame.unnamed):  # a detector that names its rings
                 state = tracker.process_named(frame.named, frame.t).state
             else:  # unnamed rings (with their own 3D if the file has it): prediction, else the start-up search
                 state = tracker.process_detections(frame.detections(diameter), frame.t).state
             counts[state.status] += 1
+            if args.mode == "smooth":
+                passed.append(state)
+                continue
+            sink.write(state)
+            if bag is not None:
+                bag.write(state)
+        for state in _smoothed(tracker.estimator, passed):
             sink.write(state)
             if bag is not None:
                 bag.write(state)
@@ -488,6 +496,14 @@ def _camera_for(args: argparse.Namespace, source: object) -> Camera:
     return camera
 
 
+def _smoothed(estimator: Estimator, states: list[State]) -> list[State]:
+    """The smoothed estimates of a pass's states (smooth mode); the tracker's states without estimate kept."""
+    if not states:
+        return []
+    smoothed = {state.t: state for state in estimator.smooth()}
+    return [smoothed.get(state.t, state) if state.status.has_estimate else state for state in states]
+
+
 def _track_images(args: argparse.Namespace) -> int:
     from contextlib import ExitStack
 
@@ -514,6 +530,7 @@ def _track_images(args: argparse.Namespace) -> int:
             bag = files.enter_context(PoseBagWriter(out / "rosbag", model, camera_frame))
         estimates = files.enter_context(EstimatesWriter(out / "estimates.csv", model.joint_names, model.mimic_joints))
         detections = files.enter_context(DetectionsWriter(out / "detections.csv", TrackResult.DETECTION_COLUMNS))
+        passed: list[tuple[State, int | None]] = []
         video = None
         if args.overlay:
             from .io.overlay import Overlay, OverlayVideo
@@ -524,14 +541,21 @@ def _track_images(args: argparse.Namespace) -> int:
             result = tracker.process(frame.image, frame.t)
             state, rings = result.state, result.detections
             counts[state.status] += 1
-            estimates.write(state)
+            if args.mode == "smooth":  # written once the pass is smoothed
+                passed.append((state, frame.stamp_ns))
+            else:
+                estimates.write(state)
             if len(rings):
                 detections.write(frame.t, *result.detection_rows())
-            if bag is not None:
+            if bag is not None and args.mode != "smooth":
                 bag.write(state, frame.stamp_ns)
             if video is not None:
                 video.write(frame.image, state, rings, result.names)
             progress.update(sum(counts.values()), str(state.status))
+        for state, (_, stamp_ns) in zip(_smoothed(tracker.estimator, [s for s, _ in passed]), passed):
+            estimates.write(state)
+            if bag is not None:
+                bag.write(state, stamp_ns)
     frames = sum(counts.values())
     elapsed = time.perf_counter() - start
     summary = _status_summary(counts)

@@ -323,7 +323,18 @@ def estimate_columns(joint_names: Sequence[str], mimic_names: Sequence[str] = ()
         *(f"std_{name}" for name in joint_names),
         "n_rejected",
         *mimic_names,
+        *velocity_columns(joint_names),
     ]
+
+
+def velocity_columns(joint_names: Sequence[str]) -> list[str]:
+    """The velocity columns at the end of an estimates CSV (filter and smooth modes; empty in the others).
+
+    ``vx,vy,vz``: velocity of F_o's origin in F_c [m/s]; ``wx,wy,wz``: angular velocity of F_o in F_c
+    [rad/s]; ``v_<joint>`` [m/s or rad/s]; then the one-sigma ``std_`` of each.
+    """
+    names = ["vx", "vy", "vz", "wx", "wy", "wz", *(f"v_{name}" for name in joint_names)]
+    return [*names, *(f"std_{name}" for name in names)]
 
 
 def _cell(value: float) -> str:
@@ -362,6 +373,7 @@ class EstimatesWriter:
             empty = [""] * (7 + len(self.joint_names) + 1)
             row = [repr(state.t), str(state.status), *empty, "0", *[""] * (6 + len(self.joint_names)), "0"]
             row += [""] * len(self.mimic_joints)
+            row += [""] * (2 * (6 + len(self.joint_names)))
         else:
             deviations = state.standard_deviations
             row = [
@@ -376,8 +388,18 @@ class EstimatesWriter:
             ]
             joints = state.joints
             row += [_cell(s * joints[driver] + o) for driver, s, o in self.mimic_joints.values()]
+            row += self._velocity_cells(state)
         self._writer.writerow(row)
         self._handle.flush()
+
+    def _velocity_cells(self, state: State) -> list[str]:
+        """The velocity columns of a state: empty when it carries no velocity estimate (converge, paper)."""
+        velocity, deviations = state.velocity_camera, state.velocity_standard_deviations
+        if velocity is None or deviations is None or state.velocity is None:
+            return [""] * (2 * (6 + len(self.joint_names)))
+        values = [*velocity, *(state.velocity[6 + state.joint_names.index(name)] for name in self.joint_names)]
+        names = ("vx", "vy", "vz", "wx", "wy", "wz", *(f"v_{name}" for name in self.joint_names))
+        return [*(_cell(float(x)) for x in values), *(_cell(deviations[name]) for name in names)]
 
     def close(self) -> None:
         """Close the file."""
