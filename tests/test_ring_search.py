@@ -157,10 +157,13 @@ def oblique_scenes(trials: int, seed: int, tilt: tuple[float, float]) -> tuple[f
     return hits / (6 * trials), worst
 
 
-def test_thin_oblique_rings_are_searched_at_full_resolution() -> None:
-    """Rings 20-40 px seen 60-75 degrees from face-on: the coarse level loses their thin white centre;
-    the full-resolution windows find about three in four, each to a few tenths of a pixel (issue 28
-    asks for 0.9: not yet)."""
-    recall, worst = oblique_scenes(12, 0, (60.0, 75.0))
+def test_thin_oblique_rings_are_found_to_a_few_tenths_of_a_pixel() -> None:
+    """Rings 20-40 px seen 60-75 degrees from face-on (issue 28: recall at least 0.9, worst 0.3 px): the
+    coarse level loses their thin white centre; full-resolution windows and the filled dark ellipses
+    of the coarse level find them. Up to 60 degrees every ring is found."""
+    recall, worst = oblique_scenes(20, 0, (60.0, 75.0))
     print(f"60-75 degrees: recall {recall:.2f}, worst {worst:.3f} px")
-    assert recall >= 0.65 and worst <= 0.3
+    assert recall >= 0.9 and worst <= 0.3
+    recall, worst = oblique_scenes(10, 1, (0.0, 60.0))
+    print(f"0-60 degrees: recall {recall:.2f}, worst {worst:.3f} px")
+    assert recall == 1.0 and worst <= 0.3

@@ -42,6 +42,9 @@ from .detections import Detections
 #: Rays per ring of the measurement (the core's kRays).
 _RAYS = 48
 _NO_RADII = np.zeros((0, _RAYS))
+_AROUND = np.array([np.cos(np.arange(8) * np.pi / 4), np.sin(np.arange(8) * np.pi / 4)])  # unit circle
+_COVER = 0.5  # windows of the thin-ring stage covering more (summed): the whole image
+_THIN = 0.6  # minor / major axis of the filled ellipses tried as thin rings (_filled_candidates)
 _THRESHOLD_SEQUENCE = (128, 80, 176, 32, 224)  # 48 apart: every ring of a contrast of 55 or more
 
 
@@ -129,6 +132,30 @@ def _grey(pixels: np.ndarray) -> np.ndarray:
     if pixels.ndim == 2:
         return pixels
     return cv2.cvtColor(pixels, cv2.COLOR_BGR2GRAY if pixels.shape[2] == 3 else cv2.COLOR_BGRA2GRAY)
+
+
+def _conics_from_moments(centres: np.ndarray, moments: np.ndarray, grow: float) -> np.ndarray:
+    """The (k, 3, 3) conics of filled regions' moment ellipses about ``centres`` (k, 2) [px].
+
+    ``moments`` (k, 3) holds each region's central second moments per unit area (mu20, mu11, mu02)
+    [px^2]; the semi-axes are twice the square roots of their eigenvalues, grown by ``grow`` [px] (as
+    the core's conic_from_moments).
+    """
+    a, b, c = moments.T
+    mean, spread = 0.5 * (a + c), np.hypot(0.5 * (a - c), b)
+    angle = 0.5 * np.arctan2(2.0 * b, a - c)  # of the larger eigenvalue's axis
+    p = np.maximum(2.0 * np.sqrt(np.maximum(mean + spread, 1e-6)) + grow, 0.5) ** -2.0
+    q = np.maximum(2.0 * np.sqrt(np.maximum(mean - spread, 1e-6)) + grow, 0.5) ** -2.0
+    cosine, sine = np.cos(angle), np.sin(angle)
+    Q = np.empty((len(centres), 2, 2))
+    Q[:, 0, 0] = p * cosine**2 + q * sine**2
+    Q[:, 0, 1] = Q[:, 1, 0] = (p - q) * cosine * sine
+    Q[:, 1, 1] = p * sine**2 + q * cosine**2
+    conics = np.zeros((len(centres), 3, 3))
+    conics[:, :2, :2] = Q
+    conics[:, :2, 2] = conics[:, 2, :2] = -np.einsum("kij,kj->ki", Q, centres)
+    conics[:, 2, 2] = np.einsum("ki,ki->k", centres, np.einsum("kij,kj->ki", Q, centres)) - 1.0
+    return conics
 
 
 def _median_grey(found: Detections) -> float:
@@ -311,9 +338,10 @@ class RingDetector:
         tried: list[tuple[int, float]] = []
         radii = 0.4 * found.diameters  # as _merge's duplicates: within 0.4 diameters of a found centre
         boxes: list[tuple[int, int, int, int]] = []  # the search level's ring-sized regions
+        outlines: dict[float, list[np.ndarray]] = {}  # its dark regions' outlines, per threshold
         for level, thresholds in stages:
             if level == 0 and self.level > 0:
-                found = self._thin_search(grey, found, thresholds(found), boxes, level_image)
+                found = self._thin_search(grey, found, thresholds(found), boxes, outlines, level_image)
                 radii = 0.4 * found.diameters
                 continue
             for threshold in thresholds(found):
@@ -321,7 +349,10 @@ class RingDetector:
                     continue
                 tried.append((level, threshold))
                 blobs = boxes if level == self.level and threshold == otsu else None  # for stage 3
-                centres, outer, inner = self._candidates(level_image(level), threshold, 2.0**level, np.zeros(2), blobs)
+                kept = outlines.setdefault(threshold, []) if level == self.level else None
+                centres, outer, inner = self._candidates(
+                    level_image(level), threshold, 2.0**level, np.zeros(2), blobs, kept
+                )
                 new = self._unfound(found.centres, radii, centres)
                 if len(new) and level > self.level:
                     centres, outer, inner = self._confirmed(
@@ -344,6 +375,7 @@ class RingDetector:
         found: Detections,
         thresholds: list[float],
         boxes: list[tuple[int, int, int, int]],
+        outlines: dict[float, list[np.ndarray]],
         level_image: Callable[[int], np.ndarray],
     ) -> Detections:
         """Full resolution at ``thresholds``, in windows around the search level's ring-sized regions.
@@ -369,17 +401,29 @@ class RingDetector:
         if not np.any(keep):
             return found
         picture = level_image(0)
-        if np.sum((x1 - x0) * (y1 - y0)) <= 0.5 * height * width:
+        if np.sum((x1 - x0) * (y1 - y0)) <= _COVER * height * width:
             # outside the windows everything is light: one contour tracing over the windows alone
             mask = np.zeros((height, width), np.uint8)
             for a, b, c, d in zip(x0[keep], y0[keep], x1[keep], y1[keep]):
                 mask[b:d, a:c] = 255
             picture = cv2.copyTo(picture, mask, np.full((height, width), 255, np.uint8))
-        for threshold in thresholds:
-            centres, outer, inner = self._candidates(picture, threshold, 1.0, np.zeros(2))
+        # rings with a resolved centre at Otsu's threshold, then filled dark ellipses (a centre thinner
+        # than the blur) at the search level at the found rings' median mid-grey, where a thin ring's
+        # band and centre are dark
+        median = _median_grey(found) if len(found) else thresholds[0]
+        nearest = min(outlines, key=lambda t: abs(t - median), default=None)
+        passes = [
+            lambda threshold=threshold: self._candidates(picture, threshold, 1.0, np.zeros(2))
+            for threshold in thresholds
+        ]
+        if nearest is not None:  # the search level's pass nearest the median, as traced
+            coarse = level_image(self.level)
+            passes.append(lambda: self._filled_candidates(coarse, outlines[nearest], nearest, scale))
+        for candidates in passes:
+            centres, outer, inner = candidates()
             new = self._unfound(found.centres, 0.4 * found.diameters, centres)
             if len(new):
-                measured, ok = self._measure(grey, centres[new], np.concatenate((outer[new], inner[new])), passes=2)
+                measured, ok = self._measure(grey, centres[new], np.concatenate((outer[new], inner[new])), passes=3)
                 if np.any(ok):
                     found = self._merge(found, measured.subset(ok))
         return found
@@ -454,6 +498,7 @@ class RingDetector:
         scale: float,
         offset: np.ndarray,
         blobs: list[tuple[int, int, int, int]] | None = None,
+        outlines: list[np.ndarray] | None = None,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Dark regions with one white hole that pass the moment tests (in the core); centres and conics in full pixels.
 
@@ -469,11 +514,14 @@ class RingDetector:
             blobs: when given, receives the bounding boxes (x, y, width, height) [px of ``image``] of
                 the dark regions and holes of the size of a ring whose white centre this level may not
                 resolve.
+            outlines: when given, receives the outer contours of the dark regions.
         """
         _, binary = cv2.threshold(image, threshold, 255, cv2.THRESH_BINARY_INV)
         contours, hierarchy = cv2.findContours(binary, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_NONE)
         if hierarchy is None:
             return np.empty((0, 2)), np.empty((0, 3, 3)), np.empty((0, 3, 3))
+        if outlines is not None:
+            outlines.extend(contours[i] for i in np.flatnonzero(hierarchy[0][:, 3] < 0))
         if blobs is not None:
             # a ring whose centre this level loses spans at least the smallest diameter along its major
             # axis (each arc of a ring broken at its thin ends too) and, seen up to 80 degrees from
@@ -491,6 +539,63 @@ class RingDetector:
             self.ratio,
         )  # fmt: skip
         return centres, outer.reshape(-1, 3, 3), inner.reshape(-1, 3, 3)
+
+    def _filled_candidates(
+        self, image: np.ndarray, contours: list[np.ndarray], threshold: float, scale: float
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Filled dark ellipses of a ring's size: candidates whose white centre is not resolved.
+
+        A ring seen 60-75 degrees from face-on has a white centre a few pixels thin, which the blur
+        makes mid-grey: at the rings' mid-grey its band and centre are one dark region filling an
+        ellipse. Each outer contour whose major axis (from its moments) is between 0.8 and 6 times the
+        smallest diameter, whose minor axis is at most ``_THIN`` of it (seen 55 degrees from face-on or
+        more: a ring seen closer to face-on keeps its centre) and that fills its moment ellipse (area
+        within 20 %), and whose surroundings (8 points at 1.3 times the ellipse) have a median above the
+        threshold by half the smallest contrast (the ring's pad), gives that ellipse as the outer edge
+        and the same ellipse scaled by the design ratio as the inner; the measurement tests them (a disc
+        has no inner edge and fails).
+
+        Args:
+            image: (H, W) uint8 image that was thresholded (a segmentation image of :meth:`_search`).
+            contours: the outer contours of its dark regions at ``threshold``.
+            threshold: dark is at most this [grey levels].
+            scale: full-resolution pixels per pixel of ``image``.
+        """
+        smallest = 0.8 * self.options.min_diameter_px / scale
+        largest = min(6.0 * self.options.min_diameter_px, self.options.max_diameter_px) / scale
+        lengths = np.fromiter(map(len, contours), int, len(contours))
+        chosen = np.flatnonzero((lengths >= smallest) & (lengths <= 2.0 * math.pi * largest))
+        empty = np.empty((0, 2)), np.empty((0, 3, 3)), np.empty((0, 3, 3))
+        if not len(chosen):
+            return empty
+        keys = ("m00", "m10", "m01", "mu20", "mu11", "mu02")
+        moments = np.array([[m[key] for key in keys] for m in map(cv2.moments, (contours[i] for i in chosen))])
+        moments = moments[moments[:, 0] > 0]
+        area = moments[:, 0]
+        u0, v0 = moments[:, 1] / area, moments[:, 2] / area
+        a, b, c = moments[:, 3] / area, moments[:, 4] / area, moments[:, 5] / area
+        spread = np.hypot(0.5 * (a - c), b)
+        small, large = np.maximum(0.5 * (a + c) - spread, 0.0), 0.5 * (a + c) + spread
+        major = 4.0 * np.sqrt(large)
+        fill = area / (4.0 * math.pi * np.sqrt(np.maximum(a * c - b * b, 1e-12)))
+        ok = (smallest <= major) & (major <= largest) & (0.8 < fill) & (fill < 1.2) & (small <= _THIN**2 * large)
+        # a ring lies on its light pad: around the ellipse, at 1.3 times its size, light by half the
+        # smallest contrast (a dark blob of a texture is not: its surroundings are mid-grey)
+        angle = 0.5 * np.arctan2(2.0 * b, a - c)
+        reach_major, reach_minor = 2.6 * np.sqrt(large), 2.6 * np.sqrt(small) + 1.5
+        cosine, sine = np.cos(angle)[:, None], np.sin(angle)[:, None]
+        us = u0[:, None] + reach_major[:, None] * cosine * _AROUND[0] - reach_minor[:, None] * sine * _AROUND[1]
+        vs = v0[:, None] + reach_major[:, None] * sine * _AROUND[0] + reach_minor[:, None] * cosine * _AROUND[1]
+        height, width = image.shape
+        around = image[np.clip(vs.round().astype(int), 0, height - 1), np.clip(us.round().astype(int), 0, width - 1)]
+        ok &= np.median(around, axis=1) >= threshold + 0.5 * self.options.min_contrast
+        if not np.any(ok):
+            return empty
+        centres = np.column_stack((u0[ok], v0[ok])) * scale
+        second = np.column_stack((a, b, c))[ok] * scale**2
+        outer = _conics_from_moments(centres, second, 0.5 * scale)
+        inner = _conics_from_moments(centres, second * self.ratio**2, -0.5 * scale)
+        return centres, outer, inner
 
     def _merge(self, found: Detections, new: Detections) -> Detections:
         """Add the new rings that are not already found (a centre inside a found ring is a duplicate)."""
