@@ -16,7 +16,12 @@ N(0, 1.5 mm) off, the virtual flag angle calibrated; the camera file off as a go
 with the exact ones. Per seed: each intrinsic's error and reported one-sigma, the rings' worst error and
 worst error / one-sigma, the tracking position RMS with both and their ratio.
 
-Run: ``python bench/calibrate_honesty.py [--seeds N] [--frames F] [--walkaround]``.
+``--layout wide``: the cabinet of ``tests/data/cabinet_wide.markers.yaml`` (ten more rings: six on the door's
+corners, which the door's swing turns out of the front plane, four on the sides); ``--max-view-deg A``: rings
+seen only within A degrees of face-on (default 90: any ring facing the camera).
+
+Run: ``python bench/calibrate_honesty.py [--seeds N] [--frames F] [--walkaround [--layout wide]
+[--max-view-deg A] [--first-seed S]]``.
 """
 
 from __future__ import annotations
@@ -36,7 +41,7 @@ import numpy as np  # noqa: E402
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from tests.calibration_scenes import cabinet_case, glued_case  # noqa: E402
+from tests.calibration_scenes import CABINET_WIDE, cabinet_case, glued_case  # noqa: E402
 
 import vvstrack as vt  # noqa: E402
 
@@ -46,9 +51,18 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, default=8)
     parser.add_argument("--frames", type=int, default=150)
     parser.add_argument("--walkaround", action="store_true", help="issue 26's cabinet walkaround, --intrinsics")
+    parser.add_argument(
+        "--layout",
+        choices=("front", "wide"),
+        default="front",
+        help="the walkaround's cabinet: its ten rings, or twenty (door corners and sides)",
+    )
+    parser.add_argument("--max-view-deg", type=float, default=90.0, help="rings seen within this of face-on")
+    parser.add_argument("--first-seed", type=int, default=0)
     args = parser.parse_args()
     if args.walkaround:
-        walkaround(args.seeds, 600 if args.frames == 150 else args.frames)
+        markers = CABINET_WIDE if args.layout == "wide" else None
+        walkaround(args.seeds, 600 if args.frames == 150 else args.frames, markers, args.max_view_deg, args.first_seed)
         return
     z = []
     with tempfile.TemporaryDirectory() as folder:
@@ -62,14 +76,16 @@ def main() -> None:
           f"mean (error/sigma)^2 {np.mean(z**2):.2f}, largest |error|/sigma {np.abs(z).max():.2f}")  # fmt: skip
 
 
-def walkaround(seeds: int, frames: int) -> None:
+def walkaround(
+    seeds: int, frames: int, markers: Path | None = None, max_view_deg: float = 90.0, first_seed: int = 0
+) -> None:
     """Issue 26's must-show, per seed (thresholds: fx, fy 0.1 %, cx, cy 0.5 px, rings 1 mm, tracking 1.3 x)."""
     print("seed | fx err (std) % | fy err (std) % | cx err (std) px | cy err (std) px | k1 err (std) | "
           "rings: worst |err| mm, worst |err|/std | flag err/std | track RMS exact, calibrated mm (ratio)")  # fmt: skip
     z = []
     with tempfile.TemporaryDirectory() as folder:
-        for seed in range(seeds):
-            r = cabinet_case(Path(folder) / str(seed), seed, frames=frames)
+        for seed in range(first_seed, first_seed + seeds):
+            r = cabinet_case(Path(folder) / str(seed), seed, frames=frames, markers=markers, max_view_deg=max_view_deg)
             e, s = r["intrinsics_error"], r["intrinsics_std"]
             true = r["camera"][0]
             rings = np.concatenate(list(r["ring_error"].values()))

@@ -170,6 +170,10 @@ def glued_case(
 
 #: The cabinet rings ``cabinet_case`` marks ``calibrate: true`` (one per link that keeps a fixed ring).
 CABINET_CALIBRATED = ("b3", "d1", "k1")
+#: The cabinet with ten more rings out of its front plane: six on the (swinging) door, four on the sides.
+#: Its walkaround's reported fx one-sigma is 0.041 % (the ten front rings': 0.11 %), short of the 0.033 % that
+#: 0.1 % at 3 sigma needs (``bench/calibrate_honesty.py --walkaround --layout wide``).
+CABINET_WIDE = Path(__file__).parent / "data" / "cabinet_wide.markers.yaml"
 
 
 def cabinet_walkaround(
@@ -183,6 +187,7 @@ def cabinet_walkaround(
     pan_deg: float = 14.0,
     distances: tuple[float, float] = (0.6, 1.2),
     elevations_deg: tuple[float, float] = (0.0, 24.0),
+    max_view_deg: float = 90.0,
 ) -> list[Frame]:
     """Named detections of the cabinet ``model`` (the truth) through ``camera`` (the truth): a user walking round it.
 
@@ -193,7 +198,8 @@ def cabinet_walkaround(
     cabinet crosses the image and its rings reach the edges (which the principal point and k1 need). The
     door swings 0.1-0.8 rad and back, the knob turns, the tray slides, the virtual flag stays at 0.4 rad
     (``tests/realism.py``'s joints); Gaussian centre noise ``noise_px``; visibility as
-    ``tests/recordings.py``'s (in the image by 20 px, facing the camera).
+    ``tests/recordings.py``'s (in the image by 20 px, facing the camera), a ring also seen only within
+    ``max_view_deg`` of face-on (90: any ring facing the camera).
     """
     from .recordings import visible
 
@@ -224,12 +230,24 @@ def cabinet_walkaround(
         q[7:] = (0.45 - 0.35 * np.cos(0.5 * t), 0.5 + 0.6 * t, 0.14 - 0.11 * np.cos(0.8 * t), 0.4)
         pixels = camera.project(model.marker_positions(q)) + rng.normal(0.0, noise_px, (len(model.markers), 2))
         seen = visible(model, camera, q)
+        if max_view_deg < 90.0:
+            positions = model.marker_positions(q)
+            cosine = -np.einsum("ij,ij->i", model.marker_normals(q), positions) / np.linalg.norm(positions, axis=1)
+            seen &= cosine > np.cos(np.radians(max_view_deg))
         detections = {n: (float(u), float(v)) for n, (u, v), ok in zip(model.marker_names, pixels, seen) if ok}
         recording.append(Frame(t, q, detections))
     return recording
 
 
-def cabinet_case(folder: Path, seed: int, frames: int = 600, noise_px: float = 0.3, track: bool = True) -> dict:
+def cabinet_case(
+    folder: Path,
+    seed: int,
+    frames: int = 600,
+    noise_px: float = 0.3,
+    track: bool = True,
+    markers: Path | None = None,
+    max_view_deg: float = 90.0,
+) -> dict:
     """Issue 26's must-show on the cabinet: ``vvstrack calibrate --intrinsics`` on a :func:`cabinet_walkaround`.
 
     The user's camera file is :func:`tests.realism.user_camera` (no ``intrinsics_std``: the documented
@@ -245,15 +263,19 @@ def cabinet_case(folder: Path, seed: int, frames: int = 600, noise_px: float = 0
     ``intrinsics_std`` (fx, fy, cx, cy, k1, k2), ``ring_error`` and ``ring_std`` (name -> (3,) [m]),
     ``flag_error``, ``flag_std`` [rad], ``rms`` (``exact``, ``calibrated``: the base's position RMS [m]) and
     ``printed`` (the commands' standard output, a StringIO).
+
+    ``markers``: the cabinet's markers file (default ``tests/data/cabinet.markers.yaml``; e.g.
+    :data:`CABINET_WIDE`, rings also on the door's corners and the sides); ``max_view_deg``: that of
+    :func:`cabinet_walkaround`.
     """
     from vvstrack.cli import main
     from vvstrack.io import read_estimates
 
-    from .realism import PLACEMENT_STD, true_camera, user_camera, write_user_files
+    from .realism import CABINET_MARKERS, PLACEMENT_STD, true_camera, user_camera, write_user_files
 
     folder.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(2600 + seed)
-    camera_yaml, exact_yaml = write_user_files(folder, user_camera(), position_std=0.0)
+    camera_yaml, exact_yaml = write_user_files(folder, user_camera(), markers or CABINET_MARKERS, position_std=0.0)
     spec = vt.ArticulatedModel.from_markers_file(exact_yaml)
     file_positions = {m.name: m.position for m in spec.markers}
     true_positions = {n: file_positions[n] + (rng.normal(0.0, PLACEMENT_STD, 3) if n in CABINET_CALIBRATED else 0.0)
@@ -277,7 +299,9 @@ def cabinet_case(folder: Path, seed: int, frames: int = 600, noise_px: float = 0
     guess_yaml.write_text(yaml.safe_dump(document, sort_keys=False, default_flow_style=None, width=110))
     exact_camera = folder / "exact.camera.yaml"
     exact_camera.write_text(camera.declared_exact().to_ros_yaml())
-    recording = cabinet_walkaround(truth, camera, frames=frames, noise_px=noise_px, seed=seed)
+    recording = cabinet_walkaround(
+        truth, camera, frames=frames, noise_px=noise_px, seed=seed, max_view_deg=max_view_deg
+    )
     detections = write_detections(folder / "detections.csv", recording)
     out = folder / "calibration"
     printed = io.StringIO()
@@ -304,7 +328,9 @@ def cabinet_case(folder: Path, seed: int, frames: int = 600, noise_px: float = 0
         "printed": printed,
     }  # fmt: skip
     if track:
-        other = cabinet_walkaround(truth, camera, frames=frames, noise_px=noise_px, seed=seed + 500)
+        other = cabinet_walkaround(
+            truth, camera, frames=frames, noise_px=noise_px, seed=seed + 500, max_view_deg=max_view_deg
+        )
         tracked = write_detections(folder / "other.csv", other)
         true_base = np.array([frame.q[:3] for frame in other])
         runs = {"exact": (exact_yaml, exact_camera),
