@@ -36,7 +36,7 @@ import vvstrack as vt  # noqa: E402
 from vvstrack.data import load_printer  # noqa: E402
 from vvstrack.detect import RingDetector  # noqa: E402
 from vvstrack.sim.scenario import oblique_view  # noqa: E402
-from vvstrack.sim.synthetic import model_rings, render_rings, ring_grid, smooth_texture  # noqa: E402
+from vvstrack.sim.synthetic import facing_ring, model_rings, render_rings, ring_grid, smooth_texture  # noqa: E402
 
 cv2.setNumThreads(1)
 FRAMES = 200
@@ -90,7 +90,8 @@ def with_tags(background: np.ndarray, centres: np.ndarray, diameters: np.ndarray
         x, y = int(round(u)) - pad.shape[1] // 2, int(round(v)) - pad.shape[0] // 2
         x0, y0 = max(x, 0), max(y, 0)
         x1, y1 = min(x + pad.shape[1], image.shape[1]), min(y + pad.shape[0], image.shape[0])
-        image[y0:y1, x0:x1] = pad[y0 - y : y1 - y, x0 - x : x1 - x]
+        if x1 > x0 and y1 > y0:  # not wholly out of view
+            image[y0:y1, x0:x1] = pad[y0 - y : y1 - y, x0 - x : x1 - x]
     return image
 
 
@@ -198,6 +199,60 @@ def noisy_scenes(rounds: int, repeats: int) -> None:
           f"(largest {max(ratios):.2f}); targets: each <= 1.0, mean <= 0.5")  # fmt: skip
 
 
+def tracking_sequence(frames: int, passes: int) -> None:
+    """``RingDetector.track`` frame after frame on noisy 800 x 600 frames where rings leave the view.
+
+    Ten rings 30-50 px across, tilted up to 40 degrees, swing left and right by 300 px (a period of 480
+    frames, each its own phase), so some are out of view for stretches; noise 2 grey levels, blur
+    1 px. Each frame is tracked from the previous frame's rings with ``expected=10``, so every frame
+    with a ring missing searches the whole image (the Tracker searches every third such frame: this
+    is its detector's worst case). ArUco on the same frames with tags. Per-frame thread CPU time, the
+    least of ``passes`` passes per frame.
+    """
+    width, height = 800, 600
+    cam = vt.Camera(600.0, 600.0, (width - 1) / 2, (height - 1) / 2, width, height)
+    rng = np.random.default_rng(3)
+    count = 10
+    us, vs = rng.uniform(150, 650, count), np.linspace(60, 540, count)
+    depths = cam.fx * 0.04 / rng.uniform(30, 50, count)
+    tilts, azimuths, phases = rng.uniform(0, 40, count), rng.uniform(0, 360, count), rng.uniform(0, 2 * np.pi, count)
+    images, tagged = [], []
+    for k in range(frames):
+        u = us + 300.0 * np.sin(2 * np.pi * k / 480 + phases)  # at most 4 px per frame
+        rings = [facing_ring(cam, *args) for args in zip(u, vs, depths, tilts, azimuths)]
+        images.append(render_rings(cam, rings, noise=2.0, rng=rng))
+        truth = cam.project(np.array([ring.centre for ring in rings]))
+        background = with_tags(np.full((height, width), 128.0), truth, cam.fx * 0.04 / depths)
+        tagged.append(render_rings(cam, [], background=background, noise=2.0, rng=rng))
+    detector = RingDetector(0.4)
+    aruco = cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50))
+    ours = np.full(frames, np.inf)
+    theirs = np.full(frames, np.inf)
+    seen = np.zeros(frames, int)
+    for _ in range(passes):
+        previous = detector.detect(images[0], expected=count)
+        for k in range(frames):
+            start = time.thread_time()
+            previous = detector.track(images[k], previous, expected=count)
+            ours[k] = min(ours[k], time.thread_time() - start)
+            seen[k] = len(previous)
+            start = time.thread_time()
+            aruco.detectMarkers(tagged[k])
+            theirs[k] = min(theirs[k], time.thread_time() - start)
+    ours, theirs = 1e3 * ours, 1e3 * theirs
+    missing = seen < count
+    print(f"tracking 10 rings on {frames} noisy 800 x 600 frames, rings leaving the view ({missing.sum()} frames "
+          f"with some out of view, each searched), the least of {passes} passes per frame")  # fmt: skip
+    print(f"  {'':34s}{'mean':>8s}{'p90':>8s}{'p99':>8s}{'worst':>8s}  [ms]")
+    for name, values in (("RingDetector.track", ours), ("cv2.aruco detectMarkers", theirs)):
+        p90, p99 = np.percentile(values, [90, 99])
+        print(f"  {name:34s}{values.mean():8.3f}{p90:8.3f}{p99:8.3f}{values.max():8.3f}")
+    in_view = f"{ours[~missing].mean():.3f} ms" if np.any(~missing) else "no such frame"
+    print(f"  track / ArUco's mean: mean {ours.mean() / theirs.mean():.2f}, p99 "
+          f"{np.percentile(ours, 99) / theirs.mean():.2f}; frames with every ring in view {in_view}, "
+          f"with some out of view {ours[missing].mean():.3f} ms")  # fmt: skip
+
+
 def main() -> None:
     model, camera = load_printer()
     rng = np.random.default_rng(0)
@@ -275,4 +330,5 @@ if __name__ == "__main__":
     arguments = parser.parse_args()
     noisy_scenes(arguments.rounds, arguments.repeats)
     if not arguments.scenes_only:
+        tracking_sequence(120, 3)
         main()
