@@ -357,6 +357,23 @@ def test_intrinsics_from_a_cabinet_walkaround(tmp_path: Path) -> None:
 
 
 @pytest.mark.slow
+def test_intrinsics_from_a_walkaround_of_a_cabinet_with_rings_on_its_sides(tmp_path: Path) -> None:
+    """The same walk round the cabinet with 20 rings (``tests/data/cabinet_wide.markers.yaml``: the door's
+    corners and the sides too), whose recording determines fx to 0.041 % and cx to 0.16 px: issue 26's
+    thresholds themselves, fx and fy within 0.1 %, cx and cy within 0.5 px, tracking within 1.3 x the exact
+    files' RMS, the rings within 1 mm and 3 of their std. ``bench/calibrate_honesty.py --walkaround --layout
+    wide --seeds 10`` meets them on 9 seeds of 10 (seed 8's tracking is 1.45 x: its fx is 1.4 sigma off);
+    3 sigma of fx, 0.12 %, is still above 0.1 %, so a longer walk or more rings would be needed to promise it.
+    """
+    from .calibration_scenes import CABINET_WIDE, cabinet_case
+
+    for seed in (0, 1):
+        result = cabinet_case(tmp_path / str(seed), seed, markers=CABINET_WIDE)
+        checked = _check_cabinet_case(result)  # every error within 3 std; the thresholds, met:
+        assert all(checked["met"].values()), (seed, checked, result["intrinsics_error"], result["rms"])
+
+
+@pytest.mark.slow
 def test_frames_that_lose_a_ring_do_not_blind_the_intrinsics(tmp_path: Path) -> None:
     """A walkaround whose camera pans wide, so that some frames see too few rings to fix their own joints.
 
