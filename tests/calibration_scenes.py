@@ -80,15 +80,8 @@ def swing_walkaround(
 
 def placed(model: vt.ArticulatedModel, positions: dict[str, np.ndarray]) -> vt.ArticulatedModel:
     """``model`` with the named markers at ``positions`` (link frame) [m]."""
-    markers = [replace(m, position=np.asarray(positions.get(m.name, m.position), dtype=float)) for m in model.markers]
-    return vt.ArticulatedModel(
-        model.urdf_path,
-        markers,
-        base_frame=model.base_frame,
-        virtual_joints=model.virtual_joints,
-        initial_guess=model.initial_guess,
-        package_paths=model.package_paths,
-        source=model.source if hasattr(model, "source") else None,
+    return model.with_markers(
+        [replace(m, position=np.asarray(positions.get(m.name, m.position), dtype=float)) for m in model.markers]
     )
 
 

@@ -25,7 +25,6 @@ import numpy as np
 import yaml
 
 import vvstrack as vt
-from vvstrack.markers_file import read_markers_file
 from vvstrack.rotations import matrix_from_rotation_vector, quaternion_xyzw_from_matrix
 
 from .recordings import FRONT, Frame, visible
@@ -72,20 +71,8 @@ def calibration_std(camera: vt.Camera) -> list[float]:
 
 def placed_model(path: str | Path, std: float, rng: np.random.Generator) -> vt.ArticulatedModel:
     """The model of the markers file ``path`` with every marker moved by N(0, ``std``) per link axis [m]."""
-    spec = read_markers_file(path)
-    markers = [replace(m, position=m.position + rng.normal(0.0, std, 3)) for m in spec.markers]
-    return vt.ArticulatedModel(
-        spec.urdf,
-        markers,
-        base_frame=spec.base_frame,
-        base_parent=spec.base_parent,
-        virtual_joints=spec.virtual_joints,
-        initial_guess=spec.initial_guess,
-        package_paths=spec.package_paths,
-        source=spec.path,
-        locked_joints=spec.locked_joints,
-        ignored_joints=spec.ignored_joints,
-    )
+    model = vt.ArticulatedModel.from_markers_file(path)
+    return model.with_markers([replace(m, position=m.position + rng.normal(0.0, std, 3)) for m in model.markers])
 
 
 def handheld_trajectory(model: vt.ArticulatedModel, frames: int = 360, fps: float = 30.0) -> list[np.ndarray]:

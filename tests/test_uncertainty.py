@@ -26,6 +26,7 @@ from vvstrack.io import DetectionsWriter
 from vvstrack.markers_file import DEFAULT_POSITION_STD, read_markers_file
 
 from .conftest import CABINET_MARKERS, PRINTER_MARKERS, xtion
+from .test_camera import OPENCV_1_0
 
 COEFFICIENTS = {"plumb_bob": 5, "rational_polynomial": 8, "equidistant": 4}
 
@@ -181,23 +182,6 @@ def ros_camera(folder: Path, extra: str) -> Path:
     return path
 
 
-OPENCV = """%YAML:1.0
----
-image_width: 640
-image_height: 480
-camera_matrix: !!opencv-matrix
-   rows: 3
-   cols: 3
-   dt: d
-   data: [ 570., 0., 319.5, 0., 571., 239.5, 0., 0., 1. ]
-distortion_coefficients: !!opencv-matrix
-   rows: 1
-   cols: 5
-   dt: d
-   data: [ 0.1, -0.2, 0., 0., 0.05 ]
-"""
-
-
 def test_intrinsics_std_is_read_from_both_formats(tmp_path: Path) -> None:
     std = [1.5, 1.4, 0.8, 0.7, 0.004, 0.02, 0.0003, 0.0002, 0.05]
     ros = vt.Camera.from_file(ros_camera(tmp_path, f"intrinsics_std: {std}\n"))
@@ -205,7 +189,7 @@ def test_intrinsics_std_is_read_from_both_formats(tmp_path: Path) -> None:
     opencv = tmp_path / "opencv.yaml"
     eighteen = std + [0.0] * 9  # OpenCV's stdDeviationsIntrinsics: 18 entries, thin-prism and tilt ignored
     opencv.write_text(
-        OPENCV + f"intrinsics_std: !!opencv-matrix\n   rows: 18\n   cols: 1\n   dt: d\n   data: {eighteen}\n"
+        OPENCV_1_0 + f"intrinsics_std: !!opencv-matrix\n   rows: 18\n   cols: 1\n   dt: d\n   data: {eighteen}\n"
     )
     np.testing.assert_allclose(vt.Camera.from_file(opencv).std_intrinsics, std)
     exact = vt.Camera.from_file(ros_camera(tmp_path, "intrinsics_std: 0\n"))
