@@ -5,11 +5,11 @@ on OpenCV's Python calls, the candidate tests and the measurement in the compile
 (``cpp/src/rings.cpp``):
 
 1. **Segmentation** at a coarse pyramid level with global thresholds (Otsu's on the frame, then the
-   rings' own median mid-grey, then a sequence of levels one pyramid level coarser, then full
-   resolution in windows for thin rings); flat pixels must be darker than a threshold by a noise
-   margin, so sensor noise makes no speckle and the cost does not grow with it (:func:`flat_margin`).
-   Dark regions with a hole are candidates, kept by tests of size, concentricity and area ratio on
-   their moments.
+   rings' own median mid-grey, then a sequence of levels one pyramid level coarser); flat pixels must
+   be darker than a threshold by a noise margin, so sensor noise makes no speckle and the cost does
+   not grow with it (:func:`flat_margin`). Dark regions with a hole are candidates, kept by tests of
+   size, concentricity and area ratio on their moments; so are dark regions filling an elongated
+   ellipse on a light surround (rings seen obliquely, whose thin white centre the level loses).
 2. **Measurement** at full resolution: along rays from the centre, the crossing of each edge with the
    local midpoint between dark and light is found to sub-pixel precision, ellipses are fitted to both
    edges (outliers rejected), and the tests are repeated on them (edge fit residual, inner/outer ratio,
@@ -43,7 +43,6 @@ from .detections import Detections
 _RAYS = 48
 _NO_RADII = np.zeros((0, _RAYS))
 _AROUND = np.array([np.cos(np.arange(8) * np.pi / 4), np.sin(np.arange(8) * np.pi / 4)])  # unit circle
-_COVER = 0.5  # windows of the thin-ring stage covering more (summed): the whole image
 _THIN = 0.6  # minor / major axis of the filled ellipses tried as thin rings (_filled_candidates)
 _THRESHOLD_SEQUENCE = (128, 80, 176, 32, 224)  # 48 apart: every ring of a contrast of 55 or more
 
@@ -293,10 +292,9 @@ class RingDetector:
         2. (``exhaustive``) one level coarser, a sequence of levels for rings under other lighting (a
            quarter of the pixels to trace at each level), each candidate confirmed by the search level
            in a window around it (:meth:`_confirmed`);
-        3. (``exhaustive``, a search level above 0) full resolution smoothed by a 3 x 3 Gaussian, at
-           Otsu's threshold (a thin white centre is lighter than the median ring's mid-grey), for rings
-           too small or too tilted for the coarse level, in windows around the search level's
-           ring-sized regions (:meth:`_thin_search`).
+        3. (``exhaustive``) thin rings: the search level's dark regions, as traced in stage 1 at the
+           threshold nearest the found rings' median mid-grey, that fill an elongated ellipse
+           (:meth:`_filled_candidates`: rings seen obliquely, whose white centre the level loses).
 
         With ``expected`` None, every stage runs. Flat pixels must be darker than the threshold by the
         noise margin (:func:`flat_margin`), so the sensor's noise makes no speckle and the cost does not
@@ -305,23 +303,12 @@ class RingDetector:
         """
         pyramid = [grey]
         segmented: dict[int, np.ndarray] = {}
-        margins: dict[int, np.ndarray] = {}
 
         def level_image(level: int) -> np.ndarray:
             while len(pyramid) <= level:
                 pyramid.append(cv2.pyrDown(pyramid[-1]))
-            if level not in segmented and level < self.level:
-                # full resolution as a second stage: smoothed (the coarse levels are by the pyramid),
-                # the search level's flat pixels and margin (1.4 x: the 3 x 3 Gaussian leaves 1.4 x
-                # the noise pyrDown does) taken up
-                margin = margins[self.level]
-                margin = cv2.resize(margin, (grey.shape[1], grey.shape[0]), interpolation=cv2.INTER_NEAREST)
-                raised = float(min(np.ceil(1.4 * margins[self.level].max()), 0.3 * self.options.min_contrast))
-                margin = cv2.threshold(margin, 0, raised, cv2.THRESH_BINARY)[1]
-                segmented[level] = cv2.add(cv2.GaussianBlur(grey, (3, 3), 0), margin)
-            elif level not in segmented:
-                margins[level] = flat_margin(pyramid[level], self.options.min_contrast)
-                segmented[level] = cv2.add(pyramid[level], margins[level])
+            if level not in segmented:
+                segmented[level] = cv2.add(pyramid[level], flat_margin(pyramid[level], self.options.min_contrast))
             return segmented[level]
 
         coarse = level_image(self.level)
@@ -333,100 +320,53 @@ class RingDetector:
         ]
         if exhaustive:
             stages.append((sweep_level, lambda found: [float(t) for t in _THRESHOLD_SEQUENCE]))
-            if self.level > 0:
-                stages.append((0, lambda found: [otsu]))
         tried: list[tuple[int, float]] = []
         radii = 0.4 * found.diameters  # as _merge's duplicates: within 0.4 diameters of a found centre
-        boxes: list[tuple[int, int, int, int]] = []  # the search level's ring-sized regions
-        outlines: dict[float, list[np.ndarray]] = {}  # its dark regions' outlines, per threshold
+        outlines: dict[float, list[np.ndarray]] = {}  # the search level's dark regions, per threshold
         for level, thresholds in stages:
-            if level == 0 and self.level > 0:
-                found = self._thin_search(grey, found, thresholds(found), boxes, outlines, level_image)
-                radii = 0.4 * found.diameters
-                continue
             for threshold in thresholds(found):
                 if any(abs(threshold - t) < 8 and done <= level for done, t in tried):
                     continue
                 tried.append((level, threshold))
-                blobs = boxes if level == self.level and threshold == otsu else None  # for stage 3
-                kept = outlines.setdefault(threshold, []) if level == self.level else None
-                centres, outer, inner = self._candidates(
-                    level_image(level), threshold, 2.0**level, np.zeros(2), blobs, kept
-                )
+                kept = outlines.setdefault(threshold, []) if level == self.level and exhaustive else None
+                centres, outer, inner = self._candidates(level_image(level), threshold, 2.0**level, np.zeros(2), kept)
                 new = self._unfound(found.centres, radii, centres)
                 if len(new) and level > self.level:
-                    centres, outer, inner = self._confirmed(
-                        level_image(self.level), threshold, centres[new], outer[new]
-                    )
+                    centres, outer, inner = self._confirmed(coarse, threshold, centres[new], outer[new])
                     new = self._unfound(found.centres, radii, centres)
-                if len(new):
-                    conics = np.concatenate((outer[new], inner[new]))
-                    measured, ok = self._measure(grey, centres[new], conics, passes=2)
-                    if np.any(ok):
-                        found = self._merge(found, measured.subset(ok))
-                        radii = 0.4 * found.diameters
+                found, radii = self._measured(grey, found, radii, centres[new], outer[new], inner[new], 2)
                 if expected is not None and len(found) >= expected:
                     return found
+        if exhaustive and outlines:
+            median = _median_grey(found) if len(found) else otsu
+            nearest = min(outlines, key=lambda t: abs(t - median))
+            centres, outer, inner = self._filled_candidates(coarse, outlines[nearest], nearest, 2.0**self.level)
+            new = self._unfound(found.centres, radii, centres)
+            found, radii = self._measured(grey, found, radii, centres[new], outer[new], inner[new], 3)
         return found
 
-    def _thin_search(
+    def _measured(
         self,
         grey: np.ndarray,
         found: Detections,
-        thresholds: list[float],
-        boxes: list[tuple[int, int, int, int]],
-        outlines: dict[float, list[np.ndarray]],
-        level_image: Callable[[int], np.ndarray],
-    ) -> Detections:
-        """Full resolution at ``thresholds``, in windows around the search level's ring-sized regions.
+        radii: np.ndarray,
+        centres: np.ndarray,
+        outer: np.ndarray,
+        inner: np.ndarray,
+        passes: int,
+    ) -> tuple[Detections, np.ndarray]:
+        """The found rings and the candidates that pass the measurement; their duplicate radii [px].
 
-        The regions (``boxes``, in its pixels) may be rings too small or too tilted for it. The windows
-        are the boxes grown by half their size and two coarse pixels (a box may hold one arc of a
-        ring), less those centred inside a found ring; outside them the segmentation image is made
-        light, so one contour tracing covers the windows alone (the whole image when they cover half
-        of it).
+        The candidates: centres (k, 2) [px], outer and inner conics (k, 3, 3); the radii within which a
+        candidate duplicates a found ring are 0.4 of its diameter (as :meth:`_merge`).
         """
-        scale = 2.0**self.level
-        height, width = grey.shape
-        regions = np.array(boxes, float).reshape(-1, 4) * scale
-        if len(regions) and len(found):
-            centres = regions[:, :2] + 0.5 * regions[:, 2:]
-            regions = regions[self._unfound(found.centres, 0.4 * found.diameters, centres)]
-        grow = 0.5 * regions[:, 2:].max(axis=1, initial=0.0) + 2.0 * scale + 2.0
-        x0 = np.maximum(regions[:, 0] - grow, 0).astype(int)
-        y0 = np.maximum(regions[:, 1] - grow, 0).astype(int)
-        x1 = np.minimum(regions[:, 0] + regions[:, 2] + grow, width).astype(int)
-        y1 = np.minimum(regions[:, 1] + regions[:, 3] + grow, height).astype(int)
-        keep = (x1 - x0 >= 8) & (y1 - y0 >= 8)
-        if not np.any(keep):
-            return found
-        picture = level_image(0)
-        if np.sum((x1 - x0) * (y1 - y0)) <= _COVER * height * width:
-            # outside the windows everything is light: one contour tracing over the windows alone
-            mask = np.zeros((height, width), np.uint8)
-            for a, b, c, d in zip(x0[keep], y0[keep], x1[keep], y1[keep]):
-                mask[b:d, a:c] = 255
-            picture = cv2.copyTo(picture, mask, np.full((height, width), 255, np.uint8))
-        # rings with a resolved centre at Otsu's threshold, then filled dark ellipses (a centre thinner
-        # than the blur) at the search level at the found rings' median mid-grey, where a thin ring's
-        # band and centre are dark
-        median = _median_grey(found) if len(found) else thresholds[0]
-        nearest = min(outlines, key=lambda t: abs(t - median), default=None)
-        passes = [
-            lambda threshold=threshold: self._candidates(picture, threshold, 1.0, np.zeros(2))
-            for threshold in thresholds
-        ]
-        if nearest is not None:  # the search level's pass nearest the median, as traced
-            coarse = level_image(self.level)
-            passes.append(lambda: self._filled_candidates(coarse, outlines[nearest], nearest, scale))
-        for candidates in passes:
-            centres, outer, inner = candidates()
-            new = self._unfound(found.centres, 0.4 * found.diameters, centres)
-            if len(new):
-                measured, ok = self._measure(grey, centres[new], np.concatenate((outer[new], inner[new])), passes=3)
-                if np.any(ok):
-                    found = self._merge(found, measured.subset(ok))
-        return found
+        if not len(centres):
+            return found, radii
+        measured, ok = self._measure(grey, centres, np.concatenate((outer, inner)), passes=passes)
+        if not np.any(ok):
+            return found, radii
+        found = self._merge(found, measured.subset(ok))
+        return found, 0.4 * found.diameters
 
     def _confirmed(
         self, image: np.ndarray, threshold: float, centres: np.ndarray, outer: np.ndarray
@@ -497,7 +437,6 @@ class RingDetector:
         threshold: float,
         scale: float,
         offset: np.ndarray,
-        blobs: list[tuple[int, int, int, int]] | None = None,
         outlines: list[np.ndarray] | None = None,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Dark regions with one white hole that pass the moment tests (in the core); centres and conics in full pixels.
@@ -511,9 +450,6 @@ class RingDetector:
             threshold: dark is at most this [grey levels].
             scale: full-resolution pixels per pixel of ``image``.
             offset: (2,) full-resolution position of ``image``'s top-left pixel [px].
-            blobs: when given, receives the bounding boxes (x, y, width, height) [px of ``image``] of
-                the dark regions and holes of the size of a ring whose white centre this level may not
-                resolve.
             outlines: when given, receives the outer contours of the dark regions.
         """
         _, binary = cv2.threshold(image, threshold, 255, cv2.THRESH_BINARY_INV)
@@ -522,18 +458,6 @@ class RingDetector:
             return np.empty((0, 2)), np.empty((0, 3, 3)), np.empty((0, 3, 3))
         if outlines is not None:
             outlines.extend(contours[i] for i in np.flatnonzero(hierarchy[0][:, 3] < 0))
-        if blobs is not None:
-            # a ring whose centre this level loses spans at least the smallest diameter along its major
-            # axis (each arc of a ring broken at its thin ends too) and, seen up to 80 degrees from
-            # face-on, less than 6 times it (larger rings keep a centre of 4 coarse pixels); its dark
-            # band may have merged with a dark background through a thin white pad, so the light
-            # regions (holes) of that size count too
-            smallest = 0.8 * self.options.min_diameter_px / scale
-            largest = min(6.0 * self.options.min_diameter_px, self.options.max_diameter_px) / scale
-            lengths = np.fromiter(map(len, contours), int, len(contours))
-            sized = np.flatnonzero((lengths >= smallest) & (lengths <= 4 * largest))
-            boxes = [cv2.boundingRect(contours[i]) for i in sized]
-            blobs.extend(box for box in boxes if smallest <= max(box[2], box[3]) <= largest)
         centres, outer, inner = _core.ring_candidates(
             list(contours), hierarchy[0], scale, offset, self.options.min_diameter_px, self.options.max_diameter_px,
             self.ratio,
@@ -568,8 +492,8 @@ class RingDetector:
         empty = np.empty((0, 2)), np.empty((0, 3, 3)), np.empty((0, 3, 3))
         if not len(chosen):
             return empty
-        keys = ("m00", "m10", "m01", "mu20", "mu11", "mu02")
-        moments = np.array([[m[key] for key in keys] for m in map(cv2.moments, (contours[i] for i in chosen))])
+        # (m00, m10, m01, mu20, mu11, mu02) by the core, as cv2.moments (a seventh of its time)
+        moments = np.array([_core.polygon_moments(contours[i]) for i in chosen])
         moments = moments[moments[:, 0] > 0]
         area = moments[:, 0]
         u0, v0 = moments[:, 1] / area, moments[:, 2] / area
