@@ -207,6 +207,25 @@ RowMatrix stack_of(const std::vector<vvstrack::Conic>& conics) {
 NB_MODULE(_core, m) {
   m.doc() = "vvstrack's compiled core: kinematics, projection, the estimator's solver and covariance.";
   m.attr("CHECKED_REDUNDANCY") = vvstrack::kCheckedRedundancy;
+  m.def(
+      "build_info",
+      []() {
+        nb::dict info;
+#if defined(__clang__)
+        info["compiler"] = std::string("clang ") + __clang_version__;
+#elif defined(__GNUC__)
+        info["compiler"] = std::string("gcc ") + __VERSION__;
+#elif defined(_MSC_VER)
+        info["compiler"] = std::string("msvc ") + std::to_string(_MSC_FULL_VER);
+#else
+        info["compiler"] = std::string("unknown");
+#endif
+        info["eigen"] = std::to_string(EIGEN_WORLD_VERSION) + "." + std::to_string(EIGEN_MAJOR_VERSION) + "." +
+                        std::to_string(EIGEN_MINOR_VERSION);
+        info["cplusplus"] = static_cast<long>(__cplusplus);
+        return info;
+      },
+      "The core's build: {'compiler': name and version, 'eigen': 'world.major.minor', 'cplusplus': __cplusplus}.");
   nb::register_exception_translator([](const std::exception_ptr& p, void*) {
     try {
       std::rethrow_exception(p);

@@ -14,7 +14,7 @@ from .model import ArticulatedModel
 from .status import Status
 from .track import ObjectsTracker, Tracker, TrackResult
 
-__version__ = "0.2.0"
+__version__ = "0.3.0"
 
 __all__ = [
     "AdaptiveGain",

@@ -65,11 +65,17 @@ def _number(low: float, high: float, unit: str) -> Callable[[str], float]:
     return parse
 
 
+def version_text() -> str:
+    """``vvstrack 0.3.0 (core: gcc 12.2.0, Eigen 3.4.1, C++ 201703)``: the package and its compiled core's build."""
+    from . import __version__, _core
+
+    info = _core.build_info()
+    return f"vvstrack {__version__} (core: {info['compiler']}, Eigen {info['eigen']}, C++ {info['cplusplus']})"
+
+
 def _build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="vvstrack", description="Configuration of articulated objects from ring markers.")
-    from . import __version__
-
-    parser.add_argument("--version", action="version", version=f"vvstrack {__version__}")
+    parser.add_argument("--version", action="version", version=version_text())
     commands = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     demo = commands.add_parser("demo", help="the paper's drawer experiment (or a robot arm), simulated")
