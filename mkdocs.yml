@@ -84,6 +84,7 @@ nav:
   - Concepts:
       - The method, mapped to the code: concepts/method.md
       - What ok means: concepts/ok.md
+      - Filter and smoother: concepts/filter.md
       - Naming identical rings: concepts/naming.md
       - Conventions and frames: concepts/conventions.md
       - Architecture: concepts/architecture.md

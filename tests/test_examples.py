@@ -150,14 +150,19 @@ def test_commands_run(page: str, readme_files: Path, monkeypatch: pytest.MonkeyP
     monkeypatch.chdir(readme_files)
     for argv in commands_of(PAGES[page], page):
         out = readme_files / argv[argv.index("--out") + 1]
-        if out.exists():
+        if out.is_dir():
             shutil.rmtree(out)
+        elif out.exists():  # init's markers file, sheet's PDF: a file, not a folder
+            out.unlink()
         with contextlib.redirect_stdout(io.StringIO()):
             assert main(argv) == 0, argv
-        written = {"detect": "detections.csv", "design": "design.csv", "calibrate": "calibration.csv"}.get(
-            argv[0], "estimates.csv"
-        )
-        assert (out / written).stat().st_size > 0
+        if argv[0] in ("init", "sheet"):
+            written = out
+        else:
+            written = out / {"detect": "detections.csv", "design": "design.csv", "calibrate": "calibration.csv"}.get(
+                argv[0], "estimates.csv"
+            )
+        assert written.stat().st_size > 0
         if argv[0] == "track":
             table = read_estimates(out / "estimates.csv")
             assert table.has_estimate.all() and "n_rejected" in table
