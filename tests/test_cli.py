@@ -305,3 +305,18 @@ def test_track_names_unnamed_detections_of_a_csv(
     assert len(ok) >= len(frames) - 1
     for row, frame in ok:
         assert abs(float(row["rack"]) - frame.q[7]) < 0.01
+
+
+def test_a_reader_that_leaves_the_pipe_is_no_traceback(tmp_path: Path) -> None:
+    """``vvstrack track ... | head``: the reader closes the pipe first; the command ends quietly, its files written."""
+    model = vt.ArticulatedModel.from_markers_file(PRINTER_MARKERS)
+    camera = vt.Camera.from_file(CAMERA_YAML)
+    pixels = camera.project(model.marker_positions(model.initial_guess))
+    with DetectionsWriter(tmp_path / "d.csv") as writer:
+        for k in range(3):
+            writer.write(k / 30, [(name, u, v) for name, (u, v) in zip(model.marker_names, pixels)])
+    command = (f"'{sys.executable}' -m vvstrack.cli track --markers '{PRINTER_MARKERS}' --camera '{CAMERA_YAML}' "
+               f"--detections '{tmp_path / 'd.csv'}' --no-bag --out '{tmp_path}' | head -c 0")  # fmt: skip
+    result = subprocess.run(command, shell=True, capture_output=True, text=True, timeout=120)
+    assert "Traceback" not in result.stderr and "BrokenPipe" not in result.stderr, result.stderr
+    assert (tmp_path / "estimates.csv").exists()

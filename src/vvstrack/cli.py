@@ -7,8 +7,10 @@ Exit status 0 on success, 2 on bad input with one line on stderr naming the file
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib.util
 import math
+import os
 import sys
 import time
 from collections import Counter
@@ -773,6 +775,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         _say("vvstrack: interrupted; the files written so far are complete up to the last frame")
         return 130
+    except BrokenPipeError:  # `vvstrack track ... | head`: the reader left; the files are written
+        with contextlib.suppress(OSError):  # stdout's buffer would fail again when Python flushes it
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
 
 
 def _print_note(note: str) -> None:
