@@ -43,6 +43,7 @@ from .detections import Detections
 _RAYS = 48
 _NO_RADII = np.zeros((0, _RAYS))
 _AROUND = np.array([np.cos(np.arange(8) * np.pi / 4), np.sin(np.arange(8) * np.pi / 4)])  # unit circle
+_SQUARE = np.ones((3, 3), np.uint8)
 _THIN = 0.6  # minor / major axis of the filled ellipses tried as thin rings (_filled_candidates)
 _THRESHOLD_SEQUENCE = (128, 80, 176, 32, 224)  # 48 apart: every ring of a contrast of 55 or more
 
@@ -181,8 +182,7 @@ def flat_margin(image: np.ndarray, min_contrast: float) -> np.ndarray:
     Returns:
         (H, W) uint8 margins [grey levels].
     """
-    kernel = np.ones((3, 3), np.uint8)
-    spread = cv2.subtract(cv2.dilate(image, kernel), cv2.erode(image, kernel))
+    spread = cv2.morphologyEx(image, cv2.MORPH_GRADIENT, _SQUARE)  # 3 x 3 max - min
     gate = 0.5 * min_contrast
     sample = spread[::4, ::4]  # a sixteenth of the pixels is plenty
     flat_sample = sample[sample < gate]
@@ -365,7 +365,7 @@ class RingDetector:
         measured, ok = self._measure(grey, centres, np.concatenate((outer, inner)), passes=passes)
         if not np.any(ok):
             return found, radii
-        found = self._merge(found, measured.subset(ok))
+        found = self._merge(found, measured.subset(ok), radii)
         return found, 0.4 * found.diameters
 
     def _confirmed(
@@ -521,17 +521,25 @@ class RingDetector:
         inner = _conics_from_moments(centres, second * self.ratio**2, -0.5 * scale)
         return centres, outer, inner
 
-    def _merge(self, found: Detections, new: Detections) -> Detections:
-        """Add the new rings that are not already found (a centre inside a found ring is a duplicate)."""
+    def _merge(self, found: Detections, new: Detections, found_radii: np.ndarray | None = None) -> Detections:
+        """Add the new rings that are not already found (a centre inside a found ring is a duplicate).
+
+        ``found_radii`` (m,): the found rings' 0.4 diameters [px], when the caller has them.
+        """
         if not len(new):
             return found
-        new = new.subset(np.argsort(-new.quality))
+        order = np.argsort(-new.quality)
+        new = new.subset(order)
+        if found_radii is None:
+            found_radii = 0.4 * found.diameters
+        radii = np.concatenate((found_radii, 0.4 * new.diameters))
         centres = np.concatenate((found.centres, new.centres))
-        radii = 0.4 * np.concatenate((found.diameters, new.diameters))
         # conflict[i, j]: ring j's centre within the larger of the two radii of new ring i's
         distance = np.linalg.norm(new.centres[:, None] - centres[None], axis=2)
         conflict = distance < np.maximum(radii[len(found) :, None], radii[None])
         conflict[np.arange(len(new)), len(found) + np.arange(len(new))] = False
+        if not np.any(conflict):
+            return new if not len(found) else Detections.concatenate([found, new])
         accepted = np.zeros(len(centres), bool)
         accepted[: len(found)] = True
         keep: list[int] = []
@@ -539,8 +547,6 @@ class RingDetector:
             if not np.any(conflict[i] & accepted):
                 accepted[len(found) + i] = True
                 keep.append(i)
-        if len(keep) == len(new) and not len(found):
-            return new
         return Detections.concatenate([found, new.subset(keep)])
 
     # -- measurement --------------------------------------------------------------------------------
