@@ -395,3 +395,117 @@ def test_a_second_run_replaces_its_bag(tmp_path: Path, printer: vt.ArticulatedMo
     assert main([*argv[:-1], str(tmp_path / "p")]) == 2
     assert (tmp_path / "p" / "rosbag" / "mine.txt").read_text() == "keep me"
     assert not (tmp_path / "p" / "estimates.csv").exists()
+
+
+def _moving_states(model: vt.ArticulatedModel, camera: vt.Camera, mode: str, count: int = 8) -> list[vt.State]:
+    """The estimates of a printer turning and moving while its drawer opens (noiseless pixels)."""
+    estimator = vt.Estimator(model, camera, mode=mode, pixel_sigma=0.5)
+    states = []
+    for k in range(count):
+        q = oblique_view(model)
+        q[0] += 0.003 * k
+        q[3:7] = pin.Quaternion(pin.exp3(np.array([0.0, 0.01 * k, 0.0])) @ pin.Quaternion(q[3:7]).matrix()).coeffs()
+        q[7] = 0.005 * k
+        states.append(estimator.update(camera.project(model.marker_positions(q)), k / 30.0))
+    return states
+
+
+def _read_bag(path: Path) -> dict[str, list]:
+    with AnyReader([path]) as reader:
+        messages: dict[str, list] = {c.topic: [] for c in reader.connections}
+        for connection, stamp, raw in reader.messages():
+            messages[connection.topic].append((stamp, reader.deserialize(raw, connection.msgtype)))
+    return messages
+
+
+def test_filter_mode_bag_carries_the_twist_and_joint_rates(
+    tmp_path: Path, printer: vt.ArticulatedModel, camera: vt.Camera
+) -> None:
+    """TwistWithCovarianceStamped: F_o's twist in F_c, its covariance row-major in ROS order; JointState's rates."""
+    from vvstrack.io.ros_bag import PoseBagWriter
+
+    states = _moving_states(printer, camera, "filter")
+    with PoseBagWriter(tmp_path / "bag", printer, "cam") as bag:
+        for state in states:
+            bag.write(state)
+    messages = _read_bag(tmp_path / "bag")
+    twists, joints = messages["/vvstrack/printer/twist"], messages["/vvstrack/printer/joint_states"]
+    published = [state for state in states if state.status.has_estimate]
+    assert len(twists) == len(joints) == len(published) == len(states)
+    for state, (stamp, message), (_, joint_state) in zip(published, twists, joints):
+        assert message.header.frame_id == "cam"
+        assert stamp == message.header.stamp.sec * 10**9 + message.header.stamp.nanosec == round(state.t * 1e9)
+        twist = message.twist.twist
+        linear = np.array([twist.linear.x, twist.linear.y, twist.linear.z])
+        angular = np.array([twist.angular.x, twist.angular.y, twist.angular.z])
+        R = pin.Quaternion(np.asarray(state.quaternion)).matrix()  # (x, y, z, w): F_o in F_c, independently
+        np.testing.assert_allclose(linear, R @ state.velocity[:3], rtol=0, atol=1e-15)
+        np.testing.assert_allclose(angular, R @ state.velocity[3:6], rtol=0, atol=1e-15)
+        np.testing.assert_allclose(np.concatenate([linear, angular]), state.velocity_camera, rtol=0, atol=0)
+        covariance = message.twist.covariance.reshape(6, 6)
+        B = np.zeros((6, 6))
+        B[:3, :3] = B[3:, 3:] = R
+        expected = B @ state.velocity_covariance[:6, :6] @ B.T
+        scale = np.sqrt(np.outer(np.diag(expected), np.diag(expected)))
+        np.testing.assert_allclose(covariance / scale, expected / scale, rtol=0, atol=1e-12)
+        deviations = state.velocity_standard_deviations
+        stds = [deviations[name] for name in ("vx", "vy", "vz", "wx", "wy", "wz")]
+        np.testing.assert_allclose(np.sqrt(np.diag(covariance)), stds, rtol=1e-12)
+        assert list(joint_state.name) == ["rack"]
+        rack = state.velocity[printer.velocity_index["rack"]]
+        np.testing.assert_allclose(joint_state.velocity, [rack], rtol=0, atol=0)
+        assert len(joint_state.velocity) == len(joint_state.position)
+    assert twists[-1][1].twist.twist.linear.x != 0.0 and joints[-1][1].velocity[0] > 0.0  # it moves
+    (_, virtual), *_ = messages["/vvstrack/printer/virtual_joint_states"]
+    assert list(virtual.name) == ["drawer_marker_distance"] and len(virtual.velocity) == 1
+
+
+def test_converge_mode_bag_has_no_twist_and_no_joint_rates(
+    tmp_path: Path, printer: vt.ArticulatedModel, camera: vt.Camera
+) -> None:
+    """A velocity that is a difference of fits is no estimate: no twist topic, JointState.velocity empty."""
+    from vvstrack.io.ros_bag import PoseBagWriter
+
+    states = _moving_states(printer, camera, "converge", count=3)
+    assert states[-1].velocity is not None and states[-1].velocity_covariance is None
+    with PoseBagWriter(tmp_path / "bag", printer, "cam") as bag:
+        for state in states:
+            bag.write(state)
+    messages = _read_bag(tmp_path / "bag")
+    assert "/vvstrack/printer/twist" not in messages
+    assert [len(m.velocity) for _, m in messages["/vvstrack/printer/joint_states"]] == [0, 0, 0]
+
+
+def test_unknown_twist_variances_are_minus_one(printer: vt.ArticulatedModel, camera: vt.Camera) -> None:
+    """A never-measured rate (infinite variance) is -1 in the message, as ROS marks an unknown variance."""
+    from vvstrack.io.ros_bag import estimate_message
+
+    state = _moving_states(printer, camera, "filter", count=2)[-1]
+    C = state.velocity_covariance.copy()
+    C[3:6, :] = C[:, 3:6] = np.inf
+    message = estimate_message(printer, state._replace(velocity_covariance=C), "cam", "printer")
+    covariance = np.array(message.twist[2]).reshape(6, 6)
+    assert np.all(covariance[3:, :] == -1.0) and np.all(covariance[:, 3:] == -1.0)
+    assert np.all(np.diag(covariance)[:3] > 0.0)
+
+
+def test_track_smooth_bag_twist_is_the_estimates_files(tmp_path: Path, printer: vt.ArticulatedModel, recording: list):
+    """`track --mode smooth` on a bag: the twist topic and joint rates are the estimates file's velocity columns."""
+    camera = vt.Camera(570.3422, 570.3422, 319.5, 239.5, 640, 480)
+    write_ros2_bag(tmp_path / "input", camera, recording)
+    out = tmp_path / "out"
+    argv = ["track", "--markers", str(PRINTER_MARKERS), "--input", str(tmp_path / "input"), "--out", str(out)]
+    assert main([*argv, "--mode", "smooth"]) == 0
+    check_output_bag(out, printer, [stamp for stamp, _, _ in recording], FRAME_ID)
+    rows = read_csv(out / "estimates.csv")
+    messages = _read_bag(out / "rosbag")
+    twists, joints = messages["/vvstrack/printer/twist"], messages["/vvstrack/printer/joint_states"]
+    assert len(twists) == len(joints) == len(rows)
+    for row, (_, message), (_, joint_state) in zip(rows, twists, joints):
+        twist, covariance = message.twist.twist, message.twist.covariance.reshape(6, 6)
+        values = [twist.linear.x, twist.linear.y, twist.linear.z, twist.angular.x, twist.angular.y, twist.angular.z]
+        names = ("vx", "vy", "vz", "wx", "wy", "wz")
+        np.testing.assert_allclose(values, [float(row[name]) for name in names], rtol=0, atol=1e-15)
+        stds = [float(row[f"std_{name}"]) for name in names]
+        np.testing.assert_allclose(np.sqrt(np.diag(covariance)), stds, rtol=1e-12)
+        np.testing.assert_allclose(joint_state.velocity, [float(row["v_rack"])], rtol=0, atol=1e-15)

@@ -68,6 +68,7 @@ def generated_types() -> dict[str, type]:
 
     for msgtype in ("sensor_msgs/msg/Image", "sensor_msgs/msg/CameraInfo", "sensor_msgs/msg/JointState",
                     "geometry_msgs/msg/PoseStamped", "geometry_msgs/msg/PoseWithCovarianceStamped",
+                    "geometry_msgs/msg/TwistWithCovarianceStamped",
                     "tf2_msgs/msg/TFMessage", "diagnostic_msgs/msg/DiagnosticArray",
                     "sensor_msgs/msg/CompressedImage", "std_msgs/msg/String"):  # fmt: skip
         build(msgtype)
@@ -119,10 +120,14 @@ def test_the_node_types_encode_byte_for_byte_as_rosbags(msgtype: str) -> None:
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("mode", ["converge", "filter"])
 def test_ros2_node_publishes_what_track_writes(
-    tmp_path: Path, printer: vt.ArticulatedModel, monkeypatch: pytest.MonkeyPatch
+    tmp_path: Path, printer: vt.ArticulatedModel, monkeypatch: pytest.MonkeyPatch, mode: str
 ) -> None:
-    """Images published over DDS -> vvstrack ros --ros 2 -> poses, TF, joints and status read over DDS."""
+    """Images published over DDS -> vvstrack ros --ros 2 -> poses, TF, joints and status read over DDS.
+
+    In filter mode also the twist and the joint rates, those of `vvstrack track --mode filter`.
+    """
     monkeypatch.setenv("CYCLONEDDS_URI", LOOPBACK)
     monkeypatch.setenv("ROS_DOMAIN_ID", "17")
     from cyclonedds._clayer import ddspy_write
@@ -136,7 +141,7 @@ def test_ros2_node_publishes_what_track_writes(
     recording = frames(printer, CAMERA, 12)
     bag = tmp_path / "input"
     write_ros2_bag(bag, CAMERA, recording)
-    camera, rows, expected = tracked_reference(tmp_path, bag, printer)
+    camera, rows, expected = tracked_reference(tmp_path, bag, printer, mode)
 
     types = generated_types()
     participant = DomainParticipant(17)
@@ -152,13 +157,14 @@ def test_ros2_node_publishes_what_track_writes(
         "tf": reader("rt/tf", "tf2_msgs/msg/TFMessage"),
         "status": reader("rt/vvstrack/printer/status", "diagnostic_msgs/msg/DiagnosticArray"),
         "joints": reader("rt/vvstrack/printer/joint_states", "sensor_msgs/msg/JointState"),
+        "twist": reader("rt/vvstrack/printer/twist", "geometry_msgs/msg/TwistWithCovarianceStamped"),
     }
     images = DataWriter(
         participant, Topic(participant, "rt/camera/image_raw", types["sensor_msgs/msg/Image"]), qos=driver
     )
     log = (tmp_path / "node.log").open("w")
     node = subprocess.Popen([str(VVSTRACK), "ros", "--markers", str(PRINTER_MARKERS), "--camera", str(camera),
-                             "--image-topic", "/camera/image_raw", "--ros", "2"],
+                             "--image-topic", "/camera/image_raw", "--ros", "2", "--mode", mode],
                             env=dict(os.environ), stdout=log, stderr=subprocess.STDOUT)  # fmt: skip
     received: dict[str, list] = {key: [] for key in readers}
     try:
@@ -207,3 +213,17 @@ def test_ros2_node_publishes_what_track_writes(
         assert transform.transform.translation.x == pose.pose.position.x
     assert [m.status[0].message for m in received["status"]] == [row["status"] for row in rows]
     assert [list(m.name) for m in received["joints"]] == [["rack"]] * len(stamps)
+    if mode == "converge":  # no velocity estimate: no twist, no rates
+        assert received["twist"] == [] and all(list(m.velocity) == [] for m in received["joints"])
+        return
+    twists = received["twist"]
+    assert [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in twists] == stamps
+    assert all(m.header.frame_id == FRAME_ID for m in twists)
+    names = ("vx", "vy", "vz", "wx", "wy", "wz")
+    for message, joints, row in zip(twists, received["joints"], rows):
+        linear, angular = message.twist.twist.linear, message.twist.twist.angular
+        values = [linear.x, linear.y, linear.z, angular.x, angular.y, angular.z]
+        np.testing.assert_allclose(values, [float(row[name]) for name in names], rtol=0, atol=1e-9)
+        stds = np.sqrt(np.diag(np.reshape(message.twist.covariance, (6, 6))))
+        np.testing.assert_allclose(stds, [float(row[f"std_{name}"]) for name in names], rtol=1e-6)
+        np.testing.assert_allclose(list(joints.velocity), [float(row["v_rack"])], rtol=0, atol=1e-9)

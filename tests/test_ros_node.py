@@ -27,6 +27,7 @@ from rosbags.typesys import Stores, get_typestore
 import vvstrack as vt
 from vvstrack.cli import main
 from vvstrack.ros_node import Incoming, LatestImage, RosNode
+from vvstrack.sim.scenario import oblique_view
 
 from .conftest import PRINTER_MARKERS, camera_file
 from .test_ros import FRAME_ID, expected_root_poses, frames, image_messages, read_csv, write_ros1_bag
@@ -150,16 +151,84 @@ def test_bad_images_and_topics_are_one_line_each_and_the_node_goes_on(
     assert all(message is not None for message, *_ in node.transport.published)
 
 
+def test_the_node_refuses_smooth_mode(printer: vt.ArticulatedModel) -> None:
+    with pytest.raises(vt.InputError, match="smooth is offline"):
+        RosNode(printer, FakeTransport(), CAMERA, mode="smooth", log=io.StringIO())
+
+
+def test_filter_mode_node_publishes_velocity_estimates(printer: vt.ArticulatedModel, recording: list) -> None:
+    """--mode filter: every estimate the node publishes carries the twist and the joint rates."""
+    node = RosNode(printer, FakeTransport(), CAMERA, mode="filter", log=io.StringIO())
+
+    def feed(transport: FakeTransport) -> None:
+        for image, _ in messages(recording)[:4]:
+            transport.on_image("sensor_msgs/msg/Image", image, "")
+            time.sleep(0.3)
+
+    run_node(node, feed)
+    published = [message for message, *_ in node.transport.published]
+    assert len(published) == 4 and all(message is not None and message.twist is not None for message in published)
+    assert all(len(m.joints[2]) == len(m.joints[1]) == 1 and len(m.twist[2]) == 36 for m in published)
+
+
+def test_ros1_transport_publishes_the_twist(printer: vt.ArticulatedModel, camera: vt.Camera) -> None:
+    """Ros1Transport.publish with Debian's message classes: the twist and rates, as rosbags decodes them."""
+    from vvstrack.io.ros1 import Ros1Transport, import_ros1
+    from vvstrack.io.ros_bag import estimate_message
+
+    try:
+        modules = import_ros1()
+    except vt.InputError as error:
+        pytest.skip(str(error))
+
+    class Publisher:
+        def __init__(self) -> None:
+            self.sent: list[object] = []
+
+        def publish(self, message: object) -> None:
+            self.sent.append(message)
+
+    transport = Ros1Transport.__new__(Ros1Transport)  # no master: its message classes, publishers recorded
+    transport._rospy, transport._std = modules["rospy"], modules["std_msgs.msg"]
+    transport._sensor, transport._geometry = modules["sensor_msgs.msg"], modules["geometry_msgs.msg"]
+    transport._tf, transport._diagnostic = modules["tf2_msgs.msg"], modules["diagnostic_msgs.msg"]
+    keys = ("pose", "pose_cov", "joints", "twist", "tf", "status", "virtual")
+    transport._publishers = {key: Publisher() for key in keys}
+    estimator = vt.Estimator(printer, camera, mode="filter", pixel_sigma=0.5)
+    for k in range(3):
+        q = oblique_view(printer)
+        q[7] = 0.01 * k
+        state = estimator.update(camera.project(printer.marker_positions(q)), k / 30.0)
+    message = estimate_message(printer, state, "cam", "printer", 123_000_000_456)
+    transport.publish(message, {"name": "vvstrack/printer", "status": "ok"}, 123_000_000_456, "cam")
+    types = get_typestore(Stores.ROS1_NOETIC)
+
+    def decoded(key: str, msgtype: str) -> object:
+        (sent,) = transport._publishers[key].sent
+        buffer = io.BytesIO()
+        sent.serialize(buffer)
+        return types.deserialize_ros1(buffer.getvalue(), msgtype)
+
+    twist = decoded("twist", "geometry_msgs/msg/TwistWithCovarianceStamped")
+    assert twist.header.frame_id == "cam" and (twist.header.stamp.sec, twist.header.stamp.nanosec) == (123, 456)
+    t = twist.twist.twist
+    values = [t.linear.x, t.linear.y, t.linear.z, t.angular.x, t.angular.y, t.angular.z]
+    np.testing.assert_allclose(values, state.velocity_camera, rtol=0, atol=0)
+    np.testing.assert_allclose(twist.twist.covariance, message.twist[2], rtol=0, atol=0)
+    joints = decoded("joints", "sensor_msgs/msg/JointState")
+    assert list(joints.name) == ["rack"] and list(joints.velocity) == [state.velocity[printer.velocity_index["rack"]]]
+
+
 # -- a real ROS 1 master ------------------------------------------------------------------------------
 
 
 def tracked_reference(
-    folder: Path, bag: Path, model: vt.ArticulatedModel
+    folder: Path, bag: Path, model: vt.ArticulatedModel, mode: str = "converge"
 ) -> tuple[Path, list[dict[str, str]], list[np.ndarray]]:
     """What `vvstrack track` makes of a bag (the camera file, its estimates rows, the root poses they give)."""
     camera = camera_file(folder, CAMERA)
     assert main(["track", "--markers", str(PRINTER_MARKERS), "--input", str(bag), "--camera", str(camera),
-                 "--out", str(folder / "track"), "--no-bag"]) == 0  # fmt: skip
+                 "--out", str(folder / "track"), "--no-bag", "--mode", mode]) == 0  # fmt: skip
     rows = read_csv(folder / "track" / "estimates.csv")
     return camera, rows, expected_root_poses(model, rows)
 

@@ -126,7 +126,8 @@ def _build_parser() -> argparse.ArgumentParser:
     ros.add_argument("--image-topic", required=True, help="sensor_msgs Image or CompressedImage topic")
     ros.add_argument("--camera-info-topic", help="CameraInfo topic (default: camera_info beside the image topic)")
     ros.add_argument("--ros", type=int, choices=(1, 2), default=1, help="ROS 1 (a ROS master) or ROS 2 (DDS)")
-    ros.add_argument("--mode", choices=("converge", "paper"), default="converge")
+    ros.add_argument("--mode", choices=("converge", "paper", "filter"), default="converge",
+                     help="filter: also the twist topic and the joint rates (smooth is offline: track)")  # fmt: skip
     ros.add_argument("--pixel-sigma", type=_number(1e-4, 100, "px"), default=None,
                      help="detector noise per coordinate [px] if known; default: estimated")  # fmt: skip
     ros.add_argument("--lock", action="append", metavar="NAME=VALUE",

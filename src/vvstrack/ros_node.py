@@ -127,7 +127,8 @@ class RosNode:
         model: the articulated model.
         transport: ROS 1 or ROS 2 (subscribed by :meth:`run`).
         camera: the camera (None: from the first CameraInfo).
-        mode: the estimator's mode.
+        mode: the estimator's mode: converge, paper or filter (its estimates carry a velocity: the
+            ``twist`` topic and ``JointState.velocity`` are published too). Smooth mode is offline only.
         pixel_sigma: the detector's noise if known [px].
         locked_joints: joint name -> value, not estimated (beside the model's own locked joints).
         record: a folder for the estimates, detections and bag ``vvstrack track`` writes, or None.
@@ -146,6 +147,8 @@ class RosNode:
         record: Path | None = None,
         log: TextIO,
     ) -> None:
+        if mode == "smooth":  # the smoother needs the whole recording, and keeps every frame of it
+            raise InputError("argument", "mode", "smooth is offline (vvstrack track --mode smooth); live: filter")
         self.model = model
         self.transport = transport
         self.fixed_camera = camera

@@ -48,6 +48,8 @@ def import_ros1() -> dict[str, Any]:
 class Ros1Transport:
     """A rospy node: an image topic and a CameraInfo topic in; an estimate's topics, ``/tf`` and a status out.
 
+    ``twist`` is advertised always and published for the estimates that carry a velocity (filter mode).
+
     The image topic is read untyped (``rospy.AnyMsg``) and decoded by the type its publisher announces,
     so a topic of another type is reported, not a crash.
 
@@ -81,6 +83,7 @@ class Ros1Transport:
                 f"{base}/pose_with_covariance", self._geometry.PoseWithCovarianceStamped, queue_size=10
             ),
             "joints": publisher(f"{base}/joint_states", self._sensor.JointState, queue_size=10),
+            "twist": publisher(f"{base}/twist", self._geometry.TwistWithCovarianceStamped, queue_size=10),
             "tf": publisher("/tf", self._tf.TFMessage, queue_size=10),
             "status": publisher(f"{base}/status", self._diagnostic.DiagnosticArray, queue_size=10),
         }
@@ -127,6 +130,11 @@ class Ros1Transport:
             with_covariance = geometry.PoseWithCovariance(pose, list(message.covariance))
             self._publishers["pose_cov"].publish(geometry.PoseWithCovarianceStamped(header, with_covariance))
             self._publishers["joints"].publish(sensor.JointState(header, *message.joints, []))
+            if message.twist is not None:  # filter mode: the velocity estimate
+                linear, angular, twist_covariance = message.twist
+                twist = geometry.Twist(geometry.Vector3(*linear), geometry.Vector3(*angular))
+                with_covariance = geometry.TwistWithCovariance(twist, list(twist_covariance))
+                self._publishers["twist"].publish(geometry.TwistWithCovarianceStamped(header, with_covariance))
             if "virtual" in self._publishers:
                 self._publishers["virtual"].publish(sensor.JointState(header, *message.virtual_joints, []))
             transform = geometry.Transform(geometry.Vector3(x, y, z), geometry.Quaternion(qx, qy, qz, qw))

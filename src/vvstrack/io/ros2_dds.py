@@ -168,6 +168,30 @@ if IdlStruct is not None:
 
     @final
     @dataclass
+    class Twist(IdlStruct, typename="geometry_msgs::msg::dds_::Twist_"):
+        """ROS 2 ``geometry_msgs/msg/Twist``."""
+
+        linear: Vector3 = field(default_factory=Vector3)
+        angular: Vector3 = field(default_factory=Vector3)
+
+    @final
+    @dataclass
+    class TwistWithCovariance(IdlStruct, typename="geometry_msgs::msg::dds_::TwistWithCovariance_"):
+        """ROS 2 ``geometry_msgs/msg/TwistWithCovariance``."""
+
+        twist: Twist = field(default_factory=Twist)
+        covariance: t.array[t.float64, 36] = field(default_factory=lambda: [0.0] * 36)
+
+    @final
+    @dataclass
+    class TwistWithCovarianceStamped(IdlStruct, typename="geometry_msgs::msg::dds_::TwistWithCovarianceStamped_"):
+        """ROS 2 ``geometry_msgs/msg/TwistWithCovarianceStamped``."""
+
+        header: Header = field(default_factory=Header)
+        twist: TwistWithCovariance = field(default_factory=TwistWithCovariance)
+
+    @final
+    @dataclass
     class Transform(IdlStruct, typename="geometry_msgs::msg::dds_::Transform_"):
         """ROS 2 ``geometry_msgs/msg/Transform``."""
 
@@ -236,6 +260,7 @@ if IdlStruct is not None:
         "sensor_msgs/msg/JointState": JointState,
         "geometry_msgs/msg/PoseStamped": PoseStamped,
         "geometry_msgs/msg/PoseWithCovarianceStamped": PoseWithCovarianceStamped,
+        "geometry_msgs/msg/TwistWithCovarianceStamped": TwistWithCovarianceStamped,
         "tf2_msgs/msg/TFMessage": TFMessage,
         "diagnostic_msgs/msg/DiagnosticArray": DiagnosticArray,
     }
@@ -248,6 +273,8 @@ def dds_topic(ros_topic: str) -> str:
 
 class Ros2Transport:
     """A DDS participant speaking ROS 2: image and CameraInfo topics in; the estimate, ``/tf``, a status out.
+
+    ``twist`` is written for the estimates that carry a velocity (filter mode); its writer always exists.
 
     The image type follows ROS's image_transport naming: a topic ending in ``/compressed`` carries
     ``CompressedImage``, any other ``Image``. The domain is ``ROS_DOMAIN_ID`` (default 0); Cyclone DDS
@@ -291,6 +318,7 @@ class Ros2Transport:
             "pose": (f"{base}/pose", PoseStamped),
             "pose_cov": (f"{base}/pose_with_covariance", PoseWithCovarianceStamped),
             "joints": (f"{base}/joint_states", JointState),
+            "twist": (f"{base}/twist", TwistWithCovarianceStamped),
             "tf": ("/tf", TFMessage),
             "status": (f"{base}/status", DiagnosticArray),
         }
@@ -352,6 +380,12 @@ class Ros2Transport:
             covariance = PoseWithCovariance(pose, list(message.covariance))
             self._writers["pose_cov"].write(PoseWithCovarianceStamped(header, covariance))
             self._writers["joints"].write(JointState(header, *map(list, message.joints), []))
+            if message.twist is not None:  # filter mode: the velocity estimate
+                linear, angular, twist_covariance = message.twist
+                twist = Twist(Vector3(*linear), Vector3(*angular))
+                self._writers["twist"].write(
+                    TwistWithCovarianceStamped(header, TwistWithCovariance(twist, list(twist_covariance)))
+                )
             if "virtual" in self._writers:
                 self._writers["virtual"].write(JointState(header, *map(list, message.virtual_joints), []))
             transform = Transform(Vector3(x, y, z), Quaternion(qx, qy, qz, qw))

@@ -6,7 +6,12 @@ Topics (``<object>`` is the URDF's robot name):
   frame (what an mc_rtc ObjectObserver or any ROS 2 consumer reads);
 - ``/vvstrack/<object>/pose_with_covariance`` geometry_msgs/PoseWithCovarianceStamped: the same with
   its 6 x 6 covariance in ROS order (x, y, z, rotation about x, y, z of the camera frame);
-- ``/vvstrack/<object>/joint_states`` sensor_msgs/JointState: the URDF joints by name;
+- ``/vvstrack/<object>/twist`` geometry_msgs/TwistWithCovarianceStamped (filter and smooth modes,
+  whose states carry a velocity estimate): the velocity of F_o's origin and F_o's angular velocity,
+  both in the camera's optical frame, with their 6 x 6 covariance in ROS order (linear x, y, z, then
+  angular x, y, z);
+- ``/vvstrack/<object>/joint_states`` sensor_msgs/JointState: the URDF joints by name (their rates in
+  ``velocity`` in filter and smooth modes, else an empty list);
 - ``/vvstrack/<object>/virtual_joint_states`` sensor_msgs/JointState: the markers file's virtual joints;
 - ``/tf`` tf2_msgs/TFMessage: camera frame -> ``<object>/<root link>``.
 
@@ -30,6 +35,7 @@ from ..estimate import State
 from ..estimate.bounds import camera_frame_pose_covariance
 from ..exceptions import InputError
 from ..model import ArticulatedModel
+from ..rotations import matrix_from_quaternion_xyzw
 
 
 def root_pose_in_camera(model: ArticulatedModel, state: State) -> tuple[pin.SE3, np.ndarray]:
@@ -38,6 +44,29 @@ def root_pose_in_camera(model: ArticulatedModel, state: State) -> tuple[pin.SE3,
     T_o_root = model.base_in_root.inverse()
     covariance = camera_frame_pose_covariance(state.quaternion, state.covariance, offset=T_o_root.translation)
     return T_c_o * T_o_root, covariance
+
+
+def twist_in_camera(state: State) -> tuple[np.ndarray, np.ndarray] | None:
+    """F_o's twist in F_c and its (6, 6) covariance in ROS order, or None without a velocity estimate.
+
+    The twist is :attr:`State.velocity_camera`: ``(R v, R w)`` of the base twist ``(v, w)`` in F_o, the
+    velocity of F_o's origin then F_o's angular velocity, both in F_c. Its covariance is
+    ``B C B^T``, ``B = diag(R, R)``, C the base block of :attr:`State.velocity_covariance` (so its
+    diagonal is :attr:`State.velocity_standard_deviations` squared). A block of C that is not finite
+    (a rate never measured) gives NaN there.
+    """
+    velocity = state.velocity_camera
+    if velocity is None or state.velocity_covariance is None:
+        return None
+    R = matrix_from_quaternion_xyzw(state.quaternion)
+    C = np.asarray(state.velocity_covariance, dtype=float)[:6, :6]
+    covariance = np.full((6, 6), np.nan)
+    for a in (0, 3):
+        for b in (0, 3):
+            block = C[a : a + 3, b : b + 3]
+            if np.all(np.isfinite(block)):
+                covariance[a : a + 3, b : b + 3] = R @ block @ R.T
+    return np.asarray(velocity, dtype=float), covariance
 
 
 def nanoseconds(t: float) -> int:
@@ -63,8 +92,12 @@ class EstimateMessage:
         orientation: (x, y, z, w) of the root link in the camera frame.
         covariance: 36 values, row-major, ROS order (x, y, z, rotation about x, y, z); -1 marks an
             unknown variance.
-        joints: (names, positions, velocities) of the URDF joints (velocities empty when unknown).
+        joints: (names, positions, velocities) of the URDF joints (velocities empty without a
+            velocity estimate: converge and paper modes).
         virtual_joints: the same for the markers file's virtual joints.
+        twist: ``(linear, angular, covariance)`` of F_o in the camera frame (velocity of its origin
+            [m/s], angular velocity [rad/s], 36 covariance values row-major in ROS order, -1 where
+            unknown), or None without a velocity estimate.
     """
 
     stamp_ns: int
@@ -75,6 +108,7 @@ class EstimateMessage:
     covariance: tuple[float, ...]
     joints: tuple[list[str], list[float], list[float]]
     virtual_joints: tuple[list[str], list[float], list[float]]
+    twist: tuple[tuple[float, float, float], tuple[float, float, float], tuple[float, ...]] | None = None
 
     @property
     def sec_nanosec(self) -> tuple[int, int]:
@@ -104,10 +138,16 @@ def estimate_message(
         """Names, positions and velocities; a mimic joint follows its joint (``multiplier`` times)."""
         drivers = {name: model.mimic_joints.get(name, (name, 1.0, 0.0)) for name in names}
         velocity = []
-        if state.velocity is not None:
+        if state.velocity is not None and state.velocity_covariance is not None:  # an estimate, not a difference
             velocity = [s * float(state.velocity[model.velocity_index[d]]) for d, s, _ in drivers.values()]
         return names, [s * joints[d] + o for d, s, o in drivers.values()], velocity
 
+    twist = None
+    if (in_camera := twist_in_camera(state)) is not None:
+        rates, twist_covariance = in_camera
+        vx, vy, vz, wx, wy, wz = (float(value) for value in rates)
+        unknown = np.where(np.isfinite(twist_covariance), twist_covariance, -1.0)
+        twist = ((vx, vy, vz), (wx, wy, wz), tuple(float(value) for value in unknown.reshape(-1)))
     return EstimateMessage(
         ns,
         frame_id,
@@ -117,6 +157,7 @@ def estimate_message(
         tuple(float(value) for value in finite.reshape(-1)),
         joint_state([name for name in model.joint_names if name not in virtual] + list(model.mimic_joints)),
         joint_state([name for name in model.joint_names if name in virtual]),
+        twist,
     )
 
 
@@ -216,6 +257,22 @@ class PoseBagWriter:
                 ]
             ),
         }
+        if message.twist is not None:
+            if "twist" not in connections:  # the first estimate with a velocity (filter and smooth modes)
+                connections["twist"] = self._writer.add_connection(
+                    f"/vvstrack/{name}/twist", "geometry_msgs/msg/TwistWithCovarianceStamped", typestore=self._types
+                )
+            linear, angular, twist_covariance = message.twist
+            messages["twist"] = T["geometry_msgs/msg/TwistWithCovarianceStamped"](
+                header=header,
+                twist=T["geometry_msgs/msg/TwistWithCovariance"](
+                    twist=T["geometry_msgs/msg/Twist"](
+                        linear=T["geometry_msgs/msg/Vector3"](*linear),
+                        angular=T["geometry_msgs/msg/Vector3"](*angular),
+                    ),
+                    covariance=np.array(twist_covariance),
+                ),
+            )
         for key, ros_message in messages.items():
             if key not in connections:
                 continue
