@@ -29,9 +29,11 @@ from .recordings import FRONT, visible
 
 CABINET = Path(__file__).parent / "data" / "cabinet.markers.yaml"
 FPS = 30.0
-#: Acceleration limits of :func:`smooth_motion` (base linear [m/s^2], angular [rad/s^2]) and per joint.
-SMOOTH_LIMITS = (0.007, 0.012)
-SMOOTH_JOINT_LIMITS = {"hinge": 0.06, "knob_turn": 0.02, "tray": 0.03, "flag_angle": 0.001}
+#: Acceleration limits of :func:`smooth_motion` (base linear [m/s^2], angular [rad/s^2]) and per joint:
+#: the recording's true largest accelerations per tangent component (base in F_o), from the analytic
+#: trajectory (the flag does not move: 0.001).
+SMOOTH_LIMITS = (0.0072, 0.0098)
+SMOOTH_JOINT_LIMITS = {"hinge": 0.0525, "knob_turn": 0.0175, "tray": 0.0268, "flag_angle": 0.001}
 
 
 @dataclass(frozen=True)

@@ -75,7 +75,8 @@ def test_the_uncertainty_is_honest(cabinet, passes, mode) -> None:
         assert np.all(np.isfinite(values)), name
         mean, beyond = float(np.mean(values**2)), float(np.mean(np.abs(values) > 3))
         if name.startswith(("v", "w")):  # velocities: against the analytic truth
-            low = 0.3 if mode == "filter" else 0.15  # see docs-drafts/filter-and-smoother.md: smooth's is cautious
+            # smooth: 0.22-0.35 with the true maximal accelerations stated (docs/concepts/filter.md)
+            low = 0.3 if mode == "filter" else 0.15
             assert low <= mean <= 2.5 and beyond <= 0.03, (name, mean, beyond)
         else:
             assert 0.4 <= mean <= 2.0 and beyond <= 0.02, (name, mean, beyond)
@@ -228,3 +229,36 @@ def test_track_writes_the_velocity_columns(cabinet, tmp_path) -> None:
         assert len(rows) == len(scene.t)
         filled = [all(row[name] for name in velocity) for row in rows]
         assert all(filled) if mode != "converge" else not any(filled)
+
+
+@pytest.mark.parametrize("mode", ["filter", "smooth"])
+def test_a_close_renaming_keeps_the_filter(cabinet, mode) -> None:
+    """rename() with a configuration within the gate redoes the frame: velocity and covariance kept.
+
+    The tracker calls it when a better naming of the frame's markers is found (issue 30): the redone
+    frame's estimate is the one without the renaming; a far configuration resets the filter instead.
+    """
+    model, camera = cabinet
+    scene = fs.record(model, camera, fs.smooth_motion(model), seconds=3.0, seed=2)
+    plain = fs.run(_estimator(model, camera, mode), scene)
+    estimator = _estimator(model, camera, mode)
+    states = []
+    for k, (t, detections) in enumerate(zip(scene.t, scene.detections)):
+        state = estimator.update(detections, t)
+        if k == 60:
+            estimator.rename(state.q)  # the frame's fit: within the gate
+            state = estimator.update(detections, t)
+        states.append(state)
+    if mode == "smooth":
+        states = estimator.smooth()
+    assert len(states) == len(plain)
+    for a, b in zip(states, plain):
+        assert a.status == b.status and a.t == b.t
+        std = np.sqrt(np.diag(b.velocity_covariance))
+        assert np.all(np.abs(a.velocity - b.velocity) <= 0.01 * std)  # the fits converge alike
+        np.testing.assert_allclose(a.velocity_covariance, b.velocity_covariance, rtol=1e-3, atol=1e-15)
+    far = estimator.state.q.copy()
+    far[7] += 0.5  # the door half a radian away: not the same motion
+    estimator.rename(far)
+    state = estimator.update(scene.detections[-1], scene.t[-1])
+    assert np.all(state.velocity == 0.0)  # the filter started again from the fit

@@ -222,7 +222,7 @@ class Tracker:
         if association.status is Status.OK and association.q is not None and better:
             start = time.perf_counter()
             estimator = self.estimator
-            estimator.reset(association.q)
+            estimator.rename(association.q)  # the filter keeps its motion when the naming's q is close
             state = estimator.update(association.named(detections.centres), t, withheld=association.ambiguous_markers)
             self.timing["estimate"] += time.perf_counter() - start
             if state.status.has_estimate:

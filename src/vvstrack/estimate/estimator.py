@@ -249,6 +249,17 @@ class _Fit(NamedTuple):
     noise_sample: tuple[float, int]  # ||e||^2 of every marker seen (rejected ones included) and its dof
 
 
+class _FilterUndo(NamedTuple):
+    """What an update changes in filter and smooth modes, as it was before (see :meth:`Estimator.rename`)."""
+
+    t: float | None
+    filter: dict
+    since_jump: int
+    n_pass: int
+    model_floor: np.ndarray | None
+    state: State | None
+
+
 class Estimator:
     """Configuration of an articulated object from its markers' image centres, frame after frame.
 
@@ -439,6 +450,41 @@ class Estimator:
         if self._filter is not None:
             self._filter.reset()  # smooth mode's pass is kept: a reset starts a new segment
         self._since_jump = _JUMP_FRAMES + 1  # frames since the filter restarted on a jump
+        self._undo: _FilterUndo | None = None  # the filter before the last update (see rename)
+        self._frame_R: tuple[np.ndarray, np.ndarray] | None = None  # the last fit's pixel covariance, observed
+
+    def rename(self, q: npt.ArrayLike) -> None:
+        """The last frame's markers were named again (a better naming, configuration ``q``): redo that frame.
+
+        The next :meth:`update` takes the same frame again (its timestamp may repeat). In filter and
+        smooth modes, when ``q`` passes the filter's innovation test against the prediction to that
+        frame (with the last fit's pixel covariance), only the per-frame fit starts again (a start-up
+        from ``q``): the filter is set back to before the frame's update, its velocity and covariance
+        kept, and the frame's measurement is replaced. Otherwise (or in converge and paper modes) this
+        is :meth:`reset` from ``q``.
+        """
+        q_user = self.model.clip_to_limits(self.model.check_configuration(q))
+        f, undo, frame = self._filter, self._undo, self._frame_R
+        if f is None or undo is None or frame is None or undo.filter["q"] is None or self._last_t is None:
+            self.reset(q_user)
+            return
+        last_t = self._last_t
+        f.restore(undo.filter)
+        R, observed = frame
+        d2, limit = f.innovation(f.predict(last_t), self._with_locked(self._pin(q_user)), R, observed)
+        if d2 > limit:
+            self.reset(q_user)
+            return
+        self.initial_guess = q_user
+        self._q = self._with_locked(self._pin(q_user))
+        self._needs_start = True
+        self._has_estimate = False
+        self._last_t = undo.t
+        self._velocity, self._base_velocity = np.zeros(self.model.nv), np.zeros(3)
+        self._last_measured = self._last_covariance = self._last_fit = None
+        self._since_jump, self._model_floor, self.state = undo.since_jump, undo.model_floor, undo.state
+        del self._pass[undo.n_pass :]  # smooth mode: this frame's step is replaced
+        self._undo = self._frame_R = None
 
     def update(
         self,
@@ -474,9 +520,13 @@ class Estimator:
         if joints:
             self._set_locked_values(joints)
         Ts = self.period if self._last_t is None else t - self._last_t
-        self._last_t = t
         if self._filter is None:
+            self._last_t = t
             return self._measure(t, Ts, measured, visible, n_visible, tuple(withheld))
+        self._undo = _FilterUndo(self._last_t, self._filter.snapshot(), self._since_jump, len(self._pass),
+                                 self._model_floor, self.state)  # fmt: skip
+        self._frame_R = None
+        self._last_t = t
         prior = self._filter.predict(t) if self._filter.initialized else None
         if prior is not None:
             self._q = prior.q  # the fit starts from the prediction (and the start-up tries it)
@@ -603,6 +653,7 @@ class Estimator:
             observed = np.isfinite(diagonal) & (diagonal > 0) & ~self._locked
             R = np.where(np.isfinite(R), R, 0.0)
             z = self._q  # the fit (Pinocchio layout)
+            self._frame_R = (R, observed)
             if prior is None:
                 f.initialize(t, z, R, observed)
                 step = FilterStep(t, f.q, f.v, f.P, f.q, f.v, f.P, None)  # type: ignore[arg-type]

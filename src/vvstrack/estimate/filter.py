@@ -122,6 +122,16 @@ class ConstantVelocityFilter:
         self.seen = np.zeros(self.nv, dtype=bool)  # components measured since the start
         self.last_measured: float | None = None
 
+    def snapshot(self) -> dict:
+        """The state (time, configuration, velocity, covariance, what was measured), for :meth:`restore`."""
+        copy = lambda x: x.copy() if isinstance(x, np.ndarray) else x  # noqa: E731
+        return {k: copy(getattr(self, k)) for k in ("t", "q", "v", "P", "seen", "last_measured")}
+
+    def restore(self, snapshot: dict) -> None:
+        """Set the state back to a :meth:`snapshot`."""
+        for k, value in snapshot.items():
+            setattr(self, k, value.copy() if isinstance(value, np.ndarray) else value)
+
     @property
     def initialized(self) -> bool:
         """Whether the filter holds an estimate."""
