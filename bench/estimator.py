@@ -116,7 +116,21 @@ def main() -> None:
             solver.vvs_frame(start, frame, no_feedforward, previous, previous_base, 1.0 / 30.0, NOISE_PX, constants,
                              np.empty(nq + nv + 3 + 3 * p + summary_size))  # fmt: skip
 
-    timed.update(core=core_solve, core_frame=core_frame, core_vvs=core_vvs, sqpnp=sqpnp, refine_vvs=refine_vvs)
+    # a frame's summary (covariance, residuals, checks) with the files' default uncertainty, and declared
+    # exact: the difference is what the model's part (G C G^T) costs
+    exact_model, exact_camera = load_printer(exact=True)
+    exact_solver = core_solver(exact_model, exact_camera)
+    summary_block = np.empty(summary_size)
+
+    def summarize(solver: object = solver) -> None:
+        for frame in detections:
+            solver.summarize(start, frame, visible, active, estimated, NOISE_PX, diameters, summary_block)
+
+    def summarize_exact() -> None:
+        summarize(exact_solver)
+
+    timed.update(core=core_solve, core_frame=core_frame, core_vvs=core_vvs, sqpnp=sqpnp, refine_vvs=refine_vvs,
+                 summary=summarize, summary_exact=summarize_exact)  # fmt: skip
     results = best_of_rounds(timed)
 
     converge = results["converge"]
@@ -129,6 +143,8 @@ def main() -> None:
         ("core: the solve alone (no State)", results["core"]),
         ("core: a whole fit (solve + covariance, residuals)", results["core_frame"]),
         ("core: one VVS step and its summary (no State)", results["core_vvs"]),
+        ("core: a summary, the files' default uncertainty", results["summary"]),
+        ("core: a summary, the files declared exact", results["summary_exact"]),
         ("cv2.solvePnP SQPNP (6-DoF rigid)", results["sqpnp"]),
         ("cv2.solvePnPRefineVVS (6-DoF rigid)", results["refine_vvs"]),
     ]

@@ -18,11 +18,11 @@ import numpy as np
 import yaml
 
 import vvstrack as vt
-from vvstrack.geometry import grid_views, marker_visibility
+from vvstrack.geometry import grid_views
 from vvstrack.io.csv_files import DetectionsWriter
 from vvstrack.markers_file import write_markers_file
 from vvstrack.rotations import matrix_from_quaternion_xyzw, matrix_from_rotation_vector, quaternion_xyzw_from_matrix
-from vvstrack.sim.scenario import HEAD_FRONT, HEAD_TARGET, HEAD_UP
+from vvstrack.sim.scenario import walkaround
 
 from .recordings import Frame
 
@@ -42,40 +42,13 @@ def swing_walkaround(
 ) -> list[Frame]:
     """Named detections of the printer ``model`` (the truth) through ``camera`` (the truth).
 
-    The camera swings +-``swing_deg`` in azimuth, +-``swing_deg / 2`` in elevation and 0.65-0.85 m in
-    distance around the head camera's view (or stands at it), while the drawer travels over ``drawer``
-    and back three times, the camera also turning by up to ``pan_deg`` about its own x and y axes (so
-    the object crosses the image instead of staying at its centre); Gaussian centre noise ``noise_px``.
+    :func:`vvstrack.sim.scenario.walkaround` swinging +-``swing_deg`` in azimuth and +-``swing_deg / 2``
+    in elevation, panning by up to ``pan_deg`` (the object crosses the image instead of staying at its
+    centre); Gaussian centre noise ``noise_px``.
     """
-    rng = np.random.default_rng(seed)
-    rack = 7 + model.joint_names.index("rack")
-    recording = []
-    for k in range(frames):
-        phase = 2 * np.pi * k / frames
-        swing = 1.0 if moving_camera else 0.0
-        view = grid_views(
-            HEAD_TARGET,
-            np.array([0.75 + swing * 0.1 * np.sin(3 * phase)]),
-            np.array([swing * swing_deg * np.sin(phase)]),
-            np.array([swing * 0.5 * swing_deg * np.sin(2 * phase + 0.5)]),
-            HEAD_UP,
-            HEAD_FRONT,
-        )[0]
-        q = model.initial_guess.copy()
-        q[:7] = view.base_pose()
-        turn = matrix_from_rotation_vector(
-            np.radians([swing * 0.6 * pan_deg * np.sin(5 * phase + 1.0), swing * pan_deg * np.sin(4 * phase), 0.0])
-        )
-        q[:3] = turn @ q[:3]
-        q[3:7] = quaternion_xyzw_from_matrix(turn @ matrix_from_quaternion_xyzw(q[3:7]))
-        q[rack] = drawer[0] + (drawer[1] - drawer[0]) * 0.5 * (1 - np.cos(3 * phase))
-        if "drawer_marker_distance" in model.joint_names:
-            q[7 + model.joint_names.index("drawer_marker_distance")] = distance
-        seen = marker_visibility(model, camera, q).visible
-        pixels = camera.project(model.marker_positions(q)) + rng.normal(0.0, noise_px, (len(model.markers), 2))
-        detections = {n: (float(u), float(v)) for n, (u, v), ok in zip(model.marker_names, pixels, seen) if ok}
-        recording.append(Frame(k / fps, q, detections))
-    return recording
+    recording = walkaround(model, camera, frames, noise_px, seed, moving_camera, drawer, distance, fps,
+                           azimuth_deg=swing_deg, elevation_deg=0.5 * swing_deg, pan_deg=pan_deg)  # fmt: skip
+    return [Frame(f.t, f.q, f.detections) for f in recording]
 
 
 def placed(model: vt.ArticulatedModel, positions: dict[str, np.ndarray]) -> vt.ArticulatedModel:

@@ -60,7 +60,12 @@ DEFAULT_TARGETS = (1e-3, math.radians(0.1), 1e-3, math.radians(0.2))
 #: Weight of the search's prior, relative to the targets' information (one-sigma of 1000 targets).
 _PRIOR = 1e-6
 #: Smallest centre distance of two chosen rings, in outer diameters.
-_SEPARATION = 1.5
+RING_SEPARATION = 1.5
+
+
+def far_enough(a: np.ndarray, b: np.ndarray, diameter: float) -> np.ndarray:
+    """(len(a), len(b)): whether rings centred at a (m, 3) and b (n, 3) are :data:`RING_SEPARATION` apart."""
+    return np.linalg.norm(a[:, None] - b[None], axis=2) >= RING_SEPARATION * diameter
 
 
 @dataclass(frozen=True)
@@ -830,10 +835,8 @@ def _design(
     per_marker = information.per_marker
     middle = information.q[len(viewset.configurations) // 2]
     positions = layout.marker_positions(middle)
-    distance = np.linalg.norm(positions[:, None] - positions[None], axis=2)
-    separation = _SEPARATION * diameter
-    compatible = distance[k:, k:] >= separation
-    allowed = np.all(distance[k:, :k] >= separation, axis=1) if k else np.ones(len(sites), dtype=bool)
+    compatible = far_enough(positions[k:], positions[k:], diameter)
+    allowed = far_enough(positions[k:], positions[:k], diameter).all(axis=1) if k else np.ones(len(sites), bool)
     feasible = np.isfinite(sigmas(per_marker.sum(axis=1)))
     chosen = select_layout(
         per_marker[:, :k].sum(axis=1), per_marker[:, k:], select, goal, compatible, allowed, feasible

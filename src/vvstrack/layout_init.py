@@ -24,10 +24,10 @@ import numpy as np
 
 from .camera import Camera
 from .design import (
-    _SEPARATION,
     DEFAULT_TARGETS,
     ViewSet,
     default_configurations,
+    far_enough,
     layout_information,
     parameter_targets,
     read_views,
@@ -255,7 +255,7 @@ def init_markers_file(
     goal = parameter_targets(layout, DEFAULT_TARGETS)
     middle = information.q[len(viewset.configurations) // 2]
     positions = layout.marker_positions(middle)
-    compatible = np.linalg.norm(positions[:, None] - positions[None], axis=2) >= _SEPARATION * diameter
+    compatible = far_enough(positions, positions, diameter)
     feasible = np.isfinite(sigmas(per_marker.sum(axis=1)))
     if count > len(sites):
         raise InputError("argument", "--rings", f"K = {count} is more than the {len(sites)} ring sites found")

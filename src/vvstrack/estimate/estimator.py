@@ -978,6 +978,7 @@ class Estimator:
         """``||e_k - e_{k-1}||^2`` of the inliers when the last frame fitted the same markers (else None).
 
         A camera or placement error moves both frames' residuals alike; the detector's noise does not.
+        Keeps ``fit`` as the next frame's last fit (called once per frame that feeds the noise estimate).
         """
         last, self._last_fit = self._last_fit, (fit.visible, fit.summary.residuals, fit.n_active)
         if (

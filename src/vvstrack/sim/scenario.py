@@ -160,12 +160,16 @@ def walkaround(
     drawer: tuple[float, float] = (0.0, 0.2),
     distance: float = 0.20,
     fps: float = 30.0,
+    azimuth_deg: float = 25.0,
+    elevation_deg: float = 15.0,
+    pan_deg: float = 0.0,
 ) -> list[NamedFrame]:
     """A calibration recording of the printer: the camera walks around the demo's head camera.
 
-    Over ``frames`` frames the camera swings +-25 degrees in azimuth, +-15 in elevation and 0.65-0.85 m
-    in distance around the head camera's view (or stands at it), while the drawer travels over
-    ``drawer`` [m] and back three times; the markers visible by the model's geometry
+    Over ``frames`` frames the camera swings +-``azimuth_deg`` in azimuth, +-``elevation_deg`` in
+    elevation and 0.65-0.85 m in distance around the head camera's view (or stands at it), turning by up
+    to ``pan_deg`` about its own y axis (0.6 of it about x) so that the object crosses the image, while
+    the drawer travels over ``drawer`` [m] and back three times; the markers visible by the model's geometry
     (:func:`vvstrack.geometry.marker_visibility`) are measured with ``noise_px`` of Gaussian noise per
     coordinate. ``model`` must be the printer's (joints ``rack`` and, optionally, ``drawer_marker_distance``).
     """
@@ -180,13 +184,19 @@ def walkaround(
         view = grid_views(
             HEAD_TARGET,
             np.array([0.75 + swing * 0.1 * np.sin(3 * phase)]),
-            np.array([swing * 25.0 * np.sin(phase)]),
-            np.array([swing * 15.0 * np.sin(2 * phase + 0.5)]),
+            np.array([swing * azimuth_deg * np.sin(phase)]),
+            np.array([swing * elevation_deg * np.sin(2 * phase + 0.5)]),
             HEAD_UP,
             HEAD_FRONT,
         )[0]
         q = model.initial_guess.copy()
         q[:7] = view.base_pose()
+        if pan_deg:
+            turn = matrix_from_rotation_vector(
+                np.radians([swing * 0.6 * pan_deg * np.sin(5 * phase + 1.0), swing * pan_deg * np.sin(4 * phase), 0])
+            )
+            q[:3] = turn @ q[:3]
+            q[3:7] = quaternion_xyzw_from_matrix(turn @ matrix_from_quaternion_xyzw(q[3:7]))
         q[rack] = drawer[0] + (drawer[1] - drawer[0]) * 0.5 * (1 - np.cos(3 * phase))
         if "drawer_marker_distance" in model.joint_names:
             q[7 + model.joint_names.index("drawer_marker_distance")] = distance
