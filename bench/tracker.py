@@ -8,6 +8,10 @@ Two recordings, rendered before the clock starts:
 - a cabinet of ten rings at 800 x 600 (``tests/data/cabinet.*``) swaying so that some rings leave the
   image for stretches: frames with rings missing against frames with all of them.
 
+Every frame goes through the demo's camera model, ``vvstrack.sim.sensor.SensorModel()`` (shot and read
+noise, vignetting, defocus, and the motion blur of a 10 ms exposure where the scene moves); ``--clean``
+tracks the bare renders instead.
+
 Each is tracked twice, by two new Trackers, to compare a first pass with a second. Prints thread CPU
 milliseconds per frame (median and mean) and frames per second, and, as a peer measured in the same
 run (absolute times on a shared machine move with its load), ``cv2.aruco.ArucoDetector.detectMarkers``
@@ -21,6 +25,7 @@ import os
 for variable in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ[variable] = "1"
 
+import argparse  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
@@ -31,6 +36,7 @@ import vvstrack as vt  # noqa: E402
 from vvstrack.data import load_printer  # noqa: E402
 from vvstrack.rotations import matrix_from_rotation_vector, quaternion_xyzw_from_matrix  # noqa: E402
 from vvstrack.sim.scenario import oblique_view  # noqa: E402
+from vvstrack.sim.sensor import SensorModel, largest_motion_px  # noqa: E402
 from vvstrack.sim.synthetic import model_rings, render_rings  # noqa: E402
 
 cv2.setNumThreads(1)
@@ -38,13 +44,19 @@ FRAMES = 300
 CABINET = Path(__file__).parent.parent / "tests" / "data" / "cabinet.markers.yaml"
 
 
-def demo_frames(model: vt.ArticulatedModel, camera: vt.Camera) -> tuple[list[np.ndarray], str]:
+def _through(sensor: SensorModel | None, image: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """An exact render through the camera model (None: as it is)."""
+    return image if sensor is None else sensor.capture(image, rng)
+
+
+def demo_frames(
+    model: vt.ArticulatedModel, camera: vt.Camera, sensor: SensorModel | None
+) -> tuple[list[np.ndarray], str]:
     """The demo's scene rendered by MuJoCo (or exact ring renders of the same motion without OpenGL)."""
     rng = np.random.default_rng(0)
     try:
         from vvstrack.demo import head_sway, printer_hand
         from vvstrack.sim.scene import DrawerScene, ensure_gl
-        from vvstrack.sim.synthetic import camera_image
 
         ensure_gl()
         scene = DrawerScene(model, camera, oblique_view(model), printer_hand(), render=True)
@@ -54,20 +66,24 @@ def demo_frames(model: vt.ArticulatedModel, camera: vt.Camera) -> tuple[list[np.
         for k in range(FRAMES):
             q = oblique_view(model)
             q[7] = 0.1 + 0.08 * np.sin(k / 30.0)
-            frames.append(render_rings(camera, model_rings(model, q), blur_px=1.0, noise=2.0, rng=rng))
+            frames.append(_through(sensor, render_rings(camera, model_rings(model, q), blur_px=0.0, noise=0.0), rng))
         return frames, "exact ring renders"
     frames = []
+    previous, previous_pixels = None, None
     for k in range(FRAMES):
         t = k / 30.0
         scene.set_head(scene.T_w_c_rest * head_sway(t))
         scene.step(0.05 if (k // 90) % 2 == 0 else -0.05, 1.0 / 30.0)
         scene.forward()
-        frames.append(camera_image(scene.render(), rng))
+        pixels = camera.project(model.marker_positions(scene.truth()))
+        motion = largest_motion_px(pixels, previous_pixels)
+        frames.append(scene.capture(sensor, rng, previous, motion, 1.0 / 30.0))
+        previous, previous_pixels = scene.motion_state(), pixels
     scene.close()
     return frames, "MuJoCo renders"
 
 
-def cabinet_frames() -> tuple[vt.ArticulatedModel, vt.Camera, list[np.ndarray], np.ndarray]:
+def cabinet_frames(sensor: SensorModel | None) -> tuple[vt.ArticulatedModel, vt.Camera, list[np.ndarray], np.ndarray]:
     """The cabinet at 800 x 600, swaying so that rings leave the image; the frames and rings seen in each."""
     model = vt.ArticulatedModel.from_markers_file(CABINET)
     camera = vt.Camera(700.0, 700.0, 399.5, 299.5, 800, 600)
@@ -83,7 +99,7 @@ def cabinet_frames() -> tuple[vt.ArticulatedModel, vt.Camera, list[np.ndarray], 
         q[3:7] = quaternion_xyzw_from_matrix(tilt @ front @ np.linalg.inv(body_in_base))
         q[7:] = (0.3 + 0.3 * np.sin(0.25 * t), 2.0 + 0.8 * t, 0.15 + 0.1 * np.sin(0.35 * t), 0.4)
         rings = model_rings(model, q)
-        frames.append(render_rings(camera, rings, blur_px=1.0, noise=2.0, rng=rng))
+        frames.append(_through(sensor, render_rings(camera, rings, blur_px=0.0, noise=0.0), rng))
         pixels = camera.project(model.marker_positions(q))
         facing = np.einsum("ij,ij->i", model.marker_normals(q), model.marker_positions(q)) < 0
         inside = np.all((pixels > 25) & (pixels < [camera.width - 25, camera.height - 25]), axis=1)
@@ -109,8 +125,12 @@ def report(label: str, times: np.ndarray) -> None:
 
 
 def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--clean", action="store_true", help="the bare renders, without the camera model")
+    sensor = None if parser.parse_args().clean else SensorModel()
+    print(f"frames: {'bare renders' if sensor is None else 'through the camera model (SensorModel())'}")
     model, camera = load_printer()
-    frames, source = demo_frames(model, camera)
+    frames, source = demo_frames(model, camera, sensor)
     print("Tracker.process, single thread: ms per frame (median, mean) and frames/s (from the median)")
     print(f"  {'':44s}{'median':>8s}{'mean':>8s}{'frames/s':>9s}")
     first, statuses = track(model, camera, frames)
@@ -129,7 +149,7 @@ def main() -> None:
     print(f"  {ok} of {len(frames)} frames ok; Tracker.process / ArUco (medians): "
           f"{np.median(second) / np.median(peer):.2f}")  # fmt: skip
 
-    cabinet, cabinet_camera, cabinet_images, seen = cabinet_frames()
+    cabinet, cabinet_camera, cabinet_images, seen = cabinet_frames(sensor)
     first, _ = track(cabinet, cabinet_camera, cabinet_images)
     second, _ = track(cabinet, cabinet_camera, cabinet_images)
     full = seen == len(cabinet.markers)

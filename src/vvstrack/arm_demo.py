@@ -33,10 +33,13 @@ from .io.progress import Progress
 from .model import ArticulatedModel
 from .rotations import angle_between, matrix_from_quaternion_xyzw
 from .sim.scene import RobotScene, ensure_gl
-from .sim.synthetic import camera_image, measure_rings
+from .sim.sensor import SensorModel, frames_source, largest_motion_px
+from .sim.synthetic import measure_rings
 from .track import Tracker, TrackResult
 
 FPS = 30.0
+#: the camera the rendered scene is seen through by default
+REALISTIC = SensorModel()
 #: the naming search's CPU budget per frame [s]. This arm's whole search takes 70-90 ms here; a search
 #: cut short names nothing unless it names every ring in view, and at the start-up some ring in view
 #: usually cannot be named, so with the default 20 ms the start-up would depend on the machine's speed
@@ -63,8 +66,13 @@ def run_arm_demo(
     stream: TextIO | None = None,
     progress: TextIO | None = None,
     seed: int = 0,
+    sensor: SensorModel | None = REALISTIC,
 ) -> dict[str, float]:
     """Run the scene, write the files and figures, print the summary; returns the summary.
+
+    ``sensor``: the camera's optics and sensor the rendered frames go through (default: a real
+    camera's, :class:`vvstrack.sim.sensor.SensorModel`); None renders the bare MuJoCo frames
+    (``vvstrack demo --scene arm --clean``).
 
     Raises:
         VvstrackError: rendering asked for but no OpenGL library available.
@@ -89,6 +97,7 @@ def run_arm_demo(
     counts: list[tuple[int, int, int]] = []  # rings the camera can see, detected, named
     frame_times: list[float] = []  # CPU time of each frame's tracking [s]
     bar = Progress(frames, progress)
+    previous_state, previous_pixels = None, None  # the last frame's, for the motion blur
     with (
         EstimatesWriter(out / "estimates.csv", model.joint_names) as estimates_file,
         DetectionsWriter(out / "detections.csv", TrackResult.DETECTION_COLUMNS) as detections_file,
@@ -103,7 +112,10 @@ def run_arm_demo(
             seen = marker_visibility(model, camera, q_true).visible
             start = time.thread_time()
             if render:
-                image = camera_image(scene.render(), rng)
+                pixels = camera.project(model.marker_positions(q_true))
+                motion = largest_motion_px(pixels, previous_pixels)
+                image = scene.capture(sensor, rng, previous_state, motion, 1.0 / FPS)
+                previous_state, previous_pixels = scene.motion_state(), pixels
                 start = time.thread_time()
                 result = tracker.process(image, t)
             else:
@@ -133,7 +145,7 @@ def run_arm_demo(
     summary["mean_ms"] = 1e3 * float(np.mean(after)) if after else math.nan
     _figures(out, states, truths, counts, model)
     if stream is not None:
-        _print_summary(summary, model, stream, out, seconds, render)
+        _print_summary(summary, model, stream, out, seconds, frames_source(render, sensor), render)
     return summary
 
 
@@ -222,9 +234,14 @@ def _figures(
 
 
 def _print_summary(
-    summary: dict[str, float], model: ArticulatedModel, stream: TextIO, out: Path, seconds: float, render: bool
+    summary: dict[str, float],
+    model: ArticulatedModel,
+    stream: TextIO,
+    out: Path,
+    seconds: float,
+    source: str,
+    render: bool,
 ) -> None:
-    source = "rendered images (MuJoCo)" if render else "simulated ring measurements (no rendering)"
     print(f"vvstrack demo --scene arm: {seconds:g} s at 30 Hz, {source}; {len(model.markers)} identical rings, "
           f"{len(model.joint_names)} joints, no initial guess", file=stream)  # fmt: skip
     print(f"statuses: {summary['ok']:.0f} ok, {summary['degraded']:.0f} degraded, {summary['lost']:.0f} lost of "

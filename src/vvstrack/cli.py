@@ -86,7 +86,12 @@ def _build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--out", type=Path, default=None, help="output folder (default: vvstrack-demo[-arm])")
     demo.add_argument("--seconds", type=_number(1 / 30, 3600, "s"), default=None,
                       help="length of the run [s] (default: 15 for the printer, 10 for the arm)")  # fmt: skip
-    demo.add_argument("--no-render", action="store_true", help="projected centres with noise, no OpenGL")
+    frames = demo.add_mutually_exclusive_group()
+    frames.add_argument("--no-render", action="store_true", help="projected centres with noise, no OpenGL")
+    frames.add_argument("--clean", action="store_true",
+                        help="the bare renders, without the camera model (by default each frame gets a real camera's "
+                        "shot and read noise, vignetting, a slight defocus and the motion blur of a 10 ms exposure: "
+                        "vvstrack.sim.sensor.SensorModel)")  # fmt: skip
 
     track = commands.add_parser("track", help="estimate the configuration frame by frame")
     track.add_argument("--markers", type=Path, required=True, action="append",
@@ -724,17 +729,18 @@ def _init(args: argparse.Namespace) -> int:
 def _run(args: argparse.Namespace) -> int:
     _require_extra(args.command)
     if args.command == "demo":
+        sensor = {"sensor": None} if args.clean else {}  # the default: the realistic camera
         if args.scene == "arm":
             from .arm_demo import run_arm_demo
 
             out = _output_folder(args.out or Path("vvstrack-demo-arm"))
             run_arm_demo(out, seconds=args.seconds or 10.0, render=not args.no_render, stream=sys.stdout,
-                         progress=sys.stderr)  # fmt: skip
+                         progress=sys.stderr, **sensor)  # fmt: skip
             return 0
         from .demo import run_demo
 
         run_demo(_output_folder(args.out or Path("vvstrack-demo")), seconds=args.seconds or 15.0,
-                 render=not args.no_render, stream=sys.stdout, progress=sys.stderr)  # fmt: skip
+                 render=not args.no_render, stream=sys.stdout, progress=sys.stderr, **sensor)  # fmt: skip
         return 0
     if args.command == "track":
         if len(args.markers) > 1:

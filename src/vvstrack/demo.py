@@ -34,7 +34,8 @@ from .rotations import angle_between, matrix_from_quaternion_xyzw
 from .sim.controller import DrawerController
 from .sim.scenario import DEFAULT_SCHEDULE, command_at, head_sway, oblique_view
 from .sim.scene import DrawerScene, Hand, ensure_gl
-from .sim.synthetic import camera_image, measure_rings
+from .sim.sensor import SensorModel, frames_source, largest_motion_px
+from .sim.synthetic import measure_rings
 from .status import Status
 from .track import Tracker, TrackResult
 
@@ -45,6 +46,8 @@ FPS = 30.0
 FEEDFORWARD = True  # the paper's law in full: eq. 5 with its anticipatory term A+ s*'
 DISTANCE = 0.20  # the physical distance of the two drawer rings [m]
 DRAWER_JOINT = "rack"
+#: the camera the rendered demo sees through by default
+REALISTIC = SensorModel()
 DISTANCE_JOINT = "drawer_marker_distance"
 
 
@@ -133,8 +136,13 @@ def run_demo(
     progress: TextIO | None = None,
     schedule: tuple[tuple[float, float], ...] = DEFAULT_SCHEDULE,
     seed: int = 0,
+    sensor: SensorModel | None = REALISTIC,
 ) -> dict[str, dict[str, float]]:
     """Run the experiment, write the files and figures, print the summary; returns the summary.
+
+    ``sensor``: the camera's optics and sensor the rendered frames go through (default: a real
+    camera's noise, vignetting, defocus and motion blur, :class:`vvstrack.sim.sensor.SensorModel`);
+    None renders the bare MuJoCo frames (``vvstrack demo --clean``).
 
     Raises:
         VvstrackError: rendering asked for but no OpenGL library available.
@@ -166,6 +174,7 @@ def run_demo(
     bar = Progress(frames, progress)
     drawer = 7 + model.joint_names.index(DRAWER_JOINT)
     dt = 1.0 / FPS
+    previous_state, previous_pixels = None, None  # the last frame's, for the motion blur
     with (
         EstimatesWriter(out / "estimates.csv", model.joint_names) as converge_file,
         EstimatesWriter(out / "estimates-paper.csv", model.joint_names) as paper_file,
@@ -182,7 +191,10 @@ def run_demo(
             q_true = scene.truth()
             start = time.perf_counter()
             if render:
-                image = camera_image(scene.render(), rng)
+                pixels = camera.project(model.marker_positions(q_true))
+                motion = largest_motion_px(pixels, previous_pixels)
+                image = scene.capture(sensor, rng, previous_state, motion, dt)
+                previous_state, previous_pixels = scene.motion_state(), pixels
                 timing["render"] += time.perf_counter() - start
                 result = tracker.process(image, t)
             else:
@@ -233,7 +245,7 @@ def run_demo(
     }
     write_figures(series, out, read_table(out / "truth.csv", ["t", "x", "y", "z", "qx", "qy", "qz", "qw"]))
     if stream is not None:
-        _print_summary(summary, stream, out, seconds, render, control_from)
+        _print_summary(summary, stream, out, seconds, frames_source(render, sensor), control_from, render)
     return summary
 
 
@@ -275,9 +287,14 @@ def _summary(
 
 
 def _print_summary(
-    summary: dict[str, dict[str, float]], stream: TextIO, out: Path, seconds: float, render: bool, control_from: float
+    summary: dict[str, dict[str, float]],
+    stream: TextIO,
+    out: Path,
+    seconds: float,
+    source: str,
+    control_from: float,
+    render: bool,
 ) -> None:
-    source = "rendered images (MuJoCo)" if render else "simulated ring measurements (no rendering)"
     print(f"vvstrack demo: {seconds:g} s at 30 Hz, {source}; control on the converged estimate from t = "
           f"{control_from:.2f} s", file=stream)  # fmt: skip
     print("RMS error against the truth after each estimate's convergence (below 1 px, at least 1 s):", file=stream)

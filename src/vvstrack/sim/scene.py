@@ -37,6 +37,7 @@ from ..rotations import (
     quaternion_xyzw_from_matrix,
     quaternion_xyzw_from_wxyz,
 )
+from .sensor import SensorModel
 
 
 def ensure_gl() -> str:
@@ -201,6 +202,7 @@ class _RenderedScene:
     data: Any
     renderer: Any
     _camera_id: int
+    _mujoco: Any
 
     def render(self) -> np.ndarray:
         """The camera image (H, W, 3), BGR uint8 as OpenCV expects."""
@@ -208,6 +210,62 @@ class _RenderedScene:
             raise VvstrackError("this scene was built without a renderer")
         self.renderer.update_scene(self.data, camera=self._camera_id)
         return np.ascontiguousarray(self.renderer.render()[:, :, ::-1])
+
+    def motion_state(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """What moves the picture: copies of the joints' ``qpos`` and the mocap bodies' positions and quaternions."""
+        return self.data.qpos.copy(), self.data.mocap_pos.copy(), self.data.mocap_quat.copy()
+
+    def render_moving(
+        self, previous: tuple[np.ndarray, np.ndarray, np.ndarray] | None, fractions: np.ndarray
+    ) -> list[np.ndarray]:
+        """Renders at times around now, for a motion-blurred frame (:meth:`SensorModel.exposure_fractions`).
+
+        The scene at ``now + f`` frame periods is extrapolated linearly from its motion since the
+        ``previous`` frame's :meth:`motion_state`: every joint, the head, the hand and the forearm move
+        on as they moved over the last frame period (a few milliseconds of a smooth motion). The scene
+        is put back as it was afterwards. Without a previous state, one render of now.
+        """
+        if previous is None or len(fractions) == 1 and fractions[0] == 0.0:
+            return [self.render()]
+        mujoco = self._mujoco
+        now = self.motion_state()
+        qpos0, pos0, quat0 = previous
+        quat0 = np.where(np.sum(quat0 * now[2], axis=1, keepdims=True) < 0, -quat0, quat0)  # same hemisphere
+        frames = []
+        for f in fractions:
+            self.data.qpos[:] = now[0] + f * (now[0] - qpos0)
+            mujoco.mj_normalizeQuat(self.mj, self.data.qpos)
+            self.data.mocap_pos[:] = now[1] + f * (now[1] - pos0)
+            quat = now[2] + f * (now[2] - quat0)
+            self.data.mocap_quat[:] = quat / np.linalg.norm(quat, axis=1, keepdims=True)
+            mujoco.mj_forward(self.mj, self.data)
+            frames.append(self.render())
+        self.data.qpos[:], self.data.mocap_pos[:], self.data.mocap_quat[:] = now
+        mujoco.mj_forward(self.mj, self.data)
+        return frames
+
+    def capture(
+        self,
+        sensor: SensorModel | None,
+        rng: np.random.Generator,
+        previous: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+        motion_px: float = 0.0,
+        frame_period_s: float = 1.0 / 30.0,
+    ) -> np.ndarray:
+        """The camera's frame now: the render through ``sensor`` (None: the bare render, BGR uint8).
+
+        Args:
+            sensor: the camera's optics and sensor, or None.
+            rng: the sensor noise's generator.
+            previous: the previous frame's :meth:`motion_state`, for the motion blur (None: none).
+            motion_px: the scene's largest image motion since the previous frame [px]; it sets how many
+                sub-frames the exposure is rendered in.
+            frame_period_s: time between frames [s].
+        """
+        if sensor is None:
+            return self.render()
+        fractions = sensor.exposure_fractions(motion_px, frame_period_s)
+        return sensor.capture(self.render_moving(previous, fractions), rng)
 
     def close(self) -> None:
         """Free the renderer's OpenGL context."""
