@@ -237,6 +237,27 @@ def test_a_huge_or_tiny_urdf_axis_is_its_direction(tmp_path: Path, kind: str, ax
         np.testing.assert_allclose(ours, theirs, atol=1e-12)
 
 
+def test_a_transmission_naming_its_joint_is_not_a_second_joint(tmp_path: Path) -> None:
+    """ros_control's <transmission> names its joint in a nested <joint> (Talos, PR2 as published); only
+    <robot>'s own children are links and joints, as urdfdom reads them."""
+    transmission = (
+        '<transmission name="t"><type>transmission_interface/SimpleTransmission</type><joint name="j">'
+        "<hardwareInterface>hardware_interface/EffortJointInterface</hardwareInterface></joint>"
+        '<actuator name="motor"><mechanicalReduction>1</mechanicalReduction></actuator></transmission>'
+        '<gazebo reference="b"><link name="a"/></gazebo>'
+    )
+    folders = [tmp_path / "plain", tmp_path / "published"]
+    models = []
+    for folder, urdf in zip(folders, (URDF_OK, URDF_OK.replace("</robot>", transmission + "</robot>"))):
+        folder.mkdir()
+        models.append(vt.ArticulatedModel.from_markers_file(write_markers(folder, MARKERS_OK, urdf)))
+    plain, published = models
+    assert published.joint_names == plain.joint_names == ("j",)
+    q = plain.initial_guess.copy()
+    q[7] = 0.4
+    np.testing.assert_allclose(published.marker_positions(q), plain.marker_positions(q))
+
+
 def test_a_zero_urdf_axis_is_refused(tmp_path: Path) -> None:
     path = write_markers(tmp_path, MARKERS_OK, URDF_OK.replace('xyz="1 0 0"', 'xyz="0 0 0"'))
     with pytest.raises(InputError, match=r"object\.urdf: joint j: axis: is zero: a joint needs a direction"):

@@ -159,7 +159,7 @@ class Urdf:
         if tree.tag != "robot":
             raise InputError(path, "robot", f"the top element is <{tree.tag}>, not <robot>")
         links: list[str] = []
-        for link in tree.iter("link"):
+        for link in tree.findall("link"):
             name = link.get("name")
             if not name:
                 raise InputError(path, "link", "a <link> has no name")
@@ -170,7 +170,7 @@ class Urdf:
             raise InputError(path, "links", "the URDF has no <link>")
         parent_joint: dict[str, ET.Element] = {}
         joint_names: set[str] = set()
-        for joint in tree.iter("joint"):
+        for joint in tree.findall("joint"):
             cls._check_joint(joint, path, set(links), joint_names, parent_joint)
         roots = [link for link in links if link not in parent_joint]
         if len(roots) != 1:
@@ -256,12 +256,12 @@ class Urdf:
     @property
     def links(self) -> set[str]:
         """Names of every link."""
-        return {str(link.get("name")) for link in self.tree.iter("link")}
+        return {str(link.get("name")) for link in self.tree.findall("link")}
 
     @property
     def joints(self) -> set[str]:
         """Names of every joint."""
-        return {str(joint.get("name")) for joint in self.tree.iter("joint")}
+        return {str(joint.get("name")) for joint in self.tree.findall("joint")}
 
     def mimics(self) -> dict[str, tuple[str, float, float]]:
         """The ``<mimic joint multiplier offset>`` of every joint: name -> (followed joint, multiplier, offset).
@@ -270,7 +270,7 @@ class Urdf:
             InputError: a mimic names no joint, a fixed joint, another mimic joint or itself, or its numbers
                 are not finite.
         """
-        joints = {str(joint.get("name")): joint for joint in self.tree.iter("joint")}
+        joints = {str(joint.get("name")): joint for joint in self.tree.findall("joint")}
         mimics = {}
         for name, joint in joints.items():
             element = joint.find("mimic")
@@ -327,7 +327,7 @@ class Urdf:
             InputError: a geometry without a usable shape or with sizes that are not positive numbers.
         """
         shapes: list[Shape] = []
-        for link in self.tree.iter("link"):
+        for link in self.tree.findall("link"):
             name = str(link.get("name"))
             elements = link.findall("visual") or link.findall("collision")
             for k, element in enumerate(elements):
