@@ -70,7 +70,8 @@ def test_the_arm_from_measured_rings_no_render(tmp_path: Path, capsys: pytest.Ca
 
 @pytest.mark.slow
 def test_the_arm_from_rendered_images_at_the_bound(tmp_path: Path, gl: str | None) -> None:
-    """From MuJoCo's images: no ring named wrong in an ok frame, each joint's error at the estimator's own sigma.
+    """From MuJoCo's images through the default camera model (noise, vignetting, defocus, the motion blur of
+    a 10 ms exposure): no ring named wrong in an ok frame, each joint's error at the estimator's own sigma.
 
     (During the start-up a lone forearm ring can be given its neighbour's name for a frame or two, with
     the elbow unobserved: those frames are degraded, never ok.)

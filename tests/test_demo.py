@@ -89,7 +89,8 @@ def check_summary(summary: dict, out: Path) -> None:
 
 @pytest.mark.slow
 def test_rendered_demo_closes_the_loop(gl: str, tmp_path: Path) -> None:
-    """5 s rendered: detection on MuJoCo images, naming, both estimators, control on the estimate."""
+    """5 s rendered: detection on MuJoCo images through the default camera model (noise, vignetting,
+    defocus, motion blur), naming, both estimators, control on the estimate."""
     summary = run_demo(tmp_path, seconds=5.0, render=True, schedule=SHORT)
     print({key: summary[key] for key in ("converge", "paper", "svd", "commands_mm")})
     check_summary(summary, tmp_path)

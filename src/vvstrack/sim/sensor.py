@@ -39,7 +39,8 @@ class SensorModel:
         full_well: electrons that make grey level 255 [e-], the analogue gain included. It sets the shot
             noise: a signal of S grey levels has variance S * 255 / full_well [grey levels^2]. 6000 e-:
             small-pixel CMOS sensors (1.4-3 um) hold 4000-10000 e-, indoor gain lowers it; this gives
-            2.3 grey levels at mid-grey, 3.1 on a white pad. ``math.inf``: no shot noise.
+            2.3 grey levels of shot noise at mid-grey, 3.1 on a white pad (2.5 and 3.3 with the read
+            noise). ``math.inf``: no shot noise.
         read_noise: the signal-independent noise [grey levels, std]: read-out, ADC, residual row noise.
             1.0: a webcam's dark frame has 0.5-2 grey levels.
         vignetting: relative illumination at the image corners [1], 1 for none. The fall-off is
@@ -55,7 +56,8 @@ class SensorModel:
             defocus, so the averaged sub-frames blur like a continuous motion.
         max_sub_frames: most sub-frames rendered per frame (a cap on the cost of fast motion).
         jpeg_quality: OpenCV's JPEG quality (0-100) of the delivered frame, None for none. A webcam's
-            MJPEG stream is 80-95; off by default (machine-vision cameras and the Asus Xtion stream raw).
+            MJPEG stream is 80-95; off by default (machine-vision cameras, and webcams in their raw YUYV
+            mode, send uncompressed frames).
     """
 
     full_well: float = 6000.0
