@@ -143,3 +143,28 @@ def test_bad_mimic_tags_are_one_line(tmp_path: Path, edit: str, expected: str | 
         return
     with pytest.raises(InputError, match=expected.replace("(", r"\(")):
         vt.ArticulatedModel.from_markers_file(tmp_path / "hand.markers.yaml")
+
+
+def test_a_fixed_joints_mimic_tag_is_ignored(tmp_path: Path) -> None:
+    """Published reduced models (Talos) fix their grippers and keep the joints' <mimic> tags: such a model
+    loads as if the tags were not there; a moving joint that follows a fixed one is still one line."""
+    urdf = (HAND.parent / "hand.urdf").read_text()
+    fixed = urdf.replace('name="f2_base" type="revolute"', 'name="f2_base" type="fixed"')
+    for name, text in (
+        ("tagged", fixed),
+        ("plain", fixed.replace('<mimic joint="grip" multiplier="1.0"/>', "")),
+        ("follows", fixed.replace('<mimic joint="grip" multiplier="0.5"/>', '<mimic joint="f2_base"/>')),
+    ):
+        folder = tmp_path / name
+        folder.mkdir()
+        (folder / "hand.urdf").write_text(text)
+        (folder / "hand.markers.yaml").write_text(HAND.read_text())
+    tagged, plain = (
+        vt.ArticulatedModel.from_markers_file(tmp_path / n / "hand.markers.yaml") for n in ("tagged", "plain")
+    )
+    assert "f2_base" not in tagged.mimic_joints and tagged.mimic_joints == plain.mimic_joints
+    q = tagged.initial_guess.copy()
+    q[7] = 0.6
+    np.testing.assert_allclose(tagged.marker_positions(q), plain.marker_positions(q))
+    with pytest.raises(InputError, match="joint f1_tip: mimic: 'f2_base' is a fixed joint"):
+        vt.ArticulatedModel.from_markers_file(tmp_path / "follows" / "hand.markers.yaml")

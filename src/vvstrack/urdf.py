@@ -268,20 +268,21 @@ class Urdf:
 
         Raises:
             InputError: a mimic names no joint, a fixed joint, another mimic joint or itself, or its numbers
-                are not finite.
+                are not finite. A fixed joint's own ``<mimic>`` is ignored: it moves nothing (published
+                reduced models fix their grippers and keep the tags).
         """
         joints = {str(joint.get("name")): joint for joint in self.tree.findall("joint")}
         mimics = {}
         for name, joint in joints.items():
             element = joint.find("mimic")
-            if element is None:
+            if element is None or joint.get("type") == "fixed":  # a fixed joint's mimic moves nothing (Talos)
                 continue
             where = f"joint {name}: mimic"
             followed = element.get("joint")
             if not followed or followed not in joints or followed == name:
                 raise InputError(self.path, where, f"joint={followed!r} is not another joint of the URDF")
-            if joints[followed].get("type") == "fixed" or joint.get("type") == "fixed":
-                raise InputError(self.path, where, "a fixed joint cannot mimic or be mimicked")
+            if joints[followed].get("type") == "fixed":
+                raise InputError(self.path, where, f"{followed!r} is a fixed joint: there is nothing to follow")
             numbers = []
             for key, default in (("multiplier", "1"), ("offset", "0")):
                 try:
