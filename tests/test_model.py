@@ -117,6 +117,10 @@ def test_package_uri_resolution(printer: vt.ArticulatedModel) -> None:
     assert all(path.exists() for path in meshes.values())
     with pytest.raises(InputError, match="no folder for package 'unknown'"):
         printer.resolve_uri("package://unknown/x.stl")
+    # a slash too many (Talos's published URDFs): the same file, as Pinocchio finds it
+    assert printer.resolve_uri("package:///mc_int_obj_description/meshes/printer/printer.stl") == printer.resolve_uri(
+        "package://mc_int_obj_description/meshes/printer/printer.stl"
+    )
 
 
 def write_markers(tmp_path: Path, text: str, urdf: str | None = None) -> Path:

@@ -31,6 +31,8 @@ SUPPORTED_JOINT_TYPES = ("revolute", "continuous", "prismatic", "fixed")
 def resolve_uri(uri: str, package_paths: Mapping[str, Path], source: str | Path) -> Path:
     """The file a URDF URI names: ``package://name/rest`` through ``package_paths``, ``file://`` or a path.
 
+    ``package:///name/rest`` (a slash too many) is read as ``package://name/rest``, as Pinocchio reads it.
+
     Raises:
         InputError: the package is not in ``package_paths`` (naming ``source``).
     """
@@ -38,7 +40,8 @@ def resolve_uri(uri: str, package_paths: Mapping[str, Path], source: str | Path)
         return Path(uri[len("file://") :])
     if not uri.startswith("package://"):
         return Path(uri)
-    package, _, rest = uri[len("package://") :].partition("/")
+    # package:///name/rest (an empty authority, as Talos's published URDFs write it) names package "name"
+    package, _, rest = uri[len("package://") :].lstrip("/").partition("/")
     if package not in package_paths:
         raise InputError(
             source,
