@@ -244,3 +244,35 @@ def test_motion_blurred_arm_frame_is_measured_at_its_stamp(gl: str) -> None:
     assert np.all(found[in_bare]) and in_bare.sum() >= 10
     assert distance[found].max() < 0.5
     assert moved[found].max() > 7.0  # found rings did move: the blur was there to measure through
+
+
+def test_sub_frame_renders_leave_the_physics_alone(gl: str) -> None:
+    """The drawer scene stepped with and without motion-blur sub-frames rendered between its steps: the
+    same truth, bit for bit (the closed loop does not depend on the camera model's renders)."""
+    from vvstrack.data import load_printer
+    from vvstrack.demo import DISTANCE, DISTANCE_JOINT, printer_hand
+    from vvstrack.sim.scenario import head_sway, oblique_view
+    from vvstrack.sim.scene import DrawerScene
+
+    model, camera = load_printer(exact=True)
+
+    def run(blur: bool) -> np.ndarray:
+        scene = DrawerScene(model, camera, oblique_view(model), printer_hand(),
+                            virtual_values={DISTANCE_JOINT: DISTANCE})  # fmt: skip
+        previous, truths = None, []
+        try:
+            for k in range(10):
+                scene.set_head(scene.T_w_c_rest * head_sway(k / 30.0))
+                scene.forward()
+                if blur and previous is not None:
+                    assert len(scene.render_moving(previous, np.array([-0.3, 0.0, 0.3]))) == 3
+                previous = scene.motion_state()
+                truths.append(scene.truth())
+                scene.step(0.1, 1.0 / 30.0)  # the hand pulls the drawer at 0.1 m/s
+        finally:
+            scene.close()
+        return np.array(truths)
+
+    plain, blurred = run(False), run(True)
+    assert plain[-1, 7] - plain[0, 7] > 0.02  # the drawer did move
+    assert np.array_equal(plain, blurred)
