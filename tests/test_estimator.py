@@ -372,6 +372,22 @@ def test_a_rejected_marker_is_named_and_the_covariance_is_the_inliers(
     np.testing.assert_allclose(state.covariance, bound, rtol=1e-5, atol=1e-14)
 
 
+def test_the_bound_of_a_parameter_nothing_in_view_determines_is_infinite(
+    printer: vt.ArticulatedModel, camera: vt.Camera
+) -> None:
+    """The rack's rings hidden: the rack joint has no bound (infinite, uncorrelated), as an estimate's
+    covariance has it; the base's bound is the one with the rack locked (the pseudo-inverse gave 0)."""
+    q_true = paper_test_view(printer)
+    j = printer.velocity_index["rack"]
+    on_base = [name for k, name in enumerate(printer.marker_names) if not printer.marker_support[k, j]]
+    assert 3 <= len(on_base) < len(printer.marker_names)
+    bound = vt.cramer_rao_bound(printer, camera, q_true, 0.5, visible=on_base)
+    assert bound[j, j] == np.inf and np.all(np.delete(bound[j], j) == 0.0)
+    locked = vt.cramer_rao_bound(printer, camera, q_true, 0.5, visible=on_base, locked=["rack"])
+    np.testing.assert_allclose(bound[:6, :6], locked[:6, :6], rtol=1e-9)
+    assert np.all(np.isfinite(vt.cramer_rao_bound(printer, camera, q_true, 0.5)))
+
+
 def test_a_frame_that_cannot_be_checked_is_not_ok(printer: vt.ArticulatedModel, camera: vt.Camera) -> None:
     q_true = paper_test_view(printer)
     truth = camera.project(printer.marker_positions(q_true))

@@ -58,6 +58,11 @@ def cramer_rao_bound(
         pixel_sigma: standard deviation of the detector's centre noise per coordinate [px].
         visible: names of the markers seen (default: all).
         locked: joints known exactly (zero variance).
+
+    Returns:
+        (nv, nv) ``sigma^2 (A^T A)^-1``; a parameter the markers seen do not determine (no visible marker
+        depends on it, or it moves along a direction they do not see) has infinite variance and no
+        covariance with the others, as :attr:`State.covariance <vvstrack.State.covariance>` has it.
     """
     reprojection = compute_reprojection(model, camera, model.pinocchio_from_configuration(q))
     rows = np.ones(len(model.marker_names), dtype=bool)
@@ -68,7 +73,16 @@ def cramer_rao_bound(
     for name in locked:
         active[model.velocity_index[name]] = False
     A = reprojection.A[rows][:, :, active].reshape(-1, int(active.sum()))
-    return covariance_from_jacobian(A, active, pixel_sigma)[0]
+    covariance, full_rank = covariance_from_jacobian(A, active, pixel_sigma)
+    if not full_rank:  # the pseudo-inverse gave the undetermined directions no variance: they have no bound
+        _, singular, Vt = np.linalg.svd(A, full_matrices=True)
+        rank = int(np.sum(singular > 1e-9 * max(float(singular[0]), 1e-300))) if singular.size else 0
+        undetermined = np.zeros(model.nv, dtype=bool)
+        undetermined[np.flatnonzero(active)] = np.linalg.norm(Vt[rank:], axis=0) > 1e-6
+        covariance[undetermined, :] = 0.0
+        covariance[:, undetermined] = 0.0
+        covariance[undetermined, undetermined] = np.inf
+    return covariance
 
 
 def camera_frame_pose_covariance(
