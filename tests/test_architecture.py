@@ -9,7 +9,7 @@ import pytest
 
 PACKAGE = Path(__file__).parent.parent / "src" / "vvstrack"
 CORE = ["model", "markers_file", "urdf", "geometry", "camera", "rotations", "status", "exceptions", "_fields",
-        "threads", "detect", "associate", "estimate", "track"]  # fmt: skip
+        "threads", "detect", "naming", "associate", "estimate", "track"]  # fmt: skip
 APPLICATIONS = {"cli", "demo", "arm_demo", "report", "ros_node", "design", "calibrate"}
 
 
@@ -44,7 +44,23 @@ def test_the_core_imports_no_sink_simulation_or_application(name: str) -> None:
 @pytest.mark.parametrize("name", ["model", "markers_file", "urdf", "geometry", "camera", "estimate"])
 def test_model_camera_and_estimation_import_no_detector(name: str) -> None:
     for path in files(name):
-        assert not imported(path) & {"detect", "associate", "track"}, path
+        assert not imported(path) & {"detect", "naming", "associate", "track"}, path
+
+
+@pytest.mark.parametrize("path", files("naming"), ids=lambda path: path.name)
+def test_the_naming_imports_neither_the_tracker_nor_its_deprecated_alias(path: Path) -> None:
+    """The naming comes before the tracker in the flow; ``associate`` only re-exports it."""
+    assert not imported(path) & {"track", "associate"}, path
+
+
+def test_the_deprecated_associate_module_only_re_exports_the_naming() -> None:
+    assert imported(PACKAGE / "associate.py") == {"naming"}
+
+
+@pytest.mark.parametrize("path", files("naming"), ids=lambda path: path.name)
+def test_every_module_of_the_naming_fits_500_lines(path: Path) -> None:
+    """Issue 27: the naming is a package of small stages, none over 500 lines."""
+    assert len(path.read_text().splitlines()) <= 500, path
 
 
 @pytest.mark.parametrize("name", ["io", "sim"])

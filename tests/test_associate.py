@@ -9,9 +9,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import vvstrack as vt
-from vvstrack.associate import Associator
 from vvstrack.detect import Detections
 from vvstrack.estimate import kabsch_batch
+from vvstrack.naming import Associator
 from vvstrack.sim.synthetic import ring_detections
 
 from .conftest import random_oblique_view
@@ -35,7 +35,7 @@ def shuffled_detections(
 def seen_view(model: vt.ArticulatedModel, camera: vt.Camera, rng: np.random.Generator) -> np.ndarray:
     """A random oblique view (``random_oblique_view``) in which the object's own links hide none of its rings.
 
-    The naming does not name a ring the camera cannot see (``Associator._seen_where_named``); these tests
+    The naming does not name a ring the camera cannot see (``vvstrack.naming.rules.unseen_markers``); these tests
     put every ring in the image, so their views must be ones where every ring can be seen.
     """
     from vvstrack.geometry import marker_visibility
@@ -51,7 +51,7 @@ def test_naming_with_no_initial_guess_over_1000_random_views(printer: vt.Articul
     """All six rings visible, in random order: right in >= 99.5 % of views, never wrong and 'found'.
 
     The views are those where the printer's own geometry hides none of the six (the open drawer hides
-    the rings above it from below): a ring the camera cannot see is not named (``_seen_where_named``).
+    the rings above it from below): a ring the camera cannot see is not named (``unseen_markers``).
     """
     associator = Associator(printer, camera)
     rng = np.random.default_rng(11)
@@ -194,7 +194,10 @@ def test_start_up_search_in_clutter_is_bounded_and_right(printer: vt.Articulated
 
 def test_the_reach_bound_equals_the_groups_and_prunes_only_what_they_would(tmp_path) -> None:  # noqa: ANN001
     """The search's pruning bound (cheap sphere counts, tightened group by group) against every group's loci."""
-    from vvstrack.associate import _Budget, _Rings
+    from vvstrack.naming.base_namings import base_namings
+    from vvstrack.naming.base_poses import base_hypotheses, q_pin_at
+    from vvstrack.naming.records import Budget, Rings
+    from vvstrack.naming.search import group_reach, reachable
     from vvstrack.sim.synthetic import measure_rings
 
     from .humanoid import boxman_configuration, write_boxman
@@ -207,17 +210,17 @@ def test_the_reach_bound_equals_the_groups_and_prunes_only_what_they_would(tmp_p
     for _ in range(2):
         q = boxman_configuration(model, rng)
         detections, _ = measure_rings(model, camera, q, rng)
-        rings = _Rings.of(detections)
-        R, t = associator._base_hypotheses(detections, _Budget(10**6, 1e6))
-        for base_rows, pose in list(associator._base_namings(rings, R, t).items())[:40]:
-            q_pin = associator._q_pin(R[pose], t[pose])
+        rings = Rings.of(detections)
+        R, t = base_hypotheses(associator, detections, Budget(10**6, 1e6))
+        for base_rows, pose in list(base_namings(associator, rings, R, t).items())[:40]:
+            q_pin = q_pin_at(associator, R[pose], t[pose])
             q_user = model.configuration_from_pinocchio(q_pin)
             exact = sum(r >= 0 for r in base_rows) + sum(
-                associator._group_reach(rings, base_rows, q_user, group) for group in associator._groups
+                group_reach(associator, rings, base_rows, q_user, group) for group in associator._groups
             )
-            assert associator._reachable(rings, base_rows, q_pin) == exact
+            assert reachable(associator, rings, base_rows, q_pin) == exact
             for enough in (exact - 3, exact, exact + 1, exact + 6):
-                bound = associator._reachable(rings, base_rows, q_pin, enough=enough)
+                bound = reachable(associator, rings, base_rows, q_pin, enough=enough)
                 assert (bound < enough) == (exact < enough) and bound >= exact
                 pruned += bound < enough
             checked += 1
@@ -278,7 +281,7 @@ def test_rings_are_turned_alike_within_the_angle_or_both_face_on(
 ) -> None:
     """A ring's normal agrees with its marker's within the tolerance, either circle-pose solution, or when
     both face the camera within 15 degrees; the angles are built independently of the test's arithmetic."""
-    from vvstrack.associate import _FRONTAL_DEG, _turned_alike
+    from vvstrack.naming.sight import FRONTAL_DEG, turned_alike
 
     sight = np.array([0.0, 0.0, 1.0])
 
@@ -296,18 +299,18 @@ def test_rings_are_turned_alike_within_the_angle_or_both_face_on(
         np.degrees(np.arccos(np.clip(abs(other @ marker), 0.0, 1.0))),
     )
     face_on = max(tilt, min(np.degrees(np.arccos(np.clip(-v @ sight, -1.0, 1.0))) for v in (ring, other)))
-    if abs(angle - tolerance) < 1e-4 or abs(face_on - _FRONTAL_DEG) < 1e-4:
+    if abs(angle - tolerance) < 1e-4 or abs(face_on - FRONTAL_DEG) < 1e-4:
         return  # not asserted at the boundaries themselves (rounding)
-    expected = angle <= tolerance or face_on <= _FRONTAL_DEG
+    expected = angle <= tolerance or face_on <= FRONTAL_DEG
     cosine = float(np.cos(np.radians(tolerance)))
-    assert bool(_turned_alike(np.array([ring, other]), marker, sight, cosine)) == expected
+    assert bool(turned_alike(np.array([ring, other]), marker, sight, cosine)) == expected
 
 
 def test_a_long_chains_loci_are_bounded_samples_and_its_sphere_holds_them(tmp_path) -> None:  # noqa: ANN001
-    """A 13-joint chain: its loci are at most ``_MOST_SAMPLES`` samples (the product of four samples per joint
+    """A 13-joint chain: its loci are at most ``MOST_SAMPLES`` samples (the product of four samples per joint
     would be 4^13 rows, 24 GB), within the joints' limits, and the sphere bounding its markers holds them at
     any values of its joints, not only at the samples."""
-    from vvstrack import associate
+    from vvstrack.naming import loci
 
     from .deep_chain import CAMERA, write_deep_chain
 
@@ -315,14 +318,14 @@ def test_a_long_chains_loci_are_bounded_samples_and_its_sphere_holds_them(tmp_pa
     associator = Associator(model, CAMERA)
     assert "_groups" not in associator.__dict__  # built on the first search only
     deepest = max(associator._groups, key=lambda group: len(group.chain))
-    assert len(deepest.chain) == 13 and len(deepest.samples) == associate._MOST_SAMPLES
+    assert len(deepest.chain) == 13 and len(deepest.samples) == loci.MOST_SAMPLES
     limits = np.array([model.joint_limits[name] for name in deepest.chain])
     assert np.all((deepest.samples >= limits[:, 0]) & (deepest.samples <= limits[:, 1]))
     rng = np.random.default_rng(0)
     at_origin = model.at_base_origin()
     values = rng.uniform(limits[:, 0], limits[:, 1], (5000, len(deepest.chain)))
     values[:64] = limits[:, rng.integers(0, 2, (64, len(deepest.chain)))].diagonal(axis1=0, axis2=2)  # corners
-    points = associator._loci(at_origin, deepest.columns, values, deepest.markers)[0].reshape(-1, 3)
+    points = loci.marker_loci(associator, at_origin, deepest.columns, values, deepest.markers)[0].reshape(-1, 3)
     assert np.linalg.norm(points - deepest.centre, axis=1).max() <= deepest.radius + 1e-9
     # a short chain keeps its full grid: the product of its axes, as before
     shortest = min(associator._groups, key=lambda group: len(group.chain))
@@ -365,6 +368,8 @@ def test_a_negative_variance_leaves_its_joint_loose_and_warns_nothing(tmp_path) 
     drawn over (nothing fixes it), with no ``RuntimeWarning`` from a square root (seen on a 100-ring humanoid)."""
     import warnings
 
+    from vvstrack.naming.links import sampled_joints, what_is_known
+
     from .deep_chain import CAMERA, deep_chain_motion, write_deep_chain
 
     model = vt.ArticulatedModel.from_markers_file(write_deep_chain(tmp_path))
@@ -372,11 +377,11 @@ def test_a_negative_variance_leaves_its_joint_loose_and_warns_nothing(tmp_path) 
     q = deep_chain_motion(model, 1)[0]
     group = min(associator._groups, key=lambda group: len(group.chain))  # the shoulder's link: three joints
     rows = [0 if m == group.markers[0] else -1 for m in range(len(model.marker_names))]  # one of its rings
-    knowledge = associator._knowledge(rows, model.pinocchio_from_configuration(q))
+    knowledge = what_is_known(associator, rows, model.pinocchio_from_configuration(q))
     where = np.searchsorted(knowledge.columns, list(group.velocity))
     covariance = np.eye(len(knowledge.columns))  # every unknown loose to 1 (rad, m) ...
     covariance[where[1], where[1]] = -1e-9  # ... but the second joint's variance negative
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        sampled = associator._sampled(group, knowledge._replace(covariance=covariance))
+        sampled = sampled_joints(associator, group, knowledge._replace(covariance=covariance))
     assert sampled == [0, 1, 2]

@@ -24,13 +24,13 @@ from typing import TextIO
 
 import numpy as np
 
-from .associate import Associator
 from .data import load_arm
 from .estimate import Estimator, State
 from .geometry import View, marker_visibility
 from .io.csv_files import DetectionsWriter, EstimatesWriter
 from .io.progress import Progress
 from .model import ArticulatedModel
+from .naming import Associator
 from .rotations import angle_between, matrix_from_quaternion_xyzw
 from .sim.scene import RobotScene, ensure_gl
 from .sim.sensor import SensorModel, frames_source, largest_motion_px

@@ -17,13 +17,13 @@ from typing import Any, Sequence
 import numpy as np
 import numpy.typing as npt
 
-from .associate import Association, Associator
 from .camera import Camera
 from .detect.detections import Detections
 from .detect.rings import RingDetector
 from .estimate import Estimator, State
 from .exceptions import InputError
 from .model import ArticulatedModel
+from .naming import Association, Associator
 from .status import Status
 
 
