@@ -122,6 +122,21 @@ def assignments(
             for r in best[np.sort(first)]]  # fmt: skip
 
 
+def applied(
+    option: tuple,
+    group: Group,
+    columns: list[int],
+    samples: np.ndarray,
+    free: np.ndarray,
+    rows: Sequence[int],
+    q: np.ndarray,
+) -> tuple[list[int], np.ndarray]:
+    """A copy of ``rows`` and of the user configuration q with a link's assignment written in (:func:`apply_option`)."""
+    trial, start = list(rows), q.copy()
+    apply_option(option, group, columns, samples, free, trial, start)
+    return trial, start
+
+
 def apply_option(
     option: tuple,
     group: Group,

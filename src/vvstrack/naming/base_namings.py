@@ -15,10 +15,10 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from ..estimate.pnp import pnp_poses
+from . import rules
 from .base_poses import pair_tolerance
 from .fit import fit, robust_errors
 from .records import Candidate, Rings
-from .rules import fits_the_noise
 from .sight import lines_of_sight, turned_alike
 
 if TYPE_CHECKING:
@@ -122,7 +122,7 @@ def fit_base(ctx: Context, rings: Rings, rows: tuple[int, ...], start_pin: np.nd
     own = [m for m in ctx.anchors if rows[m] >= 0]
     solves = 1
     whole = fit(ctx, rings, rows, start_pin)
-    if whole is not None and fits_the_noise(ctx, whole):
+    if whole is not None and rules.fits_the_noise(ctx, whole):
         return whole, solves
     agree = rigid_pairs(ctx, rings, rows, own)
     for left_out in (1, 2):
@@ -138,7 +138,7 @@ def fit_base(ctx: Context, rings: Rings, rows: tuple[int, ...], start_pin: np.nd
             trial = tuple(-1 if m in [own[k] for k in dropped] else row for m, row in enumerate(rows))
             solves += 1
             fitted = fit(ctx, rings, trial, start_pin)
-            if fitted is not None and fits_the_noise(ctx, fitted) and (best is None or fitted.cost < best.cost):
+            if fitted is not None and rules.fits_the_noise(ctx, fitted) and (best is None or fitted.cost < best.cost):
                 best = fitted
         if best is not None:
             return best, solves

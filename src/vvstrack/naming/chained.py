@@ -9,18 +9,19 @@ from __future__ import annotations
 
 import itertools
 import math
-from typing import TYPE_CHECKING, Sequence
+from typing import TYPE_CHECKING, Iterator, Sequence
 
 import numpy as np
 
 from ..estimate.problem import Problem
 from ..estimate.solve import solve_least_squares
+from . import rules
 from .assignments import assignments
-from .fit import fit_link
+from .fit import fit_trials
 from .links import LINK_OPTIONS, PAIRED_OPTIONS, link_samples, match_loci, sampled_joints, undetermined_directions
 from .loci import marker_loci
 from .records import Budget, Candidate, Curve, Group, Knowledge, Rings
-from .rules import STRONG_REDUNDANCY, best_of, is_contested, pair_checked
+from .rules import STRONG_REDUNDANCY
 
 if TYPE_CHECKING:
     from .context import Context
@@ -56,7 +57,6 @@ def grow_chained(
     the joints of both; ``budget``: stop when it is spent. Returns (the solved naming, solves spent, the
     two links, what it tells), or None.
     """
-    model = ctx.model
     named = sum(r >= 0 for r in rows)
     solves = 0
     pairs = []  # (the child's grid size, parent, child, the parent's joints drawn over, the child's own)
@@ -112,22 +112,11 @@ def grow_chained(
                 at[child_columns] = match.samples[sample]
                 options.append((total + match.gate * (len(child.markers) - count), tuple(naming), at))
         options.sort(key=lambda option: option[0])
-        fits, seen = [], set()
-        for _, naming, at in options:
-            if naming in seen:
-                continue
-            seen.add(naming)
-            fitted, spent = fit_link(ctx, rings, list(naming), model.pinocchio_from_configuration(at), markers)
-            solves += spent
-            if fitted is not None:
-                fits.append(fitted)
-            if len(seen) >= LINK_OPTIONS:
-                break
-        if not fits:
-            continue
-        best, rival = best_of(ctx, fits)
-        if rival is not None:
-            continue  # two namings of the pair fit as well
+        fits, spent = fit_trials(ctx, rings, _distinct(options, LINK_OPTIONS), markers)
+        solves += spent
+        best, rival = rules.best_of(ctx, fits)
+        if best is None or rival is not None:
+            continue  # none fits, or two namings of the pair fit as well
         if all(best.rows[m] < 0 for m in parent.markers) or all(best.rows[m] < 0 for m in child.markers):
             continue  # one link's rings dropped: not a pair
         added = [m for m in markers if best.rows[m] >= 0]
@@ -135,15 +124,26 @@ def grow_chained(
         if redundancy < CHAINED_REDUNDANCY:
             continue  # one coordinate to spare: a hand's ring before a hidden pelvis fits it as well
         taken = [best.rows[m] for m in added]
-        if redundancy < STRONG_REDUNDANCY and is_contested(
+        if redundancy < STRONG_REDUNDANCY and rules.is_contested(
             ctx, rings, rows, q, pending, tried, (i, j), len(sampled) + len(extra), knowledge, taken
         ):
             continue  # another link as loose could have these rings
-        grown = pair_checked(ctx, best, cost, redundancy, child.velocity)
+        grown = rules.pair_checked(ctx, best, cost, redundancy, child.velocity)
         if grown is None:
             continue
         return best, solves, (i, j), grown
     return None
+
+
+def _distinct(options: list[tuple], most: int) -> Iterator[tuple[list[int], np.ndarray]]:
+    """The first ``most`` distinct namings of ``options`` (score, naming, start), each with its start."""
+    seen = set()
+    for _, naming, at in options:
+        if naming not in seen:
+            seen.add(naming)
+            yield list(naming), at
+            if len(seen) >= most:
+                return
 
 
 def on_rings(ctx: Context, rings: Rings, rows: Sequence[int], q: np.ndarray, group: Group, sampled: list[int]) -> Curve:

@@ -7,7 +7,7 @@ dropping a link's worst ring until it fits (:func:`fit_link`).
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Sequence
+from typing import TYPE_CHECKING, Iterable, Sequence
 
 import numpy as np
 
@@ -64,6 +64,22 @@ def fit_link(
         outliers = [m for m, error in zip(own, errors) if error > ctx.inlier_px]
         for m in outliers or [own[int(np.argmax(errors))]]:
             rows[m] = -1
+
+
+def fit_trials(
+    ctx: Context, rings: Rings, trials: Iterable[tuple[list[int], np.ndarray]], markers: np.ndarray
+) -> tuple[list[Candidate], int]:
+    """Each trial naming (rows, the user configuration to start from) solved by :func:`fit_link`.
+
+    Returns the fits (those that fit, in the trials' order) and the number of solves spent.
+    """
+    fits, solves = [], 0
+    for rows, start in trials:
+        fitted, spent = fit_link(ctx, rings, rows, ctx.model.pinocchio_from_configuration(start), markers)
+        solves += spent
+        if fitted is not None:
+            fits.append(fitted)
+    return fits, solves
 
 
 def fit(

@@ -14,10 +14,10 @@ from typing import TYPE_CHECKING, Sequence
 
 import numpy as np
 
-from ..estimate.checks import chi_square_quantile
-from .assignments import apply_option
+from . import rules
+from .assignments import applied, apply_option
 from .chained import grow_chained
-from .fit import fit, fit_link
+from .fit import fit, fit_trials
 from .links import (
     LINK_OPTIONS,
     PAIRED_OPTIONS,
@@ -28,7 +28,7 @@ from .links import (
     witnesses,
 )
 from .records import Budget, Candidate, Group, Knowledge, Rings
-from .rules import CHECKED, STRONG_REDUNDANCY, best_of, hidden_by, is_contested, pair_checked, seen_between
+from .rules import STRONG_REDUNDANCY
 
 if TYPE_CHECKING:
     from .context import Context
@@ -113,38 +113,33 @@ def grow(
         # an assignment of too few rings to over-determine what they newly observe is never named, nor a
         # rival of one that is (a rival names as many): not solved
         options = [option for option in options if 2 * option[0] > undetermined]
-        fits = []
-        for option in options[:LINK_OPTIONS]:  # the best distinct assignments
-            trial, start = list(rows), q.copy()
-            apply_option(option, group, columns, samples, free, trial, start)
-            fitted, spent = fit_link(ctx, rings, trial, model.pinocchio_from_configuration(start), group.markers)
-            solves += spent
-            if fitted is not None:
-                fits.append(fitted)
-        if not fits:
+        trials = (applied(option, group, columns, samples, free, rows, q) for option in options[:LINK_OPTIONS])
+        fits, spent = fit_trials(ctx, rings, trials, group.markers)  # the best distinct assignments
+        solves += spent
+        best, rival = rules.best_of(ctx, fits)
+        if best is None:
             continue
-        best, rival = best_of(ctx, fits)
         if rival is not None:
             either = [m for m in group.markers if best.rows[m] >= 0 or rival.rows[m] >= 0]
             unsure[i] = [model.marker_names[m] for m in either]
             continue  # two namings of this link fit as well: leave its rings unnamed
         added = [m for m in group.markers if best.rows[m] >= 0]
         redundancy = 2 * len(added) - undetermined
-        if redundancy <= 0:
+        if not rules.over_determines(redundancy):
             continue  # rings that any naming would fit: no redundancy for the joints they newly observe
-        if (best.cost - cost) / ctx.pixel_sigma**2 > chi_square_quantile(redundancy, 1e-4):
+        if not rules.within_the_noise(ctx, best, cost, redundancy):
             continue  # the rings raise the residual beyond the noise: a stand-in (an arm's ring before a hip)
-        if seen_between(ctx, rings, best, group):
+        if rules.seen_between(ctx, rings, best, group):
             continue  # named through a link none of whose rings is named, that the camera would see there
         taken = [best.rows[m] for m in added]
-        if redundancy < STRONG_REDUNDANCY and is_contested(
+        if redundancy < STRONG_REDUNDANCY and rules.is_contested(
             ctx, rings, rows, q, pending, tried, (i,), len(sampled), knowledge, taken
         ):
             unsure[i] = [model.marker_names[m] for m in added]
             contested[i] = sampled
             continue  # another link as loose, not named yet, could have these rings (a leg crossing the other)
         grown = what_is_known(ctx, best.rows, best.q_pin)
-        if np.any(grown.checks[list(group.velocity)] < CHECKED):
+        if not rules.every_joint_checked(grown, group.velocity):
             continue  # a joint of its chain fixed exactly by these rings: any naming would fit it
         unsure.pop(i, None)
         contested.pop(i, None)
@@ -154,7 +149,7 @@ def grow(
         knowledge = grown
         last = best
         cost = best.cost
-        hidden = hidden_by(ctx, rows, best.q_pin, group)
+        hidden = rules.hidden_by(ctx, rows, best.q_pin, group)
         if hidden:  # named after another link's rings where they would be: the link now hides them
             for marker in [*hidden, *group.markers]:
                 rows[marker] = -1
@@ -188,7 +183,6 @@ def contested_pair(
     pairing with as many rings fits as well and the rings of both over-determine the joints they newly
     observe. Returns (the solved naming, solves spent, the two links, what it tells), or None.
     """
-    model = ctx.model
     named = sum(r >= 0 for r in rows)
     solves = 0
     for i, j in itertools.combinations(sorted(contested), 2):
@@ -200,28 +194,23 @@ def contested_pair(
             group = pending[h]
             columns, samples, free, options = link_options(ctx, rings, rows, q, group, contested[h])
             links.append((group, columns, samples, free, options[:PAIRED_OPTIONS]))
-        fits = []
+        trials = []
         for first, second in itertools.product(links[0][4], links[1][4]):
             trial, start = list(rows), q.copy()
             for (group, columns, samples, free, _), option in zip(links, (first, second)):
                 apply_option(option, group, columns, samples, free, trial, start)
             taken = [trial[m] for g in (links[0][0], links[1][0]) for m in g.markers if trial[m] >= 0]
-            if len(taken) != len(set(taken)):
-                continue  # the same ring for both links
-            markers = np.concatenate([links[0][0].markers, links[1][0].markers])
-            fitted, spent = fit_link(ctx, rings, trial, model.pinocchio_from_configuration(start), markers)
-            solves += spent
-            if fitted is not None:
-                fits.append(fitted)
-        if not fits:
-            continue
-        best, rival = best_of(ctx, fits)
-        if rival is not None:
+            if len(taken) == len(set(taken)):  # not the same ring for both links
+                trials.append((trial, start))
+        fits, spent = fit_trials(ctx, rings, trials, np.concatenate([links[0][0].markers, links[1][0].markers]))
+        solves += spent
+        best, rival = rules.best_of(ctx, fits)
+        if best is None or rival is not None:
             continue
         added = [m for g in (links[0][0], links[1][0]) for m in g.markers if best.rows[m] >= 0]
         columns = {g.velocity[k] for h, (g, *_) in zip((i, j), links) for k in contested[h]}
         redundancy = 2 * len(added) - sum(not knowledge.support[c] for c in columns)
-        grown = pair_checked(ctx, best, cost, redundancy, (*pending[i].velocity, *pending[j].velocity))
+        grown = rules.pair_checked(ctx, best, cost, redundancy, (*pending[i].velocity, *pending[j].velocity))
         if grown is None:
             continue
         return best, solves, (i, j), grown

@@ -147,18 +147,47 @@ def unseen_markers(ctx: Context, candidate: Candidate) -> list[int]:
     return [marker for marker, hidden in zip(named, unseen) if hidden]
 
 
-def best_of(ctx: Context, fits: list[Candidate]) -> tuple[Candidate, Candidate | None]:
+def best_of(ctx: Context, fits: list[Candidate]) -> tuple[Candidate | None, Candidate | None]:
     """The fit naming most markers at the lowest cost, and a rival that names as many as well (or None).
 
     Most markers first: a link's rings dropped fit better. A rival gives some ring another name and
-    fits within the ambiguity margin of the best.
+    fits within the ambiguity margin of the best. (None, None) when nothing fits.
     """
+    if not fits:
+        return None, None
     fits = sorted(fits, key=lambda c: (-c.n, c.cost))
     best = fits[0]
     rivals = [f for f in fits[1:] if f.n == best.n and not same_naming(best.rows, f.rows)]
     if rivals and (rivals[0].cost - best.cost) / ctx.pixel_sigma**2 < ctx.ambiguity_chi2:
         return best, rivals[0]
     return best, None
+
+
+def over_determines(redundancy: int) -> bool:
+    """Whether rings give more coordinates than the directions they newly fix (``redundancy`` > 0).
+
+    ``redundancy``: twice the link's rings less those directions; one ring on a link whose two joints no
+    named ring observes fits under any name.
+    """
+    return redundancy > 0
+
+
+def within_the_noise(ctx: Context, best: Candidate, cost: float, redundancy: int) -> bool:
+    """Whether a link's rings raise the naming's residual from ``cost`` by no more than the noise allows.
+
+    The chi-square test over their ``redundancy`` (false alarm 1e-4): an arm's ring standing in for a
+    hidden hip ring raises it more.
+    """
+    return (best.cost - cost) / ctx.pixel_sigma**2 <= chi_square_quantile(redundancy, 1e-4)
+
+
+def every_joint_checked(knowledge: Knowledge, velocity: Sequence[int]) -> bool:
+    """Whether each joint (its ``velocity`` columns) is checked by a redundant ring.
+
+    The redundancy numbers of the named rows moving it reach :data:`CHECKED` (two rings fixing a wrist's
+    two axes exactly sum to 0: any naming would fit them).
+    """
+    return not np.any(knowledge.checks[list(velocity)] < CHECKED)
 
 
 def pair_checked(
@@ -170,12 +199,12 @@ def pair_checked(
     named ring is hidden at the naming (nor turned away), and every joint of their chains (``velocity``)
     is then checked by a redundant ring.
     """
-    if redundancy <= 0 or (best.cost - cost) / ctx.pixel_sigma**2 > chi_square_quantile(redundancy, 1e-4):
+    if not over_determines(redundancy) or not within_the_noise(ctx, best, cost, redundancy):
         return None  # rings any naming fits, or that raise the residual beyond the noise (stand-ins)
     if unseen_markers(ctx, best):
         return None  # a ring named where a link the naming places hides its marker, or the two hide one
     grown = what_is_known(ctx, best.rows, best.q_pin)
-    if np.any(grown.checks[list(velocity)] < CHECKED):
+    if not every_joint_checked(grown, velocity):
         return None  # a joint fixed exactly by these rings: any naming would fit it
     return grown
 

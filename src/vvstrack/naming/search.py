@@ -15,6 +15,7 @@ import numpy as np
 
 from ..detect.detections import Detections
 from ..status import Status
+from . import rules
 from .assignments import assignments, is_sub_naming, names_of, rows_of, same_naming
 from .base_namings import base_namings, fit_base, symmetric_rival
 from .base_poses import base_hypotheses, q_pin_at
@@ -23,7 +24,6 @@ from .growth import grow
 from .links import at_pose
 from .records import Budget, Candidate, Group, Pose, Rings
 from .results import Association
-from .rules import fits_the_noise, is_decisive, seen_part, unseen_markers
 from .tracking import verify
 
 if TYPE_CHECKING:
@@ -89,7 +89,7 @@ def search(ctx: Context, detections: Detections, budget_s: float | None = None, 
         if budget.spent() and grown:
             break
         grown = True
-        if any(is_decisive(ctx, c, rings) for c in candidates.values()):
+        if any(rules.is_decisive(ctx, c, rings) for c in candidates.values()):
             rivals_left -= 1
         if named > 3:  # over-determined: the base markers alone must fit the noise
             base, spent = fit_base(ctx, rings, base_rows, q_pin)
@@ -111,7 +111,7 @@ def search(ctx: Context, detections: Detections, budget_s: float | None = None, 
         candidates[rows] = candidate
         limbs_named |= candidate.n > sum(rows[m] >= 0 for m in ctx.anchors)
         valid.append(rows)
-        if fits_the_noise(ctx, candidate):
+        if rules.fits_the_noise(ctx, candidate):
             consistent.append(rows)
         best_n = max(best_n, candidate.n)
     if candidates and not strict:
@@ -123,12 +123,12 @@ def search(ctx: Context, detections: Detections, budget_s: float | None = None, 
         return Association((None,) * k, Status.LOST, hypotheses=solved, complete=complete)
     # a naming that gives a ring to a marker the camera could not see there (turned away, or behind a
     # link the naming places: a hand before a hip) loses the links of those markers
-    seen = [seen_part(ctx, rings, candidate) for candidate in candidates.values()]
+    seen = [rules.seen_part(ctx, rings, candidate) for candidate in candidates.values()]
     ranked = sorted((c for c in seen if c is not None), key=lambda c: (-c.n, c.cost))
     if not ranked:
         return Association((None,) * k, Status.LOST, hypotheses=solved, complete=complete)
     best = ranked[0]
-    if not complete and not is_decisive(ctx, best, rings):
+    if not complete and not rules.is_decisive(ctx, best, rings):
         # the budget ran out before a rival could be ruled out: only a decisive naming is trusted. The next
         # search begins from the best base poses again (a naming was found there: the next frame may show
         # enough of its rings), unless this one resumed and found nothing better than rings of the base
@@ -170,7 +170,7 @@ def extend(ctx: Context, detections: Detections, names: Sequence[str | None], q:
     if sum(r >= 0 for r in rows) <= named_before:
         return None
     candidate = fit(ctx, rings, tuple(rows), q_pin)
-    if candidate is None or unseen_markers(ctx, candidate):
+    if candidate is None or rules.unseen_markers(ctx, candidate):
         return None
     q_user = ctx.model.configuration_from_pinocchio(candidate.q_pin)
     error_px = math.sqrt(candidate.cost / candidate.n)
@@ -194,7 +194,7 @@ def grow_on_in_pairs(ctx: Context, rings: Rings, candidates: dict[tuple[int, ...
         if budget.spent() or rivals_left <= 0:
             budget.truncated = True
             break
-        decisive = [c.n for c in candidates.values() if is_decisive(ctx, c, rings)]
+        decisive = [c.n for c in candidates.values() if rules.is_decisive(ctx, c, rings)]
         if decisive:
             rivals_left -= 1
             if 2 * candidate.n < max(decisive):
@@ -287,7 +287,7 @@ def grown_candidate(
     else:
         budget.hypotheses -= 1
         candidate = fit(ctx, rings, rows, q_start)
-    if candidate is not None and rings.positions is None and not fits_the_noise(ctx, candidate):
+    if candidate is not None and rings.positions is None and not rules.fits_the_noise(ctx, candidate):
         return None  # from centres alone nothing else checks a naming: it must fit the noise
     if candidate is None:
         return None
