@@ -7,6 +7,7 @@ position and normal, from the ring's known diameter), which the naming uses to f
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
 from functools import cached_property
 from typing import Sequence
@@ -36,6 +37,11 @@ class Detections:
         camera_matrix: (3, 3) K of a distortion-free camera, to normalise the conics on demand.
         edge_radii: (k, 2, R) distance from each centre to the outer and inner edge along the detector's
             rays [px] (where the next frame's measurement starts).
+        covered: (k,) share of each ring's outer edge not seen (an occluder over it; 0 for a ring
+            measured all round), None when no ring was measured from its arcs (:mod:`.arcs`).
+        centre_covariance: (k, 2, 2) covariance of each centre [px^2] where the detector measured it
+            (rings measured from their arcs: it grows as the arcs shorten); NaN for a ring measured all
+            round (the estimator's pixel noise applies), None when no ring has one.
     """
 
     centres: np.ndarray
@@ -49,9 +55,13 @@ class Detections:
     blur_px: np.ndarray | None = None
     camera_matrix: np.ndarray | None = None
     edge_radii: np.ndarray | None = None
+    covered: np.ndarray | None = None
+    centre_covariance: np.ndarray | None = None
 
     _PER_RING = ("centres", "outer", "inner", "quality", "thresholds", "outer_normalised", "inner_normalised",
-                 "blur_px", "edge_radii")  # fmt: skip
+                 "blur_px", "edge_radii", "covered", "centre_covariance")  # fmt: skip
+    #: per-ring fields a part may lack when parts are concatenated, and the value its rings get
+    _FILLED = {"covered": 0.0, "centre_covariance": math.nan}
 
     def __len__(self) -> int:
         return len(self.centres)
@@ -92,6 +102,10 @@ class Detections:
         joined = {}
         for name in Detections._PER_RING:
             values = [getattr(part, name) for part in parts]
+            if name in Detections._FILLED and any(v is not None for v in values):
+                given = next(v for v in values if v is not None)
+                fill = Detections._FILLED[name]
+                values = [np.full((len(p), *given.shape[1:]), fill) if v is None else v for p, v in zip(parts, values)]
             joined[name] = None if any(v is None for v in values) else np.concatenate(values)
         return dataclasses.replace(parts[0], **joined)
 

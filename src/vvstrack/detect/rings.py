@@ -36,6 +36,7 @@ from .. import _core
 from ..camera import Camera
 from ..exceptions import InputError
 from ..threads import single_opencv_thread
+from .arcs import occluded_rings
 from .conics import ellipses_from_conics
 from .detections import Detections
 
@@ -65,6 +66,8 @@ class RingDetectorOptions:
             semi-minor axis.
         max_shape_mismatch: largest difference of the two ellipses' axis ratios (concentric circles on
             one plane have nearly the same).
+        occluded: whether the full search also measures rings partly covered by an occluder from the
+            arcs of their edges it sees (:mod:`.arcs`; a pass over what the other stages left).
     """
 
     min_diameter_px: float = 20.0
@@ -75,6 +78,7 @@ class RingDetectorOptions:
     min_edge_fraction: float = 0.75
     max_offcentre: float = 0.1
     max_shape_mismatch: float = 0.2
+    occluded: bool = True
 
     def __post_init__(self) -> None:
         if not self.min_diameter_px >= 6:
@@ -343,6 +347,9 @@ class RingDetector:
             centres, outer, inner = self._filled_candidates(coarse, outlines[nearest], nearest, 2.0**self.level)
             new = self._unfound(found.centres, radii, centres)
             found, radii = self._measured(grey, found, radii, centres[new], outer[new], inner[new], 3)
+        if exhaustive and self.options.occluded:  # rings partly covered, from the arcs they show (issue 28)
+            threshold = _median_grey(found) if len(found) else otsu
+            found = occluded_rings(self, grey, coarse, threshold, 2.0**self.level, found)
         return found
 
     def _measured(
