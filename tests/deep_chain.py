@@ -104,9 +104,9 @@ def track_deep_chain(folder: Path, named: bool, frames: int, seed: int = 1) -> d
     """Track the deep chain's motion from simulated rings, named (the truth's names) or unnamed with their 3D.
 
     Returns the figures a test checks: the first frame with an estimate, the statuses, the rings named
-    wrongly, the RMS error / Cramer-Rao bound of each parameter over the ``ok`` frames after the first second,
-    the process's CPU time and peak resident memory [MB] (``resource.getrusage``: run it in a process of its
-    own, as ``tests/test_associate.py`` does).
+    wrongly, the RMS over the ``ok`` frames after the first second of each parameter's error in units of its
+    Cramer-Rao bound in that frame, the process's CPU time and peak resident memory [MB]
+    (``resource.getrusage``: run it in a process of its own, as ``tests/test_associate.py`` does).
     """
     import resource
     import time
@@ -145,7 +145,9 @@ def track_deep_chain(folder: Path, named: bool, frames: int, seed: int = 1) -> d
         if result.status == "ok":
             errors.append(model.difference(q, result.state.q))
             variances.append(np.diag(cramer_rao_bound(model, CAMERA, q, sigma, visible=result.named())))
-    ratio = np.sqrt(np.mean(np.square(errors), axis=0) / np.mean(variances, axis=0)) if errors else np.array([])
+    # each frame's error in units of its own bound: the pooled sqrt(mean e^2 / mean CRB) is swayed by the few
+    # frames where a segment shows one ring (the last joint's bound spans 0.012-0.087 rad over the motion)
+    ratio = np.sqrt(np.mean(np.square(errors) / np.array(variances), axis=0)) if errors else np.array([])
     first = next((k for k, result in enumerate(results) if result.state.status.has_estimate), None)
     return {
         "first": first,

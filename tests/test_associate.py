@@ -336,8 +336,9 @@ def test_a_long_chains_loci_are_bounded_samples_and_its_sphere_holds_them(tmp_pa
 def test_a_13_joint_chain_with_48_rings_is_tracked_in_under_1_gb(named: bool, tmp_path) -> None:  # noqa: ANN001
     """The 13-joint arm of ``tests/deep_chain.py`` tracked over 5 s, named (the naming search is never built)
     and unnamed with the rings' own 3D, each in a process of its own: peak memory under 1 GB, an estimate by
-    the 15th frame, no ring named wrongly, no frame lost after the first second; the unnamed run scores
-    as the named one (the same RMS error / Cramer-Rao bound per parameter within 2 %) in at most 5 s more."""
+    the 15th frame, no ring named wrongly, no frame lost after the first second, every parameter within 1.25
+    of its Cramer-Rao bound; the unnamed run scores as the named one (the same RMS error / Cramer-Rao bound
+    per parameter within 2 %) in at most 5 s more."""
     import json
     import subprocess
     import sys
@@ -358,6 +359,7 @@ def test_a_13_joint_chain_with_48_rings_is_tracked_in_under_1_gb(named: bool, tm
     assert this["wrong"] == 0
     assert "lost" not in this["statuses"][30:]
     assert this["searched"] is not named  # named rings never build the search's tables
+    assert np.all(np.array(this["ratio"]) <= 1.25), np.round(this["ratio"], 2)  # at the bound, 0.87-1.06 measured
     if not named:
         assert np.allclose(this["ratio"], figures["named"]["ratio"], rtol=0.02)
         assert this["cpu_s"] <= figures["named"]["cpu_s"] + 5.0
