@@ -124,8 +124,9 @@ def grow_chained(
         if redundancy < CHAINED_REDUNDANCY:
             continue  # one coordinate to spare: a hand's ring before a hidden pelvis fits it as well
         taken = [best.rows[m] for m in added]
+        others = [g for h, g in enumerate(pending) if h not in (i, j) and tried.get(h, ()) is not None]
         if redundancy < STRONG_REDUNDANCY and rules.is_contested(
-            ctx, rings, rows, q, pending, tried, (i, j), len(sampled) + len(extra), knowledge, taken
+            ctx, taken, others, len(sampled) + len(extra), rings, rows, q, knowledge
         ):
             continue  # another link as loose could have these rings
         grown = rules.pair_checked(ctx, best, cost, redundancy, child.velocity)

@@ -132,8 +132,9 @@ def grow(
         if rules.seen_between(ctx, rings, best, group):
             continue  # named through a link none of whose rings is named, that the camera would see there
         taken = [best.rows[m] for m in added]
+        others = [g for h, g in enumerate(pending) if h != i and tried.get(h, ()) is not None]  # not named yet
         if redundancy < STRONG_REDUNDANCY and rules.is_contested(
-            ctx, rings, rows, q, pending, tried, (i,), len(sampled), knowledge, taken
+            ctx, taken, others, len(sampled), rings, rows, q, knowledge
         ):
             unsure[i] = [model.marker_names[m] for m in added]
             contested[i] = sampled

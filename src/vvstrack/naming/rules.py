@@ -211,24 +211,20 @@ def pair_checked(
 
 def is_contested(
     ctx: Context,
+    taken: list[int],
+    others: Sequence[Group],
+    most: int,
     rings: Rings,
     rows: list[int],
     q: np.ndarray,
-    pending: list[Group],
-    tried: dict,
-    links: Sequence[int],
-    most: int,
     knowledge: Knowledge,
-    taken: list[int],
 ) -> bool:
-    """Whether a link not named yet other than ``links``, drawn over ``most`` joints at most, fits ``taken``.
+    """Whether one of the ``others`` (links not named yet), drawn over ``most`` joints at most, fits ``taken``.
 
     Fitting: one of its assignments that takes one of those rings solves with everything named.
     """
     model = ctx.model
-    for h, other in enumerate(pending):
-        if h in links or (h in tried and tried[h] is None):
-            continue
+    for other in others:
         loose = sampled_joints(ctx, other, knowledge)
         if len(loose) > most:
             continue
