@@ -455,6 +455,8 @@ def sample_ring_sites(
         [0.5 * np.linalg.norm(np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), axis=1) for _, t in pool]
     )
     owner = np.concatenate([np.full(len(t), k) for k, (_, t) in enumerate(pool)])
+    # each triangle's bounding sphere: only those near a footprint can decide it (published meshes: 10^4 each)
+    spheres = [(t.mean(axis=1), np.linalg.norm(t - t.mean(axis=1)[:, None], axis=2).max(axis=1)) for _, t in pool]
     first = np.concatenate([[0], np.cumsum([len(t) for _, t in pool])[:-1]])
     sites: list[tuple[str, np.ndarray, np.ndarray]] = []
     height = 4.0 * flatness + 1e-3
@@ -480,7 +482,10 @@ def sample_ring_sites(
                 [circle_points(point[None], normal[None], np.array([r]), 12)[0] for r in (diameter / 2, diameter / 4)]
             )
             above = footprint + height * normal
-            depth = nearest_hit(above, np.repeat(-normal[None], len(above), axis=0), triangles)
+            centres, radii = spheres[link_index]
+            reach = diameter / 2 + height + flatness  # the footprint's rays stay within this of the point
+            near = np.linalg.norm(centres - point, axis=1) <= radii + reach  # farther hits fail the test anyway
+            depth = nearest_hit(above, np.repeat(-normal[None], len(above), axis=0), triangles[near])
             if np.all(np.abs(depth - height) <= flatness):
                 sites.append((link, point + standoff * normal, normal))
                 if len(sites) >= count:
