@@ -75,7 +75,7 @@ def demo_frames(
         scene.set_head(scene.T_w_c_rest * head_sway(t))
         scene.step(0.05 if (k // 90) % 2 == 0 else -0.05, 1.0 / 30.0)
         scene.forward()
-        pixels = camera.project(model.marker_positions(scene.truth()))
+        pixels = scene.image_points()
         motion = largest_motion_px(pixels, previous_pixels)
         frames.append(scene.capture(sensor, rng, previous, motion, 1.0 / 30.0))
         previous, previous_pixels = scene.motion_state(), pixels

@@ -205,7 +205,8 @@ def test_the_detector_measures_the_demos_rings_through_the_camera(gl: str) -> No
 def test_motion_blurred_arm_frame_is_measured_at_its_stamp(gl: str) -> None:
     """The arm at its fastest (its hand's rings 7.5 px per frame, 2.5 px in the default 10 ms exposure): the
     sub-frames extrapolate the scene's motion and leave the scene as it was; every ring the detector finds
-    in the bare render it finds in the blurred frame, where the stamp's truth projects it."""
+    in the same frame without the motion blur (the same noise) it finds in the blurred one, where the
+    stamp's truth projects it."""
     from vvstrack.arm_demo import EYE, TARGET, UP, arm_motion
     from vvstrack.data import load_arm
     from vvstrack.detect.rings import RingDetector
@@ -215,7 +216,6 @@ def test_motion_blurred_arm_frame_is_measured_at_its_stamp(gl: str) -> None:
     model, camera = load_arm(exact=True)
     scene = RobotScene(model, camera, View(EYE, TARGET, UP).base_pose())
     sensor = SensorModel()
-    rng = np.random.default_rng(7)
     t, dt = 7.5, 1.0 / 30.0
     try:
         scene.set_joints(arm_motion(t - dt))
@@ -229,19 +229,19 @@ def test_motion_blurred_arm_frame_is_measured_at_its_stamp(gl: str) -> None:
         assert np.abs(scene.render_moving(previous, np.array([-1.0]))[0].astype(int) - before).max() <= 1
         assert np.array_equal(scene.truth(), q)  # the scene put back
         fractions = sensor.exposure_fractions(motion, dt)
-        bare = scene.render()
-        image = scene.capture(sensor, rng, previous, motion, dt)
+        still = scene.capture(SensorModel(exposure_s=0.0), np.random.default_rng(7))
+        image = scene.capture(sensor, np.random.default_rng(7), previous, motion, dt)
         assert np.array_equal(scene.truth(), q)
     finally:
         scene.close()
     seen = marker_visibility(model, camera, q).visible
-    in_bare = np.isfinite(_matched(RingDetector().detect(bare).centres, pixels[seen]))
+    in_still = np.isfinite(_matched(RingDetector().detect(still).centres, pixels[seen]))
     distance = _matched(RingDetector().detect(image).centres, pixels[seen])
     moved = np.linalg.norm(pixels - pixels_before, axis=1)[seen]
     print(f"motion {motion:.1f} px/frame, {len(fractions)} sub-frames; errors [px]:", np.round(distance, 3))
-    assert motion > 7.0 and len(fractions) == 5
+    assert motion > 7.0 and len(fractions) == 3  # 2.5 px of blur, sub-frames at most 1 px apart
     found = np.isfinite(distance)
-    assert np.all(found[in_bare]) and in_bare.sum() >= 10
+    assert np.all(found[in_still]) and in_still.sum() >= 10
     assert distance[found].max() < 0.5
     assert moved[found].max() > 7.0  # found rings did move: the blur was there to measure through
 

@@ -112,7 +112,7 @@ def run_arm_demo(
             seen = marker_visibility(model, camera, q_true).visible
             start = time.thread_time()
             if render:
-                pixels = camera.project(model.marker_positions(q_true))
+                pixels = scene.image_points()  # everything that moves: the rings, the links, the hand
                 motion = largest_motion_px(pixels, previous_pixels)
                 image = scene.capture(sensor, rng, previous_state, motion, 1.0 / FPS)
                 previous_state, previous_pixels = scene.motion_state(), pixels

@@ -46,9 +46,9 @@ FPS = 30.0
 FEEDFORWARD = True  # the paper's law in full: eq. 5 with its anticipatory term A+ s*'
 DISTANCE = 0.20  # the physical distance of the two drawer rings [m]
 DRAWER_JOINT = "rack"
+DISTANCE_JOINT = "drawer_marker_distance"
 #: the camera the rendered demo sees through by default
 REALISTIC = SensorModel()
-DISTANCE_JOINT = "drawer_marker_distance"
 
 
 def printer_hand() -> Hand:
@@ -191,7 +191,7 @@ def run_demo(
             q_true = scene.truth()
             start = time.perf_counter()
             if render:
-                pixels = camera.project(model.marker_positions(q_true))
+                pixels = scene.image_points()  # everything that moves: the rings, the links, the hand
                 motion = largest_motion_px(pixels, previous_pixels)
                 image = scene.capture(sensor, rng, previous_state, motion, dt)
                 previous_state, previous_pixels = scene.motion_state(), pixels

@@ -203,6 +203,7 @@ class _RenderedScene:
     renderer: Any
     _camera_id: int
     _mujoco: Any
+    camera: Camera
 
     def render(self) -> np.ndarray:
         """The camera image (H, W, 3), BGR uint8 as OpenCV expects."""
@@ -210,6 +211,29 @@ class _RenderedScene:
             raise VvstrackError("this scene was built without a renderer")
         self.renderer.update_scene(self.data, camera=self._camera_id)
         return np.ascontiguousarray(self.renderer.render()[:, :, ::-1])
+
+    def image_points(self, margin_px: float = 50.0) -> np.ndarray:
+        """(8 g, 2) the corners of every geom's bounding box in the image now [px], to measure the motion.
+
+        Planes (the floor) are left out; a corner nearer than 5 cm, behind the camera or farther than
+        ``margin_px`` outside the image is NaN.
+        """
+        mujoco, mj, data = self._mujoco, self.mj, self.data
+        keep = np.flatnonzero(mj.geom_type != mujoco.mjtGeom.mjGEOM_PLANE)
+        aabb = mj.geom_aabb[keep]  # centre and half sizes in the geom's frame
+        signs = np.array([[x, y, z] for x in (-1.0, 1.0) for y in (-1.0, 1.0) for z in (-1.0, 1.0)])
+        local = aabb[:, None, :3] + signs[None] * aabb[:, None, 3:]
+        rotations = data.geom_xmat[keep].reshape(-1, 3, 3)
+        world = data.geom_xpos[keep][:, None] + np.einsum("gij,gkj->gki", rotations, local)
+        R = data.cam_xmat[self._camera_id].reshape(3, 3) @ _OPTICAL_FROM_MUJOCO
+        optical = (world.reshape(-1, 3) - data.cam_xpos[self._camera_id]) @ R
+        pixels = self.camera.project(optical)
+        width, height = self.camera.width, self.camera.height
+        outside = (
+            (pixels < -margin_px).any(axis=1) | (pixels[:, 0] > width + margin_px) | (pixels[:, 1] > height + margin_px)
+        )
+        pixels[(optical[:, 2] < 0.05) | outside] = np.nan
+        return pixels
 
     def motion_state(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """What moves the picture: copies of the joints' ``qpos`` and the mocap bodies' positions and quaternions."""
@@ -336,6 +360,8 @@ class DrawerScene(_RenderedScene):
         )
         self.time = 0.0
         self.hand_offset = 0.0  # along the drawer axis from the rest position [m]
+        self._place_forearm()  # as every step places it (the first frame's forearm does not jump after it)
+        mujoco.mj_forward(self.mj, self.data)
         self.renderer = _renderer(self.mj, camera) if render else None
 
     # -- building -----------------------------------------------------------------------------------
@@ -458,6 +484,10 @@ class DrawerScene(_RenderedScene):
             self.data.mocap_pos[self._hand_mocap] = self.hand_rest + self.hand_offset * self._axis_world
             mujoco.mj_step(self.mj, self.data)
             self.time += self.timestep
+        self._place_forearm()
+
+    def _place_forearm(self) -> None:
+        """The forearm on the hand, turned about the hand's vertical axis by the elbow's swing now."""
         self.data.mocap_pos[self._arm_mocap] = self.data.mocap_pos[self._hand_mocap]
         swing = self.arm_swing(self.time)
         R = self._hand_rotation @ matrix_from_rotation_vector(np.array([0.0, 0.0, swing]))

@@ -52,8 +52,8 @@ class SensorModel:
             disc of radius R has a std of R/2 per axis).
         exposure_s: time the shutter is open [s], the length of the motion blur. 0.010: a camera with
             auto-exposure under indoor light at 30 Hz runs 5-33 ms; 0 for none.
-        motion_step_px: largest image motion between consecutive sub-frames [px]. 0.5: finer than the
-            defocus, so the averaged sub-frames blur like a continuous motion.
+        motion_step_px: largest image motion between consecutive sub-frames [px]. 1.0: the defocus disc
+            (2 px across) fills the gaps, so the averaged sub-frames blur like a continuous motion.
         max_sub_frames: most sub-frames rendered per frame (a cap on the cost of fast motion).
         jpeg_quality: OpenCV's JPEG quality (0-100) of the delivered frame, None for none. A webcam's
             MJPEG stream is 80-95; off by default (machine-vision cameras, and webcams in their raw YUYV
@@ -65,7 +65,7 @@ class SensorModel:
     vignetting: float = 0.75
     defocus_px: float = 1.0
     exposure_s: float = 0.010
-    motion_step_px: float = 0.5
+    motion_step_px: float = 1.0
     max_sub_frames: int = 8
     jpeg_quality: int | None = None
 
