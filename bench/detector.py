@@ -10,6 +10,10 @@ ring. Thread CPU time, one OpenCV thread, rounds interleaved; the best round of 
 spread of the per-round ratios says how noisy the timing was. The rendered rings' centres are
 checked against their projected truth, the photos' rings counted.
 
+Then partial occlusion: the held-out scenes of ``tests/test_occlusion_rings.py`` (nine rings each under
+an occluder covering 0-25, 25-45, 45-60 % of it); recall, worst and RMS error, false positives, and the
+full search's time with and without the occlusion pass beside ArUco (``--occlusion-only``).
+
 Then a 640 x 480 grey frame of the paper's printer with its six rings (rendered exactly, blur 1 px, noise 2
 grey levels; rings 30-35 px across), and a frame of the same size with six ArUco tags of the same size
 on the same background. Prints milliseconds per frame for the full search (``detect``), the tracking
@@ -25,6 +29,7 @@ for variable in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ[variable] = "1"
 
 import argparse  # noqa: E402
+import sys  # noqa: E402
 import time  # noqa: E402
 from dataclasses import dataclass  # noqa: E402
 from pathlib import Path  # noqa: E402
@@ -34,9 +39,12 @@ import numpy as np  # noqa: E402
 
 import vvstrack as vt  # noqa: E402
 from vvstrack.data import load_printer  # noqa: E402
-from vvstrack.detect import RingDetector  # noqa: E402
+from vvstrack.detect import RingDetector, RingDetectorOptions  # noqa: E402
 from vvstrack.sim.scenario import oblique_view  # noqa: E402
 from vvstrack.sim.synthetic import facing_ring, model_rings, render_rings, ring_grid, smooth_texture  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+from tests.test_occlusion_rings import occluded_scene  # noqa: E402
 
 cv2.setNumThreads(1)
 FRAMES = 200
@@ -253,6 +261,58 @@ def tracking_sequence(frames: int, passes: int) -> None:
           f"with some out of view {ours[missing].mean():.3f} ms")  # fmt: skip
 
 
+def occluded_scenes(per_band: int, repeats: int) -> None:
+    """Partial occlusion (issue 28): the full search on rings each crossed by an occluder.
+
+    The held-out scenes of ``tests/test_occlusion_rings.py`` (:func:`occluded_scene`): nine rings 24-60
+    px across tilted up to 50 degrees on 800 x 600, each under its own occluder's edge (straight or
+    gently curved, dark or bright, soft over 1 px) covering 0-25, 25-45 or 45-60 % of its area, blur
+    0.6 px, noise 2 grey levels. Per band: recall, worst and RMS error of the found rings' centres
+    against their projected truth, detections that are no ring, the median covered share the rings
+    measured from their arcs report; then the full search's thread CPU time with and without the
+    occlusion pass (``RingDetectorOptions(occluded=True)``, off by default) beside ArUco on the same
+    frames with a tag pasted over each ring, best of ``repeats``; ``per_band`` frames per band. Last,
+    the same two times on the issue's scenes of the first table (no occluder: what the pass costs where
+    it finds nothing).
+    """
+    with_pass = RingDetector(0.4, options=RingDetectorOptions(occluded=True))
+    without = RingDetector(0.4)
+    aruco = cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50))
+    print(f"partial occlusion: {per_band} frames of nine rings per band, each under an occluder, full search")
+    print(f"  {'covered':>9s}{'recall':>8s}{'worst px':>10s}{'RMS px':>8s}{'false':>7s}{'share':>7s}"
+          f"{'ms':>7s}{'ms no pass':>11s}{'ArUco':>7s}{'ratio':>7s}{'no pass':>8s}")  # fmt: skip
+    for band in ((0.0, 0.25), (0.25, 0.45), (0.45, 0.6)):
+        rng = np.random.default_rng(2828 + int(100 * band[0]))
+        made = [occluded_scene(rng, band) for _ in range(per_band)]
+        frames = [scene.image for scene in made]
+        tagged = [with_tags(scene.image, scene.truth, scene.diameters) for scene in made]
+        errors, false, shares = [], 0, []
+        for scene in made:
+            found = with_pass.detect(scene.image)
+            if not len(found):
+                continue
+            nearest = np.linalg.norm(found.centres[:, None] - scene.truth[None], axis=2).min(axis=1)
+            false += int(np.sum(nearest > 2.0))
+            errors.extend(nearest[nearest <= 2.0])
+            if found.covered is not None:
+                shares.extend(found.covered[(nearest <= 2.0) & (found.covered > 0)])
+        errors = np.array(errors)
+        ours, plain = best_of(with_pass.detect, frames, repeats), best_of(without.detect, frames, repeats)
+        theirs = best_of(aruco.detectMarkers, tagged, repeats)
+        rms = np.sqrt(np.mean(errors**2)) if len(errors) else float("nan")
+        share = np.median(shares) if shares else float("nan")
+        print(f"  {band[0]:4.0%}-{band[1]:3.0%}{len(errors) / (9 * per_band):8.3f}{errors.max(initial=0):10.3f}"
+              f"{rms:8.3f}{false:7d}{share:7.2f}{ours:7.2f}{plain:11.2f}{theirs:7.2f}{ours / theirs:7.2f}"
+              f"{plain / theirs:8.2f}")  # fmt: skip
+    print("  targets: 25-45 % covered, recall >= 0.8; every band, worst <= 0.5 px, no false positive")
+    print("  the issue's scenes (no occluder): full search with and without the pass, / ArUco on their tags")
+    for scene in scenes(np.random.default_rng(28)):
+        ours, plain = best_of(with_pass.detect, scene.frames, repeats), best_of(without.detect, scene.frames, repeats)
+        theirs = best_of(aruco.detectMarkers, scene.tags, repeats)
+        print(f"  {scene.name:38s}{ours:7.2f}{plain:7.2f} ms, ArUco {theirs:6.2f} ms: {ours / theirs:5.2f} "
+              f"and {plain / theirs:5.2f} x ArUco")  # fmt: skip
+
+
 def main() -> None:
     model, camera = load_printer()
     rng = np.random.default_rng(0)
@@ -327,8 +387,14 @@ if __name__ == "__main__":
     parser.add_argument("--rounds", type=int, default=7, help="interleaved rounds of the scenes' table")
     parser.add_argument("--repeats", type=int, default=3, help="passes per round, the best kept")
     parser.add_argument("--scenes-only", action="store_true", help="only the issue-28 table")
+    parser.add_argument("--occlusion-only", action="store_true", help="only the partial-occlusion table")
+    parser.add_argument("--occlusion-frames", type=int, default=4, help="frames per occlusion band")
     arguments = parser.parse_args()
+    if arguments.occlusion_only:
+        occluded_scenes(arguments.occlusion_frames, arguments.repeats)
+        raise SystemExit
     noisy_scenes(arguments.rounds, arguments.repeats)
     if not arguments.scenes_only:
+        occluded_scenes(arguments.occlusion_frames, arguments.repeats)
         tracking_sequence(120, 3)
         main()

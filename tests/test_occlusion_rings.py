@@ -22,6 +22,7 @@ from vvstrack.detect.conics import ellipses_from_conics, fit_conics
 from vvstrack.sim.synthetic import RingPose, camera_image, render_rings, ring_grid, smooth_texture
 
 CAMERA = vt.Camera(600.0, 600.0, 399.5, 299.5, 800, 600)
+OCCLUDED = RingDetectorOptions(occluded=True)  # the pass over rings partly covered (off by default)
 BANDS = ((0.0, 0.25), (0.25, 0.45), (0.45, 0.6))
 _GOLDEN = 2.399963229728653  # golden angle [rad]: an even spread of points over the unit disc
 _DISC = np.sqrt((np.arange(4000) + 0.5) / 4000)[:, None] * np.column_stack(
@@ -116,7 +117,7 @@ def matched(found: Detections, truth: np.ndarray) -> tuple[np.ndarray, np.ndarra
 
 def band_figures(band: tuple[float, float], scenes: int, seed: int) -> tuple[float, float, float, int]:
     """Recall, worst and RMS error of the found rings [px], and detections that are no ring, over ``scenes``."""
-    detector = RingDetector(0.4)
+    detector = RingDetector(0.4, options=OCCLUDED)
     rng = np.random.default_rng(seed)
     errors, false, total = [], 0, 0
     for _ in range(scenes):
@@ -149,7 +150,7 @@ def test_the_covered_share_is_reported() -> None:
     """A ring measured from its arcs reports the share of its outer edge it did not use: the true
     covered share plus the few rays beside the occluder it leaves out; a ring seen whole reports 0."""
     rng = np.random.default_rng(5)
-    detector = RingDetector(0.4)
+    detector = RingDetector(0.4, options=OCCLUDED)
     reported, true = [], []
     for band in BANDS[:2]:
         scene = occluded_scene(rng, band)
@@ -168,12 +169,13 @@ def test_the_covered_share_is_reported() -> None:
     assert np.all(reported >= true - 0.05) and np.all(reported <= true + 0.15)
 
 
+@pytest.mark.slow
 def test_the_covariance_of_an_occluded_centre_is_honest() -> None:
     """Monte Carlo over the sensor noise on fixed scenes (25-45 % covered): the centres' Mahalanobis
     errors against the truth by their own covariance, (e^T C^-1 e) / 2, average near 1 (the free
     conics' Jacobian alone gave 1.5-2.3: their arcs' systematic errors did not enter it), and the
     covariance shrinks as the arcs lengthen."""
-    detector = RingDetector(0.4)
+    detector = RingDetector(0.4, options=OCCLUDED)
     rng = np.random.default_rng(30)
     normalised, spread = [], {}
     for band in BANDS[:2]:
@@ -198,7 +200,7 @@ def test_the_covariance_of_an_occluded_centre_is_honest() -> None:
 def test_occluders_alone_are_no_rings(textured: bool) -> None:
     """The same occluders over the rings' white pads with no ring, on grey or a texture: nothing found."""
     rng = np.random.default_rng(40 + textured)
-    detector = RingDetector(0.4)
+    detector = RingDetector(0.4, options=OCCLUDED)
     for band in BANDS:
         background = smooth_texture(600, 800, rng) if textured else None
         scene = occluded_scene(rng, band, rings=False, background=background)
@@ -208,9 +210,9 @@ def test_occluders_alone_are_no_rings(textured: bool) -> None:
 
 def test_the_pass_changes_nothing_for_rings_seen_whole() -> None:
     """On frames of unoccluded rings (noise, texture) the full search finds the same rings, to the bit,
-    with the arcs' pass as without it; their covariance field stays None (none measured from arcs)."""
+    with the arcs' pass as without it (the default); their covariance field stays None."""
     rng = np.random.default_rng(50)
-    with_arcs, without = RingDetector(0.4), RingDetector(0.4, options=RingDetectorOptions(occluded=False))
+    with_arcs, without = RingDetector(0.4, options=OCCLUDED), RingDetector(0.4)
     for textured in (False, True):
         rings = ring_grid(CAMERA, 9, rng)
         background = smooth_texture(600, 800, rng) if textured else None

@@ -60,6 +60,9 @@ _MIN_INLIER_PX = 0.25
 _GUARD_PX = 1.5
 #: Each edge must be seen over at least this angle (in the ellipse's own parametrisation) [deg].
 _MIN_ARC_DEG = 150.0
+#: Fewest rays crossing both edges at about the ratio for a candidate to be fitted (a ring 45 % covered
+#: has about 30 of 64; the blobs of the real photos' backgrounds that get this far mostly under 20).
+_MIN_BOTH = 12
 #: Fewest points per fitted edge.
 _MIN_POINTS = 12
 #: Largest standard deviation of an accepted centre, per axis [px] (a 0.5 px error is 5 sigma).
@@ -76,9 +79,9 @@ _MAX_FIT_NOISE = 6.0
 _MAX_FIT_SPREAD = 1.8
 #: The smallest relative noise assumed (a noiseless render's quantisation) [1/grey-level contrast].
 _MIN_RELATIVE_NOISE = 0.005
-#: Fewest of 16 rays crossing the ring's pattern for a candidate to be measured (a ring 45 % covered
-#: shows about 9; tests/test_occlusion_rings.py's recall).
-_PLAUSIBLE_RAYS = 5
+#: Fewest of 32 rays crossing the ring's pattern for a candidate to be measured: the occluded rings of
+#: tests/test_occlusion_rings.py show 17-25, six in seven of the real photos' background blobs under 12.
+_PLAUSIBLE_RAYS = 12
 #: Contour points within this of a contour's robust ellipse are on it [search-level px].
 _CONTOUR_FIT_PX = 1.0
 #: Standard deviation added to every centre's, per axis [px]: what the edges' noise does not explain
@@ -118,18 +121,15 @@ def occluded_rings(
     candidates = _candidates(detector, image, threshold, scale, found.centres, radii)
     if not len(candidates):
         return found
-    height, width = grey.shape
+    starts = np.array([centre for centre, _ in candidates])
+    reaches = np.array([reach for _, reach in candidates])
+    likely = np.flatnonzero(_plausible(grey, starts, reaches, threshold, detector.ratio))
     new: list[Detections] = []
     centres = found.centres
-    for centre, reach in candidates:
+    for centre, reach in zip(starts[likely], reaches[likely]):
         if new and _within(centres, radii, centre):
             continue  # inside a ring found by this pass (the others' are no candidates)
-        u, v = int(centre[0] + 0.5), int(centre[1] + 0.5)
-        if not (0 <= u < width and 0 <= v < height) or grey[v, u] <= threshold:
-            continue  # rays start in the white centre
-        if not _plausible(grey, centre, reach, threshold, detector.ratio):
-            continue
-        ring = _measure(detector, grey, centre, reach, threshold)
+        ring = _measure(detector, grey, centre, float(reach), threshold)
         if ring is None:
             continue
         new.append(ring)
@@ -143,23 +143,56 @@ def occluded_rings(
 # -- candidates -------------------------------------------------------------------------------------
 
 
-def _plausible(grey: np.ndarray, centre: np.ndarray, reach: float, threshold: float, ratio: float) -> bool:
-    """Whether :data:`_PLAUSIBLE_RAYS` of 16 rays cross light, dark, light at radii of about the ratio.
+def _plausible(
+    grey: np.ndarray, centres: np.ndarray, reaches: np.ndarray, threshold: float, ratio: float
+) -> np.ndarray:
+    """:func:`_plausible_reach` on the candidates in groups of about the same reach (the longest sets the cost)."""
+    plausible = np.zeros(len(centres), bool)
+    order = np.argsort(reaches)
+    for group in np.array_split(order, max(len(order) // 16, 1)):
+        plausible[group] = _plausible_reach(grey, centres[group], reaches[group], threshold, ratio)
+    return plausible
 
-    At the nearest pixels, every other step: a cheap test before the measurement (a texture's blob fails).
+
+def _plausible_reach(
+    grey: np.ndarray, centres: np.ndarray, reaches: np.ndarray, threshold: float, ratio: float
+) -> np.ndarray:
+    """Which candidates (centres (k, 2), ray reaches (k,) [px]) look like rings: a cheap test, all at once.
+
+    A light centre, and :data:`_PLAUSIBLE_RAYS` of 32 rays that cross light, dark, light (at the nearest
+    pixels, every pixel along them) with inner and outer crossings at about the ratio and the outer
+    ones within 35 % of their median (a ring tilted 50 degrees spans 0.64-1 of its largest radius): a
+    texture's blob mostly fails.
     """
     height, width = grey.shape
-    steps = np.arange(0.0, reach, 2 * _STEP_PX)
-    x = np.clip(np.rint(centre[0] + _DIRECTIONS[::4, :1] * steps).astype(np.intp), 0, width - 1)
-    y = np.clip(np.rint(centre[1] + _DIRECTIONS[::4, 1:] * steps).astype(np.intp), 0, height - 1)
-    light = grey[y, x] > threshold
+    inside = (centres[:, 0] >= 0) & (centres[:, 1] >= 0) & (centres[:, 0] <= width - 1) & (centres[:, 1] <= height - 1)
+    middle = grey[np.clip(np.rint(centres[:, 1]).astype(np.intp), 0, height - 1),
+                  np.clip(np.rint(centres[:, 0]).astype(np.intp), 0, width - 1)]  # fmt: skip
+    chosen = np.flatnonzero(inside & (middle > threshold))  # rays start in the white centre
+    plausible = np.zeros(len(centres), bool)
+    if not len(chosen):
+        return plausible
+    centres, reaches = centres[chosen], reaches[chosen]
+    steps = np.arange(0.0, float(reaches.max()), 2 * _STEP_PX)
+    x = np.rint(centres[:, 0, None, None] + _DIRECTIONS[None, ::2, :1] * steps).astype(np.intp)  # (k, 32, S)
+    y = np.rint(centres[:, 1, None, None] + _DIRECTIONS[None, ::2, 1:] * steps).astype(np.intp)
+    light = grey[np.clip(y, 0, height - 1), np.clip(x, 0, width - 1)] > threshold
+    beyond = steps[None, None] >= reaches[:, None, None]
+    light |= beyond  # past its reach a ray reads light: no crossing into the dark there
     columns = np.arange(len(steps))
-    first_light, lit = _first(light)
-    inner, has_inner = _first(~light & (columns > first_light[:, None]))
-    outer, has_outer = _first(light & (columns > inner[:, None]))
+    first_light, lit = np.argmax(light, axis=2), light.any(axis=2)
+    dark_after = ~light & (columns > first_light[..., None])
+    inner, has_inner = np.argmax(dark_after, axis=2), dark_after.any(axis=2)
+    light_after = light & ~beyond & (columns > inner[..., None])
+    outer, has_outer = np.argmax(light_after, axis=2), light_after.any(axis=2)
     with np.errstate(divide="ignore", invalid="ignore"):
-        close = np.abs(inner / np.maximum(outer, 1) / ratio - 1.0) <= 0.5
-    return int(np.sum(lit & has_inner & has_outer & close)) >= _PLAUSIBLE_RAYS
+        close = lit & has_inner & has_outer & (np.abs(inner / np.maximum(outer, 1) / ratio - 1.0) <= 0.5)
+        many = close.sum(axis=1) >= _PLAUSIBLE_RAYS
+        typical = np.array([np.median(row[hit]) for row, hit in zip(outer[many], close[many])])
+    plausible[chosen[many]] = (close[many] & (np.abs(outer[many] / typical[:, None] - 1.0) <= 0.35)).sum(
+        axis=1
+    ) >= _PLAUSIBLE_RAYS
+    return plausible
 
 
 def _within(centres: np.ndarray, radii: np.ndarray, point: np.ndarray) -> bool:
@@ -504,7 +537,7 @@ def _measure(
         with np.errstate(divide="ignore", invalid="ignore"):
             ratios = radii[1] / radii[0]
         both = valid[0] & valid[1] & (np.abs(ratios / detector.ratio - 1.0) <= 2.0 * options.ratio_tolerance)
-        if both.sum() < _MIN_POINTS:
+        if both.sum() < _MIN_BOTH:
             return None
         ring_dark = float(np.median(dark[:, both]))
         ring_light = float(np.median(bright[:, both]))

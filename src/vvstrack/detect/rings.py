@@ -67,7 +67,9 @@ class RingDetectorOptions:
         max_shape_mismatch: largest difference of the two ellipses' axis ratios (concentric circles on
             one plane have nearly the same).
         occluded: whether the full search also measures rings partly covered by an occluder from the
-            arcs of their edges it sees (:mod:`.arcs`; a pass over what the other stages left).
+            arcs of their edges it sees (:mod:`.arcs`; a pass over what the other stages left). Off by
+            default: on cluttered real photos its candidates cost 2-4 times the rest of the search
+            (bench/detector.py), which would break the full search's budget beside ArUco.
     """
 
     min_diameter_px: float = 20.0
@@ -78,7 +80,7 @@ class RingDetectorOptions:
     min_edge_fraction: float = 0.75
     max_offcentre: float = 0.1
     max_shape_mismatch: float = 0.2
-    occluded: bool = True
+    occluded: bool = False
 
     def __post_init__(self) -> None:
         if not self.min_diameter_px >= 6:
