@@ -2,26 +2,30 @@
 
 A hand on a drawer or a forearm crossing a ring leaves neither a dark region with one elliptical hole
 (the normal candidates) nor edges all round (the core's measurement needs three quarters of its rays).
-This pass runs on what the normal search left, in one findContours of its segmentation level:
+This pass (``RingDetectorOptions(occluded=True)``; off by default, see its cost in bench/detector.py)
+runs at the end of the full search on what the other stages left, in one findContours of the search
+level:
 
-1. **Candidates**: the light holes of dark regions (the white centre, whole or cut by a dark
-   occluder: its centroid lies in it) and the dark regions of a ring's size (the band cut open by a
-   bright occluder: a "C", whose outer arc a robust ellipse fit of its outline finds).
-2. **Rays** from the candidate's centre, at full resolution: on each, the first light-to-dark crossing
-   is the inner edge, the next dark-to-light one the outer edge, each then located to sub-pixel
-   precision at the local mid-grey of its own profile (as the core does). A ray whose dark or light
-   level is not the ring's (the medians over the rays) or whose contrast is too low sees the occluder:
-   it is covered.
+1. **Candidates**: the light holes of dark regions with dark around them (the white centre, whole or
+   cut by a dark occluder: its centroid lies in it), and non-convex dark regions without a hole that
+   are light at their smallest enclosing circle's centre (the band cut open by a bright occluder: a
+   "C"); screened all at once by a few rays at the nearest pixels (:func:`_plausible`).
+2. **Rays** from the candidate's centre, at full resolution, in two passes: on each, the first
+   light-to-dark crossing is the inner edge, the next dark-to-light one the outer edge; the first pass
+   places them at their window's mid-grey, the second by the profile's integral between the ring's
+   own levels (:func:`_edges`: no locking to the pixel grid). A ray whose dark or light level is not
+   the ring's (the medians over the rays) or whose contrast is too low sees the occluder: covered.
 3. **Arcs**: each edge's ellipse is fitted robustly to the seen points (5-point conics on contiguous
-   stretches of rays, the one most points agree with, refined by least squares), then every point
-   within :data:`_GUARD_PX` of a covered or rejected ray is dropped (where the occluder's own blurred
-   edge meets the ring, a crossing is pulled without being an outlier), and the ellipses are fitted
-   again on what is left.
+   stretches of rays, the one most points agree with, refined by least squares), every point within
+   :data:`_GUARD_PX` of a covered or rejected ray dropped (where the occluder's own blurred edge meets
+   the ring, a crossing is pulled without being an outlier), the blur's shrinking of curved edges
+   undone, and the ellipses fitted again on what is left (:func:`_arcs`).
 4. **Tests**: the normal ones (fit residual, inner/outer ratio, concentricity, shape) on the seen arcs,
-   each edge seen over at least :data:`_MIN_ARC_DEG`, and the centre (the projective centre of the two
-   conics, as for a whole ring) known to :data:`_MAX_CENTRE_STD_PX`: its covariance is the edge
-   points' noise (estimated from the fit's residuals) propagated through the fits and the centre by
-   a numerical Jacobian, so it grows as the arcs shorten (:attr:`Detections.centre_covariance`).
+   each edge seen over at least :data:`_MIN_ARC_DEG`, residuals within the image's noise
+   (:data:`_MAX_FIT_NOISE`, :data:`_MAX_FIT_SPREAD`), and the centre known to
+   :data:`_MAX_CENTRE_STD_PX`: both edges are fitted at once as the images of concentric circles
+   (:func:`_concentric`), whose centre's covariance grows as the arcs shorten
+   (:attr:`Detections.centre_covariance`).
 
 The covered share reported is the part of the outer edge's angle (about the ellipse, in the ring's own
 parametrisation) not used (:attr:`Detections.covered`).
@@ -82,8 +86,6 @@ _MIN_RELATIVE_NOISE = 0.005
 #: Fewest of 32 rays crossing the ring's pattern for a candidate to be measured: the occluded rings of
 #: tests/test_occlusion_rings.py show 17-25, six in seven of the real photos' background blobs under 12.
 _PLAUSIBLE_RAYS = 12
-#: Contour points within this of a contour's robust ellipse are on it [search-level px].
-_CONTOUR_FIT_PX = 1.0
 #: Standard deviation added to every centre's, per axis [px]: what the edges' noise does not explain
 #: (the image's own edge errors, the choice of rays), as rings measured whole show (their centres'
 #: RMS error is 0.02-0.05 px in tests/test_ring_search.py); the Monte Carlo of
@@ -215,8 +217,8 @@ def _candidates(
     occluder that cut it). Bands: dark
     regions of a ring's size without a hole whose outline is not convex (solidity, area over the convex
     hull's, below :data:`_MAX_SOLIDITY`: a band cut open is a "C", a texture's blob mostly convex) and
-    light at the centre of its smallest enclosing circle, the centre of the ellipse most of the outline
-    follows. None whose centroid lies in a found ring
+    light at the centre of its smallest enclosing circle (a "C" of over 180 degrees: the circle is about
+    the outer edge), that centre. None whose centroid lies in a found ring
     (``found`` (k, 2) centres and their ``radii`` (k,) [px]). Rings up to 8 times the smallest
     diameter are sought (the rays' reach stays bounded).
     """
@@ -273,23 +275,6 @@ def _candidates(
         ):
             bands.append((np.array([u, v]) * scale, 1.4 * (radius + 1.0) * scale))
     return holes + bands
-
-
-def _contour_ellipse(points: np.ndarray) -> tuple[np.ndarray, float] | None:
-    """Centre and semi-major axis of the ellipse most of a contour's points lie on, if it covers a third of it."""
-    if len(points) > 48:
-        points = points[np.linspace(0, len(points) - 1, 48).round().astype(int)]
-    conic, on = _robust_conic(
-        points[:, 0], points[:, 1], np.ones(len(points), bool), _CONTOUR_FIT_PX, 2 * _CONTOUR_FIT_PX
-    )
-    if conic is None or on.sum() < 8:
-        return None
-    centre, axes, angle = ellipses_from_conics(conic[None])
-    if not np.all(np.isfinite(axes)) or axes[0, 1] < 0.3 * axes[0, 0]:
-        return None
-    if _seen_angle(points[on], centre[0], axes[0], angle[0]) < math.radians(120.0):
-        return None
-    return centre[0], float(axes[0, 0])
 
 
 # -- geometry ---------------------------------------------------------------------------------------
