@@ -112,7 +112,7 @@ def grow(
         columns, samples, free, options = link_options(ctx, rings, rows, q, group, sampled)
         # an assignment of too few rings to over-determine what they newly observe is never named, nor a
         # rival of one that is (a rival names as many): not solved
-        options = [option for option in options if 2 * option[0] > undetermined]
+        options = [option for option in options if rules.over_determines(2 * option[0] - undetermined)]
         trials = (applied(option, group, columns, samples, free, rows, q) for option in options[:LINK_OPTIONS])
         fits, spent = fit_trials(ctx, rings, trials, group.markers)  # the best distinct assignments
         solves += spent
