@@ -33,6 +33,7 @@ import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
 import vvstrack as vt  # noqa: E402
+from detector import with_tags  # noqa: E402  (bench/detector.py: ArUco tags of a ring's size)
 from vvstrack.data import load_printer  # noqa: E402
 from vvstrack.rotations import matrix_from_rotation_vector, quaternion_xyzw_from_matrix  # noqa: E402
 from vvstrack.sim.scenario import oblique_view  # noqa: E402
@@ -83,14 +84,17 @@ def demo_frames(
     return frames, "MuJoCo renders"
 
 
-def cabinet_frames(sensor: SensorModel | None) -> tuple[vt.ArticulatedModel, vt.Camera, list[np.ndarray], np.ndarray]:
-    """The cabinet at 800 x 600, swaying so that rings leave the image; the frames and rings seen in each."""
+def cabinet_frames(
+    sensor: SensorModel | None,
+) -> tuple[vt.ArticulatedModel, vt.Camera, list[np.ndarray], np.ndarray, list[np.ndarray]]:
+    """The cabinet at 800 x 600, swaying so that rings leave the image; the frames, the rings seen in each,
+    and for ArUco the same frames with a tag of each seen ring's size in its place (the same camera model)."""
     model = vt.ArticulatedModel.from_markers_file(CABINET)
     camera = vt.Camera(700.0, 700.0, 399.5, 299.5, 800, 600)
     rng = np.random.default_rng(1)
     body_in_base = np.linalg.inv(model.base_frame)[:3, :3]
     front = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, -1.0], [-1.0, 0.0, 0.0]])
-    frames, seen = [], []
+    frames, seen, tagged = [], [], []
     for k in range(FRAMES):
         t = k / 30.0
         q = model.initial_guess.copy()
@@ -104,7 +108,11 @@ def cabinet_frames(sensor: SensorModel | None) -> tuple[vt.ArticulatedModel, vt.
         facing = np.einsum("ij,ij->i", model.marker_normals(q), model.marker_positions(q)) < 0
         inside = np.all((pixels > 25) & (pixels < [camera.width - 25, camera.height - 25]), axis=1)
         seen.append(int((facing & inside).sum()))
-    return model, camera, frames, np.array(seen)
+        depth = model.marker_positions(q)[:, 2]
+        sizes = camera.fx * np.array([m.outer_diameter for m in model.markers]) / depth
+        tags = with_tags(np.full((camera.height, camera.width), 128.0), pixels[facing], sizes[facing])
+        tagged.append(_through(sensor, render_rings(camera, [], background=tags, blur_px=0.0, noise=0.0), rng))
+    return model, camera, frames, np.array(seen), tagged
 
 
 def track(model: vt.ArticulatedModel, camera: vt.Camera, frames: list[np.ndarray]) -> tuple[np.ndarray, list]:
@@ -149,7 +157,7 @@ def main() -> None:
     print(f"  {ok} of {len(frames)} frames ok; Tracker.process / ArUco (medians): "
           f"{np.median(second) / np.median(peer):.2f}")  # fmt: skip
 
-    cabinet, cabinet_camera, cabinet_images, seen = cabinet_frames(sensor)
+    cabinet, cabinet_camera, cabinet_images, seen, tagged = cabinet_frames(sensor)
     first, _ = track(cabinet, cabinet_camera, cabinet_images)
     second, _ = track(cabinet, cabinet_camera, cabinet_images)
     full = seen == len(cabinet.markers)
@@ -157,8 +165,19 @@ def main() -> None:
     report("cabinet, second pass (a new Tracker)", second)
     report(f"  frames with every ring in view ({int(full.sum())})", second[full])
     report(f"  frames with rings out of view ({int((~full).sum())})", second[~full])
+    tags = []
+    for frame in tagged:
+        start = time.thread_time()
+        aruco.detectMarkers(frame)
+        tags.append(time.thread_time() - start)
+    tags = np.array(tags)
+    report("peer: cv2.aruco, the same frames with tags", tags)
+    p99 = np.percentile(second, 99)
+    print(f"  Tracker.process / ArUco's mean on these frames: mean {np.mean(second) / np.mean(tags):.2f}, "
+          f"99th percentile {p99 / np.mean(tags):.2f} ({1e3 * p99:.2f} ms)")  # fmt: skip
     ratio = np.mean(second[~full]) / np.mean(second[full])
-    print(f"targets: >= 2000 frames/s on the demo; missing rings <= 1.5 x (mean): now {ratio:.2f} x")
+    print(f"targets: >= 2000 frames/s on the demo; missing rings <= 1.5 x (mean): now {ratio:.2f} x; "
+          "on the cabinet mean <= 0.5 x and 99th percentile <= 1.5 x ArUco's mean")  # fmt: skip
 
 
 if __name__ == "__main__":
