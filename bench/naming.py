@@ -7,10 +7,13 @@
   far arm goes behind the chest, its joints uniform in +-0.5 rad: for ``--frames`` random poses (measured
   without rendering, only the rings the model's own geometry leaves in view), the search with a 1 s budget:
   named right (``ok``, no ring named wrongly), ``ok`` with a wrong name, ``lost``; the share of the rings in
-  view named; CPU time per search; the process's peak resident memory.
+  view named; CPU time per search (median, 95th percentile, worst); the process's peak resident memory.
+- The same on two published human-scale URDFs (example-robot-data, ``tests/real_models.py``) for
+  ``--published`` random poses each: the ISB human (36 joints) with 48 rings and Talos (32 joints, 12
+  mimic gripper joints) with 100, facing the camera turned by up to 0.4 rad, joints +-0.4 rad.
 
 The printer's six rings are the peer in the same run (its search on the demo's view). Run:
-``python bench/naming.py [--frames N] [--seed S]``.
+``python bench/naming.py [--frames N] [--seed S] [--published N]``.
 """
 
 from __future__ import annotations
@@ -28,6 +31,7 @@ import tempfile  # noqa: E402
 import time  # noqa: E402
 from collections import Counter  # noqa: E402
 from pathlib import Path  # noqa: E402
+from typing import Callable  # noqa: E402
 
 import numpy as np  # noqa: E402
 
@@ -39,6 +43,7 @@ from vvstrack.sim.scenario import oblique_view  # noqa: E402
 from vvstrack.sim.synthetic import measure_rings, model_rings, render_rings  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).parent.parent))
+from tests import real_models  # noqa: E402
 from tests.humanoid import (  # noqa: E402
     boxman_configuration,
     humanoid_configuration,
@@ -75,16 +80,22 @@ def search(model: vt.ArticulatedModel, camera: vt.Camera, q: np.ndarray, budget:
     return elapsed, association, wrong, len(detections)
 
 
-def humanoid(frames: int, peer: float, seed: int = 2) -> None:
-    """The 61-ring humanoid's start-up naming over ``frames`` random poses drawn with ``seed``."""
-    model = vt.ArticulatedModel.from_markers_file(write_humanoid(Path(tempfile.mkdtemp(prefix="vvstrack-humanoid-"))))
-    camera = vt.Camera(1300.0, 1300.0, 639.5, 479.5, 1280, 960)
+def startup(
+    label: str,
+    model: vt.ArticulatedModel,
+    camera: vt.Camera,
+    configuration: Callable[[np.random.Generator], np.ndarray],
+    frames: int,
+    peer: float,
+    seed: int,
+) -> None:
+    """The start-up naming over ``frames`` random poses drawn with ``seed``: outcomes and CPU time per search."""
     associator = Associator(model, camera, budget_s=HUMANOID_BUDGET, max_hypotheses=10**6)
     rng = np.random.default_rng(seed)
     outcomes: Counter[str] = Counter()
     times, shares, turns = [], [], []
     for _ in range(frames):
-        q = humanoid_configuration(model, rng)
+        q = configuration(rng)
         seen = marker_visibility(model, camera, q).visible
         detections, truth = measure_rings(model, camera, q, rng, hidden=lambda i, seen=seen: not seen[i])
         normals = model.marker_normals(q)[[model.marker_names.index(name) for name in truth]]
@@ -99,13 +110,14 @@ def humanoid(frames: int, peer: float, seed: int = 2) -> None:
         outcomes["ok, a ring named wrongly" if wrong else "right" if found.status == "ok" else str(found.status)] += 1
         if found.status == "ok" and not wrong:
             shares.append(named / len(truth))
-    print(f"humanoid (61 rings, 32 joints), {frames} random poses (seed {seed}), "
-          f"{1e3 * HUMANOID_BUDGET:.0f} ms budget: {dict(outcomes)}")  # fmt: skip
+    print(f"{label}, {frames} random poses (seed {seed}), {1e3 * HUMANOID_BUDGET:.0f} ms budget: {dict(outcomes)}")
     if shares:
         print(f"  rings in view named when right: median {100 * np.median(shares):.0f} %, "
               f"least {100 * min(shares):.0f} %")  # fmt: skip
-    print(f"  CPU per search: median {1e3 * np.median(times):.0f} ms ({np.median(times) / peer:.0f} x the printer's), "
-          f"most {1e3 * max(times):.0f} ms, {np.mean(np.array(times) <= 1.0):.0%} within 1 s")  # fmt: skip
+    median, p95 = np.percentile(times, [50, 95])
+    within = np.mean(np.array(times) <= 1.0)
+    print(f"  CPU per search: median {1e3 * median:.0f} ms ({median / peer:.0f} x the printer's), 95th percentile "
+          f"{1e3 * p95:.0f} ms, worst {1e3 * max(times):.0f} ms, {within:.0%} within 1 s")  # fmt: skip
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KiB on Linux
     print(f"  peak resident memory of this whole process: {peak:.0f} MB")
     tolerance = associator.normal_tolerance_deg
@@ -113,10 +125,32 @@ def humanoid(frames: int, peer: float, seed: int = 2) -> None:
           f"largest {max(turns):.1f} deg (the naming's tolerance: {tolerance:.0f} deg)")  # fmt: skip
 
 
+def humanoid(frames: int, peer: float, seed: int = 2) -> None:
+    """The 61-ring humanoid's start-up naming over ``frames`` random poses drawn with ``seed``."""
+    model = vt.ArticulatedModel.from_markers_file(write_humanoid(Path(tempfile.mkdtemp(prefix="vvstrack-humanoid-"))))
+    camera = vt.Camera(1300.0, 1300.0, 639.5, 479.5, 1280, 960)
+    startup("humanoid (61 rings, 32 joints)", model, camera, lambda rng: humanoid_configuration(model, rng), frames,
+            peer, seed)  # fmt: skip
+
+
+def published(frames: int, peer: float, seed: int) -> None:
+    """The start-up naming on published human-scale URDFs (example-robot-data) with layouts of our own."""
+    if real_models.robot_data() is None:
+        print(f"published models skipped: {real_models.MISSING}")
+        return
+    for name, rings in (("human", 48), ("talos", 100)):
+        model = real_models.load(Path(tempfile.mkdtemp(prefix=f"vvstrack-{name}-")), name, rings)
+        label = f"{name} ({rings} rings, {len(model.joint_names)} joints, {len(model.mimic_joints)} mimic)"
+        startup(label, model, real_models.MODELS[name].camera,
+                lambda rng, model=model, name=name: real_models.facing_configuration(model, name, rng), frames, peer,
+                seed)  # fmt: skip
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=50, help="random poses of the 61-ring humanoid")
     parser.add_argument("--seed", type=int, default=2, help="the seed of the humanoid's random poses")
+    parser.add_argument("--published", type=int, default=200, help="random poses of each published model (0: none)")
     arguments = parser.parse_args()
     frames = arguments.frames
     printer, xtion = load_printer()
@@ -146,6 +180,8 @@ def main() -> None:
         outcomes["wrong" if wrong else "right" if found.status == "ok" and named == seen else str(found.status)] += 1
     print(f"{STATISTICS} more poses with a {1e3 * LARGER:.0f} ms budget: {dict(outcomes)}")
     humanoid(frames, peer, arguments.seed)
+    if arguments.published:
+        published(arguments.published, peer, arguments.seed)
 
 
 if __name__ == "__main__":
