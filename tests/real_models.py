@@ -10,9 +10,10 @@ gripper joints. :data:`MODELS` names the two human-scale ones used here:
 - ``talos``: PAL's Talos humanoid (``talos_full_v2.urdf``): 44 joints, 24 of them gripper joints that mimic others;
   z up, x forward.
 
-:func:`write_layout` puts ``rings`` identical rings on the links' surfaces (where a flat ring fits, as
-``vvstrack init`` samples them), spread over the links round-robin so that every link with room gets
-some, and writes a markers file declared exact (the simulated rings are where the file says).
+:func:`write_layout` puts ``rings`` identical rings on the links' meshes, as stickers on the faces a
+camera in front of the model sees, spread over the links (six on the root link, one on every other link
+with a surface, the rest by area), no two overlapping (:func:`vvstrack.design.far_enough`), and writes
+a markers file declared exact (the simulated rings are where the file says).
 :func:`facing_configuration` draws a pose in front of the camera.
 """
 
@@ -27,6 +28,7 @@ import pinocchio as pin
 import yaml
 
 import vvstrack as vt
+from vvstrack.design import far_enough
 from vvstrack.geometry import marker_visibility
 from vvstrack.model import Marker
 from vvstrack.rotations import quaternion_xyzw_from_matrix
@@ -143,14 +145,26 @@ def write_layout(folder: Path, name: str, rings: int, diameter: float = 0.04, on
     everywhere = probe.with_markers(candidates)
     q = facing_configuration(everywhere, name, np.random.default_rng(0), spread=0.0, turn=0.0)
     seen = marker_visibility(everywhere, spec.camera, q).visible  # where a camera in front sees them
-    markers = []
+    where = everywhere.marker_positions(q)
+    chosen: list[int] = []  # no two rings overlap, on one link or on neighbours (a gripper's links)
     for link, count in sorted(counts.items()):
         mine = [k for k, c in enumerate(candidates) if c.link == link]
         pool = [k for k in mine if seen[k]] if sum(seen[k] for k in mine) >= count else mine
-        for k in _farthest_first(np.array([candidates[k].position for k in pool]), count):
-            c = candidates[pool[k]]
-            markers.append({"name": f"r{len(markers)}", "link": link, "xyz": [round(float(v), 5) for v in c.position],
-                            "normal": [round(float(v), 5) for v in c.normal]})  # fmt: skip
+        taken = 0
+        for k in (pool[i] for i in _farthest_first(where[pool], len(pool))):
+            if taken < count and (not chosen or far_enough(where[[k]], where[chosen], diameter).all()):
+                chosen.append(k)
+                taken += 1
+    rest = sorted((k for k in range(len(candidates)) if k not in chosen), key=lambda k: not seen[k])
+    for k in rest:  # what crowded links could not take, elsewhere (rings in view first)
+        if len(chosen) < rings and far_enough(where[[k]], where[chosen], diameter).all():
+            chosen.append(k)
+    assert len(chosen) == rings, f"{name}: room for {len(chosen)} rings of {diameter} m"
+    markers = [
+        {"name": f"r{i}", "link": candidates[k].link, "xyz": [round(float(v), 5) for v in candidates[k].position],
+         "normal": [round(float(v), 5) for v in candidates[k].normal]}
+        for i, k in enumerate(chosen)
+    ]  # fmt: skip
     document = {
         "urdf": str(urdf),
         "package_paths": {"example-robot-data": str(root_folder)},
