@@ -21,8 +21,8 @@ from tests.conftest import PRINTER_MARKERS, random_oblique_view  # noqa: E402
 from tests.deep_chain import CAMERA, deep_chain_motion, write_deep_chain  # noqa: E402
 
 import vvstrack as vt  # noqa: E402
-from vvstrack.associate import Associator  # noqa: E402
 from vvstrack.geometry import marker_visibility  # noqa: E402
+from vvstrack.naming import Associator  # noqa: E402
 from vvstrack.sim.synthetic import measure_rings, ring_detections  # noqa: E402
 
 

@@ -33,7 +33,7 @@ from vvstrack.sim.synthetic import model_rings, render_rings
 sys.path.insert(0, str(Path(__file__).parent.parent))
 from tests.humanoid import humanoid_configuration, write_humanoid  # noqa: E402
 
-from vvstrack.associate import Associator  # noqa: E402
+from vvstrack.naming import Associator  # noqa: E402
 
 FRAMES = 200
 

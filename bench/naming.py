@@ -36,9 +36,9 @@ from typing import Callable  # noqa: E402
 import numpy as np  # noqa: E402
 
 import vvstrack as vt  # noqa: E402
-from vvstrack.associate import Associator  # noqa: E402
 from vvstrack.data import load_printer  # noqa: E402
 from vvstrack.geometry import marker_visibility  # noqa: E402
+from vvstrack.naming import Associator  # noqa: E402
 from vvstrack.sim.scenario import oblique_view  # noqa: E402
 from vvstrack.sim.synthetic import measure_rings, model_rings, render_rings  # noqa: E402
 

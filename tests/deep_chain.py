@@ -111,9 +111,9 @@ def track_deep_chain(folder: Path, named: bool, frames: int, seed: int = 1) -> d
     import resource
     import time
 
-    from vvstrack.associate import Associator
     from vvstrack.estimate.bounds import cramer_rao_bound
     from vvstrack.geometry import marker_visibility
+    from vvstrack.naming import Associator
     from vvstrack.sim.synthetic import measure_rings
 
     start = time.process_time()

@@ -99,8 +99,8 @@ def test_the_arms_start_up_search_names_every_ring_in_view_of_each_pose() -> Non
     half behind the upper arm): that must not stop a link from being named.
     """
     from vvstrack.arm_demo import EYE, SEARCH_BUDGET_S, TARGET, UP, arm_motion
-    from vvstrack.associate import Associator
     from vvstrack.geometry import View, marker_visibility
+    from vvstrack.naming import Associator
     from vvstrack.sim.scene import RobotScene
     from vvstrack.sim.synthetic import measure_rings
 

@@ -365,7 +365,7 @@ def test_design_bad_input_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixt
 def test_the_tracker_expects_no_ring_the_drawer_hides(printer: vt.ArticulatedModel, camera: vt.Camera) -> None:
     """Prediction while tracking: a marker hidden by the object's own links is not expected, so a ring seen
     where it would be is not named after it."""
-    from vvstrack.associate import Associator
+    from vvstrack.naming import Associator
 
     model = _ring_above_drawer(printer)
     root_to_base = np.linalg.inv(model.base_frame)

@@ -15,9 +15,9 @@ import numpy as np
 import pytest
 
 import vvstrack as vt
-from vvstrack.associate import Associator
 from vvstrack.estimate.bounds import cramer_rao_bound
 from vvstrack.geometry import marker_visibility
+from vvstrack.naming import Associator
 from vvstrack.sim.synthetic import measure_rings
 
 from .humanoid import HUMANOID_IGNORED, humanoid_configuration, write_humanoid

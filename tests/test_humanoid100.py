@@ -14,9 +14,9 @@ import numpy as np
 import pytest
 
 import vvstrack as vt
-from vvstrack.associate import Associator
 from vvstrack.detect.detections import Detections
 from vvstrack.geometry import marker_visibility
+from vvstrack.naming import Associator
 
 from .humanoid100 import humanoid100_configuration, write_humanoid100
 

@@ -72,7 +72,7 @@ class Tracker:
         estimator: the estimator (default: :class:`vvstrack.Estimator` in converged mode, with the pixel
             noise estimated from the fits).
         detector: ring detector (default: one for the model's rings, with 3D).
-        associator: naming (default: :class:`~vvstrack.associate.Associator` with its defaults).
+        associator: naming (default: :class:`~vvstrack.naming.Associator` with its defaults).
 
     Raises:
         InputError: markers of different types or sizes (one detector serves one ring design), or a
