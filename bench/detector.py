@@ -10,6 +10,10 @@ ring. Thread CPU time, one OpenCV thread, rounds interleaved; the best round of 
 spread of the per-round ratios says how noisy the timing was. The rendered rings' centres are
 checked against their projected truth, the photos' rings counted.
 
+Then motion blur: six rings 22-40 px tilted up to 60 degrees, smeared by 0, 5, 10 and 15 px along a
+random direction per frame before the sensor's noise; recall, worst and RMS centre error against the
+projected centres (the middle of the exposure), false positives, and the full search's time per frame.
+
 Then partial occlusion: the held-out scenes of ``tests/test_occlusion_rings.py`` (nine rings each under
 an occluder covering 0-25, 25-45, 45-60 % of it); recall, worst and RMS error, false positives, and the
 full search's time with and without the occlusion pass beside ArUco (``--occlusion-only``).
@@ -41,7 +45,14 @@ import vvstrack as vt  # noqa: E402
 from vvstrack.data import load_printer  # noqa: E402
 from vvstrack.detect import RingDetector, RingDetectorOptions  # noqa: E402
 from vvstrack.sim.scenario import oblique_view  # noqa: E402
-from vvstrack.sim.synthetic import facing_ring, model_rings, render_rings, ring_grid, smooth_texture  # noqa: E402
+from vvstrack.sim.synthetic import (  # noqa: E402
+    blurred_exposure,
+    facing_ring,
+    model_rings,
+    render_rings,
+    ring_grid,
+    smooth_texture,
+)
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from tests.test_occlusion_rings import occluded_scene  # noqa: E402
@@ -261,6 +272,45 @@ def tracking_sequence(frames: int, passes: int) -> None:
           f"with some out of view {ours[missing].mean():.3f} ms")  # fmt: skip
 
 
+def blurred_scenes(trials: int) -> None:
+    """Motion blur (issue 28): the full search on rings smeared along one direction per frame.
+
+    Six rings 22-40 px across, tilted 0-60 degrees from face-on, on the paper's 640 x 480 camera; each
+    frame smeared by an exact box of 0, 5, 10 or 15 px along a random direction, then the sensor's noise
+    of 2 grey levels (:func:`vvstrack.sim.synthetic.blurred_exposure`); the truth is each ring's projected
+    centre (the middle of the exposure). Prints recall, worst and RMS centre error, false positives (a
+    detection 2 px or more from every ring) and the full search's thread CPU time per frame.
+    """
+    camera = vt.Camera(570.3422, 570.3422, 319.5, 239.5, 640, 480)
+    detector = RingDetector(0.4)
+    print(f"motion blur: {trials} frames of six rings 22-40 px, tilted up to 60 degrees, noise 2, full search")
+    print(f"  {'blur px':>8s}{'recall':>8s}{'worst px':>10s}{'RMS px':>8s}{'false':>7s}{'ms':>7s}")
+    for length in (0.0, 5.0, 10.0, 15.0):
+        rng = np.random.default_rng(2800 + int(length))
+        errors, false, spent = [], 0, 0.0
+        for _ in range(trials):
+            rings = []
+            for i in range(6):
+                depth = camera.fx * 0.04 / rng.uniform(22, 40)
+                u, v = 110 + (i % 3) * 210 + rng.uniform(-15, 15), 130 + (i // 3) * 220 + rng.uniform(-15, 15)
+                rings.append(facing_ring(camera, u, v, depth, rng.uniform(0, 60), rng.uniform(0, 360)))
+            clean = render_rings(camera, rings, blur_px=0.6, noise=0.0)
+            image = blurred_exposure(clean, length, rng.uniform(0, np.pi), 2.0, rng)
+            truth = camera.project(np.array([ring.centre for ring in rings]))
+            start = time.thread_time()
+            found = detector.detect(image)
+            spent += time.thread_time() - start
+            if len(found):
+                nearest = np.linalg.norm(found.centres[:, None] - truth[None], axis=2).min(axis=1)
+                false += int(np.sum(nearest > 2.0))
+                errors.extend(nearest[nearest <= 2.0])
+        errors = np.array(errors)
+        rms = np.sqrt(np.mean(errors**2)) if len(errors) else float("nan")
+        print(f"  {length:8.0f}{len(errors) / (6 * trials):8.3f}{errors.max(initial=0):10.3f}{rms:8.3f}{false:7d}"
+              f"{1e3 * spent / trials:7.2f}")  # fmt: skip
+    print("  targets at 15 px: recall >= 0.9, worst <= 0.5 px, no false positive")
+
+
 def occluded_scenes(per_band: int, repeats: int) -> None:
     """Partial occlusion (issue 28): the full search on rings each crossed by an occluder.
 
@@ -389,12 +439,18 @@ if __name__ == "__main__":
     parser.add_argument("--scenes-only", action="store_true", help="only the issue-28 table")
     parser.add_argument("--occlusion-only", action="store_true", help="only the partial-occlusion table")
     parser.add_argument("--occlusion-frames", type=int, default=4, help="frames per occlusion band")
+    parser.add_argument("--blur-only", action="store_true", help="only the motion-blur table")
+    parser.add_argument("--blur-frames", type=int, default=30, help="frames per blur length")
     arguments = parser.parse_args()
     if arguments.occlusion_only:
         occluded_scenes(arguments.occlusion_frames, arguments.repeats)
         raise SystemExit
+    if arguments.blur_only:
+        blurred_scenes(arguments.blur_frames)
+        raise SystemExit
     noisy_scenes(arguments.rounds, arguments.repeats)
     if not arguments.scenes_only:
         occluded_scenes(arguments.occlusion_frames, arguments.repeats)
+        blurred_scenes(arguments.blur_frames)
         tracking_sequence(120, 3)
         main()

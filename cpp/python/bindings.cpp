@@ -549,6 +549,43 @@ NB_MODULE(_core, m) {
       "Measure and test candidate rings: (centres, outer, inner, quality, thresholds, blur, edge radii (k, 2R), ok, "
       "outer_n, inner_n).");
   m.def(
+      "measure_blurred_rings",
+      [](nb::ndarray<const std::uint8_t, nb::device::cpu> image, const RowMatrix& centres,
+         const Array& outer, const Array& inner, int passes,
+         std::tuple<double, double, double, double, double, double, double, double> thresholds,
+         const vvstrack::Camera* camera) {
+        const int channels = image.ndim() == 3 ? static_cast<int>(image.shape(2)) : 1;
+        if (!(image.ndim() == 2 || (image.ndim() == 3 && (channels == 3 || channels == 4))) || image.stride(image.ndim() - 1) != 1 ||
+            (image.ndim() == 3 && image.stride(1) != channels))
+          throw std::invalid_argument("measure_blurred_rings: expected an H x W grey or H x W x 3|4 BGR(A) image, rows contiguous");
+        vvstrack::GreyImage grey{image.data(), static_cast<int>(image.shape(0)), static_cast<int>(image.shape(1)),
+                                 static_cast<std::ptrdiff_t>(image.stride(0)), channels};
+        if (grey.height < 2 || grey.width < 2) throw std::invalid_argument("measure_blurred_rings: image too small");
+        vvstrack::RingOptions options;
+        std::tie(options.ratio, options.max_diameter_px, options.ratio_tolerance, options.max_fit_error,
+                 options.min_contrast, options.min_edge_fraction, options.max_offcentre, options.max_shape_mismatch) =
+            thresholds;
+        const auto o = conics_from(outer), i = conics_from(inner);
+        if (centres.cols() != 2 || o.size() != static_cast<std::size_t>(centres.rows()) || i.size() != o.size())
+          throw std::invalid_argument("measure_blurred_rings: inconsistent sizes");
+        vvstrack::BlurredRingMeasurement out;
+        {
+          nb::gil_scoped_release release;
+          vvstrack::measure_blurred_rings(grey, centres, o, i, passes, options, camera, out);
+        }
+        Eigen::Matrix<bool, Eigen::Dynamic, 1> ok(out.ok.size());
+        for (std::size_t r = 0; r < out.ok.size(); ++r) ok[r] = out.ok[r];
+        return nb::make_tuple(owned(std::move(out.centres)), owned(stack_of(out.outer)), owned(stack_of(out.inner)),
+                              owned(std::move(out.quality)), owned(std::move(out.thresholds)), owned(std::move(out.blur)),
+                              owned(std::move(out.edge_radii)), owned(std::move(ok)), owned(stack_of(out.outer_n)),
+                              owned(stack_of(out.inner_n)), owned(std::move(out.motion)),
+                              owned(std::move(out.tests)));
+      },
+      "image"_a, "centres"_a, "outer"_a, "inner"_a, "passes"_a, "thresholds"_a, "camera"_a.none(),
+      "Measure and test motion-blurred candidate rings: (centres, outer, inner, quality, thresholds, blur, edge "
+      "radii (k, 2R), ok, outer_n, inner_n, motion (k, 2), tests (k, 5): fit, ratio and off-centre over their "
+      "tolerances, opposite ray pairs with both edges outer and inner).");
+  m.def(
       "ellipses_from_conics",
       [](const Array& stack) {
         const auto conics = conics_from(stack);

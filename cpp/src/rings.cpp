@@ -330,6 +330,26 @@ Conic conic_from_moments(const Vec2& centre, double c20, double c11, double c02,
   return C;
 }
 
+/// The ellipses refitted to edge points in undistorted normalised coordinates; the exact centre mapped
+/// back to pixels (kept when that fails).
+void undistorted_fit(const Camera& camera, const double (*x)[kRays], const double (*y)[kRays],
+                     const bool (*valid)[kRays], Conic& outer_n, Conic& inner_n, Vec2& centre) {
+  double xn[2][kRays], yn[2][kRays];
+  for (int edge = 0; edge < 2; ++edge)
+    for (int ray = 0; ray < kRays; ++ray) {
+      const Vec2 n = camera.normalised(Vec2(x[edge][ray], y[edge][ray]));
+      xn[edge][ray] = n.x();
+      yn[edge][ray] = n.y();
+    }
+  for (int edge = 0; edge < 2; ++edge)
+    fit_conic(xn[edge], yn[edge], valid[edge], kRays, 0.5 / camera.fx, 0.0, edge == 0 ? outer_n : inner_n);
+  const Vec2 centre_n = projective_centre(outer_n, inner_n);
+  Vec2 pixel;
+  Eigen::Matrix<double, 2, 3> J;
+  camera.project(Vec3(centre_n.x(), centre_n.y(), 1.0), pixel, J);
+  if (pixel.allFinite()) centre = pixel;
+}
+
 }  // namespace
 
 void ring_candidates(const std::vector<const std::int32_t*>& contours, const std::vector<int>& lengths,
@@ -453,24 +473,335 @@ void measure_rings(const GreyImage& image, const RowMatrix& centres_in, const st
     out.blur[ring] = blur_sum / std::max(count[0], 1);
     out.outer[ring] = conics[0];
     out.inner[ring] = conics[1];
-    if (camera && !camera->distortion_free()) {
-      // the ellipses refitted in undistorted normalised coordinates; the exact centre mapped back
-      double xn[2][kRays], yn[2][kRays];
-      for (int edge = 0; edge < 2; ++edge)
-        for (int ray = 0; ray < kRays; ++ray) {
-          const Vec2 n = camera->normalised(Vec2(edges.x[edge][ray], edges.y[edge][ray]));
-          xn[edge][ray] = n.x();
-          yn[edge][ray] = n.y();
-        }
-      for (int edge = 0; edge < 2; ++edge)
-        fit_conic(xn[edge], yn[edge], edges.valid[edge], kRays, 0.5 / camera->fx, 0.0,
-                  edge == 0 ? out.outer_n[ring] : out.inner_n[ring]);
-      const Vec2 centre_n = projective_centre(out.outer_n[ring], out.inner_n[ring]);
-      Vec2 pixel;
-      Eigen::Matrix<double, 2, 3> J;
-      camera->project(Vec3(centre_n.x(), centre_n.y(), 1.0), pixel, J);
-      if (pixel.allFinite()) centre = pixel;
+    if (camera && !camera->distortion_free())
+      undistorted_fit(*camera, edges.x, edges.y, edges.valid, out.outer_n[ring], out.inner_n[ring], centre);
+    out.centres.row(ring) = centre.transpose();
+  }
+}
+
+}  // namespace vvstrack
+
+// ---------------------------------------------------------------------------------------------------
+// Rings smeared by motion blur (see RingDetector._measure_blurred)
+
+namespace vvstrack {
+
+namespace {
+
+constexpr int kProfile = 96;           // samples per ray of a blurred ring's profile, centre to pad
+constexpr double kProfileStepPx = 0.5; // their spacing, coarser only for rings over 60 px across
+constexpr double kCrossingMargin = 0.1;  // a crossing needs the profile this share of the contrast beyond mid-grey
+constexpr double kHoleContrast = 0.15;   // a smeared white centre must be lighter than the band by this share
+
+/// One blurred ring's edges along the rays (rows 0: outer, 1: inner) and its levels.
+struct BlurredEdges {
+  double x[2][kRays], y[2][kRays], radius[2][kRays], width[2][kRays];
+  bool valid[2][kRays];
+  bool weak[kRays];  ///< inner crossings of a lower grey level (the white centre smeared below the mid-grey)
+  double dark = kNaN, light = kNaN;
+};
+
+/// Linear interpolation of a profile sampled every ``step`` at ``s`` (clamped to its ends).
+double profile_at(const double* profile, int n, double step, double s) {
+  const double f = std::clamp(s / step, 0.0, n - 1.000001);
+  const int j = static_cast<int>(f);
+  return profile[j] + (f - j) * (profile[j + 1] - profile[j]);
+}
+
+/// The edges of a ring blurred along one direction: per ray, the crossings of the ring's own mid-grey
+/// (between the darkest of its band and the lightest of its pad, over all rays) found walking from the
+/// band's darkest point outwards and inwards, and the ramp's width there (contrast / slope); a ray whose
+/// profile does not pass the mid-grey by a margin on both sides has no edge there. Returns false when the
+/// levels are not those of a ring (contrast under ``min_contrast``, too few rays in the image).
+bool blurred_edges(const GreyImage& image, const Vec2& centre, const double* r_outer, const double* r_inner,
+                   double min_contrast, BlurredEdges& edges) {
+  thread_local std::vector<double> profiles;
+  profiles.resize(kRays * kProfile);
+  int n[kRays], darkest[kRays];
+  double step[kRays], band_min[kRays], pad_max[kRays], centre_max[kRays];
+  bool inside[kRays];
+  double lows[kRays], highs[kRays];
+  int m = 0;
+  for (int ray = 0; ray < kRays; ++ray) {
+    const double dx = kDirections.dx[ray], dy = kDirections.dy[ray];
+    const double ro = r_outer[ray], ri = r_inner[ray];
+    for (int edge = 0; edge < 2; ++edge) edges.valid[edge][ray] = false;
+    edges.weak[ray] = false;
+    inside[ray] = false;
+    if (!(ro > ri && ri > 0 && std::isfinite(ro))) continue;
+    const double reach = ro + std::max(0.5 * ro, 4.0);  // over the ring's light pad
+    n[ray] = std::min(kProfile, static_cast<int>(std::ceil(reach / kProfileStepPx)) + 1);
+    step[ray] = reach / (n[ray] - 1);
+    const double x_last = centre.x() + reach * dx, y_last = centre.y() + reach * dy;
+    if (!(x_last >= 0 && y_last >= 0 && x_last < image.width - 1 && y_last < image.height - 1 && centre.x() >= 0 &&
+          centre.y() >= 0 && centre.x() < image.width - 1 && centre.y() < image.height - 1))
+      continue;
+    inside[ray] = true;
+    double* p = &profiles[ray * kProfile];
+    for (int s = 0; s < n[ray]; ++s) p[s] = image.inside(centre.x() + s * step[ray] * dx, centre.y() + s * step[ray] * dy);
+    const int first = std::clamp(static_cast<int>(ri / step[ray]), 1, n[ray] - 2);
+    const int last = std::clamp(static_cast<int>(std::ceil(ro / step[ray])), first, n[ray] - 2);
+    darkest[ray] = first;
+    for (int s = first; s <= last; ++s)
+      if (p[s] < p[darkest[ray]]) darkest[ray] = s;
+    band_min[ray] = p[darkest[ray]];
+    pad_max[ray] = *std::max_element(p + darkest[ray], p + n[ray]);
+    centre_max[ray] = *std::max_element(p, p + darkest[ray] + 1);
+    lows[m] = band_min[ray];
+    highs[m] = pad_max[ray];
+    ++m;
+  }
+  if (m < kRays / 2) return false;
+  // the band's dark and the pad's light are reached where the blur runs along the edges (a quarter of
+  // the rays at least): the darkest and the lightest quartiles' boundaries
+  std::nth_element(lows, lows + m / 4, lows + m);
+  std::nth_element(highs, highs + (3 * m) / 4, highs + m);
+  edges.dark = lows[m / 4];
+  edges.light = highs[(3 * m) / 4];
+  const double contrast = edges.light - edges.dark;
+  if (!(contrast >= min_contrast)) return false;
+  const double mid = 0.5 * (edges.dark + edges.light), margin = kCrossingMargin * contrast;
+  for (int ray = 0; ray < kRays; ++ray) {
+    if (!inside[ray] || !(band_min[ray] <= mid - margin)) continue;
+    const double* p = &profiles[ray * kProfile];
+    const double h = step[ray];
+    for (int edge = 0; edge < 2; ++edge) {
+      // a white centre smeared below the mid-grey everywhere on this ray is still lighter than the band:
+      // its crossing of the mid-grey between the two (the same on the opposite ray of a symmetric ring)
+      // is no edge but keeps the centre of symmetry (kept apart: no size from it)
+      double level = mid;
+      if (edge == 1 && !(centre_max[ray] >= mid + margin)) {
+        if (!(centre_max[ray] - band_min[ray] >= kHoleContrast * contrast)) continue;
+        level = 0.5 * (centre_max[ray] + band_min[ray]);
+        edges.weak[ray] = true;
+      } else if (!((edge == 0 ? pad_max[ray] : centre_max[ray]) >= mid + margin)) {
+        continue;
+      }
+      const int direction = edge == 0 ? 1 : -1;  // outwards to the pad, inwards to the centre
+      int j = darkest[ray];
+      while (j + direction >= 0 && j + direction < n[ray] && p[j + direction] < level) j += direction;
+      const int k = j + direction;
+      if (k < 0 || k >= n[ray]) continue;
+      const double s = h * (j + direction * (level - p[j]) / (p[k] - p[j]));
+      const double slope = direction * (profile_at(p, n[ray], h, s + 1.0) - profile_at(p, n[ray], h, s - 1.0)) / 2.0;
+      if (!(slope > 0) || !(s > 0)) continue;
+      edges.valid[edge][ray] = true;
+      edges.radius[edge][ray] = s;
+      edges.width[edge][ray] = contrast / slope;
     }
+  }
+  return true;
+}
+
+/// The blur covariance S (xx, xy, yy) fitted to the edges' ramp widths: n^T S n = w_n^2 / 12 with w_n the
+/// width along the edge's normal n (from the fitted ellipses, rays from ``origin``). A box of length L
+/// along d gives L^2 d d^T / 12, the optics an isotropic part.
+Eigen::Vector3d blurred_covariance(const BlurredEdges& edges, const Vec2& origin, const Conic* conics) {
+  Eigen::Matrix3d normal = 1e-9 * Eigen::Matrix3d::Identity();
+  Eigen::Vector3d rhs = Eigen::Vector3d::Zero();
+  for (int edge = 0; edge < 2; ++edge) {
+    const Conic& C = conics[edge];
+    for (int ray = 0; ray < kRays; ++ray) {
+      if (!edges.valid[edge][ray] || (edge == 1 && edges.weak[ray])) continue;
+      const double dx = kDirections.dx[ray], dy = kDirections.dy[ray], r = edges.radius[edge][ray];
+      const double x = origin.x() + r * dx, y = origin.y() + r * dy;
+      double gx = C(0, 0) * x + C(0, 1) * y + C(0, 2), gy = C(1, 0) * x + C(1, 1) * y + C(1, 2);
+      const double norm = std::hypot(gx, gy);
+      if (!(norm > 0)) continue;
+      gx /= norm;
+      gy /= norm;
+      const double w = edges.width[edge][ray] * std::abs(gx * dx + gy * dy);
+      const Eigen::Vector3d basis(gx * gx, 2 * gx * gy, gy * gy);
+      normal += basis * basis.transpose();
+      rhs += basis * (w * w / 12.0);
+    }
+  }
+  return normal.partialPivLu().solve(rhs);
+}
+
+/// The centre of symmetry of one edge's crossings. Rays come in opposite pairs from ``centre``; the chord
+/// through c along u of a curve symmetric about e has its midpoint at c + u u^T (e - c) (exact for a
+/// circle, nearly so for an ellipse: the passes iterate to the fixed point, where every chord through e
+/// has its midpoint at e), so e - c solves sum(u u^T) (e - c) = the sum of the midpoints' offsets. A
+/// symmetric blur keeps the curve symmetric about the same point, however it distorts it (weighting the
+/// chords by the last fit's shape did worse: the blur's stadium is no ellipse). Returns the number of
+/// pairs (NaN centre under ``min_pairs``).
+int symmetry_centre(const BlurredEdges& edges, int edge, const Vec2& centre, int min_pairs, Vec2& out) {
+  Eigen::Matrix2d A = Eigen::Matrix2d::Zero();
+  Eigen::Vector2d b = Eigen::Vector2d::Zero();
+  int pairs = 0;
+  for (int ray = 0; ray < kRays / 2; ++ray) {
+    if (!(edges.valid[edge][ray] && edges.valid[edge][ray + kRays / 2])) continue;
+    const Eigen::Vector2d u(kDirections.dx[ray], kDirections.dy[ray]);
+    A += u * u.transpose();
+    b += 0.5 * (edges.radius[edge][ray] - edges.radius[edge][ray + kRays / 2]) * u;
+    ++pairs;
+  }
+  out = pairs >= min_pairs ? Vec2(centre + A.ldlt().solve(b)) : Vec2::Constant(kNaN);
+  return pairs;
+}
+
+/// The centred ellipse (conic of centred_ellipse's form) with its quadratic part times ``factor``, centred on ``e``.
+Conic scaled_about(const Conic& conic, double factor, const Vec2& e) {
+  const Eigen::Matrix2d Q = conic.topLeftCorner<2, 2>() * factor;
+  Conic out;
+  out.topLeftCorner<2, 2>() = Q;
+  const Eigen::Vector2d b = -Q * e;
+  out.topRightCorner<2, 1>() = b;
+  out.bottomLeftCorner<1, 2>() = b.transpose();
+  out(2, 2) = e.dot(Q * e) - 1.0;
+  return out;
+}
+
+/// The ellipse centred on ``e`` fitted to one edge's crossings ((p - e)^T Q (p - e) = 1, linear in Q);
+/// returns the RMS geometric distance of the points (NaN when Q is no ellipse or under 6 points).
+double centred_ellipse(const BlurredEdges& edges, int edge, const Vec2& centre, const Vec2& e, Conic& conic) {
+  Eigen::Matrix3d normal = 1e-12 * Eigen::Matrix3d::Identity();
+  Eigen::Vector3d rhs = Eigen::Vector3d::Zero();
+  int n = 0;
+  for (int ray = 0; ray < kRays; ++ray) {
+    if (!edges.valid[edge][ray]) continue;
+    const double r = edges.radius[edge][ray];
+    const double x = centre.x() + r * kDirections.dx[ray] - e.x(), y = centre.y() + r * kDirections.dy[ray] - e.y();
+    const Eigen::Vector3d phi(x * x, 2 * x * y, y * y);
+    normal += phi * phi.transpose();
+    rhs += phi;
+    ++n;
+  }
+  const Eigen::Vector3d q = normal.ldlt().solve(rhs);
+  Eigen::Matrix2d Q;
+  Q << q[0], q[1], q[1], q[2];
+  if (!(n >= 6 && q[0] > 0 && Q.determinant() > 0)) return kNaN;
+  double sum = 0.0;
+  for (int ray = 0; ray < kRays; ++ray) {
+    if (!edges.valid[edge][ray]) continue;
+    const double r = edges.radius[edge][ray];
+    const Eigen::Vector2d p(centre.x() + r * kDirections.dx[ray] - e.x(), centre.y() + r * kDirections.dy[ray] - e.y());
+    const double distance = (p.dot(Q * p) - 1.0) / (2.0 * (Q * p).norm());
+    sum += distance * distance;
+  }
+  conic.topLeftCorner<2, 2>() = Q;
+  const Eigen::Vector2d b = -Q * e;
+  conic.topRightCorner<2, 1>() = b;
+  conic.bottomLeftCorner<1, 2>() = b.transpose();
+  conic(2, 2) = e.dot(Q * e) - 1.0;
+  return std::sqrt(sum / n);
+}
+
+}  // namespace
+
+void measure_blurred_rings(const GreyImage& image, const RowMatrix& centres_in, const std::vector<Conic>& outer_in,
+                           const std::vector<Conic>& inner_in, int passes, const RingOptions& options,
+                           const Camera* camera, BlurredRingMeasurement& out) {
+  const int k = static_cast<int>(centres_in.rows());
+  const double rho2 = options.ratio * options.ratio;
+  out.centres = centres_in;
+  out.outer = outer_in;
+  out.inner = inner_in;
+  out.outer_n.assign(camera && !camera->distortion_free() ? k : 0, Conic::Zero());
+  out.inner_n = out.outer_n;
+  out.quality.setZero(k);
+  out.thresholds.setConstant(k, kNaN);
+  out.blur.setZero(k);
+  out.motion.setZero(k, 2);
+  out.tests.setConstant(k, 5, kNaN);
+  out.edge_radii.setZero(k, 2 * kRays);
+  out.ok.assign(k, false);
+  for (int ring = 0; ring < k; ++ring) {
+    Vec2 centre = centres_in.row(ring).transpose();
+    Conic conics[2] = {outer_in[ring], inner_in[ring]};
+    double rms[2] = {kNaN, kNaN};
+    int pairs[2] = {0, 0};
+    Vec2 e[2];
+    BlurredEdges edges;
+    Vec2 origin = centre;  // where the rays of the last pass start
+    bool measured = false;
+    for (int pass = 0; pass < passes; ++pass) {
+      origin = centre;
+      double r_outer[kRays], r_inner[kRays];
+      for (int ray = 0; ray < kRays; ++ray) {
+        r_outer[ray] = ellipse_radius(conics[0], centre, kDirections.dx[ray], kDirections.dy[ray]);
+        r_inner[ray] = ellipse_radius(conics[1], centre, kDirections.dx[ray], kDirections.dy[ray]);
+      }
+      measured = blurred_edges(image, centre, r_outer, r_inner, options.min_contrast, edges);
+      if (!measured) break;
+      // each edge's centre of symmetry; the circles' common centre from the two, as perspective moves an
+      // ellipse's centre from the projected centre by a shift proportional to the circle's area (exact to
+      // 1e-4 px on rings of 22-40 px seen up to 60 degrees from face-on)
+      pairs[0] = symmetry_centre(edges, 0, centre, kRays / 6, e[0]);
+      pairs[1] = symmetry_centre(edges, 1, centre, kRays / 8, e[1]);
+      const Vec2 moved = (e[1] - rho2 * e[0]) / (1.0 - rho2);
+      if (!moved.allFinite()) {
+        measured = false;
+        break;
+      }
+      for (int edge = 0; edge < 2; ++edge) rms[edge] = centred_ellipse(edges, edge, centre, e[edge], conics[edge]);
+      const double shift = (moved - centre).norm();
+      centre = moved;
+      if (!std::isfinite(rms[0])) {
+        measured = false;
+        break;
+      }
+      // a white centre smeared into a grey bar gives crossings on two nearly straight sides: no ellipse
+      if (!std::isfinite(rms[1])) conics[1] = scaled_about(conics[0], 1.0 / rho2, e[1]);
+      if (!(shift > 0.05)) break;
+    }
+    out.tests(ring, 3) = pairs[0];
+    out.tests(ring, 4) = pairs[1];
+    if (!measured) continue;
+    Vec2 ellipse_centre[2], axes[2];
+    double angle;
+    const bool ellipses = ellipse_parameters(conics[0], ellipse_centre[0], axes[0], angle) &
+                          ellipse_parameters(conics[1], ellipse_centre[1], axes[1], angle);
+    int count[2] = {0, 0};
+    for (int ray = 0; ray < kRays; ++ray) {
+      for (int edge = 0; edge < 2; ++edge) {
+        count[edge] += edges.valid[edge][ray];
+        // the next frame starts from the crossings, or the fitted ellipse where a ray has none
+        const double r = edges.valid[edge][ray]
+                             ? edges.radius[edge][ray]
+                             : ellipse_radius(conics[edge], origin, kDirections.dx[ray], kDirections.dy[ray]);
+        out.edge_radii(ring, edge * kRays + ray) = r;
+      }
+    }
+    // the blur: S's anisotropic part is the box's L^2 d d^T / 12, its isotropic part the optics'
+    const Eigen::Vector3d S = blurred_covariance(edges, origin, conics);
+    const double mean = 0.5 * (S[0] + S[2]), spread = std::hypot(0.5 * (S[0] - S[2]), S[1]);
+    const double length = std::sqrt(24.0 * spread), direction = 0.5 * std::atan2(2.0 * S[1], S[0] - S[2]);
+    const double fit = std::isfinite(rms[1]) ? std::fmax(rms[0] / axes[0][1], rms[1] / (axes[1][1] + 1.0))
+                                             : rms[0] / axes[0][1];
+    const double fit_tolerance = options.max_fit_error * (1.0 + std::clamp(mean + spread, 0.0, 16.0) / kBlurFitPx2);
+    const double ratio_error = std::abs(std::sqrt(axes[1].prod() / axes[0].prod()) / options.ratio - 1.0);
+    const double offcentre = (e[0] - e[1]).norm() / axes[0][1];
+    // the blur stretches the outer edge along d and squeezes the inner one across it: their shapes
+    // differ (no shape test), but their centres of symmetry stay together (half the usual tolerance)
+    int weak = 0;
+    for (int ray = 0; ray < kRays; ++ray) weak += edges.valid[1][ray] && edges.weak[ray];
+    const bool sized = std::isfinite(rms[1]) && 2 * weak <= count[1];  // the inner edge mostly at mid-grey
+    out.ok[ring] = ellipses && fit <= fit_tolerance && (!sized || ratio_error <= options.ratio_tolerance) &&
+                   offcentre <= 0.5 * options.max_offcentre && 2 * axes[0][0] <= options.max_diameter_px &&
+                   centre.x() >= 0 && centre.y() >= 0 && centre.x() <= image.width - 1 &&
+                   centre.y() <= image.height - 1;
+    if (!sized) conics[1] = scaled_about(conics[0], 1.0 / rho2, e[1]);  // the design's inner edge
+    double agreement = std::clamp(1.0 - fit / fit_tolerance, 0.0, 1.0);
+    if (sized) agreement *= std::clamp(1.0 - ratio_error / options.ratio_tolerance, 0.0, 1.0);
+    const double quality = (count[0] * count[1] / double(kRays * kRays)) * std::sqrt(agreement);
+    out.quality[ring] = quality > 0 ? quality : 0.0;
+    out.tests.row(ring) << fit / fit_tolerance, ratio_error / options.ratio_tolerance,
+        offcentre / (0.5 * options.max_offcentre), pairs[0], pairs[1];
+    out.thresholds[ring] = 0.5 * (edges.dark + edges.light);
+    out.blur[ring] = std::sqrt(std::max(mean - spread, 0.0));
+    out.motion.row(ring) << length * std::cos(direction), length * std::sin(direction);
+    out.outer[ring] = conics[0];
+    out.inner[ring] = conics[1];
+    for (int edge = 0; edge < 2; ++edge)
+      for (int ray = 0; ray < kRays; ++ray) {
+        const double r = edges.valid[edge][ray] ? edges.radius[edge][ray] : 0.0;
+        edges.x[edge][ray] = origin.x() + r * kDirections.dx[ray];
+        edges.y[edge][ray] = origin.y() + r * kDirections.dy[ray];
+      }
+    if (camera && !camera->distortion_free())
+      undistorted_fit(*camera, edges.x, edges.y, edges.valid, out.outer_n[ring], out.inner_n[ring], centre);
     out.centres.row(ring) = centre.transpose();
   }
 }

@@ -106,4 +106,25 @@ void measure_rings(const GreyImage& image, const RowMatrix& centres, const std::
                    const std::vector<Conic>& inner, const RowMatrix& radii, int passes, const RingOptions& options,
                    const Camera* camera, RingMeasurement& out);
 
+/// The measurement of k candidate rings smeared by motion blur (a box along one direction, longer than
+/// the ring's band is wide): edges at the crossings of each ring's own mid-grey, the blur fitted to the
+/// ramps' widths, the projective centre (the middle of the exposure: the box is symmetric).
+struct BlurredRingMeasurement {
+  RowMatrix centres;                    ///< (k, 2) [px]
+  std::vector<Conic> outer, inner;      ///< pixel conics
+  std::vector<Conic> outer_n, inner_n;  ///< conics in undistorted normalised coordinates (with distortion)
+  Eigen::VectorXd quality, thresholds;
+  Eigen::VectorXd blur;                 ///< the isotropic (optics) part of the blur, as a Gaussian sigma [px]
+  RowMatrix motion;                     ///< (k, 2) the blur's length along its direction [px] (sign arbitrary)
+  RowMatrix tests;  ///< (k, 5) fit, ratio and off-centre over their tolerances, opposite ray pairs with both edges
+  RowMatrix edge_radii;                 ///< (k, 2 R): outer radii along the rays, then inner [px] (NaN: no edge)
+  std::vector<bool> ok;                 ///< passed every test
+};
+
+/// Measure motion-blurred rings from first guesses of their centres and edges, at most ``passes`` times
+/// until the centre moves under 0.1 px.
+void measure_blurred_rings(const GreyImage& image, const RowMatrix& centres, const std::vector<Conic>& outer,
+                           const std::vector<Conic>& inner, int passes, const RingOptions& options,
+                           const Camera* camera, BlurredRingMeasurement& out);
+
 }  // namespace vvstrack

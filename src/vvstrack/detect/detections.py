@@ -42,6 +42,9 @@ class Detections:
         centre_covariance: (k, 2, 2) covariance of each centre [px^2] where the detector measured it
             (rings measured from their arcs: it grows as the arcs shorten); NaN for a ring measured all
             round (the estimator's pixel noise applies), None when no ring has one.
+        motion_blur_px: (k, 2) the motion blur each ring was measured under, measured from the ring: its
+            length along its direction [px] (the sign is arbitrary); NaN for a ring measured as sharp,
+            None when no ring was measured as blurred.
     """
 
     centres: np.ndarray
@@ -57,11 +60,12 @@ class Detections:
     edge_radii: np.ndarray | None = None
     covered: np.ndarray | None = None
     centre_covariance: np.ndarray | None = None
+    motion_blur_px: np.ndarray | None = None
 
     _PER_RING = ("centres", "outer", "inner", "quality", "thresholds", "outer_normalised", "inner_normalised",
-                 "blur_px", "edge_radii", "covered", "centre_covariance")  # fmt: skip
+                 "blur_px", "edge_radii", "covered", "centre_covariance", "motion_blur_px")  # fmt: skip
     #: per-ring fields a part may lack when parts are concatenated, and the value its rings get
-    _FILLED = {"covered": 0.0, "centre_covariance": math.nan}
+    _FILLED = {"covered": 0.0, "centre_covariance": math.nan, "motion_blur_px": math.nan}
 
     def __len__(self) -> int:
         return len(self.centres)

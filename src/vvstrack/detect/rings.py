@@ -14,7 +14,9 @@ on OpenCV's Python calls, the candidate tests and the measurement in the compile
    local midpoint between dark and light is found to sub-pixel precision, ellipses are fitted to both
    edges (outliers rejected), and the tests are repeated on them (edge fit residual, inner/outer ratio,
    concentricity, contrast). The marker's centre is the projection of the circles' common centre,
-   computed projectively from the two ellipses, not the ellipse centre.
+   computed projectively from the two ellipses, not the ellipse centre. A candidate that fails and
+   looks smeared is measured again as motion-blurred: edges at the ring's own mid-grey, the centre from
+   the edges' centres of symmetry, the blur's direction and length from the edges' ramps.
 3. **3D** with a camera and the ring's diameter: the two circle poses of the outer ellipse; the inner
    ellipse, coplanar and concentric, picks the true one where perspective is strong enough.
 4. **Tracking**: the previous rings are re-measured in place (the rays need no segmentation); only
@@ -47,6 +49,11 @@ _AROUND = np.array([np.cos(np.arange(8) * np.pi / 4), np.sin(np.arange(8) * np.p
 _SQUARE = np.ones((3, 3), np.uint8)
 _THIN = 0.6  # minor / major axis of the filled ellipses tried as thin rings (_filled_candidates)
 _THRESHOLD_SEQUENCE = (128, 80, 176, 32, 224)  # 48 apart: every ring of a contrast of 55 or more
+_BLURRED_PX = 1.5  # rejected candidates with wider edges (Gaussian sigma [px]) are measured as motion-blurred
+_BLURRED_MOVE_PX = 3.0  # and those whose centre ran off by more [px]
+_BLURRED_MIN_PX = 4.0  # the shortest motion blur a ring is accepted with by the blurred measurement [px]
+_BLURRED_PASSES = 3  # measurements of a blurred ring, until its centre moves by less than 0.05 px
+_BLURRED_RISES = (15.0,)  # blurred rings' candidates: above the rings' mid-grey by these [grey levels]
 
 
 @dataclass(frozen=True)
@@ -277,7 +284,7 @@ class RingDetector:
         radii = None
         if previous.edge_radii is not None and np.all(previous.edge_radii > 0):
             radii = np.concatenate((previous.edge_radii[:, 0], previous.edge_radii[:, 1]))
-        found, ok = self._measure(pixels, previous.centres + shift, conics, passes=2, radii=radii)
+        found, ok = self._measure_any(pixels, previous.centres + shift, conics, passes=2, radii=radii)
         found = found.subset(ok)
         missing = np.flatnonzero(~ok)
         if len(missing):
@@ -300,7 +307,10 @@ class RingDetector:
            in a window around it (:meth:`_confirmed`);
         3. (``exhaustive``) thin rings: the search level's dark regions, as traced in stage 1 at the
            threshold nearest the found rings' median mid-grey, that fill an elongated ellipse
-           (:meth:`_filled_candidates`: rings seen obliquely, whose white centre the level loses).
+           (:meth:`_filled_candidates`: rings seen obliquely, whose white centre the level loses);
+        4. (``exhaustive``, once a ring was measured as motion-blurred) the search level at thresholds
+           above that one (``_BLURRED_RISES``), for blurred rings whose band the smear split into
+           lobes (:meth:`_blurred_candidates`).
 
         With ``expected`` None, every stage runs. Flat pixels must be darker than the threshold by the
         noise margin (:func:`flat_margin`), so the sensor's noise makes no speckle and the cost does not
@@ -349,6 +359,11 @@ class RingDetector:
             centres, outer, inner = self._filled_candidates(coarse, outlines[nearest], nearest, 2.0**self.level)
             new = self._unfound(found.centres, radii, centres)
             found, radii = self._measured(grey, found, radii, centres[new], outer[new], inner[new], 3)
+            if found.motion_blur_px is not None and np.isfinite(found.motion_blur_px).any():
+                for threshold in (nearest + rise for rise in _BLURRED_RISES):
+                    centres, outer, inner = self._blurred_candidates(coarse, threshold, 2.0**self.level)
+                    new = self._unfound(found.centres, radii, centres)
+                    found, radii = self._measured(grey, found, radii, centres[new], outer[new], inner[new], 3)
         if exhaustive and self.options.occluded:  # rings partly covered, from the arcs they show (issue 28)
             threshold = _median_grey(found) if len(found) else otsu
             found = occluded_rings(self, grey, coarse, threshold, 2.0**self.level, found)
@@ -371,7 +386,7 @@ class RingDetector:
         """
         if not len(centres):
             return found, radii
-        measured, ok = self._measure(grey, centres, np.concatenate((outer, inner)), passes=passes)
+        measured, ok = self._measure_any(grey, centres, np.concatenate((outer, inner)), passes=passes)
         if not np.any(ok):
             return found, radii
         found = self._merge(found, measured.subset(ok), radii)
@@ -437,7 +452,7 @@ class RingDetector:
         centres, outer, inner = self._candidates(window, float(ring.thresholds[0]), 1.0, np.array([x0, y0], float))
         if not len(centres):
             return self._empty()
-        new, ok = self._measure(pixels, centres, np.concatenate((outer, inner)), passes=2)
+        new, ok = self._measure_any(pixels, centres, np.concatenate((outer, inner)), passes=2)
         return new.subset(ok)
 
     def _candidates(
@@ -473,16 +488,32 @@ class RingDetector:
         )  # fmt: skip
         return centres, outer.reshape(-1, 3, 3), inner.reshape(-1, 3, 3)
 
+    def _blurred_candidates(
+        self, image: np.ndarray, threshold: float, scale: float
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Candidates of motion-blurred rings: dark regions with a hole, or filling an ellipse, at ``threshold``.
+
+        A ring smeared across its band turns its white centre mid-grey and splits its band into two
+        dark lobes with grey bridges between them; its light pad, smeared too, stays lighter than its
+        surroundings. A threshold above the rings' mid-grey joins lobes and bridges (with or without the
+        grey centre) into one dark region inside the pad: a ring with a hole, or a filled ellipse of
+        any elongation (:meth:`_filled_candidates`).
+        """
+        outlines: list[np.ndarray] = []
+        rings = self._candidates(image, threshold, scale, np.zeros(2), outlines)
+        filled = self._filled_candidates(image, outlines, threshold, scale, 1.0)
+        return tuple(np.concatenate(parts) for parts in zip(rings, filled))  # type: ignore[return-value]
+
     def _filled_candidates(
-        self, image: np.ndarray, contours: list[np.ndarray], threshold: float, scale: float
+        self, image: np.ndarray, contours: list[np.ndarray], threshold: float, scale: float, thin: float = _THIN
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Filled dark ellipses of a ring's size: candidates whose white centre is not resolved.
 
         A ring seen 60-75 degrees from face-on has a white centre a few pixels thin, which the blur
         makes mid-grey: at the rings' mid-grey its band and centre are one dark region filling an
         ellipse. Each outer contour whose major axis (from its moments) is between 0.8 and 6 times the
-        smallest diameter, whose minor axis is at most ``_THIN`` of it (seen 55 degrees from face-on or
-        more: a ring seen closer to face-on keeps its centre) and that fills its moment ellipse (area
+        smallest diameter, whose minor axis is at most ``thin`` of it (``_THIN``: seen 55 degrees from
+        face-on or more, a ring seen closer to face-on keeps its centre) and that fills its moment ellipse (area
         within 20 %), and whose surroundings (8 points at 1.3 times the ellipse) have a median above the
         threshold by half the smallest contrast (the ring's pad), gives that ellipse as the outer edge
         and the same ellipse scaled by the design ratio as the inner; the measurement tests them (a disc
@@ -493,6 +524,7 @@ class RingDetector:
             contours: the outer contours of its dark regions at ``threshold``.
             threshold: dark is at most this [grey levels].
             scale: full-resolution pixels per pixel of ``image``.
+            thin: largest minor / major axis (1: any elongation, for motion-blurred rings).
         """
         smallest = 0.8 * self.options.min_diameter_px / scale
         largest = min(6.0 * self.options.min_diameter_px, self.options.max_diameter_px) / scale
@@ -511,7 +543,7 @@ class RingDetector:
         small, large = np.maximum(0.5 * (a + c) - spread, 0.0), 0.5 * (a + c) + spread
         major = 4.0 * np.sqrt(large)
         fill = area / (4.0 * math.pi * np.sqrt(np.maximum(a * c - b * b, 1e-12)))
-        ok = (smallest <= major) & (major <= largest) & (0.8 < fill) & (fill < 1.2) & (small <= _THIN**2 * large)
+        ok = (smallest <= major) & (major <= largest) & (0.8 < fill) & (fill < 1.2) & (small <= thin**2 * large)
         # a ring lies on its light pad: around the ellipse, at 1.3 times its size, light by half the
         # smallest contrast (a dark blob of a texture is not: its surroundings are mid-grey)
         angle = 0.5 * np.arctan2(2.0 * b, a - c)
@@ -560,6 +592,123 @@ class RingDetector:
 
     # -- measurement --------------------------------------------------------------------------------
 
+    def _measure_any(
+        self,
+        grey: np.ndarray,
+        centres: np.ndarray,
+        conics: np.ndarray,
+        passes: int = 1,
+        radii: np.ndarray | None = None,
+    ) -> tuple[Detections, np.ndarray]:
+        """:meth:`_measure`, then the rejected candidates that look motion-blurred measured as such.
+
+        A candidate looks blurred when its measurement saw wide edges (``blur_px`` above
+        :data:`_BLURRED_PX`) or its centre ran off (the narrow windows of the measurement lose a smeared
+        ring's edges); each is measured again from its first guesses by :meth:`_measure_blurred`. The
+        result keeps the candidates' order.
+        """
+        measured, ok = self._measure(grey, centres, conics, passes, radii)
+        if ok.all():  # tracking's common case, at no cost
+            return measured, ok
+        k = len(centres)
+        moved = np.linalg.norm(measured.centres - centres, axis=1)
+        retry = np.flatnonzero(~ok & ((measured.blur_px > _BLURRED_PX) | ~(moved <= _BLURRED_MOVE_PX)))
+        if not len(retry):
+            return measured, ok
+        blurred, good = self._measure_blurred(grey, centres[retry], conics[retry], conics[k + retry])
+        if not np.any(good):
+            return measured, ok
+        chosen = retry[good]
+        order = np.arange(k)
+        order[chosen] = k + np.flatnonzero(good)
+        ok = ok.copy()
+        ok[chosen] = True
+        return Detections.concatenate([measured, blurred]).subset(order), ok
+
+    def _measure_blurred(
+        self, grey: np.ndarray, centres: np.ndarray, outer: np.ndarray, inner: np.ndarray
+    ) -> tuple[Detections, np.ndarray]:
+        """Measure candidate rings smeared by motion blur (in the compiled core); all and the mask of accepted ones.
+
+        Motion blur is a box of length L along one direction d: an edge whose normal makes the angle phi
+        with d is smeared over ``L |cos phi|``, wider than the ring's band near d, so the band and the
+        white centre never reach their levels there and the measurement's local mid-grey is lost.
+        Per ring, the dark and light levels are the darkest quartile of the band's minima and the
+        lightest of the pad's maxima along the rays (reached where the blur runs along the edges); along
+        each ray, walking out and in from the band's darkest point, the crossings of their mid-grey are
+        the edges (a box-smeared straight edge crosses its mid-grey at the edge itself while the band is
+        at least half the smear wide); a ray whose profile does not pass the mid-grey by a tenth of the
+        contrast has no edge there. A white centre smeared below the mid-grey on a ray but lighter than
+        the band gives the crossing of the grey halfway between the two: no edge, but symmetric.
+
+        The centre: the box is symmetric, so each edge's crossings stay symmetric about its ellipse's
+        centre however the blur distorts them (a stadium); each centre of symmetry is solved from the
+        midpoints of opposite rays' crossings, and the circles' common centre is ``(e_i - r^2 e_o) /
+        (1 - r^2)`` (r the design ratio: perspective moves an ellipse's centre by a shift proportional
+        to the circle's area; exact to 1e-4 px on these rings): the ring's centre at the middle of the
+        exposure. The ramps' widths (contrast / slope) along the edges' normals give the blur's
+        covariance, whose anisotropic part ``L^2 d d^T / 12`` is the blur's length and direction
+        (``motion_blur_px``), measured from the ring. The tests: the centred ellipses' fit (tolerance
+        grown with the blur), the inner/outer ratio (when the inner edge was measured at the mid-grey),
+        the two centres of symmetry within half the usual off-centre tolerance, times the share of
+        opposite pairs measured (fewer pairs, less certain centres). No shape test: the blur stretches
+        the outer edge along d and squeezes the inner one across it.
+
+        Args:
+            grey: the image, grey or BGR(A).
+            centres: (k, 2) first guesses of the centres [px].
+            outer: (k, 3, 3) first guesses of the outer edges.
+            inner: (k, 3, 3) and of the inner edges.
+        """
+        k = len(centres)
+        values = _core.measure_blurred_rings(
+            grey,
+            np.ascontiguousarray(centres, dtype=float).reshape(k, 2),
+            np.ascontiguousarray(outer, dtype=float).reshape(3 * k, 3),
+            np.ascontiguousarray(inner, dtype=float).reshape(3 * k, 3),
+            _BLURRED_PASSES,
+            self._thresholds(),
+            self.camera.core if self._undistort else None,
+        )
+        # fewer opposite pairs of rays measured, less certain centres of symmetry: the two edges' must
+        # agree closer, in proportion (tests/test_blur.py: worst 0.55 -> 0.46 px at 15 px), and by its
+        # square where the inner edge gave no ellipse (a grey bar; test_rings.py at 20 px: 0.58 -> 0.48)
+        tests = values[11]
+        share = np.minimum(tests[:, 3], tests[:, 4]) / (_RAYS / 2)
+        agree = tests[:, 2] <= np.where(tests[:, 1] < 1e-9, share**2, share)
+        # a ring measured blurred is blurred: a sharp one failed the measurement for a reason (a
+        # distractor of test_rings.py passed with 0.5 px of "blur")
+        smeared = np.linalg.norm(values[10], axis=1) >= _BLURRED_MIN_PX
+        return self._detections(k, values), values[7] & agree & smeared
+
+    def _thresholds(self) -> tuple[float, ...]:
+        """The options as the core takes them."""
+        options = self.options
+        return (
+            self.ratio,
+            options.max_diameter_px,
+            options.ratio_tolerance,
+            options.max_fit_error,
+            options.min_contrast,
+            options.min_edge_fraction,
+            options.max_offcentre,
+            options.max_shape_mismatch,
+        )
+
+    def _detections(self, k: int, values: tuple) -> Detections:
+        """The Detections of the core's measurement of k rings."""
+        centres, outer, inner, quality, levels, blur, edge_radii = values[:7]
+        outer_n = inner_n = camera_matrix = None
+        if self._undistort:
+            outer_n, inner_n = values[8].reshape(k, 3, 3), values[9].reshape(k, 3, 3)
+        elif self.camera is not None:
+            camera_matrix = self._camera_matrix
+        radius = None if self.outer_diameter is None else 0.5 * self.outer_diameter
+        motion = values[10] if len(values) > 10 else None  # measured as motion-blurred
+        return Detections(centres, outer.reshape(k, 3, 3), inner.reshape(k, 3, 3), quality, levels, outer_n, inner_n,
+                          radius, blur, camera_matrix, edge_radii.reshape(k, 2, _RAYS),
+                          motion_blur_px=motion)  # fmt: skip
+
     def _measure(
         self,
         grey: np.ndarray,
@@ -590,17 +739,6 @@ class RingDetector:
             radii: (2k, R) first guesses of the edges along the rays (default: from the conics).
         """
         k = len(centres)
-        options = self.options
-        thresholds = (
-            self.ratio,
-            options.max_diameter_px,
-            options.ratio_tolerance,
-            options.max_fit_error,
-            options.min_contrast,
-            options.min_edge_fraction,
-            options.max_offcentre,
-            options.max_shape_mismatch,
-        )
         values = _core.measure_rings(
             grey,
             np.ascontiguousarray(centres, dtype=float).reshape(k, 2),
@@ -608,16 +746,7 @@ class RingDetector:
             np.ascontiguousarray(conics[k:], dtype=float).reshape(3 * k, 3),
             _NO_RADII if radii is None else np.ascontiguousarray(radii, dtype=float),
             passes,
-            thresholds,
+            self._thresholds(),
             self.camera.core if self._undistort else None,
         )
-        centres, outer, inner, quality, levels, blur, edge_radii, ok = values[:8]
-        outer_n = inner_n = camera_matrix = None
-        if self._undistort:
-            outer_n, inner_n = values[8].reshape(k, 3, 3), values[9].reshape(k, 3, 3)
-        elif self.camera is not None:
-            camera_matrix = self._camera_matrix
-        radius = None if self.outer_diameter is None else 0.5 * self.outer_diameter
-        detections = Detections(centres, outer.reshape(k, 3, 3), inner.reshape(k, 3, 3), quality, levels, outer_n,
-                                inner_n, radius, blur, camera_matrix, edge_radii.reshape(k, 2, _RAYS))  # fmt: skip
-        return detections, ok
+        return self._detections(k, values), values[7]

@@ -115,6 +115,19 @@ def motion_blur(image: np.ndarray, length_px: float, angle: float) -> np.ndarray
     return cv2.filter2D(image, -1, (kernel / kernel.sum()).astype(np.float32), borderType=cv2.BORDER_REPLICATE)
 
 
+def blurred_exposure(
+    image: np.ndarray, length_px: float, angle: float, noise: float, rng: np.random.Generator
+) -> np.ndarray:
+    """A noise-free render as a camera moving during the exposure records it: grey uint8.
+
+    The image is smeared by :func:`motion_blur` (a box of ``length_px`` [px] at ``angle`` [rad], centred:
+    what it shows is where things were at the middle of the exposure), then the sensor's noise of
+    ``noise`` [grey levels] is added, unsmeared, and the result quantised.
+    """
+    smeared = motion_blur(np.asarray(image, float), length_px, angle) if length_px > 0 else np.asarray(image, float)
+    return np.clip(np.round(smeared + rng.normal(0.0, noise, smeared.shape)), 0, 255).astype(np.uint8)
+
+
 def facing_ring(
     camera: Camera, u: float, v: float, depth: float, tilt_deg: float = 0.0, azimuth_deg: float = 0.0, **kw
 ) -> RingPose:
