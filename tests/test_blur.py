@@ -19,7 +19,8 @@ from .conftest import xtion
 
 #: a detection farther than this from every true centre is no ring [px]
 FALSE_PX = 2.0
-#: the measured blur's median errors: direction [deg] and length [px] (test_the_blur_is_measured_from_each_ring)
+#: the measured blur's median errors: direction [deg] and length [px] (test_the_blur_is_measured_from_each_ring:
+#: median 0.6 deg, 18.0 px for 15)
 TURN_DEG, LENGTH_PX = 2.0, 3.5
 #: the tracked rings' largest centre error through the blurred pan [px] (measured 0.70: above the
 #: search's 0.5, test_tracking_keeps_every_ring_through_15_px_of_blur)
@@ -64,13 +65,13 @@ def blurred_recall(length_px: float, trials: int, seed: int) -> tuple[float, flo
 
 
 def test_rings_blurred_15_px_are_found_to_half_a_pixel() -> None:
-    """Issue 28's must-show is recall at least 0.9 with the worst centre error at most 0.5 px, no false
-    positive; measured here 0.85, worst 0.46 px (before: 0.47-0.57): the bound holds the gain, the
-    target is not met yet (the rings lost: 22-30 px ones smeared across their band, the white centre
-    grey, which the measurement rejects rather than bias)."""
+    """Issue 28's must-show: 15 px of motion blur, recall at least 0.9, worst centre error at most 0.5 px,
+    no false positive. Measured 0.91, worst 0.29 px (before: 0.47-0.57; seeds 5, 6, 11 of the same
+    scenes: 0.94-0.96, worst 0.31-0.47 px); the rings lost are 22-30 px ones smeared across their band,
+    the white centre grey, which the measurement rejects rather than bias."""
     recall, worst, rms, false = blurred_recall(15.0, trials=30, seed=28)
     print(f"motion blur 15 px: recall {recall:.3f}, worst {worst:.3f} px, RMS {rms:.3f} px, false {false}")
-    assert recall >= 0.83 and worst <= 0.5 and false == 0
+    assert recall >= 0.9 and worst <= 0.5 and false == 0
 
 
 @pytest.mark.parametrize("length_px", [5.0, 10.0])
@@ -100,7 +101,7 @@ def test_the_blur_is_measured_from_each_ring() -> None:
     print(f"{len(turns)} blurred rings: direction off by median {np.median(turns):.1f}, worst {turns.max():.1f} deg; "
           f"length median {np.median(lengths):.1f}, {lengths.min():.1f}-{lengths.max():.1f} px (true 15)")  # fmt: skip
     assert len(turns) >= 30
-    # the length comes out long (median 17.6 px): the ramps' slopes read the optics' blur and the noise
+    # the length comes out long (median 18 px): the ramps' slopes read the optics' blur and the noise
     assert np.median(turns) <= TURN_DEG and np.percentile(turns, 90) <= 2 * TURN_DEG
     assert abs(np.median(lengths) - 15.0) <= LENGTH_PX and np.percentile(np.abs(lengths - 15.0), 90) <= 3 * LENGTH_PX
 

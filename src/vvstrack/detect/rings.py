@@ -52,8 +52,9 @@ _THRESHOLD_SEQUENCE = (128, 80, 176, 32, 224)  # 48 apart: every ring of a contr
 _BLURRED_PX = 1.5  # rejected candidates with wider edges (Gaussian sigma [px]) are measured as motion-blurred
 _BLURRED_MOVE_PX = 3.0  # and those whose centre ran off by more [px]
 _BLURRED_MIN_PX = 4.0  # the shortest motion blur a ring is accepted with by the blurred measurement [px]
-_BLURRED_PASSES = 3  # measurements of a blurred ring, until its centre moves by less than 0.05 px
-_BLURRED_RISES = (15.0,)  # blurred rings' candidates: above the rings' mid-grey by these [grey levels]
+_BLURRED_PASSES = 1  # measurements of a blurred ring (more drift off: tests/test_blur.py, recall 0.84 at 3, 0.91 at 1)
+_BLURRED_TRACKING_PASSES = 3  # and of a tracked one, from its predicted centre
+_BLURRED_RISES = (15.0, 8.0)  # blurred rings' candidates: above the rings' mid-grey by these [grey levels]
 
 
 @dataclass(frozen=True)
@@ -284,7 +285,9 @@ class RingDetector:
         radii = None
         if previous.edge_radii is not None and np.all(previous.edge_radii > 0):
             radii = np.concatenate((previous.edge_radii[:, 0], previous.edge_radii[:, 1]))
-        found, ok = self._measure_any(pixels, previous.centres + shift, conics, passes=2, radii=radii)
+        # a prediction is a few pixels off where a segmented candidate is not: the blurred measurement
+        # iterates (tests/test_blur.py's pan: a ring lost at one pass)
+        found, ok = self._measure_any(pixels, previous.centres + shift, conics, 2, radii, _BLURRED_TRACKING_PASSES)
         found = found.subset(ok)
         missing = np.flatnonzero(~ok)
         if len(missing):
@@ -599,13 +602,14 @@ class RingDetector:
         conics: np.ndarray,
         passes: int = 1,
         radii: np.ndarray | None = None,
+        blurred_passes: int = _BLURRED_PASSES,
     ) -> tuple[Detections, np.ndarray]:
         """:meth:`_measure`, then the rejected candidates that look motion-blurred measured as such.
 
         A candidate looks blurred when its measurement saw wide edges (``blur_px`` above
         :data:`_BLURRED_PX`) or its centre ran off (the narrow windows of the measurement lose a smeared
-        ring's edges); each is measured again from its first guesses by :meth:`_measure_blurred`. The
-        result keeps the candidates' order.
+        ring's edges); each is measured again from its first guesses by :meth:`_measure_blurred`, in
+        ``blurred_passes``. The result keeps the candidates' order.
         """
         measured, ok = self._measure(grey, centres, conics, passes, radii)
         if ok.all():  # tracking's common case, at no cost
@@ -615,7 +619,7 @@ class RingDetector:
         retry = np.flatnonzero(~ok & ((measured.blur_px > _BLURRED_PX) | ~(moved <= _BLURRED_MOVE_PX)))
         if not len(retry):
             return measured, ok
-        blurred, good = self._measure_blurred(grey, centres[retry], conics[retry], conics[k + retry])
+        blurred, good = self._measure_blurred(grey, centres[retry], conics[retry], conics[k + retry], blurred_passes)
         if not np.any(good):
             return measured, ok
         chosen = retry[good]
@@ -626,7 +630,7 @@ class RingDetector:
         return Detections.concatenate([measured, blurred]).subset(order), ok
 
     def _measure_blurred(
-        self, grey: np.ndarray, centres: np.ndarray, outer: np.ndarray, inner: np.ndarray
+        self, grey: np.ndarray, centres: np.ndarray, outer: np.ndarray, inner: np.ndarray, passes: int
     ) -> tuple[Detections, np.ndarray]:
         """Measure candidate rings smeared by motion blur (in the compiled core); all and the mask of accepted ones.
 
@@ -659,6 +663,7 @@ class RingDetector:
             centres: (k, 2) first guesses of the centres [px].
             outer: (k, 3, 3) first guesses of the outer edges.
             inner: (k, 3, 3) and of the inner edges.
+            passes: measurements, each from the last one's centre, until it moves by less than 0.05 px.
         """
         k = len(centres)
         values = _core.measure_blurred_rings(
@@ -666,16 +671,17 @@ class RingDetector:
             np.ascontiguousarray(centres, dtype=float).reshape(k, 2),
             np.ascontiguousarray(outer, dtype=float).reshape(3 * k, 3),
             np.ascontiguousarray(inner, dtype=float).reshape(3 * k, 3),
-            _BLURRED_PASSES,
+            passes,
             self._thresholds(),
             self.camera.core if self._undistort else None,
         )
         # fewer opposite pairs of rays measured, less certain centres of symmetry: the two edges' must
-        # agree closer, in proportion (tests/test_blur.py: worst 0.55 -> 0.46 px at 15 px), and by its
-        # square where the inner edge gave no ellipse (a grey bar; test_rings.py at 20 px: 0.58 -> 0.48)
+        # agree closer, by the share of pairs to the power 1.5 (tests/test_blur.py, 15 px on four seeds:
+        # worst 0.62 px at the power 1, 0.47 at 1.5), squared where the inner edge gave no ellipse (a
+        # grey bar; test_rings.py at 20 px: worst 0.58 -> 0.48 px)
         tests = values[11]
         share = np.minimum(tests[:, 3], tests[:, 4]) / (_RAYS / 2)
-        agree = tests[:, 2] <= np.where(tests[:, 1] < 1e-9, share**2, share)
+        agree = tests[:, 2] <= np.where(tests[:, 1] < 1e-9, share**2, share**1.5)
         # a ring measured blurred is blurred: a sharp one failed the measurement for a reason (a
         # distractor of test_rings.py passed with 0.5 px of "blur")
         smeared = np.linalg.norm(values[10], axis=1) >= _BLURRED_MIN_PX
