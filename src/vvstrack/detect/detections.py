@@ -182,6 +182,6 @@ class Detections:
         """(k,) whether the inner ellipse decided between the two poses (else the order is a guess).
 
         Only strong perspective (a ring large in the image and tilted) decides; otherwise the model
-        (the other markers, :mod:`vvstrack.associate`) does.
+        (the other markers, :mod:`vvstrack.naming`) does.
         """
         return self._poses[2]
