@@ -83,3 +83,15 @@ def random_oblique_view(model: vt.ArticulatedModel, rng: np.random.Generator, ma
 def rotation_angle(q_a: np.ndarray, q_b: np.ndarray) -> float:
     """Angle [rad] between the orientations of two configurations (double cover allowed for)."""
     return angle_between(matrix_from_quaternion_xyzw(q_a[3:7]), matrix_from_quaternion_xyzw(q_b[3:7]))
+
+
+@pytest.fixture(scope="session")
+def gl() -> str:
+    """The OpenGL backend MuJoCo renders with; the test skips, saying why, on a machine without one."""
+    from vvstrack.exceptions import VvstrackError
+    from vvstrack.sim.scene import ensure_gl
+
+    try:
+        return ensure_gl()
+    except VvstrackError as error:
+        pytest.skip(f"no software OpenGL on this machine: {error}")

@@ -12,20 +12,9 @@ import pytest
 import vvstrack as vt
 from vvstrack.cli import main
 from vvstrack.demo import run_demo
-from vvstrack.exceptions import VvstrackError
 from vvstrack.sim.controller import DrawerController
 
 SHORT = ((0.0, 0.0), (1.0, 0.08))  # open to 8 cm once the estimate has converged
-
-
-@pytest.fixture(scope="module")
-def gl() -> str:
-    from vvstrack.sim.scene import ensure_gl
-
-    try:
-        return ensure_gl()
-    except VvstrackError as error:
-        pytest.skip(f"no software OpenGL on this machine: {error}")
 
 
 def test_mujoco_camera_matches_opencv_projection(gl: str) -> None:

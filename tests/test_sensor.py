@@ -154,17 +154,6 @@ def test_clean_flag_reaches_both_scenes(monkeypatch: pytest.MonkeyPatch, tmp_pat
 # -- on MuJoCo's renders of the demos -------------------------------------------------------------------
 
 
-@pytest.fixture(scope="module")
-def gl() -> str:
-    from vvstrack.exceptions import VvstrackError
-    from vvstrack.sim.scene import ensure_gl
-
-    try:
-        return ensure_gl()
-    except VvstrackError as error:
-        pytest.skip(f"no software OpenGL on this machine: {error}")
-
-
 def _matched(detected: np.ndarray, truth: np.ndarray, within: float = 3.0) -> np.ndarray:
     """For each true centre, the distance to the nearest detected one [px] (inf if none within ``within``)."""
     if len(detected) == 0:
