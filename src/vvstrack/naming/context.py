@@ -83,6 +83,11 @@ class Context:
     # The search's tables, built on its first use. ``_groups`` keeps its private name: the tests and
     # benchmarks check that it is absent from ``__dict__`` until a search needs it.
 
+    def build_tables(self) -> None:
+        """Build the search's tables now (the first search does it otherwise, outside its budget)."""
+        for table in ("_groups", "group_centres", "group_radii", "widest_first", "parent_chain"):
+            getattr(self, table)
+
     @cached_property
     def _groups(self) -> list[Group]:
         return marker_groups(self, self.model.at_base_origin())

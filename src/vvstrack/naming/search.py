@@ -49,9 +49,10 @@ def search(ctx: Context, detections: Detections, budget_s: float | None = None, 
     k = len(detections)
     centres = detections.centres
     rings = Rings.of(detections)
-    budget = Budget(ctx.max_hypotheses, ctx.budget_s if budget_s is None else float(budget_s))
     if k < 3 or len(ctx.anchors) < 3:
         return Association((None,) * k, Status.LOST)
+    ctx.build_tables()  # once per model: not the frame's search, so not on its budget
+    budget = Budget(ctx.max_hypotheses, ctx.budget_s if budget_s is None else float(budget_s))
     # base namings implied by the pose hypotheses, the best first, each once
     R, t = base_hypotheses(ctx, detections, budget)
     ordered = list(base_namings(ctx, rings, R, t).items())  # naming -> its pose in (R, t)
