@@ -1,7 +1,7 @@
 """The start-up naming search on many identical rings: two humanoids of boxes (``tests/humanoid.py``).
 
 - The boxman, 34 rings and 14 joints: for a few random poses (rendered, detected with 3D), thread CPU time
-  of ``Associator.search`` with its default budget (20 ms) and with none, then the outcomes of 100 more
+  of ``Associator.search`` with its default budget (50 ms) and with none, then the outcomes of 100 more
   poses with a 160 ms budget.
 - The humanoid, 61 rings and 32 joints (4 of them ring-less fingers), turned by up to 0.5 rad so that the
   far arm goes behind the chest, its joints uniform in +-0.5 rad: for ``--frames`` random poses (measured

@@ -37,7 +37,7 @@ class Context:
         gate_px: float = 25.0,
         ambiguity_chi2: float = 25.0,
         max_hypotheses: int = 200,
-        budget_s: float = 0.02,
+        budget_s: float = 0.05,
         depth_tolerance: float = 0.03,
         normal_tolerance_deg: float = 10.0,
     ) -> None:
