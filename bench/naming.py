@@ -12,7 +12,8 @@
   ``--published`` random poses each: the ISB human (36 joints) with 48 rings and Talos (32 joints, 12
   mimic gripper joints) with 100, facing the camera turned by up to 0.4 rad, joints +-0.4 rad.
 
-The printer's six rings are the peer in the same run (its search on the demo's view). Run:
+The printer's six rings are the peer in the same run (its search on the demo's view, and from its rings'
+centres alone: the first search in the process, then the median of ten). Run:
 ``python bench/naming.py [--frames N] [--seed S] [--published N]``.
 """
 
@@ -37,6 +38,7 @@ import numpy as np  # noqa: E402
 
 import vvstrack as vt  # noqa: E402
 from vvstrack.data import load_printer  # noqa: E402
+from vvstrack.detect.detections import Detections  # noqa: E402
 from vvstrack.geometry import marker_visibility  # noqa: E402
 from vvstrack.naming import Associator  # noqa: E402
 from vvstrack.sim.scenario import oblique_view  # noqa: E402
@@ -78,6 +80,21 @@ def search(model: vt.ArticulatedModel, camera: vt.Camera, q: np.ndarray, budget:
     wrong = sum(1 for name, c in zip(association.names, detections.centres)
                 if name is not None and np.linalg.norm(truth[model.marker_index[name]] - c) > 2.0)  # fmt: skip
     return elapsed, association, wrong, len(detections)
+
+
+def centres_alone(model: vt.ArticulatedModel, camera: vt.Camera, repeats: int = 10) -> None:
+    """The printer's search from its rings' centres alone (PnP hypotheses), each by a new Associator with
+    no budget: the first in this process, then the median of ``repeats`` (what the default budget must hold)."""
+    detections = Detections.from_centres(camera.project(model.marker_positions(oblique_view(model))))
+    times = []
+    for _ in range(repeats + 1):
+        associator = Associator(model, camera)
+        start = time.thread_time()
+        found = associator.search(detections, math.inf)
+        times.append(time.thread_time() - start)
+    print(f"printer from centres alone, no budget: {found.status}; the first search {1e3 * times[0]:.1f} ms, then "
+          f"median {1e3 * np.median(times[1:]):.1f} ms, most {1e3 * max(times[1:]):.1f} ms "
+          f"(the default budget: {1e3 * associator.budget_s:.0f} ms)")  # fmt: skip
 
 
 def startup(
@@ -155,6 +172,7 @@ def main() -> None:
     frames = arguments.frames
     printer, xtion = load_printer()
     peer = search(printer, xtion, oblique_view(printer), None)[0]
+    centres_alone(printer, xtion)
     camera = vt.Camera(900.0, 900.0, 639.5, 359.5, 1280, 720)
     model = vt.ArticulatedModel.from_markers_file(write_boxman(Path(tempfile.mkdtemp(prefix="vvstrack-boxman-"))))
     budget = Associator(model, camera).budget_s

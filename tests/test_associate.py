@@ -105,7 +105,7 @@ def test_naming_from_centres_alone_uses_pnp(printer: vt.ArticulatedModel, camera
     which rules it out.
     """
     rng = np.random.default_rng(4)
-    associator = Associator(printer, camera, budget_s=1.0)  # a PnP search takes 14-21 ms: the default 50 ms is
+    associator = Associator(printer, camera, budget_s=1.0)  # a PnP search takes 10-30 ms: the default 50 ms is
     for _ in range(20):  # the load's to spend on a shared machine, and what is tested here is the naming
         q = seen_view(printer, camera, rng)
         full, truth = shuffled_detections(printer, camera, q, rng)

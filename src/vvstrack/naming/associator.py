@@ -26,8 +26,8 @@ class Associator(Context):
         ambiguity_chi2: two namings closer than this in ``cost / sigma^2`` are ``ambiguous``.
         max_hypotheses: at most this many namings are solved per start-up search.
         budget_s: at most this much CPU time per start-up search [s] (the thread's own time, so other
-            processes do not shorten it). 50 ms: the printer's search from centres alone takes 14-21 ms
-            warm and up to 40 ms more the first time in a process; 20 ms lost start-up frames. Many
+            processes do not shorten it). 50 ms: the printer's search from centres alone takes about 10 ms,
+            and about 30 ms the first time in a process (``bench/naming.py``): 20 ms lost first frames. Many
             identical rings need more (``bench/naming.py``), but a humanoid's symmetric limbs can then be
             named wrongly: see the README's limits.
         depth_tolerance: relative error of a ring's own 3D distance, for matching base-marker
