@@ -85,8 +85,7 @@ class Context:
 
     def build_tables(self) -> None:
         """Build the search's tables now (the first search does it otherwise, outside its budget)."""
-        for table in ("_groups", "group_centres", "group_radii", "widest_first", "parent_chain"):
-            getattr(self, table)
+        self.group_centres, self.widest_first, self.parent_chain  # noqa: B018 (each builds _groups, radii)
 
     @cached_property
     def _groups(self) -> list[Group]:
